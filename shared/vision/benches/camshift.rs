@@ -1,0 +1,2 @@
+// Placeholder so the workspace manifest parses until the vision bench is written.
+fn main() {}

@@ -1,0 +1,606 @@
+//! `cv::meanShift` and `cv::CamShift`, generic over where the probability image's
+//! moments come from ([`MomentSource`]): a full back-projection ([`GrayView`]) or the
+//! lazily evaluated fast path ([`crate::fast::LazyBackProjection`]). Both give the same
+//! integer moments, and everything after the moments is this one code path, so the two
+//! cannot diverge.
+
+use crate::error::VisionError;
+use crate::image::GrayView;
+
+/// OpenCV's `cvRound`: round half to even.
+#[inline]
+fn cv_round(v: f64) -> i32 {
+    v.round_ties_even() as i32
+}
+
+/// Integer rectangle as `cv::Rect` (x, y of the top-left pixel; width, height).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash)]
+pub struct Rect {
+    pub x: i32,
+    pub y: i32,
+    pub width: i32,
+    pub height: i32,
+}
+
+impl Rect {
+    pub const fn new(x: i32, y: i32, width: i32, height: i32) -> Self {
+        Self {
+            x,
+            y,
+            width,
+            height,
+        }
+    }
+
+    pub fn area(&self) -> i64 {
+        i64::from(self.width.max(0)) * i64::from(self.height.max(0))
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.width <= 0 || self.height <= 0
+    }
+
+    /// `a & b` as OpenCV defines it: an empty intersection is the all-zero rect.
+    pub fn intersect(&self, other: &Rect) -> Rect {
+        if self.is_empty() || other.is_empty() {
+            return Rect::default();
+        }
+        let x0 = self.x.max(other.x);
+        let y0 = self.y.max(other.y);
+        let x1 = (i64::from(self.x) + i64::from(self.width))
+            .min(i64::from(other.x) + i64::from(other.width));
+        let y1 = (i64::from(self.y) + i64::from(self.height))
+            .min(i64::from(other.y) + i64::from(other.height));
+        if x1 <= i64::from(x0) || y1 <= i64::from(y0) {
+            return Rect::default();
+        }
+        Rect::new(
+            x0,
+            y0,
+            (x1 - i64::from(x0)) as i32,
+            (y1 - i64::from(y0)) as i32,
+        )
+    }
+}
+
+/// `cv::TermCriteria` for meanShift: `max_count` is TermCriteria::COUNT, `epsilon` is
+/// TermCriteria::EPS; a missing one takes OpenCV's default (100 iterations / eps 1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TermCriteria {
+    pub max_count: Option<u32>,
+    pub epsilon: Option<f64>,
+}
+
+impl TermCriteria {
+    /// COUNT | EPS.
+    pub const fn new(max_count: u32, epsilon: f64) -> Self {
+        Self {
+            max_count: Some(max_count),
+            epsilon: Some(epsilon),
+        }
+    }
+    /// The camshift sample's (EPS | COUNT, 10, 1).
+    pub const OPENCV_SAMPLE: Self = Self::new(10, 1.0);
+}
+
+impl Default for TermCriteria {
+    fn default() -> Self {
+        Self::OPENCV_SAMPLE
+    }
+}
+
+/// Raw moments up to order 2 of a window, in coordinates local to the window's
+/// top-left pixel (as `cv::moments` on a ROI). Exact integers.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RawMoments {
+    pub m00: u64,
+    pub m10: u64,
+    pub m01: u64,
+    pub m20: u64,
+    pub m11: u64,
+    pub m02: u64,
+}
+
+impl RawMoments {
+    /// Adds one row's sums (s0 = sum v, s1 = sum x v, s2 = sum x^2 v) at local row `y`.
+    #[inline]
+    pub(crate) fn add_row(&mut self, y: u64, s0: u64, s1: u64, s2: u64) {
+        self.m00 += s0;
+        self.m10 += s1;
+        self.m01 += y * s0;
+        self.m20 += s2;
+        self.m11 += y * s1;
+        self.m02 += y * y * s0;
+    }
+}
+
+/// Sum v and sum x v over one row. u32 partial sums are exact: 255 * sum(0..4096) < 2^32.
+#[inline]
+pub(crate) fn row_sums01(row: &[u8]) -> (u64, u64) {
+    let mut s0 = 0u32;
+    let mut s1 = 0u32;
+    for (x, &v) in row.iter().enumerate() {
+        s0 += u32::from(v);
+        s1 += x as u32 * u32::from(v);
+    }
+    (u64::from(s0), u64::from(s1))
+}
+
+#[inline]
+pub(crate) fn row_sums012(row: &[u8]) -> (u64, u64, u64) {
+    let mut s2 = 0u64;
+    for (x, &v) in row.iter().enumerate() {
+        s2 += (x as u64 * x as u64) * u64::from(v);
+    }
+    let (s0, s1) = row_sums01(row);
+    (s0, s1, s2)
+}
+
+/// Moments of rows of a probability image: the rows are the window's pixels.
+pub(crate) fn moments_of_rows<'r>(
+    rows: impl Iterator<Item = &'r [u8]>,
+    second_order: bool,
+) -> RawMoments {
+    let mut m = RawMoments::default();
+    for (y, row) in rows.enumerate() {
+        if second_order {
+            let (s0, s1, s2) = row_sums012(row);
+            m.add_row(y as u64, s0, s1, s2);
+        } else {
+            let (s0, s1) = row_sums01(row);
+            m.add_row(y as u64, s0, s1, 0);
+        }
+    }
+    m
+}
+
+/// Where meanShift / CamShift read the probability image.
+pub trait MomentSource {
+    /// Image size in pixels.
+    fn size(&self) -> (i32, i32);
+    /// Raw moments of `r`, which is non-empty and inside the image. Second-order
+    /// moments may be left 0 unless `second_order`.
+    fn moments(&mut self, r: Rect, second_order: bool) -> RawMoments;
+}
+
+impl MomentSource for GrayView<'_> {
+    fn size(&self) -> (i32, i32) {
+        (self.width() as i32, self.height() as i32)
+    }
+    fn moments(&mut self, r: Rect, second_order: bool) -> RawMoments {
+        let (x0, x1) = (r.x as usize, (r.x + r.width) as usize);
+        let rows = (r.y as usize..(r.y + r.height) as usize).map(|y| &self.row(y)[x0..x1]);
+        moments_of_rows(rows, second_order)
+    }
+}
+
+/// A 2-D point in f32 (OpenCV's Point2f).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Point2f {
+    pub x: f32,
+    pub y: f32,
+}
+
+/// A 2-D point in f64.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Point2 {
+    pub x: f64,
+    pub y: f64,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Size2f {
+    pub width: f32,
+    pub height: f32,
+}
+
+/// `cv::RotatedRect` as CamShift fills it: `size.height` is the major axis length,
+/// `size.width` the minor (both 4 sigma), `angle_deg` in [0, 180) is the direction of the
+/// `width` side, so the major axis points along `angle_deg - 90`. `center` is the centre
+/// of the new window, not the centroid. All zero when the window held no mass.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RotatedRect {
+    pub center: Point2f,
+    pub size: Size2f,
+    pub angle_deg: f32,
+}
+
+impl RotatedRect {
+    /// CamShift's "nothing found" value.
+    pub fn is_empty(&self) -> bool {
+        *self == RotatedRect::default()
+    }
+
+    fn axis(&self, half: f32, dir_deg: f64) -> (Point2, Point2) {
+        let (s, c) = dir_deg.to_radians().sin_cos();
+        let h = f64::from(half) / 2.0;
+        let (cx, cy) = (f64::from(self.center.x), f64::from(self.center.y));
+        (
+            Point2 {
+                x: cx + h * c,
+                y: cy + h * s,
+            },
+            Point2 {
+                x: cx - h * c,
+                y: cy - h * s,
+            },
+        )
+    }
+
+    /// Major-axis endpoints (p1, p2) = centre +- (height / 2)(cos phi, sin phi) with
+    /// phi = angle - 90 deg (x right, y down). Since phi is in [-90, 90), p1 is never left
+    /// of p2.
+    pub fn major_axis(&self) -> (Point2, Point2) {
+        self.axis(self.size.height, f64::from(self.angle_deg) - 90.0)
+    }
+
+    /// Minor-axis endpoints: centre +- (width / 2)(cos angle, sin angle).
+    pub fn minor_axis(&self) -> (Point2, Point2) {
+        self.axis(self.size.width, f64::from(self.angle_deg))
+    }
+}
+
+/// meanShift's result: the final window and OpenCV's return value (iterations).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MeanShift {
+    pub window: Rect,
+    pub iterations: u32,
+}
+
+/// CamShift's result. `window` is what OpenCV writes back into its window argument;
+/// `grown` is the meanShift window grown by 10 px where the box moments were taken, and
+/// `moments` are those moments (so callers can judge the mass behind the box).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CamShift {
+    pub rect: RotatedRect,
+    pub window: Rect,
+    pub grown: Rect,
+    pub moments: RawMoments,
+    pub iterations: u32,
+}
+
+impl CamShift {
+    /// True when the grown window held no mass (CamShift returned an all-zero box and
+    /// kept the grown window).
+    pub fn is_empty(&self) -> bool {
+        self.moments.m00 == 0
+    }
+}
+
+/// `cv::meanShift(prob, window, criteria)`.
+pub fn mean_shift<S: MomentSource + ?Sized>(
+    src: &mut S,
+    window: Rect,
+    criteria: TermCriteria,
+) -> Result<MeanShift, VisionError> {
+    if window.is_empty() {
+        return Err(VisionError::EmptyWindow(window));
+    }
+    let (w, h) = src.size();
+    let image = Rect::new(0, 0, w, h);
+    // The clipped input window's size is what the shift centres on, even after the
+    // moving window is re-centred (OpenCV uses `window`, not `cur_rect`, there).
+    let clipped = window.intersect(&image);
+    let eps = criteria.epsilon.map_or(1.0, |e| e.max(0.0));
+    let eps = f64::from(cv_round(eps * eps));
+    let niters = criteria.max_count.map_or(100, |n| n.max(1));
+
+    let mut cur = window;
+    let mut i = 0;
+    while i < niters {
+        cur = cur.intersect(&image);
+        if cur == Rect::default() {
+            cur.x = w / 2;
+            cur.y = h / 2;
+        }
+        cur.width = cur.width.max(1);
+        cur.height = cur.height.max(1);
+        let m = src.moments(cur, false);
+        if m.m00 == 0 {
+            break;
+        }
+        let m00 = m.m00 as f64;
+        let dx = cv_round(m.m10 as f64 / m00 - f64::from(clipped.width) * 0.5);
+        let dy = cv_round(m.m01 as f64 / m00 - f64::from(clipped.height) * 0.5);
+        let nx = (cur.x + dx).max(0).min(w - cur.width);
+        let ny = (cur.y + dy).max(0).min(h - cur.height);
+        let (dx, dy) = (nx - cur.x, ny - cur.y);
+        cur.x = nx;
+        cur.y = ny;
+        if f64::from(dx * dx + dy * dy) < eps {
+            break;
+        }
+        i += 1;
+    }
+    Ok(MeanShift {
+        window: cur,
+        iterations: i,
+    })
+}
+
+/// Pixels CamShift adds on each side of the meanShift window before taking the moments.
+const TOLERANCE: i32 = 10;
+
+/// `cv::CamShift(prob, window, criteria)`.
+pub fn cam_shift<S: MomentSource + ?Sized>(
+    src: &mut S,
+    window: Rect,
+    criteria: TermCriteria,
+) -> Result<CamShift, VisionError> {
+    let ms = mean_shift(src, window, criteria)?;
+    let (w, h) = src.size();
+    // OpenCV's order: move the origin (clamped at 0), then grow by 2*TOLERANCE and clip
+    // the far side, so a clamped origin extends the far side by more than 10 px.
+    let mut win = ms.window;
+    win.x = (win.x - TOLERANCE).max(0);
+    win.y = (win.y - TOLERANCE).max(0);
+    win.width += 2 * TOLERANCE;
+    if win.x + win.width > w {
+        win.width = w - win.x;
+    }
+    win.height += 2 * TOLERANCE;
+    if win.y + win.height > h {
+        win.height = h - win.y;
+    }
+    let grown = win;
+    let m = src.moments(grown, true);
+    if m.m00 == 0 {
+        return Ok(CamShift {
+            rect: RotatedRect::default(),
+            window: grown,
+            grown,
+            moments: m,
+            iterations: ms.iterations,
+        });
+    }
+    let (m00, m10, m01) = (m.m00 as f64, m.m10 as f64, m.m01 as f64);
+    let (m20, m11, m02) = (m.m20 as f64, m.m11 as f64, m.m02 as f64);
+    // Central moments exactly as cv::Moments computes them.
+    let inv = 1.0 / m00;
+    let (cx, cy) = (m10 * inv, m01 * inv);
+    let mu20 = m20 - m10 * cx;
+    let mu11 = m11 - m10 * cy;
+    let mu02 = m02 - m01 * cy;
+
+    let xc = cv_round(m10 * inv + f64::from(grown.x));
+    let yc = cv_round(m01 * inv + f64::from(grown.y));
+    let (a, b, c) = (mu20 * inv, mu11 * inv, mu02 * inv);
+    let square = (4.0 * b * b + (a - c) * (a - c)).sqrt();
+    let mut theta = (2.0 * b).atan2(a - c + square);
+    let mut cs = theta.cos();
+    let mut sn = theta.sin();
+    let rotate_a = (cs * cs * mu20 + 2.0 * cs * sn * mu11 + sn * sn * mu02).max(0.0);
+    let rotate_c = (sn * sn * mu20 - 2.0 * cs * sn * mu11 + cs * cs * mu02).max(0.0);
+    let mut length = (rotate_a * inv).sqrt() * 4.0;
+    let mut width = (rotate_c * inv).sqrt() * 4.0;
+    if length < width {
+        std::mem::swap(&mut length, &mut width);
+        std::mem::swap(&mut cs, &mut sn);
+        theta = std::f64::consts::FRAC_PI_2 - theta;
+    }
+
+    let t0 = cv_round((length * cs).abs());
+    let t1 = cv_round((width * sn).abs());
+    let new_w = (t0.max(t1) + 2).min((w - xc) * 2);
+    let t0 = cv_round((length * sn).abs());
+    let t1 = cv_round((width * cs).abs());
+    let new_h = (t0.max(t1) + 2).min((h - yc) * 2);
+    let mut nw = Rect::new(0, 0, new_w, new_h);
+    nw.x = (xc - nw.width / 2).max(0);
+    nw.y = (yc - nw.height / 2).max(0);
+    nw.width = (w - nw.x).min(nw.width);
+    nw.height = (h - nw.y).min(nw.height);
+
+    let mut angle = ((std::f64::consts::FRAC_PI_2 + theta) * 180.0 / std::f64::consts::PI) as f32;
+    while angle < 0.0 {
+        angle += 360.0;
+    }
+    while angle >= 360.0 {
+        angle -= 360.0;
+    }
+    if angle >= 180.0 {
+        angle -= 180.0;
+    }
+    let rect = RotatedRect {
+        center: Point2f {
+            x: nw.x as f32 + nw.width as f32 * 0.5,
+            y: nw.y as f32 + nw.height as f32 * 0.5,
+        },
+        size: Size2f {
+            width: width as f32,
+            height: length as f32,
+        },
+        angle_deg: angle,
+    };
+    Ok(CamShift {
+        rect,
+        window: nw,
+        grown,
+        moments: m,
+        iterations: ms.iterations,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::GrayImage;
+
+    /// A filled ellipse of value `v` (pixel centres inside).
+    #[allow(clippy::too_many_arguments)]
+    fn ellipse(w: usize, h: usize, cx: f64, cy: f64, a: f64, b: f64, deg: f64, v: u8) -> GrayImage {
+        let mut img = GrayImage::new(w, h).unwrap();
+        let (s, c) = deg.to_radians().sin_cos();
+        for y in 0..h {
+            for x in 0..w {
+                let (dx, dy) = (x as f64 - cx, y as f64 - cy);
+                let (u, t) = (dx * c + dy * s, -dx * s + dy * c);
+                if (u / a).powi(2) + (t / b).powi(2) <= 1.0 {
+                    img.row_mut(y)[x] = v;
+                }
+            }
+        }
+        img
+    }
+
+    /// Moments the slow, obvious way.
+    fn naive(img: &GrayImage, r: Rect) -> RawMoments {
+        let mut m = RawMoments::default();
+        for y in 0..r.height as u64 {
+            for x in 0..r.width as u64 {
+                let v = u64::from(img.get(r.x as usize + x as usize, r.y as usize + y as usize));
+                m.m00 += v;
+                m.m10 += x * v;
+                m.m01 += y * v;
+                m.m20 += x * x * v;
+                m.m11 += x * y * v;
+                m.m02 += y * y * v;
+            }
+        }
+        m
+    }
+
+    #[test]
+    fn moments_match_naive_sums() {
+        let img = ellipse(64, 48, 30.0, 20.0, 15.0, 6.0, 30.0, 200);
+        let r = Rect::new(7, 3, 50, 40);
+        assert_eq!(img.view().moments(r, true), naive(&img, r));
+    }
+
+    #[test]
+    fn intersect_is_opencv_and() {
+        let img = Rect::new(0, 0, 640, 480);
+        assert_eq!(
+            Rect::new(-5, -5, 10, 10).intersect(&img),
+            Rect::new(0, 0, 5, 5)
+        );
+        assert_eq!(Rect::new(700, 5, 10, 10).intersect(&img), Rect::default());
+        assert_eq!(
+            Rect::new(635, 475, 10, 10).intersect(&img),
+            Rect::new(635, 475, 5, 5)
+        );
+    }
+
+    #[test]
+    fn round_half_even() {
+        assert_eq!(cv_round(0.5), 0);
+        assert_eq!(cv_round(1.5), 2);
+        assert_eq!(cv_round(-0.5), 0);
+        assert_eq!(cv_round(-1.5), -2);
+        assert_eq!(cv_round(2.5000001), 3);
+    }
+
+    #[test]
+    fn camshift_finds_a_rotated_ellipse() {
+        let img = ellipse(640, 480, 300.0, 200.0, 60.0, 20.0, 30.0, 255);
+        let mut win = Rect::new(250, 170, 60, 60);
+        let mut last = None;
+        for _ in 0..12 {
+            let r = cam_shift(&mut img.view(), win, TermCriteria::OPENCV_SAMPLE).unwrap();
+            win = r.window;
+            last = Some(r);
+        }
+        let r = last.unwrap().rect;
+        // Uniform ellipse: 4 sigma axes equal the true full axes (120 x 40) closely.
+        assert!((r.size.height - 120.0).abs() < 1.5, "{r:?}");
+        assert!((r.size.width - 40.0).abs() < 1.5, "{r:?}");
+        // Major axis at +30 deg in image coordinates (y down) -> angle = 120.
+        assert!((r.angle_deg - 120.0).abs() < 0.5, "{r:?}");
+        assert!((r.center.x - 300.0).abs() <= 1.0 && (r.center.y - 200.0).abs() <= 1.0);
+        let (p1, p2) = r.major_axis();
+        let (dx, dy) = (p1.x - p2.x, p1.y - p2.y);
+        assert!(((dx * dx + dy * dy).sqrt() - f64::from(r.size.height)).abs() < 1e-3);
+        assert!(p1.x > p2.x && p1.y > p2.y); // +30 deg: down-right
+        let (q1, q2) = r.minor_axis();
+        let dot = (q1.x - q2.x) * dx + (q1.y - q2.y) * dy;
+        assert!(dot.abs() < 1e-6);
+    }
+
+    #[test]
+    fn empty_image_grows_the_window_and_returns_zero_box() {
+        let img = GrayImage::new(640, 480).unwrap();
+        let r = cam_shift(
+            &mut img.view(),
+            Rect::new(100, 100, 50, 40),
+            TermCriteria::OPENCV_SAMPLE,
+        )
+        .unwrap();
+        assert!(r.is_empty() && r.rect.is_empty());
+        assert_eq!(r.window, Rect::new(90, 90, 70, 60));
+        // Origin clamped at 0: far side still grows by 20.
+        let r = cam_shift(
+            &mut img.view(),
+            Rect::new(5, 0, 50, 40),
+            TermCriteria::OPENCV_SAMPLE,
+        )
+        .unwrap();
+        assert_eq!(r.window, Rect::new(0, 0, 70, 60));
+        let r = cam_shift(
+            &mut img.view(),
+            Rect::new(600, 450, 40, 30),
+            TermCriteria::OPENCV_SAMPLE,
+        )
+        .unwrap();
+        assert_eq!(r.window, Rect::new(590, 440, 50, 40));
+    }
+
+    #[test]
+    fn mean_shift_moves_by_integer_steps_and_stops() {
+        // A single bright pixel at (40, 30): a 11x11 window at (0,0) sees nothing.
+        let mut img = GrayImage::new(100, 80).unwrap();
+        img.row_mut(30)[40] = 255;
+        let r = mean_shift(
+            &mut img.view(),
+            Rect::new(0, 0, 11, 11),
+            TermCriteria::OPENCV_SAMPLE,
+        )
+        .unwrap();
+        assert_eq!(
+            r,
+            MeanShift {
+                window: Rect::new(0, 0, 11, 11),
+                iterations: 0
+            }
+        );
+        // Window containing it: centre moves onto it; dx = round(5 - 5.5) = round(-0.5) = 0.
+        let r = mean_shift(
+            &mut img.view(),
+            Rect::new(35, 25, 11, 11),
+            TermCriteria::OPENCV_SAMPLE,
+        )
+        .unwrap();
+        assert_eq!(r.window, Rect::new(35, 25, 11, 11));
+        let r = mean_shift(
+            &mut img.view(),
+            Rect::new(33, 22, 11, 11),
+            TermCriteria::OPENCV_SAMPLE,
+        )
+        .unwrap();
+        // dx = round(7 - 5.5) = 2 (1.5 -> 2), dy = round(8 - 5.5) = 2 (2.5 -> 2); then
+        // dx = round(5 - 5.5) = 0, dy = round(6 - 5.5) = 0 (0.5 -> 0): stop.
+        assert_eq!(r.window, Rect::new(35, 24, 11, 11));
+        assert_eq!(r.iterations, 1);
+        assert!(
+            mean_shift(
+                &mut img.view(),
+                Rect::new(0, 0, 0, 5),
+                TermCriteria::OPENCV_SAMPLE
+            )
+            .is_err()
+        );
+    }
+
+    #[test]
+    fn mean_shift_recentres_an_outside_window() {
+        let img = ellipse(100, 80, 50.0, 40.0, 3.0, 3.0, 0.0, 255);
+        // Entirely outside: clipped to empty -> 1x1 at the centre, which is on the blob;
+        // the centring uses the clipped window's size 0.
+        let r = mean_shift(
+            &mut img.view(),
+            Rect::new(200, 200, 10, 10),
+            TermCriteria::OPENCV_SAMPLE,
+        )
+        .unwrap();
+        assert_eq!(r.window, Rect::new(50, 40, 1, 1));
+    }
+}

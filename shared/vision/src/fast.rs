@@ -1,0 +1,305 @@
+//! The fast path: RGB -> back-projection value fused per pixel (no HSV image, no mask
+//! image), evaluated only where CamShift reads it.
+//!
+//! Per pixel the mask test is folded into one comparison: for a fixed V, OpenCV's
+//! saturation `(diff * sdiv[V] + 2048) >> 12` never decreases with diff, so
+//! `S >= smin && vmin <= V <= vmax` is `diff >= dmin[V]` with a 256-entry table (V out of
+//! range gets an unreachable threshold). Only pixels that pass compute the hue and look
+//! it up in the model's LUT. The result equals `calcBackProject(...) & inRange(...)`
+//! bit for bit (tested over all 2^24 colours).
+
+use crate::camshift::{MomentSource, RawMoments, Rect, moments_of_rows};
+use crate::hsv::{hue, saturation};
+use crate::image::{GrayImage, RgbView};
+use crate::model::HueModel;
+
+/// A [`HueModel`] compiled into the fused per-pixel decision.
+#[derive(Debug, Clone)]
+pub struct FusedKernel {
+    /// Smallest max-min difference that passes the mask for each V (256 = never).
+    dmin: [u16; 256],
+    lut: [u8; 256],
+}
+
+impl FusedKernel {
+    pub fn new(model: &HueModel) -> Self {
+        let mask = model.mask();
+        let mut dmin = [256u16; 256];
+        for (v, d) in dmin.iter_mut().enumerate() {
+            let v8 = v as u8;
+            if v8 < mask.vmin || v8 > mask.vmax {
+                continue;
+            }
+            if let Some(first) =
+                (0..=v as i32).find(|&diff| saturation(v as i32, diff) >= i32::from(mask.smin))
+            {
+                *d = first as u16;
+            }
+        }
+        Self {
+            dmin,
+            lut: *model.lut(),
+        }
+    }
+
+    /// Back-projection value of one RGB pixel, masked.
+    #[inline(always)]
+    pub fn eval(&self, r: u8, g: u8, b: u8) -> u8 {
+        let v = r.max(g).max(b);
+        let diff = v - r.min(g).min(b);
+        if u16::from(diff) < self.dmin[v as usize] {
+            return 0;
+        }
+        let h = hue(
+            i32::from(r),
+            i32::from(g),
+            i32::from(b),
+            i32::from(v),
+            i32::from(diff),
+        );
+        self.lut[(h as usize) & 0xff]
+    }
+
+    /// `out[i]` = value of pixel `i` of `rgb` (3 bytes per pixel).
+    #[inline]
+    pub fn eval_row(&self, rgb: &[u8], out: &mut [u8]) {
+        for (o, p) in out.iter_mut().zip(rgb.chunks_exact(3)) {
+            *o = self.eval(p[0], p[1], p[2]);
+        }
+    }
+
+    /// Full-frame back-projection in one pass (acquisition), into `out` (resized to the
+    /// frame).
+    pub fn back_project(&self, frame: RgbView<'_>, out: &mut GrayImage) {
+        out.resize(frame.width(), frame.height());
+        for y in 0..frame.height() {
+            self.eval_row(frame.row(y), out.row_mut(y));
+        }
+    }
+}
+
+/// Reusable scratch for the lazy back-projection: a frame-sized value cache plus, per
+/// row, the interval of columns already evaluated for the current frame. Windows move
+/// a few pixels per meanShift iteration, so each row's evaluated columns stay one
+/// interval (the hull of the windows' spans) and no pixel is evaluated twice.
+#[derive(Debug, Clone, Default)]
+pub struct FastBackProjection {
+    width: usize,
+    height: usize,
+    cache: Vec<u8>,
+    lo: Vec<u32>,
+    hi: Vec<u32>,
+}
+
+impl FastBackProjection {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Starts a new frame: nothing of it is evaluated yet.
+    pub fn source<'s, 'f>(
+        &'s mut self,
+        frame: RgbView<'f>,
+        kernel: &'s FusedKernel,
+    ) -> LazyBackProjection<'s, 'f> {
+        if self.width != frame.width() || self.height != frame.height() {
+            self.width = frame.width();
+            self.height = frame.height();
+            self.cache.clear();
+            self.cache.resize(self.width * self.height, 0);
+            self.lo.clear();
+            self.lo.resize(self.height, 0);
+            self.hi.clear();
+            self.hi.resize(self.height, 0);
+        } else {
+            self.lo.fill(0);
+            self.hi.fill(0);
+        }
+        LazyBackProjection {
+            scratch: self,
+            frame,
+            kernel,
+            evaluated: 0,
+        }
+    }
+}
+
+/// One frame's back-projection, evaluated on demand. Implements [`MomentSource`], so
+/// [`crate::cam_shift`] runs on it unchanged.
+#[derive(Debug)]
+pub struct LazyBackProjection<'s, 'f> {
+    scratch: &'s mut FastBackProjection,
+    frame: RgbView<'f>,
+    kernel: &'s FusedKernel,
+    evaluated: u64,
+}
+
+impl LazyBackProjection<'_, '_> {
+    /// Pixels evaluated so far on this frame.
+    pub fn evaluated_pixels(&self) -> u64 {
+        self.evaluated
+    }
+
+    fn eval_span(&mut self, y: usize, x0: usize, x1: usize) {
+        let w = self.scratch.width;
+        let rgb = &self.frame.row(y)[3 * x0..3 * x1];
+        let out = &mut self.scratch.cache[y * w + x0..y * w + x1];
+        self.kernel.eval_row(rgb, out);
+        self.evaluated += (x1 - x0) as u64;
+    }
+
+    fn ensure(&mut self, r: Rect) {
+        let (x0, x1) = (r.x as u32, (r.x + r.width) as u32);
+        for y in r.y as usize..(r.y + r.height) as usize {
+            let (lo, hi) = (self.scratch.lo[y], self.scratch.hi[y]);
+            if lo >= hi {
+                self.eval_span(y, x0 as usize, x1 as usize);
+                self.scratch.lo[y] = x0;
+                self.scratch.hi[y] = x1;
+                continue;
+            }
+            if x0 < lo {
+                self.eval_span(y, x0 as usize, lo as usize);
+                self.scratch.lo[y] = x0;
+            }
+            if x1 > hi {
+                self.eval_span(y, hi as usize, x1 as usize);
+                self.scratch.hi[y] = x1;
+            }
+        }
+    }
+}
+
+impl MomentSource for LazyBackProjection<'_, '_> {
+    fn size(&self) -> (i32, i32) {
+        (self.frame.width() as i32, self.frame.height() as i32)
+    }
+
+    fn moments(&mut self, r: Rect, second_order: bool) -> RawMoments {
+        self.ensure(r);
+        let w = self.scratch.width;
+        let (x0, x1) = (r.x as usize, (r.x + r.width) as usize);
+        let cache = &self.scratch.cache;
+        let rows =
+            (r.y as usize..(r.y + r.height) as usize).map(|y| &cache[y * w + x0..y * w + x1]);
+        moments_of_rows(rows, second_order)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camshift::{TermCriteria, cam_shift};
+    use crate::hsv::{HsvImage, rgb_to_hsv};
+    use crate::model::MaskParams;
+
+    fn reference_value(model: &HueModel, rgb: [u8; 3]) -> u8 {
+        let hsv = rgb_to_hsv(rgb);
+        if model.mask().contains(hsv) {
+            model.lut()[hsv[0] as usize]
+        } else {
+            0
+        }
+    }
+
+    fn models() -> Vec<HueModel> {
+        let mut out = Vec::new();
+        for (mask, lo, hi, bins) in [
+            (MaskParams::OPENCV_SAMPLE, 100u8, 130u8, 16usize),
+            (MaskParams::new(0, 0, 255).unwrap(), 170, 25, 26),
+            (MaskParams::new(255, 0, 255).unwrap(), 0, 90, 180),
+            (MaskParams::new(30, 200, 210).unwrap(), 10, 170, 7),
+        ] {
+            out.push(HueModel::from_hue_range(lo, hi, bins, mask).unwrap());
+        }
+        out
+    }
+
+    #[test]
+    fn fused_equals_backproject_and_mask_on_all_colours() {
+        for model in models() {
+            let k = FusedKernel::new(&model);
+            // All 2^24 in release; a 1-in-7 sample of (r, g) in debug builds keeps the
+            // suite quick while still covering every b and every V.
+            let step = if cfg!(debug_assertions) { 7 } else { 1 };
+            for r in (0..=255u8).step_by(step).chain([255]) {
+                for g in (0..=255u8).step_by(step).chain([255]) {
+                    for b in 0..=255u8 {
+                        assert_eq!(
+                            k.eval(r, g, b),
+                            reference_value(&model, [r, g, b]),
+                            "{r} {g} {b}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    fn random_frame(seed: u32, w: usize, h: usize) -> Vec<u8> {
+        let mut s = seed;
+        (0..w * h * 3)
+            .map(|_| {
+                s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                (s >> 24) as u8
+            })
+            .collect()
+    }
+
+    #[test]
+    fn full_frame_fused_equals_three_passes() {
+        let (w, h) = (97, 61);
+        let px = random_frame(7, w, h);
+        let frame = RgbView::packed(&px, w, h).unwrap();
+        for model in models() {
+            let hsv = HsvImage::from_rgb(frame);
+            let mut prob = model.back_project_hsv(&hsv);
+            prob.and_assign(&hsv.in_range(model.mask().lower(), model.mask().upper()))
+                .unwrap();
+            let mut fused = GrayImage::new(1, 1).unwrap();
+            FusedKernel::new(&model).back_project(frame, &mut fused);
+            assert_eq!(fused, prob);
+        }
+    }
+
+    #[test]
+    fn lazy_moments_equal_full_moments_and_evaluate_once() {
+        let (w, h) = (120, 90);
+        let px = random_frame(3, w, h);
+        let frame = RgbView::packed(&px, w, h).unwrap();
+        let model = &models()[1];
+        let k = FusedKernel::new(model);
+        let mut full = GrayImage::new(1, 1).unwrap();
+        k.back_project(frame, &mut full);
+        let mut scratch = FastBackProjection::new();
+        let mut lazy = scratch.source(frame, &k);
+        for r in [
+            Rect::new(10, 10, 30, 20),
+            Rect::new(5, 15, 30, 20),
+            Rect::new(35, 12, 10, 40),
+            Rect::new(0, 0, 120, 90),
+        ] {
+            assert_eq!(lazy.moments(r, true), full.view().moments(r, true));
+        }
+        assert_eq!(lazy.evaluated_pixels(), (w * h) as u64);
+        // A new frame starts from nothing.
+        let mut lazy = scratch.source(frame, &k);
+        let r = Rect::new(1, 2, 3, 4);
+        assert_eq!(
+            lazy.moments(r, false).m00,
+            full.view().moments(r, false).m00
+        );
+        assert_eq!(lazy.evaluated_pixels(), 12);
+        let res = cam_shift(
+            &mut lazy,
+            Rect::new(40, 30, 20, 20),
+            TermCriteria::OPENCV_SAMPLE,
+        );
+        let want = cam_shift(
+            &mut full.view(),
+            Rect::new(40, 30, 20, 20),
+            TermCriteria::OPENCV_SAMPLE,
+        );
+        assert_eq!(res, want);
+    }
+}
