@@ -1,1 +1,447 @@
-//! placeholder
+//! Every type that crosses a process boundary in stereograsp, and the topic names.
+//!
+//! What it is: plain `#[repr(C)]` data (`Copy`, no pointers, no heap) that iceoryx2 can
+//! place in shared memory, each with an explicit `#[type_name]` so two binaries agree on
+//! it, plus the single table of topic names. Camera frames are a `[u8]` payload with a
+//! [`FrameHeader`] user header.
+//!
+//! What it is not: no logic beyond decoding small enums, no IO, no iceoryx2 ports (that
+//! is the `bus` crate). Enumerations travel as `u32` codes because a Rust enum read from
+//! shared memory with an unknown discriminant would be undefined behaviour; the typed
+//! accessors decode them and report unknown codes.
+//!
+//! Every derived message carries the [`Stamp`] of the frame it comes from (sequence
+//! number and capture time) and a [`StageTimes`] record of when each stage published,
+//! so latency can be traced from capture to arm command.
+
+pub mod topics;
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Most head joints any supported head has (two pan/tilt units use 4; a neck plus eyes
+/// up to 6).
+pub const MAX_HEAD_JOINTS: usize = 6;
+/// Joints of the simulated arm.
+pub const ARM_JOINTS: usize = 6;
+
+/// Identifies the frame a message derives from: the camera's sequence number and its
+/// capture time on CLOCK_MONOTONIC, in nanoseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("stereograsp::Stamp")]
+#[repr(C)]
+pub struct Stamp {
+    pub seq: u64,
+    pub capture_ns: u64,
+}
+
+/// The pipeline stages, in order; index into [`StageTimes`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(usize)]
+pub enum Stage {
+    Camera = 0,
+    Tracker = 1,
+    Reconstructor = 2,
+    Servo = 3,
+    Arm = 4,
+}
+
+impl Stage {
+    pub const ALL: [Stage; 5] = [
+        Stage::Camera,
+        Stage::Tracker,
+        Stage::Reconstructor,
+        Stage::Servo,
+        Stage::Arm,
+    ];
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Camera => "camera",
+            Stage::Tracker => "tracker",
+            Stage::Reconstructor => "reconstructor",
+            Stage::Servo => "servo",
+            Stage::Arm => "arm",
+        }
+    }
+}
+
+/// CLOCK_MONOTONIC publish time (ns) of each stage that touched a message; 0 = not
+/// passed. A stage copies its inputs' record and fills its own slot.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("stereograsp::StageTimes")]
+#[repr(C)]
+pub struct StageTimes {
+    pub publish_ns: [u64; 8],
+}
+
+impl StageTimes {
+    pub fn set(&mut self, stage: Stage, ns: u64) {
+        self.publish_ns[stage as usize] = ns;
+    }
+    pub fn get(&self, stage: Stage) -> Option<u64> {
+        match self.publish_ns[stage as usize] {
+            0 => None,
+            t => Some(t),
+        }
+    }
+    /// Combines the records of two inputs (e.g. left and right tracks): the later
+    /// publish time of each stage, since the output waited for both.
+    pub fn merge_latest(&self, other: &StageTimes) -> StageTimes {
+        let mut out = *self;
+        for (o, b) in out.publish_ns.iter_mut().zip(other.publish_ns.iter()) {
+            *o = (*o).max(*b);
+        }
+        out
+    }
+}
+
+/// A code read from shared memory that names no known variant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct UnknownCode {
+    pub field: &'static str,
+    pub code: u32,
+}
+
+impl std::fmt::Display for UnknownCode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "unknown {} code {}", self.field, self.code)
+    }
+}
+impl std::error::Error for UnknownCode {}
+
+macro_rules! code_enum {
+    ($(#[$m:meta])* $name:ident, $field:literal { $($var:ident = $val:literal),+ $(,)? }) => {
+        $(#[$m])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+        #[repr(u32)]
+        pub enum $name { $($var = $val),+ }
+        impl $name {
+            pub fn code(self) -> u32 { self as u32 }
+            pub fn from_code(code: u32) -> Result<Self, UnknownCode> {
+                match code {
+                    $($val => Ok($name::$var),)+
+                    _ => Err(UnknownCode { field: $field, code }),
+                }
+            }
+        }
+    };
+}
+
+code_enum!(
+    /// Which camera of the stereo head.
+    CameraId, "camera" { Left = 0, Right = 1 }
+);
+code_enum!(
+    /// Pixel layout of a frame payload.
+    PixelFormat, "pixel_format" { Rgb8 = 1, Gray8 = 2, Raw = 3 }
+);
+code_enum!(
+    /// What a tracker or reconstructor follows.
+    TargetId, "target" { Object = 0, Hand = 1 }
+);
+code_enum!(
+    /// Tracker outcome carried by [`EllipseTrack`].
+    TrackStatus, "track_status" { Tracked = 1, Lost = 2 }
+);
+code_enum!(
+    /// Reconstructor outcome carried by [`Pose3d`].
+    PoseStatus, "pose_status" { Valid = 1, MissingLeft = 2, MissingRight = 3, Lost = 4, IllConditioned = 5 }
+);
+code_enum!(
+    /// What the arm is doing.
+    ArmMotion, "arm_motion" { Idle = 0, Velocity = 1, MovingToTarget = 2, Reached = 3, Unreachable = 4 }
+);
+
+/// User header of every camera frame; the payload is `height * stride` bytes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("stereograsp::FrameHeader")]
+#[repr(C)]
+pub struct FrameHeader {
+    pub seq: u64,
+    /// CLOCK_MONOTONIC ns at which the image was exposed (rendered, for the simulator).
+    pub capture_ns: u64,
+    /// CLOCK_MONOTONIC ns at which the camera process sent it.
+    pub publish_ns: u64,
+    pub width: u32,
+    pub height: u32,
+    /// Bytes per row.
+    pub stride: u32,
+    /// [`PixelFormat`] code.
+    pub pixel_format: u32,
+    /// [`CameraId`] code.
+    pub camera: u32,
+    /// How many entries of `head_joints` are meaningful.
+    pub head_joint_count: u32,
+    /// Head joint angles (rad) at capture, in the head model's joint order.
+    pub head_joints: [f64; MAX_HEAD_JOINTS],
+}
+
+impl FrameHeader {
+    pub fn stamp(&self) -> Stamp {
+        Stamp {
+            seq: self.seq,
+            capture_ns: self.capture_ns,
+        }
+    }
+    pub fn camera_id(&self) -> Result<CameraId, UnknownCode> {
+        CameraId::from_code(self.camera)
+    }
+    pub fn format(&self) -> Result<PixelFormat, UnknownCode> {
+        PixelFormat::from_code(self.pixel_format)
+    }
+    /// Bytes a payload of this geometry must hold.
+    pub fn payload_len(&self) -> usize {
+        self.stride as usize * self.height as usize
+    }
+    pub fn joints(&self) -> &[f64] {
+        let n = (self.head_joint_count as usize).min(MAX_HEAD_JOINTS);
+        &self.head_joints[..n]
+    }
+}
+
+/// One tracker's ellipse for one frame (OpenCV RotatedRect conventions: `size[1]` is the
+/// major axis, `angle_deg` in [0, 180)).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("stereograsp::EllipseTrack")]
+#[repr(C)]
+pub struct EllipseTrack {
+    pub stamp: Stamp,
+    pub stages: StageTimes,
+    pub camera: u32,
+    pub target: u32,
+    /// [`TrackStatus`] code; on `Lost` the geometry fields are zero and meaningless.
+    pub status: u32,
+    /// Tracker-specific reason code when lost (0 when tracked).
+    pub lost_reason: u32,
+    /// Search window after this frame, [x, y, w, h] pixels.
+    pub window: [i32; 4],
+    pub center: [f64; 2],
+    pub size: [f64; 2],
+    pub angle_deg: f64,
+    /// Major-axis endpoints.
+    pub p1: [f64; 2],
+    pub p2: [f64; 2],
+    /// Minor-axis endpoints.
+    pub q1: [f64; 2],
+    pub q2: [f64; 2],
+    /// Back-projection mass (m00 / 255) inside the final window.
+    pub mass: f64,
+    pub head_joint_count: u32,
+    /// Copied from the frame so the reconstructor needs nothing else.
+    pub head_joints: [f64; MAX_HEAD_JOINTS],
+}
+
+/// A reconstructed 3D axis pose of the object or the hand, in the world frame.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("stereograsp::Pose3d")]
+#[repr(C)]
+pub struct Pose3d {
+    pub stamp: Stamp,
+    pub stages: StageTimes,
+    pub target: u32,
+    /// [`PoseStatus`] code.
+    pub status: u32,
+    /// Midpoint of the reconstructed major axis (m).
+    pub position: [f64; 3],
+    /// Unit major axis.
+    pub axis: [f64; 3],
+    /// Full orientation as a quaternion [x, y, z, w] when `has_orientation != 0`.
+    pub orientation: [f64; 4],
+    pub has_orientation: u32,
+    pub _pad: u32,
+    /// RMS reprojection residual of the triangulated endpoints (px).
+    pub residual_px: f64,
+    /// How much worse the other endpoint pairing was (px); small = ambiguous.
+    pub pairing_margin_px: f64,
+}
+
+/// Cartesian velocity for the arm: `linear` is the velocity of the tool centre point and
+/// `angular` the angular velocity, both in world coordinates. The arm falls back to zero
+/// velocity when no newer command arrives within `valid_for_ns`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("stereograsp::ArmVelocityCommand")]
+#[repr(C)]
+pub struct ArmVelocityCommand {
+    pub stamp: Stamp,
+    pub stages: StageTimes,
+    pub seq: u64,
+    pub linear: [f64; 3],
+    pub angular: [f64; 3],
+    pub valid_for_ns: u64,
+}
+
+/// Open-loop move of the tool centre point to a world pose.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("stereograsp::ArmPoseTarget")]
+#[repr(C)]
+pub struct ArmPoseTarget {
+    pub stamp: Stamp,
+    pub seq: u64,
+    pub position: [f64; 3],
+    /// Quaternion [x, y, z, w].
+    pub orientation: [f64; 4],
+    pub max_linear_speed: f64,
+    pub max_angular_speed: f64,
+}
+
+/// Open or close the gripper.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("stereograsp::GripperCommand")]
+#[repr(C)]
+pub struct GripperCommand {
+    pub seq: u64,
+    pub time_ns: u64,
+    /// 1 = close, 0 = open.
+    pub close: u32,
+    pub _pad: u32,
+}
+
+/// What the arm reports about itself (through its *believed* base pose).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("stereograsp::ArmState")]
+#[repr(C)]
+pub struct ArmState {
+    pub seq: u64,
+    pub time_ns: u64,
+    pub joints: [f64; ARM_JOINTS],
+    pub joint_velocities: [f64; ARM_JOINTS],
+    pub tcp_position: [f64; 3],
+    /// Quaternion [x, y, z, w].
+    pub tcp_orientation: [f64; 4],
+    pub gripper_width: f64,
+    /// [`ArmMotion`] code.
+    pub motion: u32,
+    pub _pad: u32,
+    /// Stamp and stage record of the last velocity command applied, so the latency
+    /// from capture to arm command is visible at the arm.
+    pub last_command_stamp: Stamp,
+    pub last_command_stages: StageTimes,
+}
+
+/// Position command for the head joints (rad).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("stereograsp::HeadCommand")]
+#[repr(C)]
+pub struct HeadCommand {
+    pub seq: u64,
+    pub time_ns: u64,
+    pub joint_count: u32,
+    pub _pad: u32,
+    pub joints: [f64; MAX_HEAD_JOINTS],
+}
+
+/// Head joint state (rad, rad/s).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("stereograsp::HeadState")]
+#[repr(C)]
+pub struct HeadState {
+    pub seq: u64,
+    pub time_ns: u64,
+    pub joint_count: u32,
+    pub moving: u32,
+    pub joints: [f64; MAX_HEAD_JOINTS],
+    pub velocities: [f64; MAX_HEAD_JOINTS],
+}
+
+/// True poses from the simulator, for evaluation only: no control stage subscribes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("stereograsp::GroundTruth")]
+#[repr(C)]
+pub struct GroundTruth {
+    pub seq: u64,
+    pub time_ns: u64,
+    pub target_position: [f64; 3],
+    pub target_axis: [f64; 3],
+    pub hand_position: [f64; 3],
+    pub hand_axis: [f64; 3],
+}
+
+/// Cooperative stop request broadcast by the supervisor on [`topics::CONTROL`].
+pub const CONTROL_EVENT_STOP: usize = 1;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::mem::{align_of, size_of};
+
+    // Pinned so a change to a contract is a deliberate, visible edit: processes built
+    // from different revisions would otherwise disagree silently about the layout.
+    #[test]
+    fn sizes_and_alignment_are_pinned() {
+        assert_eq!(size_of::<Stamp>(), 16);
+        assert_eq!(size_of::<StageTimes>(), 64);
+        assert_eq!(size_of::<FrameHeader>(), 96);
+        assert_eq!(size_of::<EllipseTrack>(), 280);
+        assert_eq!(size_of::<Pose3d>(), 192);
+        assert_eq!(size_of::<ArmVelocityCommand>(), 144);
+        assert_eq!(size_of::<ArmPoseTarget>(), 96);
+        assert_eq!(size_of::<GripperCommand>(), 24);
+        assert_eq!(size_of::<ArmState>(), 280);
+        assert_eq!(size_of::<HeadCommand>(), 72);
+        assert_eq!(size_of::<HeadState>(), 120);
+        assert_eq!(size_of::<GroundTruth>(), 112);
+        for a in [
+            align_of::<FrameHeader>(),
+            align_of::<EllipseTrack>(),
+            align_of::<Pose3d>(),
+            align_of::<ArmState>(),
+        ] {
+            assert_eq!(a, 8);
+        }
+    }
+
+    #[test]
+    fn codes_round_trip_and_unknown_is_reported() {
+        assert_eq!(CameraId::from_code(1), Ok(CameraId::Right));
+        assert_eq!(
+            TargetId::from_code(TargetId::Hand.code()),
+            Ok(TargetId::Hand)
+        );
+        let err = PoseStatus::from_code(99).unwrap_err();
+        assert_eq!(err.to_string(), "unknown pose_status code 99");
+    }
+
+    #[test]
+    fn stage_times_merge_takes_latest() {
+        let mut a = StageTimes::default();
+        let mut b = StageTimes::default();
+        a.set(Stage::Camera, 10);
+        b.set(Stage::Camera, 12);
+        b.set(Stage::Tracker, 20);
+        let m = a.merge_latest(&b);
+        assert_eq!(m.get(Stage::Camera), Some(12));
+        assert_eq!(m.get(Stage::Tracker), Some(20));
+        assert_eq!(m.get(Stage::Servo), None);
+    }
+
+    #[test]
+    fn frame_header_joints_are_bounded() {
+        let h = FrameHeader {
+            head_joint_count: 99,
+            ..Default::default()
+        };
+        assert_eq!(h.joints().len(), MAX_HEAD_JOINTS);
+    }
+}
+#[cfg(test)]
+mod print_sizes {
+    #[test]
+    fn print() {
+        use super::*;
+        use std::mem::size_of;
+        println!(
+            "SIZES {} {} {} {} {} {} {} {} {} {} {} {}",
+            size_of::<Stamp>(),
+            size_of::<StageTimes>(),
+            size_of::<FrameHeader>(),
+            size_of::<EllipseTrack>(),
+            size_of::<Pose3d>(),
+            size_of::<ArmVelocityCommand>(),
+            size_of::<ArmPoseTarget>(),
+            size_of::<GripperCommand>(),
+            size_of::<ArmState>(),
+            size_of::<HeadCommand>(),
+            size_of::<HeadState>(),
+            size_of::<GroundTruth>()
+        );
+    }
+}

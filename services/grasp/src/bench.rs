@@ -1,0 +1,425 @@
+//! `grasp bench transport`: one-way latency of a frame from one process to another,
+//! over iceoryx2 (zero copy, subscriber woken by an Event in a WaitSet, as every
+//! service is) and, in the same run, over a Unix stream socket (the copying baseline).
+//!
+//! Method, identical for both transports: the sender stamps CLOCK_MONOTONIC right
+//! before handing the frame over; the receiver, blocked in the kernel until the frame
+//! arrives, stamps again when the frame is usable (iceoryx2: the sample is received,
+//! the payload is in place; socket: every byte has been read into its buffer) and
+//! sends the stamp back. The sender waits for that acknowledgement before pacing the
+//! next frame at `--rate-hz`, so no queue builds up and each figure is one transfer.
+//! The payload is not touched by either side: what is measured is the cost of moving
+//! it, not of producing or consuming it.
+
+use anyhow::{Context, Result, bail};
+use bus::{Bus, BusOptions, EventLoop, Flow, Wake};
+use hdrhistogram::Histogram;
+use messages::{FrameHeader, PixelFormat, Stamp, topics};
+use serde::Serialize;
+use std::io::{Read, Write};
+use std::os::unix::net::{UnixListener, UnixStream};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+#[derive(clap::Args, Debug)]
+pub struct TransportArgs {
+    /// Payload sizes in bytes.
+    #[arg(long, value_delimiter = ',', default_values_t = vec![8usize, 65_536, 921_600, 8_388_608])]
+    sizes: Vec<usize>,
+    /// Measured messages per size and transport.
+    #[arg(long, default_value_t = 2000)]
+    count: u64,
+    /// Messages sent first and not measured.
+    #[arg(long, default_value_t = 100)]
+    warmup: u64,
+    /// Send rate; the wake-up cost of an idle core depends on it, so it is reported.
+    #[arg(long, default_value_t = 1000.0)]
+    rate_hz: f64,
+    /// Write the results as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Pin sender and receiver to these cores, e.g. 0,1.
+    #[arg(long, value_delimiter = ',')]
+    cores: Option<Vec<usize>>,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct PeerArgs {
+    #[arg(long)]
+    transport: String,
+    #[arg(long)]
+    size: usize,
+    #[arg(long)]
+    socket: Option<PathBuf>,
+    #[command(flatten)]
+    bus: bus::cli::BusArgs,
+}
+
+#[derive(Debug, Serialize)]
+struct Row {
+    transport: &'static str,
+    size_bytes: usize,
+    count: u64,
+    p50_us: f64,
+    p99_us: f64,
+    max_us: f64,
+    mean_us: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct Report {
+    rate_hz: f64,
+    count: u64,
+    warmup: u64,
+    method: &'static str,
+    rows: Vec<Row>,
+}
+
+const ACK_TIMEOUT: Duration = Duration::from_secs(5);
+
+pub fn transport(a: &TransportArgs) -> Result<()> {
+    if a.sizes.is_empty() || a.sizes.contains(&0) {
+        bail!("--sizes: give one or more sizes > 0 bytes");
+    }
+    if !(a.rate_hz.is_finite() && a.rate_hz > 0.0) {
+        bail!("--rate-hz = {}: must be > 0", a.rate_hz);
+    }
+    if a.count == 0 {
+        bail!("--count must be > 0");
+    }
+    if let Some(c) = &a.cores {
+        let n = crate::config::host_cpus();
+        if c.len() != 2 || c.iter().any(|&x| x >= n) {
+            bail!("--cores {c:?}: give two cores below {n}");
+        }
+        pin_self(c[0])?;
+    }
+    let mut rows = Vec::new();
+    for &size in &a.sizes {
+        for t in ["iceoryx2", "unix-socket"] {
+            let h = match t {
+                "iceoryx2" => run_iceoryx(a, size)?,
+                _ => run_socket(a, size)?,
+            };
+            let us = |q: f64| h.value_at_quantile(q) as f64 / 1000.0;
+            let row = Row {
+                transport: t,
+                size_bytes: size,
+                count: h.len(),
+                p50_us: us(0.5),
+                p99_us: us(0.99),
+                max_us: h.max() as f64 / 1000.0,
+                mean_us: h.mean() / 1000.0,
+            };
+            eprintln!(
+                "[bench] {t:<12} {size:>9} B  p50 {:>9.1} us  p99 {:>9.1} us",
+                row.p50_us, row.p99_us
+            );
+            rows.push(row);
+        }
+    }
+    print_table(a, &rows);
+    if let Some(path) = &a.json {
+        let report = Report {
+            rate_hz: a.rate_hz,
+            count: a.count,
+            warmup: a.warmup,
+            method: "one-way CLOCK_MONOTONIC latency, sender stamps before send, receiver stamps when the frame is usable; acknowledged before the next send",
+            rows,
+        };
+        std::fs::write(path, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        eprintln!("[bench] wrote {}", path.display());
+    }
+    Ok(())
+}
+
+fn print_table(a: &TransportArgs, rows: &[Row]) {
+    println!(
+        "transport latency, one way, {} messages per row at {} Hz (after {} warm-up)",
+        a.count, a.rate_hz, a.warmup
+    );
+    println!(
+        "{:>10} | {:>10} {:>10} {:>10} | {:>10} {:>10} {:>10} | {:>7} {:>7}",
+        "size B",
+        "ice p50",
+        "ice p99",
+        "ice max",
+        "uds p50",
+        "uds p99",
+        "uds max",
+        "x p50",
+        "x p99"
+    );
+    for pair in rows.chunks(2) {
+        if let [i, u] = pair {
+            println!(
+                "{:>10} | {:>8.1}us {:>8.1}us {:>8.1}us | {:>8.1}us {:>8.1}us {:>8.1}us | {:>6.1}x {:>6.1}x",
+                i.size_bytes,
+                i.p50_us,
+                i.p99_us,
+                i.max_us,
+                u.p50_us,
+                u.p99_us,
+                u.max_us,
+                u.p50_us / i.p50_us,
+                u.p99_us / i.p99_us
+            );
+        }
+    }
+    if let (Some(small), Some(frame)) = (
+        rows.iter()
+            .find(|r| r.transport == "iceoryx2" && r.size_bytes == 8),
+        rows.iter()
+            .find(|r| r.transport == "iceoryx2" && r.size_bytes == 921_600),
+    ) {
+        println!(
+            "iceoryx2 921600 B vs 8 B: p50 {:.2}x, p99 {:.2}x",
+            frame.p50_us / small.p50_us,
+            frame.p99_us / small.p99_us
+        );
+    }
+}
+
+fn new_hist() -> Result<Histogram<u64>> {
+    Histogram::new_with_bounds(1, 60_000_000_000, 3).context("histogram")
+}
+
+fn pin_self(core: usize) -> Result<()> {
+    // SAFETY: sched_setaffinity on the calling thread with a zeroed, then filled set.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(core, &mut set);
+        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+            bail!(
+                "cannot pin to core {core}: {}",
+                std::io::Error::last_os_error()
+            );
+        }
+    }
+    Ok(())
+}
+
+fn spawn_peer(a: &TransportArgs, extra: &[String]) -> Result<Child> {
+    use std::os::unix::process::CommandExt;
+    let mut cmd = Command::new(std::env::current_exe()?);
+    cmd.arg("bench-peer").args(extra).stdin(Stdio::null());
+    if let Some(core) = a.cores.as_ref().map(|c| c[1]) {
+        // SAFETY: only the async-signal-safe sched_setaffinity runs between fork and exec.
+        unsafe {
+            cmd.pre_exec(move || {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                libc::CPU_SET(core, &mut set);
+                if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+    }
+    cmd.spawn()
+        .context("cannot start the benchmark peer process")
+}
+
+struct Pacer {
+    period: Duration,
+    next: Instant,
+}
+
+impl Pacer {
+    fn new(rate_hz: f64) -> Pacer {
+        Pacer {
+            period: Duration::from_secs_f64(1.0 / rate_hz),
+            next: Instant::now(),
+        }
+    }
+    fn wait(&mut self) {
+        self.next += self.period;
+        let now = Instant::now();
+        if self.next > now {
+            std::thread::sleep(self.next - now);
+        } else {
+            self.next = now;
+        }
+    }
+}
+
+fn run_iceoryx(a: &TransportArgs, size: usize) -> Result<Histogram<u64>> {
+    let prefix = format!("sgbench_{}_", std::process::id());
+    let opts = BusOptions {
+        config_file: None,
+        prefix: Some(prefix.clone()),
+    };
+    let cfg = bus::load_config(&opts)?;
+    crate::tools::clean_domain(&cfg, false)?;
+    let hist = {
+        let bus = Bus::with_config(&cfg, "bench-sender")?;
+        let frames = bus.frame_publisher(topics::BENCH_FRAMES, size)?;
+        let acks = bus.subscriber::<Stamp>(topics::BENCH_ACK)?;
+        let mut child = spawn_peer(
+            a,
+            &[
+                "--transport".into(),
+                "iceoryx2".into(),
+                "--size".into(),
+                size.to_string(),
+                "--bus-prefix".into(),
+                prefix.clone(),
+            ],
+        )?;
+        let result = (|| -> Result<Histogram<u64>> {
+            wait_ack(&acks, u64::MAX).context("peer did not report ready")?;
+            let mut hist = new_hist()?;
+            let mut pace = Pacer::new(a.rate_hz);
+            for seq in 0..a.warmup + a.count {
+                let mut loan = frames.loan(size)?;
+                let h = loan.header_mut();
+                *h = FrameHeader {
+                    seq,
+                    width: size as u32,
+                    height: 1,
+                    stride: size as u32,
+                    pixel_format: PixelFormat::Raw.code(),
+                    ..FrameHeader::default()
+                };
+                let t0 = bus::monotonic_ns();
+                h.publish_ns = t0;
+                h.capture_ns = t0;
+                loan.send()?;
+                let t1 = wait_ack(&acks, seq)?;
+                if seq >= a.warmup {
+                    hist.record(t1.saturating_sub(t0).max(1))?;
+                }
+                pace.wait();
+            }
+            Ok(hist)
+        })();
+        let _ = child.kill();
+        let _ = child.wait();
+        result?
+    };
+    crate::tools::clean_domain(&cfg, false)?;
+    Ok(hist)
+}
+
+/// Blocks on the ack topic's event until the ack for `seq` arrives; returns the
+/// receiver's stamp.
+fn wait_ack(acks: &bus::Subscriber<Stamp>, seq: u64) -> Result<u64> {
+    let deadline = Instant::now() + ACK_TIMEOUT;
+    loop {
+        while let Some(s) = acks.receive()? {
+            if s.seq == seq {
+                return Ok(s.capture_ns);
+            }
+        }
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            bail!("no acknowledgement for message {seq} within {ACK_TIMEOUT:?}");
+        }
+        let _ = acks.listener().timed_wait(|_| {}, left);
+    }
+}
+
+fn run_socket(a: &TransportArgs, size: usize) -> Result<Histogram<u64>> {
+    let path = std::env::temp_dir().join(format!("sgbench-{}-{size}.sock", std::process::id()));
+    let _ = std::fs::remove_file(&path);
+    let listener =
+        UnixListener::bind(&path).with_context(|| format!("cannot bind {}", path.display()))?;
+    let mut child = spawn_peer(
+        a,
+        &[
+            "--transport".into(),
+            "unix-socket".into(),
+            "--size".into(),
+            size.to_string(),
+            "--socket".into(),
+            path.display().to_string(),
+        ],
+    )?;
+    let result = (|| -> Result<Histogram<u64>> {
+        let (mut s, _) = listener.accept()?;
+        let mut msg = vec![0u8; 16 + size];
+        let mut ack = [0u8; 16];
+        let mut hist = new_hist()?;
+        let mut pace = Pacer::new(a.rate_hz);
+        for seq in 0..a.warmup + a.count {
+            msg[..8].copy_from_slice(&seq.to_le_bytes());
+            let t0 = bus::monotonic_ns();
+            msg[8..16].copy_from_slice(&t0.to_le_bytes());
+            s.write_all(&msg)?;
+            s.read_exact(&mut ack)?;
+            let (aseq, t1) = split16(&ack);
+            if aseq != seq {
+                bail!("socket peer acknowledged {aseq}, expected {seq}");
+            }
+            if seq >= a.warmup {
+                hist.record(t1.saturating_sub(t0).max(1))?;
+            }
+            pace.wait();
+        }
+        Ok(hist)
+    })();
+    let _ = child.kill();
+    let _ = child.wait();
+    let _ = std::fs::remove_file(&path);
+    result
+}
+
+fn split16(b: &[u8]) -> (u64, u64) {
+    let mut x = [0u8; 8];
+    let mut y = [0u8; 8];
+    x.copy_from_slice(&b[..8]);
+    y.copy_from_slice(&b[8..16]);
+    (u64::from_le_bytes(x), u64::from_le_bytes(y))
+}
+
+pub fn peer(a: &PeerArgs) -> Result<()> {
+    match a.transport.as_str() {
+        "iceoryx2" => {
+            let bus = Bus::open(&a.bus.options(), "bench-receiver")?;
+            let frames = bus.frame_subscriber(topics::BENCH_FRAMES)?;
+            let acks = bus.publisher::<Stamp>(topics::BENCH_ACK)?;
+            acks.send(Stamp {
+                seq: u64::MAX,
+                capture_ns: 0,
+            })?;
+            EventLoop::new()
+                .input(frames.listener(), None)
+                .run(|w| -> Result<Flow> {
+                    if let Wake::Input(_) = w {
+                        while let Some(sample) = frames.receive()? {
+                            let t1 = bus::monotonic_ns();
+                            let seq = sample.user_header().seq;
+                            drop(sample);
+                            acks.send(Stamp {
+                                seq,
+                                capture_ns: t1,
+                            })?;
+                        }
+                    }
+                    Ok(Flow::Continue)
+                })?;
+            Ok(())
+        }
+        "unix-socket" => {
+            let path = a
+                .socket
+                .as_ref()
+                .context("--socket is required for unix-socket")?;
+            let mut s = UnixStream::connect(path)?;
+            let mut buf = vec![0u8; 16 + a.size];
+            loop {
+                if s.read_exact(&mut buf).is_err() {
+                    return Ok(());
+                }
+                let t1 = bus::monotonic_ns();
+                let mut ack = [0u8; 16];
+                ack[..8].copy_from_slice(&buf[..8]);
+                ack[8..].copy_from_slice(&t1.to_le_bytes());
+                s.write_all(&ack)?;
+            }
+        }
+        other => bail!("--transport {other:?}: expected iceoryx2 or unix-socket"),
+    }
+}

@@ -1,0 +1,387 @@
+//! The run config of `grasp run`: TOML parsed into a raw struct, then validated into a
+//! typed [`RunConfig`] before anything starts. Every error names the file and the key.
+
+use anyhow::{Context, Result, bail};
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRun {
+    #[serde(default)]
+    bus: RawBus,
+    #[serde(default)]
+    supervisor: RawSupervisor,
+    #[serde(default)]
+    process: Vec<RawProcess>,
+}
+
+#[derive(Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct RawBus {
+    iceoryx_config: Option<String>,
+    prefix: Option<String>,
+}
+
+#[derive(Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct RawSupervisor {
+    stop_timeout_ms: Option<u64>,
+    term_timeout_ms: Option<u64>,
+    run_for_s: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawProcess {
+    name: String,
+    binary: String,
+    #[serde(default)]
+    args: Vec<String>,
+    core: Option<i64>,
+    restart: Option<String>,
+    max_restarts: Option<u32>,
+    backoff_ms: Option<u64>,
+    backoff_max_ms: Option<u64>,
+    #[serde(default)]
+    ends_run: bool,
+}
+
+/// When a process that exited is started again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Restart {
+    Never,
+    OnFailure,
+    Always,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProcessSpec {
+    pub name: String,
+    pub binary: PathBuf,
+    pub args: Vec<String>,
+    pub core: Option<usize>,
+    pub restart: Restart,
+    pub max_restarts: u32,
+    pub backoff: Duration,
+    pub backoff_max: Duration,
+    /// The run ends (everything is stopped) when this process exits on its own.
+    pub ends_run: bool,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunConfig {
+    pub file: PathBuf,
+    pub iceoryx_config: Option<PathBuf>,
+    pub prefix: String,
+    /// Time the services get to stop after the cooperative stop event.
+    pub stop_timeout: Duration,
+    /// Time after SIGTERM before SIGKILL.
+    pub term_timeout: Duration,
+    pub run_for: Option<Duration>,
+    pub processes: Vec<ProcessSpec>,
+}
+
+pub const DEFAULT_PREFIX: &str = "stereograsp_";
+
+/// What validation needs to know about the machine and the file system, passed in so
+/// the rules can be tested without depending on the host.
+pub struct Host<'a> {
+    pub cpus: usize,
+    /// Directories searched for a binary named without a path (the directory of the
+    /// `grasp` executable first, so a workspace build finds its siblings).
+    pub search_dirs: &'a [PathBuf],
+}
+
+pub fn load(path: &Path, host: &Host<'_>) -> Result<RunConfig> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read run config {}", path.display()))?;
+    parse(&text, path, host)
+}
+
+pub fn parse(text: &str, path: &Path, host: &Host<'_>) -> Result<RunConfig> {
+    let file = path.display();
+    let raw: RawRun = toml::from_str(text).map_err(|e| anyhow::anyhow!("{file}: {e}"))?;
+    let base = path.parent().unwrap_or_else(|| Path::new("."));
+
+    let iceoryx_config = match raw.bus.iceoryx_config {
+        Some(p) => {
+            let p = resolve_relative(base, &p);
+            if !p.is_file() {
+                bail!(
+                    "{file}: bus.iceoryx_config = {:?}: no such file",
+                    p.display()
+                );
+            }
+            Some(p)
+        }
+        None => None,
+    };
+    let prefix = raw.bus.prefix.unwrap_or_else(|| DEFAULT_PREFIX.to_string());
+    bus::validate_prefix(&prefix).map_err(|e| anyhow::anyhow!("{file}: bus.prefix: {e}"))?;
+
+    let ms = |v: Option<u64>, d: u64| Duration::from_millis(v.unwrap_or(d));
+    let run_for = match raw.supervisor.run_for_s {
+        None => None,
+        Some(s) if s.is_finite() && s > 0.0 => Some(Duration::from_secs_f64(s)),
+        Some(s) if s == 0.0 => None,
+        Some(s) => bail!(
+            "{file}: supervisor.run_for_s = {s}: must be a positive number of seconds (0 = until stopped)"
+        ),
+    };
+
+    if raw.process.is_empty() {
+        bail!("{file}: no [[process]] entries: nothing to run");
+    }
+    let mut processes = Vec::with_capacity(raw.process.len());
+    for (i, p) in raw.process.into_iter().enumerate() {
+        let key = |k: &str| format!("{file}: process[{i}].{k}");
+        if p.name.is_empty()
+            || !p
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            bail!(
+                "{} = {:?}: use letters, digits, '-' and '_'",
+                key("name"),
+                p.name
+            );
+        }
+        if processes.iter().any(|q: &ProcessSpec| q.name == p.name) {
+            bail!(
+                "{} = {:?}: another process has this name",
+                key("name"),
+                p.name
+            );
+        }
+        let binary = resolve_binary(base, &p.binary, host.search_dirs).ok_or_else(|| {
+            anyhow::anyhow!(
+                "{} = {:?}: no such executable (searched {}{})",
+                key("binary"),
+                p.binary,
+                host.search_dirs
+                    .iter()
+                    .map(|d| d.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                if p.binary.contains('/') {
+                    ""
+                } else {
+                    " and PATH"
+                }
+            )
+        })?;
+        let core = match p.core {
+            None => None,
+            Some(c) if c >= 0 && (c as usize) < host.cpus => Some(c as usize),
+            Some(c) => bail!(
+                "{} = {c}: this machine has {} CPUs (cores 0..={})",
+                key("core"),
+                host.cpus,
+                host.cpus.saturating_sub(1)
+            ),
+        };
+        let restart = match p.restart.as_deref() {
+            None | Some("on-failure") => Restart::OnFailure,
+            Some("never") => Restart::Never,
+            Some("always") => Restart::Always,
+            Some(other) => bail!(
+                "{} = {other:?}: expected \"never\", \"on-failure\" or \"always\"",
+                key("restart")
+            ),
+        };
+        let backoff = ms(p.backoff_ms, 200);
+        let backoff_max = ms(p.backoff_max_ms, 5000);
+        if backoff.is_zero() || backoff_max < backoff {
+            bail!(
+                "{}: backoff_ms ({}) must be > 0 and <= backoff_max_ms ({})",
+                key("backoff_ms"),
+                backoff.as_millis(),
+                backoff_max.as_millis()
+            );
+        }
+        processes.push(ProcessSpec {
+            name: p.name,
+            binary,
+            args: p.args,
+            core,
+            restart,
+            max_restarts: p.max_restarts.unwrap_or(5),
+            backoff,
+            backoff_max,
+            ends_run: p.ends_run,
+        });
+    }
+    Ok(RunConfig {
+        file: path.to_path_buf(),
+        iceoryx_config,
+        prefix,
+        stop_timeout: ms(raw.supervisor.stop_timeout_ms, 2000),
+        term_timeout: ms(raw.supervisor.term_timeout_ms, 2000),
+        run_for,
+        processes,
+    })
+}
+
+fn resolve_relative(base: &Path, p: &str) -> PathBuf {
+    let p = Path::new(p);
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        base.join(p)
+    }
+}
+
+fn is_executable(p: &Path) -> bool {
+    use std::os::unix::fs::PermissionsExt;
+    p.metadata()
+        .map(|m| m.is_file() && m.permissions().mode() & 0o111 != 0)
+        .unwrap_or(false)
+}
+
+/// A name with a '/' is a path relative to the config file; a bare name is looked up
+/// beside the `grasp` executable, then on PATH.
+fn resolve_binary(base: &Path, name: &str, search_dirs: &[PathBuf]) -> Option<PathBuf> {
+    if name.is_empty() {
+        return None;
+    }
+    if name.contains('/') {
+        let p = resolve_relative(base, name);
+        return is_executable(&p).then_some(p);
+    }
+    let path_dirs = std::env::var_os("PATH")
+        .map(|p| std::env::split_paths(&p).collect::<Vec<_>>())
+        .unwrap_or_default();
+    search_dirs
+        .iter()
+        .chain(path_dirs.iter())
+        .map(|d| d.join(name))
+        .find(|p| is_executable(p))
+}
+
+/// Online CPUs of this machine.
+pub fn host_cpus() -> usize {
+    std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn host() -> (tempdir::Dir, Vec<PathBuf>) {
+        let d = tempdir::Dir::new();
+        let bin = d.path.join("sg-ok");
+        std::fs::write(&bin, "#!/bin/sh\n").unwrap();
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&bin, std::fs::Permissions::from_mode(0o755)).unwrap();
+        let dirs = vec![d.path.clone()];
+        (d, dirs)
+    }
+
+    mod tempdir {
+        pub struct Dir {
+            pub path: std::path::PathBuf,
+        }
+        impl Dir {
+            pub fn new() -> Dir {
+                use std::sync::atomic::{AtomicU32, Ordering};
+                static N: AtomicU32 = AtomicU32::new(0);
+                let path = std::env::temp_dir().join(format!(
+                    "grasp-cfg-{}-{}",
+                    std::process::id(),
+                    N.fetch_add(1, Ordering::Relaxed)
+                ));
+                std::fs::create_dir_all(&path).unwrap();
+                Dir { path }
+            }
+        }
+        impl Drop for Dir {
+            fn drop(&mut self) {
+                let _ = std::fs::remove_dir_all(&self.path);
+            }
+        }
+    }
+
+    fn check(text: &str) -> Result<RunConfig> {
+        let (d, dirs) = host();
+        let h = Host {
+            cpus: 2,
+            search_dirs: &dirs,
+        };
+        parse(text, &d.path.join("run.toml"), &h)
+    }
+
+    const OK: &str = r#"
+[[process]]
+name = "a"
+binary = "sg-ok"
+core = 1
+"#;
+
+    #[test]
+    fn a_good_config_validates() {
+        let c = check(OK).unwrap();
+        assert_eq!(c.processes[0].core, Some(1));
+        assert_eq!(c.processes[0].restart, Restart::OnFailure);
+        assert_eq!(c.prefix, DEFAULT_PREFIX);
+    }
+
+    fn err(text: &str) -> String {
+        format!("{:#}", check(text).unwrap_err())
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let e = err("[[process]]\nname = \"a\"\nbinary = \"sg-ok\"\ncroe = 1\n");
+        assert!(e.contains("run.toml") && e.contains("croe"), "{e}");
+    }
+
+    #[test]
+    fn wrong_type_is_named() {
+        let e = err("[[process]]\nname = \"a\"\nbinary = \"sg-ok\"\ncore = \"one\"\n");
+        assert!(e.contains("run.toml") && e.contains("core"), "{e}");
+    }
+
+    #[test]
+    fn missing_binary_is_named() {
+        let e = err("[[process]]\nname = \"a\"\nbinary = \"sg-not-there\"\n");
+        assert!(
+            e.contains("process[0].binary") && e.contains("sg-not-there"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn core_beyond_machine_is_named() {
+        let e = err("[[process]]\nname = \"a\"\nbinary = \"sg-ok\"\ncore = 2\n");
+        assert!(
+            e.contains("process[0].core = 2") && e.contains("2 CPUs"),
+            "{e}"
+        );
+        let e = err("[[process]]\nname = \"a\"\nbinary = \"sg-ok\"\ncore = -1\n");
+        assert!(e.contains("process[0].core = -1"), "{e}");
+    }
+
+    #[test]
+    fn other_bad_values_are_named() {
+        assert!(
+            err("[[process]]\nname = \"a\"\nbinary = \"sg-ok\"\nrestart = \"sometimes\"\n")
+                .contains("process[0].restart")
+        );
+        assert!(
+            err("[[process]]\nname = \"a b\"\nbinary = \"sg-ok\"\n").contains("process[0].name")
+        );
+        assert!(
+            err("[bus]\nprefix = \"../x\"\n[[process]]\nname = \"a\"\nbinary = \"sg-ok\"\n")
+                .contains("bus.prefix")
+        );
+        assert!(err("[bus]\niceoryx_config = \"nope.toml\"\n[[process]]\nname = \"a\"\nbinary = \"sg-ok\"\n").contains("bus.iceoryx_config"));
+        assert!(err("").contains("no [[process]]"));
+        let dup = format!("{OK}{OK}");
+        assert!(err(&dup).contains("another process has this name"));
+    }
+}

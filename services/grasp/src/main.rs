@@ -1,0 +1,149 @@
+//! `grasp`: the one command of stereograsp — runs a system of processes from a config,
+//! inspects the bus, and benchmarks the transport.
+
+mod bench;
+mod config;
+mod supervisor;
+mod tools;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "grasp",
+    version,
+    about = "stereograsp: visual servoing from stereo ellipses"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Start every process of a run config under supervision until Ctrl-C, the
+    /// config's `run_for_s`, or a process marked `ends_run` exits.
+    Run {
+        /// Run config (TOML), e.g. config/demo.toml.
+        config: PathBuf,
+        /// Override the config's iceoryx2 prefix (isolates parallel runs).
+        #[arg(long)]
+        bus_prefix: Option<String>,
+    },
+    /// List nodes and topics with their publishers and subscribers.
+    Topics(#[command(flatten)] bus::cli::BusArgs),
+    /// Print messages of a topic as they arrive.
+    Echo {
+        /// Topic name, e.g. stereograsp/camera/left or camera/left.
+        topic: String,
+        /// Stop after this many messages.
+        #[arg(long)]
+        count: Option<u64>,
+        #[command(flatten)]
+        bus: bus::cli::BusArgs,
+    },
+    /// Print the message rate of a topic.
+    Hz {
+        topic: String,
+        /// Seconds per printed rate.
+        #[arg(long, default_value_t = 1.0)]
+        window: f64,
+        /// Stop after this many seconds and print a summary.
+        #[arg(long)]
+        duration: Option<f64>,
+        #[command(flatten)]
+        bus: bus::cli::BusArgs,
+    },
+    /// Benchmarks.
+    #[command(subcommand)]
+    Bench(BenchCmd),
+    /// Internal: the receiving side of `grasp bench transport`.
+    #[command(hide = true)]
+    BenchPeer(bench::PeerArgs),
+}
+
+#[derive(Subcommand, Debug)]
+enum BenchCmd {
+    /// Zero-copy iceoryx2 frames vs a copying Unix-socket baseline, process to process.
+    Transport(bench::TransportArgs),
+}
+
+fn secs(v: f64, flag: &str) -> Result<Duration> {
+    if !(v.is_finite() && v > 0.0) {
+        anyhow::bail!("--{flag} = {v}: must be a positive number of seconds");
+    }
+    Ok(Duration::from_secs_f64(v))
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("grasp: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<ExitCode> {
+    match cli.cmd {
+        Cmd::Run { config, bus_prefix } => {
+            let exe_dir = std::env::current_exe()?
+                .parent()
+                .map(|p| p.to_path_buf())
+                .unwrap_or_default();
+            let dirs = [exe_dir];
+            let host = config::Host {
+                cpus: config::host_cpus(),
+                search_dirs: &dirs,
+            };
+            let mut cfg = config::load(&config, &host)?;
+            if let Some(p) = bus_prefix {
+                bus::validate_prefix(&p)?;
+                cfg.prefix = p;
+            }
+            let ending = supervisor::run(&cfg)?;
+            Ok(if ending.success() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::FAILURE
+            })
+        }
+        Cmd::Topics(b) => {
+            tools::with_tool_bus(&b.options(), "grasp-topics", tools::topics_cmd)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Echo { topic, count, bus } => {
+            tools::with_tool_bus(&bus.options(), "grasp-echo", |b| {
+                tools::echo_cmd(b, &topic, count)
+            })?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Hz {
+            topic,
+            window,
+            duration,
+            bus,
+        } => {
+            let window = secs(window, "window")?;
+            let duration = duration.map(|d| secs(d, "duration")).transpose()?;
+            tools::with_tool_bus(&bus.options(), "grasp-hz", |b| {
+                tools::hz_cmd(b, &topic, window, duration)
+            })?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Bench(BenchCmd::Transport(a)) => {
+            bench::transport(&a)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::BenchPeer(a) => {
+            bench::peer(&a)?;
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}

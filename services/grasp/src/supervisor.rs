@@ -1,0 +1,445 @@
+//! `grasp run`: starts the processes of a run config, each in its own process group
+//! and pinned to its core, forwards their logs, restarts crashed ones with backoff and
+//! stops everything with a ladder:
+//!
+//! 1. cooperative stop — the `stereograsp/control` event; services leave their loop
+//!    and clean up their iceoryx2 ports (`supervisor.stop_timeout_ms`, default 2 s);
+//! 2. SIGTERM to each remaining process group (`supervisor.term_timeout_ms`, 2 s);
+//! 3. SIGKILL to whatever is left.
+//!
+//! Every child is reaped (a zombie still looks alive to iceoryx2) before the dead
+//! nodes' resources are removed. Children get SIGTERM from the kernel if the supervisor
+//! itself dies (PR_SET_PDEATHSIG), and the next `grasp` command cleans what was left.
+
+use crate::config::{ProcessSpec, Restart, RunConfig};
+use anyhow::{Context, Result};
+use crossbeam_channel::{Receiver, Sender, select};
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+enum Event {
+    Exited {
+        idx: usize,
+        generation: u64,
+        status: ExitStatus,
+    },
+}
+
+#[derive(Debug)]
+enum State {
+    Running {
+        pid: i32,
+        generation: u64,
+        since: Instant,
+    },
+    Waiting {
+        until: Instant,
+    },
+    Exited,
+    Failed,
+}
+
+struct Proc {
+    spec: ProcessSpec,
+    state: State,
+    restarts: u32,
+    generation: u64,
+}
+
+/// How the run ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Ending {
+    Signal(i32),
+    Timer,
+    Finished { name: String, success: bool },
+    GaveUp { name: String },
+}
+
+impl Ending {
+    pub fn success(&self) -> bool {
+        match self {
+            Ending::Signal(_) | Ending::Timer => true,
+            Ending::Finished { success, .. } => *success,
+            Ending::GaveUp { .. } => false,
+        }
+    }
+}
+
+/// A process that ran stably this long gets its restart budget back.
+const STABLE_AFTER: Duration = Duration::from_secs(30);
+
+pub fn log(msg: impl std::fmt::Display) {
+    let mut e = std::io::stderr().lock();
+    let _ = writeln!(e, "[grasp] {msg}");
+}
+
+pub fn run(cfg: &RunConfig) -> Result<Ending> {
+    let opts = bus::BusOptions {
+        config_file: cfg.iceoryx_config.clone(),
+        prefix: Some(cfg.prefix.clone()),
+    };
+    let icfg = bus::load_config(&opts)?;
+    crate::tools::clean_domain(&icfg, true)?;
+
+    let signals = signal_channel()?;
+    let (tx, rx) = crossbeam_channel::unbounded::<Event>();
+    let supervisor_bus = bus::Bus::with_config_no_signals(&icfg, "grasp-supervisor")
+        .context("cannot join the bus")?;
+    let control = supervisor_bus.control_notifier()?;
+
+    let mut procs: Vec<Proc> = cfg
+        .processes
+        .iter()
+        .map(|spec| Proc {
+            spec: spec.clone(),
+            state: State::Waiting {
+                until: Instant::now(),
+            },
+            restarts: 0,
+            generation: 0,
+        })
+        .collect();
+    let bus_args = opts.to_args();
+    let started = Instant::now();
+    let mut ending: Option<Ending> = None;
+
+    while ending.is_none() {
+        let now = Instant::now();
+        for idx in 0..procs.len() {
+            if let State::Waiting { until } = procs[idx].state
+                && until <= now
+            {
+                spawn(&mut procs[idx], idx, &bus_args, &tx)?;
+            }
+        }
+        let mut next = cfg.run_for.map(|d| started + d);
+        for p in &procs {
+            if let State::Waiting { until } = p.state {
+                next = Some(next.map_or(until, |n: Instant| n.min(until)));
+            }
+        }
+        let timeout = next.map_or(Duration::from_secs(3600), |n| {
+            n.saturating_duration_since(Instant::now())
+        });
+        select! {
+            recv(signals) -> sig => {
+                let sig = sig.unwrap_or(libc::SIGTERM);
+                log(format!("received signal {sig}: stopping"));
+                ending = Some(Ending::Signal(sig));
+            }
+            recv(rx) -> ev => {
+                if let Ok(Event::Exited { idx, generation, status }) = ev {
+                    ending = on_exit(&mut procs[idx], generation, status);
+                }
+            }
+            default(timeout) => {
+                if let Some(d) = cfg.run_for && started.elapsed() >= d {
+                    log(format!("run_for_s = {:.1} reached: stopping", d.as_secs_f64()));
+                    ending = Some(Ending::Timer);
+                }
+            }
+        }
+    }
+
+    stop_all(cfg, &mut procs, &control, &rx);
+    drop(control);
+    drop(supervisor_bus);
+    crate::tools::clean_domain(&icfg, false)?;
+    let ending = ending.unwrap_or(Ending::Timer);
+    log(format!("run ended: {ending:?}"));
+    Ok(ending)
+}
+
+fn on_exit(p: &mut Proc, generation: u64, status: ExitStatus) -> Option<Ending> {
+    let since = match p.state {
+        State::Running {
+            generation: g,
+            since,
+            ..
+        } if g == generation => since,
+        _ => return None,
+    };
+    let success = status.success();
+    log(format!("{} exited ({})", p.spec.name, describe(status)));
+    if p.spec.ends_run && (success || p.spec.restart == Restart::Never) {
+        p.state = State::Exited;
+        return Some(Ending::Finished {
+            name: p.spec.name.clone(),
+            success,
+        });
+    }
+    let again = match p.spec.restart {
+        Restart::Never => false,
+        Restart::OnFailure => !success,
+        Restart::Always => true,
+    };
+    if !again {
+        p.state = State::Exited;
+        return None;
+    }
+    if since.elapsed() >= STABLE_AFTER {
+        p.restarts = 0;
+    }
+    if p.restarts >= p.spec.max_restarts {
+        log(format!(
+            "{} failed {} times in a row: giving up and stopping the run",
+            p.spec.name,
+            p.restarts + 1
+        ));
+        p.state = State::Failed;
+        return Some(Ending::GaveUp {
+            name: p.spec.name.clone(),
+        });
+    }
+    let delay = backoff(&p.spec, p.restarts);
+    p.restarts += 1;
+    log(format!(
+        "restarting {} in {} ms (restart {} of {})",
+        p.spec.name,
+        delay.as_millis(),
+        p.restarts,
+        p.spec.max_restarts
+    ));
+    p.state = State::Waiting {
+        until: Instant::now() + delay,
+    };
+    None
+}
+
+/// Exponential backoff from `backoff_ms`, doubling per consecutive restart, capped.
+pub fn backoff(spec: &ProcessSpec, restarts: u32) -> Duration {
+    let factor = 1u32 << restarts.min(16);
+    (spec.backoff * factor).min(spec.backoff_max)
+}
+
+fn describe(status: ExitStatus) -> String {
+    match (status.code(), status.signal()) {
+        (Some(c), _) => format!("exit code {c}"),
+        (None, Some(s)) => format!("killed by signal {s}"),
+        _ => "unknown status".into(),
+    }
+}
+
+fn spawn(p: &mut Proc, idx: usize, bus_args: &[String], tx: &Sender<Event>) -> Result<()> {
+    let spec = &p.spec;
+    let mut cmd = Command::new(&spec.binary);
+    cmd.args(&spec.args)
+        .args(bus_args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        // Own process group: a Ctrl-C in the terminal reaches only the supervisor,
+        // which then runs the stop ladder instead of every child dying at once.
+        .process_group(0);
+    let core = spec.core;
+    // SAFETY: only async-signal-safe syscalls (prctl, getppid, sched_setaffinity)
+    // run between fork and exec, and they touch no memory shared with the parent.
+    unsafe {
+        cmd.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            if libc::getppid() == 1 {
+                // The supervisor died between fork and prctl: do not run orphaned.
+                return Err(std::io::Error::other("supervisor exited"));
+            }
+            if let Some(core) = core {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                libc::CPU_SET(core, &mut set);
+                if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+            }
+            Ok(())
+        });
+    }
+    let mut child: Child = cmd
+        .spawn()
+        .with_context(|| format!("cannot start {} ({})", spec.name, spec.binary.display()))?;
+    let pid = child.id() as i32;
+    p.generation += 1;
+    let generation = p.generation;
+    log(format!(
+        "started {} pid {pid}{}",
+        spec.name,
+        core.map(|c| format!(" on core {c}")).unwrap_or_default()
+    ));
+    if let Some(out) = child.stdout.take() {
+        forward(spec.name.clone(), out, false);
+    }
+    if let Some(err) = child.stderr.take() {
+        forward(spec.name.clone(), err, true);
+    }
+    let tx = tx.clone();
+    std::thread::Builder::new()
+        .name(format!("wait-{}", spec.name))
+        .spawn(move || {
+            // wait() reaps the child, so it never lingers as a zombie that iceoryx2
+            // would still count as alive.
+            if let Ok(status) = child.wait() {
+                let _ = tx.send(Event::Exited {
+                    idx,
+                    generation,
+                    status,
+                });
+            }
+        })?;
+    p.state = State::Running {
+        pid,
+        generation,
+        since: Instant::now(),
+    };
+    Ok(())
+}
+
+fn forward(name: String, stream: impl std::io::Read + Send + 'static, is_err: bool) {
+    let _ = std::thread::Builder::new()
+        .name(format!("log-{name}"))
+        .spawn(move || {
+            let reader = BufReader::new(stream);
+            for line in reader.split(b'\n') {
+                let Ok(line) = line else { break };
+                let text = String::from_utf8_lossy(&line);
+                if is_err {
+                    let _ = writeln!(std::io::stderr().lock(), "[{name}] {text}");
+                } else {
+                    let _ = writeln!(std::io::stdout().lock(), "[{name}] {text}");
+                }
+            }
+        });
+}
+
+fn running(procs: &[Proc]) -> Vec<(usize, i32)> {
+    procs
+        .iter()
+        .enumerate()
+        .filter_map(|(i, p)| match p.state {
+            State::Running { pid, .. } => Some((i, pid)),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Waits until no process is running or `deadline` passes, recording exits.
+fn await_exits(procs: &mut [Proc], rx: &Receiver<Event>, deadline: Instant) {
+    while !running(procs).is_empty() {
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return;
+        }
+        match rx.recv_timeout(left) {
+            Ok(Event::Exited {
+                idx,
+                generation,
+                status,
+            }) => {
+                if let State::Running { generation: g, .. } = procs[idx].state
+                    && g == generation
+                {
+                    log(format!(
+                        "{} stopped ({})",
+                        procs[idx].spec.name,
+                        describe(status)
+                    ));
+                    procs[idx].state = State::Exited;
+                }
+            }
+            Err(_) => return,
+        }
+    }
+}
+
+fn signal_groups(procs: &[Proc], sig: i32) {
+    for (_, pid) in running(procs) {
+        // SAFETY: kill(2) with a negative pid signals the child's process group,
+        // which the child leads (process_group(0) at spawn).
+        unsafe {
+            libc::kill(-pid, sig);
+        }
+    }
+}
+
+fn stop_all(
+    cfg: &RunConfig,
+    procs: &mut [Proc],
+    control: &iceoryx2::port::notifier::Notifier<iceoryx2::prelude::ipc::Service>,
+    rx: &Receiver<Event>,
+) {
+    for p in procs.iter_mut() {
+        if let State::Waiting { .. } = p.state {
+            p.state = State::Failed;
+        }
+    }
+    if running(procs).is_empty() {
+        return;
+    }
+    log(format!(
+        "stop 1/3: cooperative stop (up to {} ms)",
+        cfg.stop_timeout.as_millis()
+    ));
+    if let Err(e) = control.notify() {
+        log(format!(
+            "cannot send the stop event ({e:?}); going on with SIGTERM"
+        ));
+    } else {
+        await_exits(procs, rx, Instant::now() + cfg.stop_timeout);
+    }
+    if running(procs).is_empty() {
+        return;
+    }
+    log(format!(
+        "stop 2/3: SIGTERM (up to {} ms)",
+        cfg.term_timeout.as_millis()
+    ));
+    signal_groups(procs, libc::SIGTERM);
+    await_exits(procs, rx, Instant::now() + cfg.term_timeout);
+    if running(procs).is_empty() {
+        return;
+    }
+    log("stop 3/3: SIGKILL");
+    signal_groups(procs, libc::SIGKILL);
+    // SIGKILL cannot be ignored; the wait threads reap the children promptly.
+    await_exits(procs, rx, Instant::now() + Duration::from_secs(10));
+}
+
+/// SIGINT, SIGTERM and SIGHUP as channel messages, so the main loop waits on one select.
+fn signal_channel() -> Result<Receiver<i32>> {
+    let (tx, rx) = crossbeam_channel::bounded(8);
+    let mut signals =
+        signal_hook::iterator::Signals::new([libc::SIGINT, libc::SIGTERM, libc::SIGHUP])
+            .context("cannot install signal handlers")?;
+    std::thread::Builder::new()
+        .name("signals".into())
+        .spawn(move || {
+            for sig in signals.forever() {
+                if tx.send(sig).is_err() {
+                    break;
+                }
+            }
+        })?;
+    Ok(rx)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn backoff_doubles_and_caps() {
+        let spec = ProcessSpec {
+            name: "x".into(),
+            binary: "/bin/true".into(),
+            args: vec![],
+            core: None,
+            restart: Restart::Always,
+            max_restarts: 5,
+            backoff: Duration::from_millis(100),
+            backoff_max: Duration::from_millis(1000),
+            ends_run: false,
+        };
+        let ms: Vec<u128> = (0..6).map(|r| backoff(&spec, r).as_millis()).collect();
+        assert_eq!(ms, vec![100, 200, 400, 800, 1000, 1000]);
+    }
+}

@@ -1,0 +1,117 @@
+//! Finding and removing what dead processes left in shared memory.
+
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::*;
+
+/// A node of the domain as iceoryx2 sees it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NodeInfo {
+    pub name: String,
+    pub pid: Option<i32>,
+    pub alive: bool,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CleanupReport {
+    pub alive: usize,
+    pub removed: usize,
+    pub failed: usize,
+}
+
+fn details_of(view: &impl NodeView) -> (String, Option<i32>) {
+    match view.details() {
+        Some(d) => (d.name().to_string(), Some(d.process_id().value())),
+        None => ("?".to_string(), None),
+    }
+}
+
+/// Every node registered in the domain, alive or dead.
+pub fn list_nodes(cfg: &Config) -> crate::Result<Vec<NodeInfo>> {
+    let mut out = Vec::new();
+    Node::<ipc::Service>::list(cfg, |state| {
+        match &state {
+            NodeState::Alive(v) => {
+                let (name, pid) = details_of(v);
+                out.push(NodeInfo {
+                    name,
+                    pid,
+                    alive: true,
+                });
+            }
+            NodeState::Dead(v) => {
+                let (name, pid) = details_of(v);
+                out.push(NodeInfo {
+                    name,
+                    pid,
+                    alive: false,
+                });
+            }
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| crate::BusError::Node {
+        node: "(list)".into(),
+        reason: format!("{e:?}"),
+    })?;
+    Ok(out)
+}
+
+/// Removes the shared memory, node and service files of every dead node of the domain
+/// (a process killed with SIGKILL cannot clean up after itself). A zombie child still
+/// counts as alive: the supervisor reaps its children before calling this.
+pub fn cleanup_dead_nodes(cfg: &Config) -> crate::Result<CleanupReport> {
+    let mut report = CleanupReport::default();
+    Node::<ipc::Service>::list(cfg, |state| {
+        match state {
+            NodeState::Alive(_) => report.alive += 1,
+            NodeState::Dead(view) => match view.try_remove_stale_resources() {
+                Ok(()) => report.removed += 1,
+                Err(_) => report.failed += 1,
+            },
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => report.failed += 1,
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| crate::BusError::Node {
+        node: "(cleanup)".into(),
+        reason: format!("{e:?}"),
+    })?;
+    Ok(report)
+}
+
+/// After the last node of a domain is gone, removes the few files iceoryx2 keeps by
+/// design (its global management segment) so nothing of the run remains. Only files
+/// whose names start with the domain's prefix are touched, and only when no node of
+/// the domain is alive. Returns the paths removed.
+pub fn remove_all_resources(cfg: &Config) -> crate::Result<Vec<std::path::PathBuf>> {
+    let nodes = list_nodes(cfg)?;
+    if nodes.iter().any(|n| n.alive) {
+        return Ok(Vec::new());
+    }
+    let prefix = cfg.global.prefix.to_string();
+    let mut removed = Vec::new();
+    let root = std::path::PathBuf::from(cfg.global.root_path().to_string());
+    for dir in [std::path::PathBuf::from("/dev/shm"), root] {
+        remove_prefixed(&dir, &prefix, &mut removed);
+    }
+    Ok(removed)
+}
+
+fn remove_prefixed(dir: &std::path::Path, prefix: &str, removed: &mut Vec<std::path::PathBuf>) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let path = e.path();
+        let Ok(ft) = e.file_type() else { continue };
+        if ft.is_dir() {
+            remove_prefixed(&path, prefix, removed);
+            continue;
+        }
+        let name = e.file_name();
+        if name.to_string_lossy().starts_with(prefix) && std::fs::remove_file(&path).is_ok() {
+            removed.push(path);
+        }
+    }
+}

@@ -1,0 +1,294 @@
+//! The thin layer over iceoryx2 0.10 that every stereograsp process uses.
+//!
+//! What it is: node creation from the project's iceoryx2 config (with a per-run prefix so
+//! tests and parallel runs are isolated domains), typed publishers/subscribers for the
+//! contracts in `messages`, each paired with an Event service of the same name so a
+//! subscriber blocks in a WaitSet instead of polling, the cooperative stop channel of the
+//! supervisor, the monotonic clock that stamps messages, and dead-node cleanup.
+//!
+//! What it is not: no algorithms, no message definitions (those are in `messages`), no
+//! process management (that is the supervisor in `services/grasp`). Quality-of-service
+//! numbers live here, in one place, because iceoryx2 treats the creator's limits as the
+//! minimum every opener must accept: if each service chose its own, the second one to
+//! start would fail to open.
+
+mod cleanup;
+#[cfg(feature = "cli")]
+pub mod cli;
+mod clock;
+mod event_loop;
+mod introspect;
+mod ports;
+
+pub use cleanup::{CleanupReport, NodeInfo, cleanup_dead_nodes, list_nodes, remove_all_resources};
+pub use clock::monotonic_ns;
+pub use event_loop::{EventLoop, Exit, Flow, Wake};
+pub use introspect::{TopicPorts, service_names};
+pub use ports::{FrameLoan, FramePublisher, FrameSample, FrameSubscriber, Publisher, Subscriber};
+
+use iceoryx2::prelude::*;
+use std::path::{Path, PathBuf};
+
+pub use iceoryx2;
+
+/// Everything that can go wrong on the bus, each naming the service or file involved.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    #[error("iceoryx2 config {path}: {reason}")]
+    Config { path: PathBuf, reason: String },
+    #[error("invalid iceoryx2 prefix {prefix:?}: {reason}")]
+    Prefix { prefix: String, reason: String },
+    #[error("invalid name {name:?}: {reason}")]
+    Name { name: String, reason: String },
+    #[error("cannot create iceoryx2 node {node:?}: {reason}")]
+    Node { node: String, reason: String },
+    #[error("cannot open service {service:?}: {reason}")]
+    Service { service: String, reason: String },
+    #[error("cannot create {port} on {service:?}: {reason}")]
+    Port {
+        service: String,
+        port: &'static str,
+        reason: String,
+    },
+    #[error("{op} on {service:?} failed: {reason}")]
+    Io {
+        service: String,
+        op: &'static str,
+        reason: String,
+    },
+    #[error("wait set: {0}")]
+    WaitSet(String),
+    #[error("frame on {service:?}: {reason}")]
+    Frame { service: String, reason: String },
+}
+
+pub type Result<T, E = BusError> = std::result::Result<T, E>;
+
+/// Where a process finds its iceoryx2 domain: the config file and an optional prefix
+/// that overrides the file's `global.prefix` (one prefix per test or per parallel run).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct BusOptions {
+    pub config_file: Option<PathBuf>,
+    pub prefix: Option<String>,
+}
+
+impl BusOptions {
+    /// Command-line form handed by the supervisor to every child (see
+    /// [`BusOptions::to_args`]), so a child joins exactly the supervisor's domain.
+    pub fn to_args(&self) -> Vec<String> {
+        let mut v = Vec::new();
+        if let Some(c) = &self.config_file {
+            v.push("--iceoryx-config".to_string());
+            v.push(c.display().to_string());
+        }
+        if let Some(p) = &self.prefix {
+            v.push("--bus-prefix".to_string());
+            v.push(p.clone());
+        }
+        v
+    }
+}
+
+/// Loads the iceoryx2 config: the given file, or iceoryx2's defaults when none is given,
+/// then applies the prefix override.
+pub fn load_config(opts: &BusOptions) -> Result<Config> {
+    let mut cfg = match &opts.config_file {
+        Some(path) => load_config_file(path)?,
+        None => Config::default(),
+    };
+    if let Some(prefix) = &opts.prefix {
+        validate_prefix(prefix)?;
+        cfg.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| BusError::Prefix {
+            prefix: prefix.clone(),
+            reason: format!("{e:?}"),
+        })?;
+    }
+    Ok(cfg)
+}
+
+fn load_config_file(path: &Path) -> Result<Config> {
+    let err = |reason: String| BusError::Config {
+        path: path.to_path_buf(),
+        reason,
+    };
+    if !path.is_file() {
+        return Err(err("no such file".into()));
+    }
+    let text = path
+        .to_str()
+        .ok_or_else(|| err("path is not UTF-8".into()))?;
+    let fp = FilePath::new(text.as_bytes()).map_err(|e| err(format!("bad path: {e:?}")))?;
+    Config::from_file(&fp).map_err(|e| err(format!("{e:?} (is it an iceoryx2 0.10 config?)")))
+}
+
+/// Prefixes become file-name parts in /dev/shm and /tmp/iceoryx2: keep them to a safe
+/// alphabet so a typo cannot escape the directory or collide with another project.
+pub fn validate_prefix(prefix: &str) -> Result<()> {
+    let bad = |reason: &str| BusError::Prefix {
+        prefix: prefix.to_string(),
+        reason: reason.to_string(),
+    };
+    if prefix.is_empty() || prefix.len() > 32 {
+        return Err(bad("must be 1 to 32 characters"));
+    }
+    if !prefix
+        .chars()
+        .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+    {
+        return Err(bad("only ASCII letters, digits, '_' and '-' are allowed"));
+    }
+    Ok(())
+}
+
+/// One process's membership of the bus: an iceoryx2 node plus the project's QoS.
+pub struct Bus {
+    node: Node<ipc::Service>,
+    name: String,
+}
+
+impl std::fmt::Debug for Bus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Bus").field("name", &self.name).finish()
+    }
+}
+
+impl Bus {
+    /// Joins the domain described by `opts` as node `name`. Creating a node also cleans
+    /// up nodes of dead processes (iceoryx2's default), so a crashed peer does not leave
+    /// its ports blocking ours.
+    pub fn open(opts: &BusOptions, name: &str) -> Result<Bus> {
+        let cfg = load_config(opts)?;
+        Self::with_config(&cfg, name)
+    }
+
+    pub fn with_config(cfg: &Config, name: &str) -> Result<Bus> {
+        Self::create(cfg, name, SignalHandlingMode::HandleTerminationRequests)
+    }
+
+    /// A node that leaves SIGINT/SIGTERM alone, for a process that handles signals
+    /// itself (the supervisor runs its own stop ladder).
+    pub fn with_config_no_signals(cfg: &Config, name: &str) -> Result<Bus> {
+        Self::create(cfg, name, SignalHandlingMode::Disabled)
+    }
+
+    fn create(cfg: &Config, name: &str, signals: SignalHandlingMode) -> Result<Bus> {
+        let node_name = NodeName::new(name).map_err(|e| BusError::Name {
+            name: name.to_string(),
+            reason: format!("{e:?}"),
+        })?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .signal_handling_mode(signals)
+            .config(cfg)
+            .create::<ipc::Service>()
+            .map_err(|e| BusError::Node {
+                node: name.to_string(),
+                reason: format!("{e:?}"),
+            })?;
+        Ok(Bus {
+            node,
+            name: name.to_string(),
+        })
+    }
+
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+
+    pub fn config(&self) -> &Config {
+        self.node.config()
+    }
+
+    /// Publisher of a fixed-size message.
+    pub fn publisher<T: ZeroCopySend + std::fmt::Debug + Copy + 'static>(
+        &self,
+        topic: &str,
+    ) -> Result<Publisher<T>> {
+        ports::Publisher::create(&self.node, topic)
+    }
+
+    /// Subscriber of a fixed-size message.
+    pub fn subscriber<T: ZeroCopySend + std::fmt::Debug + Copy + 'static>(
+        &self,
+        topic: &str,
+    ) -> Result<Subscriber<T>> {
+        ports::Subscriber::create(&self.node, topic)
+    }
+
+    /// Publisher of frames of at most `max_len` payload bytes, allocated once.
+    pub fn frame_publisher(&self, topic: &str, max_len: usize) -> Result<FramePublisher> {
+        ports::FramePublisher::create(&self.node, topic, max_len)
+    }
+
+    pub fn frame_subscriber(&self, topic: &str) -> Result<FrameSubscriber> {
+        ports::FrameSubscriber::create(&self.node, topic)
+    }
+
+    /// Listener on the supervisor's control channel (cooperative stop).
+    pub fn control_listener(&self) -> Result<iceoryx2::port::listener::Listener<ipc::Service>> {
+        let svc = ports::open_event(&self.node, messages::topics::CONTROL)?;
+        svc.listener_builder().create().map_err(|e| BusError::Port {
+            service: messages::topics::CONTROL.into(),
+            port: "listener",
+            reason: format!("{e:?}"),
+        })
+    }
+
+    /// Notifier on the control channel: the supervisor uses it to ask every service to
+    /// stop before it resorts to signals.
+    pub fn control_notifier(&self) -> Result<iceoryx2::port::notifier::Notifier<ipc::Service>> {
+        let svc = ports::open_event(&self.node, messages::topics::CONTROL)?;
+        svc.notifier_builder()
+            .default_event_id(EventId::new(messages::CONTROL_EVENT_STOP))
+            .create()
+            .map_err(|e| BusError::Port {
+                service: messages::topics::CONTROL.into(),
+                port: "notifier",
+                reason: format!("{e:?}"),
+            })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn prefix_alphabet_is_enforced() {
+        assert!(validate_prefix("sg_test-1").is_ok());
+        assert!(validate_prefix("").is_err());
+        assert!(validate_prefix("../etc").is_err());
+        assert!(validate_prefix("a b").is_err());
+    }
+
+    #[test]
+    fn missing_config_file_names_the_path() {
+        let opts = BusOptions {
+            config_file: Some("/nonexistent/iceoryx2.toml".into()),
+            prefix: None,
+        };
+        let e = load_config(&opts).unwrap_err().to_string();
+        assert!(e.contains("/nonexistent/iceoryx2.toml"), "{e}");
+    }
+
+    #[test]
+    fn options_round_trip_to_args() {
+        let o = BusOptions {
+            config_file: Some("config/iceoryx2.toml".into()),
+            prefix: Some("sgx".into()),
+        };
+        assert_eq!(
+            o.to_args(),
+            vec![
+                "--iceoryx-config",
+                "config/iceoryx2.toml",
+                "--bus-prefix",
+                "sgx"
+            ]
+        );
+    }
+}

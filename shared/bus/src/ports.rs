@@ -1,0 +1,375 @@
+//! Publishers and subscribers that always come with their wake-up event.
+
+use crate::{BusError, Result};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use iceoryx2::sample_mut_uninit::SampleMutUninit;
+use messages::FrameHeader;
+use std::fmt::Debug;
+use std::mem::MaybeUninit;
+
+/// Quality of service of fixed-size topics. Subscribers keep a few messages so a
+/// consumer that wakes late sees every command; older ones are overwritten (safe
+/// overflow) rather than blocking the publisher: a real-time producer must never wait
+/// for a slow consumer.
+const MSG_MAX_PUBLISHERS: usize = 4;
+const MSG_MAX_SUBSCRIBERS: usize = 12;
+const MSG_BUFFER: usize = 8;
+/// Frames: up to 4 trackers plus tools (recorder, echo, hz) and spare ports. A tracker
+/// holds one frame at a time, so one borrowed sample per subscriber keeps the
+/// preallocated shared memory (subscribers x (buffer + borrowed) + loans) small.
+const FRAME_MAX_PUBLISHERS: usize = 2;
+const FRAME_MAX_SUBSCRIBERS: usize = 8;
+const FRAME_BUFFER: usize = 2;
+const FRAME_BORROWED: usize = 1;
+const FRAME_LOANS: usize = 2;
+
+pub(crate) fn service_name(topic: &str) -> Result<ServiceName> {
+    ServiceName::new(topic).map_err(|e| BusError::Name {
+        name: topic.to_string(),
+        reason: format!("{e:?}"),
+    })
+}
+
+fn svc_err(topic: &str, e: impl Debug) -> BusError {
+    BusError::Service {
+        service: topic.to_string(),
+        reason: format!("{e:?}"),
+    }
+}
+
+fn port_err(topic: &str, port: &'static str, e: impl Debug) -> BusError {
+    BusError::Port {
+        service: topic.to_string(),
+        port,
+        reason: format!("{e:?}"),
+    }
+}
+
+fn io_err(topic: &str, op: &'static str, e: impl Debug) -> BusError {
+    BusError::Io {
+        service: topic.to_string(),
+        op,
+        reason: format!("{e:?}"),
+    }
+}
+
+pub(crate) fn open_event(
+    node: &Node<ipc::Service>,
+    topic: &str,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>> {
+    node.service_builder(&service_name(topic)?)
+        .event()
+        .open_or_create()
+        .map_err(|e| svc_err(topic, e))
+}
+
+fn notifier(node: &Node<ipc::Service>, topic: &str) -> Result<Notifier<ipc::Service>> {
+    open_event(node, topic)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| port_err(topic, "notifier", e))
+}
+
+fn listener(node: &Node<ipc::Service>, topic: &str) -> Result<Listener<ipc::Service>> {
+    open_event(node, topic)?
+        .listener_builder()
+        .create()
+        .map_err(|e| port_err(topic, "listener", e))
+}
+
+/// Drains pending wake-ups so the WaitSet does not fire again for events already seen.
+pub(crate) fn drain(listener: &Listener<ipc::Service>) {
+    // A failed try_wait only means no events could be read; the samples themselves are
+    // still received from the subscriber, so nothing is lost by ignoring it.
+    let _ = listener.try_wait(|_| {});
+}
+
+/// Publisher of a fixed-size message type `T`, notifying subscribers on every send.
+pub struct Publisher<T: ZeroCopySend + Debug + Copy + 'static> {
+    publisher: iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>,
+    notifier: Notifier<ipc::Service>,
+    topic: String,
+}
+
+impl<T: ZeroCopySend + Debug + Copy + 'static> Publisher<T> {
+    pub(crate) fn create(node: &Node<ipc::Service>, topic: &str) -> Result<Self> {
+        let svc = node
+            .service_builder(&service_name(topic)?)
+            .publish_subscribe::<T>()
+            .max_publishers(MSG_MAX_PUBLISHERS)
+            .max_subscribers(MSG_MAX_SUBSCRIBERS)
+            .subscriber_max_buffer_size(MSG_BUFFER)
+            .history_size(0)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| svc_err(topic, e))?;
+        let publisher = svc
+            .publisher_builder()
+            .create()
+            .map_err(|e| port_err(topic, "publisher", e))?;
+        Ok(Publisher {
+            publisher,
+            notifier: notifier(node, topic)?,
+            topic: topic.to_string(),
+        })
+    }
+
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    /// Sends a copy of `value` (messages are a few hundred bytes: the copy is cheaper
+    /// than managing a loan) and wakes the subscribers. Returns how many received it.
+    pub fn send(&self, value: T) -> Result<usize> {
+        let n = self
+            .publisher
+            .send_copy(value)
+            .map_err(|e| io_err(&self.topic, "send", e))?;
+        self.notifier
+            .notify()
+            .map_err(|e| io_err(&self.topic, "notify", e))?;
+        Ok(n)
+    }
+}
+
+/// Subscriber of a fixed-size message type `T` with its wake-up listener.
+pub struct Subscriber<T: ZeroCopySend + Debug + Copy + 'static> {
+    subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>,
+    listener: Listener<ipc::Service>,
+    topic: String,
+}
+
+impl<T: ZeroCopySend + Debug + Copy + 'static> Subscriber<T> {
+    pub(crate) fn create(node: &Node<ipc::Service>, topic: &str) -> Result<Self> {
+        let svc = node
+            .service_builder(&service_name(topic)?)
+            .publish_subscribe::<T>()
+            .max_publishers(MSG_MAX_PUBLISHERS)
+            .max_subscribers(MSG_MAX_SUBSCRIBERS)
+            .subscriber_max_buffer_size(MSG_BUFFER)
+            .history_size(0)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| svc_err(topic, e))?;
+        let subscriber = svc
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port_err(topic, "subscriber", e))?;
+        Ok(Subscriber {
+            subscriber,
+            listener: listener(node, topic)?,
+            topic: topic.to_string(),
+        })
+    }
+
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    pub fn listener(&self) -> &Listener<ipc::Service> {
+        &self.listener
+    }
+
+    /// The next message, if any, copied out of shared memory.
+    pub fn receive(&self) -> Result<Option<T>> {
+        Ok(self
+            .subscriber
+            .receive()
+            .map_err(|e| io_err(&self.topic, "receive", e))?
+            .map(|s| *s.payload()))
+    }
+
+    /// Every pending message, oldest first.
+    pub fn drain_into(&self, out: &mut Vec<T>) -> Result<()> {
+        while let Some(v) = self.receive()? {
+            out.push(v);
+        }
+        Ok(())
+    }
+
+    /// The newest pending message, dropping older ones (state topics).
+    pub fn latest(&self) -> Result<Option<T>> {
+        let mut last = None;
+        while let Some(v) = self.receive()? {
+            last = Some(v);
+        }
+        Ok(last)
+    }
+}
+
+/// Publisher of camera frames: `[u8]` payload, [`FrameHeader`] user header, memory
+/// allocated once at the largest frame size (a static allocation never reallocates, so
+/// a subscriber never sees its segment swapped under it).
+pub struct FramePublisher {
+    publisher: iceoryx2::port::publisher::Publisher<ipc::Service, [u8], FrameHeader>,
+    notifier: Notifier<ipc::Service>,
+    topic: String,
+    max_len: usize,
+}
+
+impl FramePublisher {
+    pub(crate) fn create(node: &Node<ipc::Service>, topic: &str, max_len: usize) -> Result<Self> {
+        let svc = frame_service(node, topic)?;
+        let publisher = svc
+            .publisher_builder()
+            .initial_max_slice_len(max_len.max(1))
+            .allocation_strategy(AllocationStrategy::Static)
+            .max_loaned_samples(FRAME_LOANS)
+            .create()
+            .map_err(|e| port_err(topic, "frame publisher", e))?;
+        Ok(FramePublisher {
+            publisher,
+            notifier: notifier(node, topic)?,
+            topic: topic.to_string(),
+            max_len,
+        })
+    }
+
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    pub fn max_len(&self) -> usize {
+        self.max_len
+    }
+
+    /// Loans `len` bytes of shared memory to fill in place; nothing is copied on send.
+    pub fn loan(&self, len: usize) -> Result<FrameLoan<'_>> {
+        if len > self.max_len {
+            return Err(BusError::Frame {
+                service: self.topic.clone(),
+                reason: format!(
+                    "payload of {len} B exceeds the publisher's {} B",
+                    self.max_len
+                ),
+            });
+        }
+        let sample = self
+            .publisher
+            .loan_slice_uninit(len)
+            .map_err(|e| io_err(&self.topic, "loan", e))?;
+        Ok(FrameLoan {
+            sample,
+            owner: self,
+        })
+    }
+}
+
+/// A frame being written in shared memory.
+pub struct FrameLoan<'a> {
+    sample: SampleMutUninit<ipc::Service, [MaybeUninit<u8>], FrameHeader>,
+    owner: &'a FramePublisher,
+}
+
+impl FrameLoan<'_> {
+    pub fn header_mut(&mut self) -> &mut FrameHeader {
+        self.sample.user_header_mut()
+    }
+
+    /// The payload as plain bytes, for writers that fill every byte (renderer, file
+    /// reader, benchmarks).
+    pub fn payload_mut(&mut self) -> &mut [u8] {
+        let p = self.sample.payload_mut();
+        // SAFETY: `u8` has no invalid bit patterns and no drop glue, and the data segment
+        // is a shared-memory mapping that the OS zero-fills when it is created, so every
+        // byte already holds a valid `u8`; exposing it as `&mut [u8]` lets writers render
+        // straight into shared memory without a zero-fill pass (`loan_slice` would write
+        // every byte once more per frame).
+        unsafe { std::slice::from_raw_parts_mut(p.as_mut_ptr().cast::<u8>(), p.len()) }
+    }
+
+    /// Publishes the frame and wakes the subscribers.
+    pub fn send(self) -> Result<usize> {
+        // SAFETY: see `payload_mut`: every byte of the segment is a valid u8.
+        let sample = unsafe { self.sample.assume_init() };
+        let n = sample
+            .send()
+            .map_err(|e| io_err(&self.owner.topic, "send", e))?;
+        self.owner
+            .notifier
+            .notify()
+            .map_err(|e| io_err(&self.owner.topic, "notify", e))?;
+        Ok(n)
+    }
+}
+
+fn frame_service(
+    node: &Node<ipc::Service>,
+    topic: &str,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        ipc::Service,
+        [u8],
+        FrameHeader,
+    >,
+> {
+    node.service_builder(&service_name(topic)?)
+        .publish_subscribe::<[u8]>()
+        .user_header::<FrameHeader>()
+        .max_publishers(FRAME_MAX_PUBLISHERS)
+        .max_subscribers(FRAME_MAX_SUBSCRIBERS)
+        .subscriber_max_buffer_size(FRAME_BUFFER)
+        .subscriber_max_borrowed_samples(FRAME_BORROWED)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| svc_err(topic, e))
+}
+
+/// A received frame, still in shared memory.
+pub type FrameSample = Sample<ipc::Service, [u8], FrameHeader>;
+
+/// Subscriber of camera frames with its wake-up listener.
+pub struct FrameSubscriber {
+    subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, [u8], FrameHeader>,
+    listener: Listener<ipc::Service>,
+    topic: String,
+}
+
+impl FrameSubscriber {
+    pub(crate) fn create(node: &Node<ipc::Service>, topic: &str) -> Result<Self> {
+        let svc = frame_service(node, topic)?;
+        let subscriber = svc
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port_err(topic, "frame subscriber", e))?;
+        Ok(FrameSubscriber {
+            subscriber,
+            listener: listener(node, topic)?,
+            topic: topic.to_string(),
+        })
+    }
+
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    pub fn listener(&self) -> &Listener<ipc::Service> {
+        &self.listener
+    }
+
+    /// The next frame, if any. The sample borrows shared memory until dropped.
+    pub fn receive(&self) -> Result<Option<FrameSample>> {
+        self.subscriber
+            .receive()
+            .map_err(|e| io_err(&self.topic, "receive", e))
+    }
+
+    /// The newest pending frame; older ones are released unread (a tracker that fell
+    /// behind skips frames instead of lagging further). Returns it with the number
+    /// skipped.
+    pub fn latest(&self) -> Result<Option<(FrameSample, u64)>> {
+        let mut last = None;
+        let mut skipped = 0u64;
+        while let Some(s) = self.receive()? {
+            if last.is_some() {
+                skipped += 1;
+            }
+            last = Some(s);
+        }
+        Ok(last.map(|s| (s, skipped)))
+    }
+}

@@ -1,0 +1,186 @@
+//! The one table of topic names. A service name carries both the pub-sub service and the
+//! Event service that wakes its subscribers (same name, different messaging pattern).
+
+/// What a topic carries, so tools (`grasp echo`, `grasp hz`) can open it with the right
+/// payload type without the caller naming a Rust type.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    /// `[u8]` payload with a [`crate::FrameHeader`] user header.
+    Frame,
+    EllipseTrack,
+    Pose3d,
+    ArmVelocityCommand,
+    ArmPoseTarget,
+    GripperCommand,
+    ArmState,
+    HeadCommand,
+    HeadState,
+    GroundTruth,
+    /// A bare [`crate::Stamp`] (benchmark acknowledgements).
+    Stamp,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Topic {
+    pub name: &'static str,
+    pub kind: Kind,
+    pub about: &'static str,
+}
+
+pub const CAMERA_LEFT: &str = "stereograsp/camera/left";
+pub const CAMERA_RIGHT: &str = "stereograsp/camera/right";
+pub const TRACK_LEFT_OBJECT: &str = "stereograsp/track/left/object";
+pub const TRACK_RIGHT_OBJECT: &str = "stereograsp/track/right/object";
+pub const TRACK_LEFT_HAND: &str = "stereograsp/track/left/hand";
+pub const TRACK_RIGHT_HAND: &str = "stereograsp/track/right/hand";
+pub const POSE_OBJECT: &str = "stereograsp/pose/object";
+pub const POSE_HAND: &str = "stereograsp/pose/hand";
+pub const ARM_VELOCITY: &str = "stereograsp/arm/velocity";
+pub const ARM_POSE_TARGET: &str = "stereograsp/arm/pose_target";
+pub const ARM_GRIPPER: &str = "stereograsp/arm/gripper";
+pub const ARM_STATE: &str = "stereograsp/arm/state";
+pub const HEAD_COMMAND: &str = "stereograsp/head/command";
+pub const HEAD_STATE: &str = "stereograsp/head/state";
+pub const GROUND_TRUTH: &str = "stereograsp/sim/ground_truth";
+/// Demo / smoke-test frames of the foundation's publisher.
+pub const DEMO_FRAMES: &str = "stereograsp/demo/frames";
+/// Event-only service on which the supervisor asks every service to stop.
+pub const CONTROL: &str = "stereograsp/control";
+/// `grasp bench transport`: frames out, acknowledgements back.
+pub const BENCH_FRAMES: &str = "stereograsp/bench/frames";
+pub const BENCH_ACK: &str = "stereograsp/bench/ack";
+
+pub const ALL: &[Topic] = &[
+    Topic {
+        name: CAMERA_LEFT,
+        kind: Kind::Frame,
+        about: "left camera frames",
+    },
+    Topic {
+        name: CAMERA_RIGHT,
+        kind: Kind::Frame,
+        about: "right camera frames",
+    },
+    Topic {
+        name: TRACK_LEFT_OBJECT,
+        kind: Kind::EllipseTrack,
+        about: "object ellipse, left image",
+    },
+    Topic {
+        name: TRACK_RIGHT_OBJECT,
+        kind: Kind::EllipseTrack,
+        about: "object ellipse, right image",
+    },
+    Topic {
+        name: TRACK_LEFT_HAND,
+        kind: Kind::EllipseTrack,
+        about: "hand ellipse, left image",
+    },
+    Topic {
+        name: TRACK_RIGHT_HAND,
+        kind: Kind::EllipseTrack,
+        about: "hand ellipse, right image",
+    },
+    Topic {
+        name: POSE_OBJECT,
+        kind: Kind::Pose3d,
+        about: "reconstructed object axis",
+    },
+    Topic {
+        name: POSE_HAND,
+        kind: Kind::Pose3d,
+        about: "reconstructed hand axis",
+    },
+    Topic {
+        name: ARM_VELOCITY,
+        kind: Kind::ArmVelocityCommand,
+        about: "servo velocity command",
+    },
+    Topic {
+        name: ARM_POSE_TARGET,
+        kind: Kind::ArmPoseTarget,
+        about: "open-loop pose target",
+    },
+    Topic {
+        name: ARM_GRIPPER,
+        kind: Kind::GripperCommand,
+        about: "gripper open/close",
+    },
+    Topic {
+        name: ARM_STATE,
+        kind: Kind::ArmState,
+        about: "arm joint and TCP state",
+    },
+    Topic {
+        name: HEAD_COMMAND,
+        kind: Kind::HeadCommand,
+        about: "head joint command",
+    },
+    Topic {
+        name: HEAD_STATE,
+        kind: Kind::HeadState,
+        about: "head joint state",
+    },
+    Topic {
+        name: GROUND_TRUTH,
+        kind: Kind::GroundTruth,
+        about: "simulator truth (evaluation only)",
+    },
+    Topic {
+        name: DEMO_FRAMES,
+        kind: Kind::Frame,
+        about: "demo frames (foundation smoke test)",
+    },
+    Topic {
+        name: BENCH_FRAMES,
+        kind: Kind::Frame,
+        about: "transport benchmark frames",
+    },
+    Topic {
+        name: BENCH_ACK,
+        kind: Kind::Stamp,
+        about: "transport benchmark acknowledgements",
+    },
+];
+
+/// Looks a topic up by its full name or by the part after `stereograsp/`.
+pub fn find(name: &str) -> Option<&'static Topic> {
+    let full = name.trim_start_matches('/');
+    ALL.iter()
+        .find(|t| t.name == full || t.name.strip_prefix("stereograsp/") == Some(full))
+}
+
+/// The track topic of one camera and target.
+pub fn track(camera: crate::CameraId, target: crate::TargetId) -> &'static str {
+    use crate::{CameraId::*, TargetId::*};
+    match (camera, target) {
+        (Left, Object) => TRACK_LEFT_OBJECT,
+        (Right, Object) => TRACK_RIGHT_OBJECT,
+        (Left, Hand) => TRACK_LEFT_HAND,
+        (Right, Hand) => TRACK_RIGHT_HAND,
+    }
+}
+
+pub fn camera(camera: crate::CameraId) -> &'static str {
+    match camera {
+        crate::CameraId::Left => CAMERA_LEFT,
+        crate::CameraId::Right => CAMERA_RIGHT,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_are_unique_and_findable() {
+        for (i, a) in ALL.iter().enumerate() {
+            for b in &ALL[i + 1..] {
+                assert_ne!(a.name, b.name);
+            }
+            assert_eq!(find(a.name), Some(a));
+        }
+        assert_eq!(find("camera/left").map(|t| t.name), Some(CAMERA_LEFT));
+        assert!(find("camera/middle").is_none());
+    }
+}
