@@ -385,6 +385,7 @@ fn bench(args: &TrackArgs, s: &Setup, first: Frame, rest: &[PathBuf]) -> Result<
         "evaluated_pixels_per_frame": evaluated as f64 / n as f64,
         "acquired_frames": acquired,
         "tracker_tracked_frames": tracked,
+        "simd": kernel.uses_simd(),
     });
     println!("{out}");
     Ok(())

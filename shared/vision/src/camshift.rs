@@ -114,25 +114,46 @@ impl RawMoments {
     }
 }
 
-/// Sum v and sum x v over one row. u32 partial sums are exact: 255 * sum(0..4096) < 2^32.
-#[inline]
-pub(crate) fn row_sums01(row: &[u8]) -> (u64, u64) {
-    let mut s0 = 0u32;
-    let mut s1 = 0u32;
-    for (x, &v) in row.iter().enumerate() {
-        s0 += u32::from(v);
-        s1 += x as u32 * u32::from(v);
-    }
-    (u64::from(s0), u64::from(s1))
-}
+/// Pixels per chunk in the row sums: within a chunk the weights t and t^2 are small
+/// constants (t < 16), so the inner sums are u32 multiply-adds that vectorise; each
+/// chunk is then shifted to its column x0 exactly in u64 via
+/// sum (x0+t)^2 v = x0^2 c0 + 2 x0 c1 + c2.
+const CHUNK: usize = 16;
 
+/// Sum v, sum x v and (if `second`) sum x^2 v over one row, x from 0. Exact.
 #[inline]
-pub(crate) fn row_sums012(row: &[u8]) -> (u64, u64, u64) {
-    let mut s2 = 0u64;
-    for (x, &v) in row.iter().enumerate() {
-        s2 += (x as u64 * x as u64) * u64::from(v);
+pub(crate) fn row_sums(row: &[u8], second: bool) -> (u64, u64, u64) {
+    let (mut s0, mut s1, mut s2) = (0u64, 0u64, 0u64);
+    let chunks = row.chunks_exact(CHUNK);
+    let tail = chunks.remainder();
+    for (ci, c) in chunks.enumerate() {
+        let x0 = (ci * CHUNK) as u64;
+        let (mut c0, mut c1, mut c2) = (0u32, 0u32, 0u32);
+        for (t, &v) in c.iter().enumerate() {
+            let v = u32::from(v);
+            c0 += v;
+            c1 += t as u32 * v;
+            if second {
+                c2 += (t * t) as u32 * v;
+            }
+        }
+        let (c0, c1, c2) = (u64::from(c0), u64::from(c1), u64::from(c2));
+        s0 += c0;
+        s1 += x0 * c0 + c1;
+        if second {
+            s2 += x0 * x0 * c0 + 2 * x0 * c1 + c2;
+        }
     }
-    let (s0, s1) = row_sums01(row);
+    let base = (row.len() - tail.len()) as u64;
+    for (t, &v) in tail.iter().enumerate() {
+        let (x, v) = (base + t as u64, u64::from(v));
+        s0 += v;
+        s1 += x * v;
+        s2 += x * x * v;
+    }
+    if !second {
+        s2 = 0;
+    }
     (s0, s1, s2)
 }
 
@@ -143,13 +164,8 @@ pub(crate) fn moments_of_rows<'r>(
 ) -> RawMoments {
     let mut m = RawMoments::default();
     for (y, row) in rows.enumerate() {
-        if second_order {
-            let (s0, s1, s2) = row_sums012(row);
-            m.add_row(y as u64, s0, s1, s2);
-        } else {
-            let (s0, s1) = row_sums01(row);
-            m.add_row(y as u64, s0, s1, 0);
-        }
+        let (s0, s1, s2) = row_sums(row, second_order);
+        m.add_row(y as u64, s0, s1, s2);
     }
     m
 }
@@ -465,6 +481,20 @@ mod tests {
         let img = ellipse(64, 48, 30.0, 20.0, 15.0, 6.0, 30.0, 200);
         let r = Rect::new(7, 3, 50, 40);
         assert_eq!(img.view().moments(r, true), naive(&img, r));
+        // Widths around the chunk size, and all-255 rows of the largest width (the
+        // u32 chunk sums are at their largest there).
+        for w in [1, 15, 16, 17, 33, 63] {
+            let r = Rect::new(1, 2, w, 30);
+            assert_eq!(img.view().moments(r, true), naive(&img, r));
+        }
+        let full = GrayImage::from_vec(vec![255; 4096 * 2], 4096, 2).unwrap();
+        let r = Rect::new(0, 0, 4096, 2);
+        assert_eq!(full.view().moments(r, true), naive(&full, r));
+        let m = full.view().moments(r, false);
+        assert_eq!(
+            (m.m00, m.m10, m.m01, m.m20),
+            (255 * 8192, 255 * 4095 * 4096, 255 * 4096, 0)
+        );
     }
 
     #[test]

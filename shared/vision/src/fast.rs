@@ -7,6 +7,11 @@
 //! range gets an unreachable threshold). Only pixels that pass compute the hue and look
 //! it up in the model's LUT. The result equals `calcBackProject(...) & inRange(...)`
 //! bit for bit (tested over all 2^24 colours).
+//!
+//! On x86_64 with AVX2 (detected at run time) rows are evaluated 8 pixels at a time: the
+//! same integer formulas, with the three 256-entry tables read by gathers. The scalar
+//! code is the fallback and the tail; a test checks both against each other on all
+//! colours.
 
 use crate::camshift::{MomentSource, RawMoments, Rect, moments_of_rows};
 use crate::hsv::{hue, saturation};
@@ -19,6 +24,10 @@ pub struct FusedKernel {
     /// Smallest max-min difference that passes the mask for each V (256 = never).
     dmin: [u16; 256],
     lut: [u8; 256],
+    /// The same tables widened for 32-bit gathers.
+    dmin32: [i32; 256],
+    lut32: [i32; 256],
+    simd: bool,
 }
 
 impl FusedKernel {
@@ -36,10 +45,25 @@ impl FusedKernel {
                 *d = first as u16;
             }
         }
+        let lut = *model.lut();
         Self {
             dmin,
-            lut: *model.lut(),
+            lut,
+            dmin32: dmin.map(i32::from),
+            lut32: lut.map(i32::from),
+            simd: simd_available(),
         }
+    }
+
+    /// The kernel without the SIMD path (for comparing the two).
+    pub fn scalar_only(mut self) -> Self {
+        self.simd = false;
+        self
+    }
+
+    /// True when rows use the AVX2 path.
+    pub fn uses_simd(&self) -> bool {
+        self.simd
     }
 
     /// Back-projection value of one RGB pixel, masked.
@@ -60,10 +84,19 @@ impl FusedKernel {
         self.lut[(h as usize) & 0xff]
     }
 
-    /// `out[i]` = value of pixel `i` of `rgb` (3 bytes per pixel).
+    /// `out[i]` = value of pixel `i` of `rgb` (3 bytes per pixel), for
+    /// `min(out.len(), rgb.len() / 3)` pixels.
     #[inline]
     pub fn eval_row(&self, rgb: &[u8], out: &mut [u8]) {
-        for (o, p) in out.iter_mut().zip(rgb.chunks_exact(3)) {
+        let n = out.len().min(rgb.len() / 3);
+        let (rgb, out) = (&rgb[..3 * n], &mut out[..n]);
+        let mut done = 0;
+        #[cfg(target_arch = "x86_64")]
+        if self.simd {
+            // SAFETY: `simd` is only true when AVX2 was detected on this CPU.
+            done = unsafe { avx2::eval_row(self, rgb, out) };
+        }
+        for (o, p) in out[done..].iter_mut().zip(rgb[3 * done..].chunks_exact(3)) {
             *o = self.eval(p[0], p[1], p[2]);
         }
     }
@@ -75,6 +108,114 @@ impl FusedKernel {
         for y in 0..frame.height() {
             self.eval_row(frame.row(y), out.row_mut(y));
         }
+    }
+}
+
+fn simd_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::FusedKernel;
+    use crate::hsv::HDIV;
+    use std::arch::x86_64::*;
+
+    /// Evaluates pixels 8 at a time while 8 whole pixels remain; returns how many.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn eval_row(k: &FusedKernel, rgb: &[u8], out: &mut [u8]) -> usize {
+        let n = out.len().min(rgb.len() / 3);
+        // Byte picks from two overlapping 16-byte loads at pixel offsets 0 and 8/3:
+        // pixels 0..=4 from the first (bytes 0..15), 5..=7 from the second (bytes 8..23).
+        const Z: i8 = -1;
+        let pick = |c: i8| {
+            (
+                _mm_setr_epi8(
+                    c,
+                    c + 3,
+                    c + 6,
+                    c + 9,
+                    c + 12,
+                    Z,
+                    Z,
+                    Z,
+                    Z,
+                    Z,
+                    Z,
+                    Z,
+                    Z,
+                    Z,
+                    Z,
+                    Z,
+                ),
+                _mm_setr_epi8(Z, Z, Z, Z, Z, c + 7, c + 10, c + 13, Z, Z, Z, Z, Z, Z, Z, Z),
+            )
+        };
+        let (r_lo, r_hi) = pick(0);
+        let (g_lo, g_hi) = pick(1);
+        let (b_lo, b_hi) = pick(2);
+        let half = _mm256_set1_epi32(1 << 11);
+        let k180 = _mm256_set1_epi32(180);
+        let k255 = _mm256_set1_epi32(255);
+        let zero = _mm256_setzero_si256();
+        let mut i = 0;
+        while i + 8 <= n {
+            // SAFETY: pixels i..i+8 are inside `rgb` (3 * (i + 8) <= rgb.len()), so both
+            // 16-byte loads (bytes 3i..3i+16 and 3i+8..3i+24) are in bounds; the 8-byte
+            // store covers out[i..i+8]; gathers index 256-entry tables with values
+            // masked to 0..=255.
+            unsafe {
+                let p = rgb.as_ptr().add(3 * i);
+                let lo = _mm_loadu_si128(p.cast());
+                let hi = _mm_loadu_si128(p.add(8).cast());
+                let chan = |a: __m128i, b: __m128i| {
+                    _mm256_cvtepu8_epi32(_mm_or_si128(
+                        _mm_shuffle_epi8(lo, a),
+                        _mm_shuffle_epi8(hi, b),
+                    ))
+                };
+                let r = chan(r_lo, r_hi);
+                let g = chan(g_lo, g_hi);
+                let b = chan(b_lo, b_hi);
+                let v = _mm256_max_epi32(_mm256_max_epi32(r, g), b);
+                let mn = _mm256_min_epi32(_mm256_min_epi32(r, g), b);
+                let d = _mm256_sub_epi32(v, mn);
+                let dmin = _mm256_i32gather_epi32::<4>(k.dmin32.as_ptr(), v);
+                let fail = _mm256_cmpgt_epi32(dmin, d);
+                let h_r = _mm256_sub_epi32(g, b);
+                let h_g = _mm256_add_epi32(_mm256_sub_epi32(b, r), _mm256_add_epi32(d, d));
+                let h_b = _mm256_add_epi32(_mm256_sub_epi32(r, g), _mm256_slli_epi32::<2>(d));
+                let is_r = _mm256_cmpeq_epi32(v, r);
+                let is_g = _mm256_cmpeq_epi32(v, g);
+                let h = _mm256_blendv_epi8(h_b, h_g, is_g);
+                let h = _mm256_blendv_epi8(h, h_r, is_r);
+                let hdiv = _mm256_i32gather_epi32::<4>(HDIV.as_ptr(), d);
+                let h =
+                    _mm256_srai_epi32::<12>(_mm256_add_epi32(_mm256_mullo_epi32(h, hdiv), half));
+                let h = _mm256_add_epi32(h, _mm256_and_si256(_mm256_cmpgt_epi32(zero, h), k180));
+                let h = _mm256_and_si256(h, k255);
+                let val = _mm256_i32gather_epi32::<4>(k.lut32.as_ptr(), h);
+                let val = _mm256_andnot_si256(fail, val);
+                let w16 = _mm_packus_epi32(
+                    _mm256_castsi256_si128(val),
+                    _mm256_extracti128_si256::<1>(val),
+                );
+                let b8 = _mm_packus_epi16(w16, w16);
+                _mm_storel_epi64(out.as_mut_ptr().add(i).cast(), b8);
+            }
+            i += 8;
+        }
+        i
     }
 }
 
@@ -231,6 +372,36 @@ mod tests {
                             "{r} {g} {b}"
                         );
                     }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn simd_rows_equal_scalar_on_all_colours() {
+        for model in models() {
+            let k = FusedKernel::new(&model);
+            let scalar = k.clone().scalar_only();
+            // One row per (r, g): all 256 b values, then odd-length rows to exercise
+            // tails. Every r in release builds, every 5th in debug builds (opt-level 0
+            // makes the scalar reference slow).
+            let mut rgb = vec![0u8; 256 * 3];
+            let mut a = vec![0u8; 256];
+            let mut b = vec![0u8; 256];
+            let step = if cfg!(debug_assertions) { 5 } else { 1 };
+            for r in (0..=255u8).step_by(step) {
+                for g in 0..=255u8 {
+                    for (i, p) in rgb.chunks_exact_mut(3).enumerate() {
+                        p.copy_from_slice(&[r, g, i as u8]);
+                    }
+                    let len = if g % 2 == 0 {
+                        256
+                    } else {
+                        253 - (r as usize % 8)
+                    };
+                    k.eval_row(&rgb[..3 * len], &mut a[..len]);
+                    scalar.eval_row(&rgb[..3 * len], &mut b[..len]);
+                    assert_eq!(a[..len], b[..len], "r {r} g {g}");
                 }
             }
         }

@@ -1,0 +1,114 @@
+#!/usr/bin/env python3
+"""Side-by-side CamShift timing: OpenCV's per-frame pipeline (cv2, one thread) vs
+`grasp track --bench` (the vision crate, timed in-process) on the same frames.
+
+Usage: scripts/.venv/bin/python scripts/camshift_bench.py PATH/TO/grasp [--reps N]
+
+OpenCV per frame, as its camshift sample: cvtColor(BGR2HSV), inRange, calcBackProject
+(histogram from calcHist once), prob &= mask, CamShift. Ours: the fast tracking path
+(back-projection evaluated only inside the windows CamShift reads; same results) and a
+full-frame acquisition (one fused pass + CamShift until the window settles). Ratios:
+tracking = cv2 full pipeline / ours fast path; acquisition = cv2 front end (the three
+passes plus &=) / ours acquisition. cv2 times include Python's per-call overhead
+(a few microseconds per frame).
+"""
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+import camshift_common as cc
+
+SEQUENCES = ("translate", "distractor", "noise_clutter", "huge_180bins")
+
+
+def cv2_times(cv2, np, seq, reps):
+    lo = np.array((0.0, float(seq.smin), float(seq.vmin)))
+    hi = np.array((180.0, 255.0, float(seq.vmax)))
+    term = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 10, 1)
+    x, y, w, h = seq.roi
+    hsv0 = cv2.cvtColor(seq.frames[0], cv2.COLOR_BGR2HSV)
+    mask0 = cv2.inRange(hsv0, lo, hi)
+    hist = cv2.calcHist([hsv0[y:y + h, x:x + w]], [0], mask0[y:y + h, x:x + w], [seq.bins], [0, 180])
+    cv2.normalize(hist, hist, 0, 255, cv2.NORM_MINMAX)
+    hist = hist.reshape(-1)
+    full, front = [], []
+    n = len(seq.frames)
+    for _ in range(reps):
+        window = seq.roi
+        t = time.perf_counter()
+        for f in seq.frames:
+            hsv = cv2.cvtColor(f, cv2.COLOR_BGR2HSV)
+            mask = cv2.inRange(hsv, lo, hi)
+            prob = cv2.calcBackProject([hsv], [0], hist, [0, 180], 1)
+            prob &= mask
+            _, window = cv2.CamShift(prob, window, term)
+        full.append((time.perf_counter() - t) / n * 1e6)
+        t = time.perf_counter()
+        for f in seq.frames:
+            hsv = cv2.cvtColor(f, cv2.COLOR_BGR2HSV)
+            mask = cv2.inRange(hsv, lo, hi)
+            prob = cv2.calcBackProject([hsv], [0], hist, [0, 180], 1)
+            prob &= mask
+        front.append((time.perf_counter() - t) / n * 1e6)
+    return statistics.median(full), min(full), statistics.median(front), min(front)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("grasp", help="path to the grasp binary (release build)")
+    ap.add_argument("--reps", type=int, default=20, help="passes over each sequence")
+    args = ap.parse_args()
+    import cv2
+    import numpy as np
+    cv2.setNumThreads(1)
+    print(f"cv2 {cv2.__version__}, setNumThreads(1), useOptimized={cv2.useOptimized()}; "
+          f"640x480; {args.reps} passes per figure; times in microseconds per frame "
+          f"(median, min in brackets)")
+    seqs = [s for s in cc.make_sequences() if s.name in SEQUENCES]
+    head = (f"{'sequence':<15}{'frames':>7}{'cv2 full':>16}{'ours track':>16}{'ratio':>7}"
+            f"{'cv2 3-pass':>16}{'ours acquire':>16}{'ratio':>7}{'ours fused bp':>16}{'px/frame':>10}")
+    print(head)
+    print("-" * len(head))
+    tot = {"cv_full": [], "ours_track": [], "cv_front": [], "ours_acq": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for seq in seqs:
+            d = os.path.join(tmp, seq.name)
+            os.mkdir(d)
+            cc.write_pngs(seq, d)
+            x, y, w, h = seq.roi
+            cmd = [args.grasp, "track", "--frames", d, "--roi", f"{x},{y},{w},{h}",
+                   "--bins", str(seq.bins), "--smin", str(seq.smin), "--vmin", str(seq.vmin),
+                   "--vmax", str(seq.vmax), "--bench", "--bench-reps", str(args.reps)]
+            p = subprocess.run(cmd, capture_output=True, text=True)
+            if p.returncode != 0:
+                sys.exit(f"grasp track --bench failed: {p.stderr}")
+            ours = json.loads(p.stdout)
+            full_med, full_min, front_med, front_min = cv2_times(cv2, np, seq, args.reps)
+            tr, acq, bp = ours["track_fast_us"], ours["acquire_us"], ours["backproject_fused_us"]
+            print(f"{seq.name:<15}{len(seq.frames):>7}"
+                  f"{full_med:>9.1f} [{full_min:>4.0f}]{tr['median']:>9.1f} [{tr['min']:>4.0f}]"
+                  f"{full_med / tr['median']:>6.1f}x"
+                  f"{front_med:>9.1f} [{front_min:>4.0f}]{acq['median']:>9.1f} [{acq['min']:>4.0f}]"
+                  f"{front_med / acq['median']:>6.2f}x"
+                  f"{bp['median']:>9.1f} [{bp['min']:>4.0f}]{ours['evaluated_pixels_per_frame']:>10.0f}")
+            tot["cv_full"].append(full_med)
+            tot["ours_track"].append(tr["median"])
+            tot["cv_front"].append(front_med)
+            tot["ours_acq"].append(acq["median"])
+            simd = ours.get("simd")
+    m = {k: statistics.mean(v) for k, v in tot.items()}
+    print(f"SUMMARY: tracking {m['cv_full']:.0f} us (cv2) vs {m['ours_track']:.1f} us (ours) = "
+          f"{m['cv_full'] / m['ours_track']:.1f}x faster; acquisition {m['cv_front']:.0f} us (cv2 "
+          f"cvtColor+inRange+calcBackProject+&=) vs {m['ours_acq']:.0f} us (ours, incl. CamShift) = "
+          f"{m['cv_front'] / m['ours_acq']:.2f}x faster (mean of per-sequence medians; SIMD path: {simd})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
