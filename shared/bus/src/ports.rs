@@ -204,6 +204,11 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Subscriber<T> {
 /// allocated once at the largest frame size (a static allocation never reallocates, so
 /// a subscriber never sees its segment swapped under it).
 pub struct FramePublisher {
+    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        ipc::Service,
+        [u8],
+        FrameHeader,
+    >,
     publisher: iceoryx2::port::publisher::Publisher<ipc::Service, [u8], FrameHeader>,
     notifier: Notifier<ipc::Service>,
     topic: String,
@@ -221,6 +226,7 @@ impl FramePublisher {
             .create()
             .map_err(|e| port_err(topic, "frame publisher", e))?;
         Ok(FramePublisher {
+            service: svc,
             publisher,
             notifier: notifier(node, topic)?,
             topic: topic.to_string(),
@@ -234,6 +240,12 @@ impl FramePublisher {
 
     pub fn max_len(&self) -> usize {
         self.max_len
+    }
+
+    /// Subscribers currently connected to the topic (from any process).
+    pub fn subscriber_count(&self) -> usize {
+        use iceoryx2::service::port_factory::PortFactory as _;
+        self.service.dynamic_config().number_of_subscribers()
     }
 
     /// Loans `len` bytes of shared memory to fill in place; nothing is copied on send.

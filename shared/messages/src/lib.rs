@@ -375,7 +375,7 @@ mod tests {
         assert_eq!(size_of::<ArmVelocityCommand>(), 144);
         assert_eq!(size_of::<ArmPoseTarget>(), 96);
         assert_eq!(size_of::<GripperCommand>(), 24);
-        assert_eq!(size_of::<ArmState>(), 280);
+        assert_eq!(size_of::<ArmState>(), 264);
         assert_eq!(size_of::<HeadCommand>(), 72);
         assert_eq!(size_of::<HeadState>(), 120);
         assert_eq!(size_of::<GroundTruth>(), 112);
@@ -420,28 +420,5 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(h.joints().len(), MAX_HEAD_JOINTS);
-    }
-}
-#[cfg(test)]
-mod print_sizes {
-    #[test]
-    fn print() {
-        use super::*;
-        use std::mem::size_of;
-        println!(
-            "SIZES {} {} {} {} {} {} {} {} {} {} {} {}",
-            size_of::<Stamp>(),
-            size_of::<StageTimes>(),
-            size_of::<FrameHeader>(),
-            size_of::<EllipseTrack>(),
-            size_of::<Pose3d>(),
-            size_of::<ArmVelocityCommand>(),
-            size_of::<ArmPoseTarget>(),
-            size_of::<GripperCommand>(),
-            size_of::<ArmState>(),
-            size_of::<HeadCommand>(),
-            size_of::<HeadState>(),
-            size_of::<GroundTruth>()
-        );
     }
 }

@@ -1,0 +1,224 @@
+//! The foundation under `grasp run`: real processes, real shared memory.
+#![allow(clippy::unwrap_used)]
+
+use std::time::Duration;
+use stereograsp_tests::*;
+
+const LONG: Duration = Duration::from_secs(30);
+
+fn demo_pair(d: &Domain, pub_args: &str, sub_args: &str, sub_extra: &str) -> String {
+    let report = d.dir.join("report.json");
+    format!(
+        r#"
+[[process]]
+name = "demo-sub"
+binary = {sub:?}
+args = [{sub_args} "--report", {report:?}]
+restart = "on-failure"
+backoff_ms = 100
+{sub_extra}
+
+[[process]]
+name = "demo-pub"
+binary = {pubb:?}
+args = [{pub_args}]
+restart = "on-failure"
+backoff_ms = 100
+"#,
+        sub = bin("sg-demo-sub").display().to_string(),
+        pubb = bin("sg-demo-pub").display().to_string(),
+        report = report.display().to_string(),
+    )
+}
+
+#[test]
+fn frames_are_delivered_complete_in_order_and_intact() {
+    let d = Domain::new("dl");
+    let cfg = d.run_config(
+        "run.toml",
+        "stop_timeout_ms = 3000",
+        &demo_pair(
+            &d,
+            r#""--rate-hz", "50", "--count", "150", "--wait-subscribers", "1""#,
+            r#""--until-seq", "149","#,
+            "ends_run = true",
+        ),
+    );
+    let mut run = Run::start(&cfg);
+    let status = run.wait(Duration::from_secs(60));
+    assert!(status.success(), "grasp run failed:\n{}", run.output());
+    let r = wait_report(&d.dir.join("report.json"), LONG, |v| v["last_seq"] == 149);
+    assert_eq!(r["received"], 150, "{r}");
+    assert_eq!(r["missing"], 0, "{r}");
+    assert_eq!(r["out_of_order"], 0, "{r}");
+    assert_eq!(r["corrupt"], 0, "{r}");
+    assert_eq!(r["epochs"], 1, "{r}");
+    assert!(d.shm_files().is_empty(), "left behind: {:?}", d.shm_files());
+}
+
+#[test]
+fn a_killed_child_is_restarted_and_the_stream_resumes() {
+    let d = Domain::new("rs");
+    let cfg = d.run_config(
+        "run.toml",
+        "",
+        &demo_pair(&d, r#""--rate-hz", "50""#, "", ""),
+    );
+    let report = d.dir.join("report.json");
+    let mut run = Run::start(&cfg);
+    let pub1 = run.started_pid("demo-pub", 0);
+    wait_report(&report, LONG, |v| v["received"].as_u64() >= Some(20));
+
+    kill9(pub1);
+    run.wait_line("demo-pub exited (killed by signal 9)", 0, LONG);
+    let pub2 = run.started_pid("demo-pub", 1);
+    assert_ne!(pub1, pub2);
+    let r = wait_report(&report, LONG, |v| {
+        v["epochs"].as_u64() >= Some(2) && v["received_this_epoch"].as_u64() >= Some(20)
+    });
+    assert_eq!(r["corrupt"], 0, "{r}");
+    assert_eq!(r["out_of_order"], 0, "{r}");
+
+    // The subscriber too: the new one picks the stream up from the running publisher.
+    let sub1 = run.started_pid("demo-sub", 0);
+    kill9(sub1);
+    let sub2 = run.started_pid("demo-sub", 1);
+    assert_ne!(sub1, sub2);
+    let _ = std::fs::remove_file(&report);
+    wait_report(&report, LONG, |v| v["received"].as_u64() >= Some(20));
+
+    run.signal(libc::SIGINT);
+    let status = run.wait(LONG);
+    assert!(status.success(), "{}", run.output());
+    assert!(run.output().contains("stop 1/3: cooperative stop"));
+    for pid in [pub2, sub2] {
+        assert!(!alive(pid), "child {pid} outlived the supervisor");
+    }
+    // A killed child's files are cleaned when the run ends.
+    assert!(d.shm_files().is_empty(), "left behind: {:?}", d.shm_files());
+}
+
+#[test]
+fn after_kill9_of_everything_the_next_grasp_command_leaves_nothing() {
+    let d = Domain::new("k9");
+    let cfg = d.run_config(
+        "run.toml",
+        "",
+        &demo_pair(&d, r#""--rate-hz", "50""#, "", ""),
+    );
+    let mut run = Run::start(&cfg);
+    let p = run.started_pid("demo-pub", 0);
+    let s = run.started_pid("demo-sub", 0);
+    wait_report(&d.dir.join("report.json"), LONG, |v| {
+        v["received"].as_u64() >= Some(10)
+    });
+    // Children first, so none of them gets the chance to clean up; then the supervisor.
+    kill9(p);
+    kill9(s);
+    kill9(run.child.id() as i32);
+    let _ = run.wait(LONG);
+    wait_gone(p, LONG);
+    wait_gone(s, LONG);
+    assert!(
+        !d.shm_files().is_empty(),
+        "kill -9 should have left files to clean"
+    );
+    let (status, _out, err) = d.grasp(&["topics"]);
+    assert!(status.success(), "{err}");
+    assert!(d.shm_files().is_empty(), "left behind: {:?}", d.shm_files());
+}
+
+#[test]
+fn children_stop_when_the_supervisor_is_killed() {
+    let d = Domain::new("ps");
+    let cfg = d.run_config(
+        "run.toml",
+        "",
+        &demo_pair(&d, r#""--rate-hz", "50""#, "", ""),
+    );
+    let mut run = Run::start(&cfg);
+    let p = run.started_pid("demo-pub", 0);
+    let s = run.started_pid("demo-sub", 0);
+    wait_report(&d.dir.join("report.json"), LONG, |v| {
+        v["received"].as_u64() >= Some(10)
+    });
+    kill9(run.child.id() as i32);
+    let _ = run.wait(LONG);
+    // PR_SET_PDEATHSIG: the kernel sends SIGTERM; they leave their loops cleanly.
+    wait_gone(p, LONG);
+    wait_gone(s, LONG);
+    let (status, _, err) = d.grasp(&["topics"]);
+    assert!(status.success(), "{err}");
+    assert!(d.shm_files().is_empty(), "left behind: {:?}", d.shm_files());
+}
+
+#[test]
+fn hz_reports_the_configured_rate() {
+    let d = Domain::new("hz");
+    let cfg = d.run_config(
+        "run.toml",
+        "",
+        &demo_pair(&d, r#""--rate-hz", "30""#, "", ""),
+    );
+    let _run = Run::start(&cfg);
+    wait_report(&d.dir.join("report.json"), LONG, |v| {
+        v["received"].as_u64() >= Some(5)
+    });
+    let (status, out, err) = d.grasp(&["hz", "demo/frames", "--duration", "3"]);
+    assert!(status.success(), "{err}");
+    let summary = out
+        .lines()
+        .find(|l| l.starts_with("summary"))
+        .unwrap_or_else(|| panic!("{out}"));
+    let rate: f64 = summary
+        .split("mean rate ")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|r| r.parse().ok())
+        .unwrap_or_else(|| panic!("{summary}"));
+    assert!((rate - 30.0).abs() < 3.0, "{summary}");
+    let (status, out, _) = d.grasp(&["topics"]);
+    assert!(status.success());
+    assert!(out.contains("stereograsp/demo/frames"), "{out}");
+    assert!(out.contains("publishers:  demo-pub"), "{out}");
+    assert!(out.contains("demo-sub"), "{out}");
+}
+
+fn refused(d: &Domain, processes: &str, supervisor: &str, expect: &[&str]) {
+    let cfg = d.run_config("bad.toml", supervisor, processes);
+    let mut run = Run::start(&cfg);
+    let status = run.wait(LONG);
+    let out = run.output();
+    assert!(!status.success(), "accepted a bad config:\n{out}");
+    assert!(
+        out.contains("bad.toml"),
+        "error does not name the file:\n{out}"
+    );
+    for e in expect {
+        assert!(out.contains(e), "error does not mention {e:?}:\n{out}");
+    }
+    assert!(!out.contains("] started "), "something started:\n{out}");
+    assert!(d.shm_files().is_empty());
+}
+
+#[test]
+fn bad_configs_are_refused_before_anything_starts() {
+    let d = Domain::new("bc");
+    let sub = bin("sg-demo-sub").display().to_string();
+    let ok = format!("[[process]]\nname = \"a\"\nbinary = {sub:?}\n");
+    refused(&d, &format!("{ok}cores = 1\n"), "", &["cores"]);
+    refused(&d, &format!("{ok}core = \"zero\"\n"), "", &["core"]);
+    refused(
+        &d,
+        "[[process]]\nname = \"a\"\nbinary = \"sg-no-such-binary\"\n",
+        "",
+        &["process[0].binary", "sg-no-such-binary"],
+    );
+    refused(
+        &d,
+        &format!("{ok}core = 4096\n"),
+        "",
+        &["process[0].core = 4096"],
+    );
+    refused(&d, &ok, "stop_timeout = 3", &["stop_timeout"]);
+}

@@ -1,0 +1,285 @@
+//! Helpers for the system tests: locate the workspace's binaries, give each test its own
+//! iceoryx2 domain and scratch folder, run `grasp` with its output captured line by line,
+//! and look for leftover shared-memory files.
+//!
+//! Not a test framework: no retries and no sleeps standing in for conditions — every
+//! wait is for an observable fact (a log line, a report value, a process exit) with a
+//! generous deadline so a loaded CI machine is slow but not flaky.
+#![allow(clippy::unwrap_used)]
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// The directory holding the workspace binaries of this profile (target/debug).
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    // target/<profile>/deps/<test>-<hash>
+    exe.parent().unwrap().parent().unwrap().to_path_buf()
+}
+
+pub fn bin(name: &str) -> PathBuf {
+    let p = bin_dir().join(name);
+    assert!(
+        p.is_file(),
+        "{} is missing: build the binaries first (cargo build --workspace --bins, or scripts/test)",
+        p.display()
+    );
+    p
+}
+
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+/// One test's isolated world: an iceoryx2 prefix nobody else uses and a scratch folder.
+pub struct Domain {
+    pub prefix: String,
+    pub dir: PathBuf,
+}
+
+impl Domain {
+    pub fn new(tag: &str) -> Domain {
+        static N: AtomicU32 = AtomicU32::new(0);
+        let n = N.fetch_add(1, Ordering::Relaxed);
+        let prefix = format!("sgt{}{}x{n}_", tag, std::process::id());
+        let dir = std::env::temp_dir().join(format!("stereograsp-test-{prefix}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        Domain { prefix, dir }
+    }
+
+    pub fn iceoryx_config(&self) -> PathBuf {
+        repo_root().join("config/iceoryx2.toml")
+    }
+
+    /// Writes a run config for this domain; `processes` is the `[[process]]` part.
+    pub fn run_config(&self, name: &str, supervisor: &str, processes: &str) -> PathBuf {
+        let text = format!(
+            "[bus]\niceoryx_config = {:?}\nprefix = {:?}\n\n[supervisor]\n{supervisor}\n\n{processes}",
+            self.iceoryx_config().display().to_string(),
+            self.prefix
+        );
+        let p = self.dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    pub fn bus_args(&self) -> Vec<String> {
+        vec![
+            "--iceoryx-config".into(),
+            self.iceoryx_config().display().to_string(),
+            "--bus-prefix".into(),
+            self.prefix.clone(),
+        ]
+    }
+
+    /// Files of this domain in /dev/shm and under /tmp/iceoryx2.
+    pub fn shm_files(&self) -> Vec<PathBuf> {
+        let mut out = Vec::new();
+        for root in ["/dev/shm", "/tmp/iceoryx2"] {
+            collect(Path::new(root), &self.prefix, &mut out);
+        }
+        out
+    }
+
+    /// Runs a short `grasp` command in this domain and returns (status, stdout, stderr).
+    pub fn grasp(&self, args: &[&str]) -> (ExitStatus, String, String) {
+        let out = Command::new(bin("grasp"))
+            .args(args)
+            .args(self.bus_args())
+            .output()
+            .unwrap();
+        (
+            out.status,
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    }
+}
+
+fn collect(dir: &Path, prefix: &str, out: &mut Vec<PathBuf>) {
+    let Ok(rd) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in rd.flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            collect(&p, prefix, out);
+        } else if e.file_name().to_string_lossy().starts_with(prefix) {
+            out.push(p);
+        }
+    }
+}
+
+impl Drop for Domain {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// A running `grasp run` with its output collected.
+pub struct Run {
+    pub child: Child,
+    lines: Arc<Mutex<Vec<String>>>,
+}
+
+impl Run {
+    pub fn start(config: &Path) -> Run {
+        let mut child = Command::new(bin("grasp"))
+            .arg("run")
+            .arg(config)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let lines = Arc::new(Mutex::new(Vec::new()));
+        for stream in [
+            Box::new(child.stdout.take().unwrap()) as Box<dyn std::io::Read + Send>,
+            Box::new(child.stderr.take().unwrap()),
+        ] {
+            let lines = lines.clone();
+            std::thread::spawn(move || {
+                for l in BufReader::new(stream).lines().map_while(Result::ok) {
+                    lines.lock().unwrap().push(l);
+                }
+            });
+        }
+        Run { child, lines }
+    }
+
+    pub fn output(&self) -> String {
+        self.lines.lock().unwrap().join("\n")
+    }
+
+    /// Waits for a line containing `needle`, after skipping `skip` earlier matches.
+    pub fn wait_line(&self, needle: &str, skip: usize, timeout: Duration) -> String {
+        let end = Instant::now() + timeout;
+        loop {
+            if let Some(l) = self
+                .lines
+                .lock()
+                .unwrap()
+                .iter()
+                .filter(|l| l.contains(needle))
+                .nth(skip)
+            {
+                return l.clone();
+            }
+            assert!(
+                Instant::now() < end,
+                "no line containing {needle:?} (match #{skip}) within {timeout:?}; output:\n{}",
+                self.output()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// The pid in a supervisor line like `[grasp] started NAME pid 123 ...`.
+    pub fn started_pid(&self, name: &str, nth: usize) -> i32 {
+        let l = self.wait_line(
+            &format!("started {name} pid "),
+            nth,
+            Duration::from_secs(20),
+        );
+        let rest = l.split(" pid ").nth(1).unwrap();
+        rest.split_whitespace().next().unwrap().parse().unwrap()
+    }
+
+    pub fn signal(&self, sig: i32) {
+        // SAFETY: signalling our own child process.
+        unsafe {
+            libc::kill(self.child.id() as i32, sig);
+        }
+    }
+
+    pub fn wait(&mut self, timeout: Duration) -> ExitStatus {
+        let end = Instant::now() + timeout;
+        loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                // Let the reader threads take the last lines.
+                std::thread::sleep(Duration::from_millis(100));
+                return s;
+            }
+            if Instant::now() >= end {
+                let _ = self.child.kill();
+                panic!(
+                    "grasp run did not end within {timeout:?}; output:\n{}",
+                    self.output()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Run {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            self.signal(libc::SIGTERM);
+            let _ = self.wait(Duration::from_secs(10));
+        }
+    }
+}
+
+pub fn alive(pid: i32) -> bool {
+    // A zombie has a /proc entry too; state Z counts as gone.
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(s) => !s
+            .split(')')
+            .nth(1)
+            .is_some_and(|r| r.trim_start().starts_with('Z')),
+        Err(_) => false,
+    }
+}
+
+pub fn wait_gone(pid: i32, timeout: Duration) {
+    let end = Instant::now() + timeout;
+    while alive(pid) {
+        assert!(
+            Instant::now() < end,
+            "process {pid} still alive after {timeout:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+pub fn kill9(pid: i32) {
+    // SAFETY: kill(2) on a pid we spawned (indirectly) in this test.
+    unsafe {
+        libc::kill(pid, libc::SIGKILL);
+    }
+}
+
+/// Reads a demo-sub report once it satisfies `ok`.
+pub fn wait_report(
+    path: &Path,
+    timeout: Duration,
+    ok: impl Fn(&serde_json::Value) -> bool,
+) -> serde_json::Value {
+    let end = Instant::now() + timeout;
+    let mut last = serde_json::Value::Null;
+    loop {
+        if let Ok(text) = std::fs::read_to_string(path)
+            && let Ok(v) = serde_json::from_str::<serde_json::Value>(&text)
+        {
+            if ok(&v) {
+                return v;
+            }
+            last = v;
+        }
+        assert!(
+            Instant::now() < end,
+            "report {} never satisfied the condition; last: {last}",
+            path.display()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
