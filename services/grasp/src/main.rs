@@ -5,6 +5,7 @@ mod bench;
 mod config;
 mod supervisor;
 mod tools;
+mod track;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -58,6 +59,8 @@ enum Cmd {
         #[command(flatten)]
         bus: bus::cli::BusArgs,
     },
+    /// Track a PNG sequence with CAMSHIFT (OpenCV-sample semantics), one JSON line per frame.
+    Track(track::TrackArgs),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCmd),
@@ -139,6 +142,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Cmd::Bench(BenchCmd::Transport(a)) => {
             bench::transport(&a)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Track(a) => {
+            track::run(&a)?;
             Ok(ExitCode::SUCCESS)
         }
         Cmd::BenchPeer(a) => {
