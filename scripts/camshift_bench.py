@@ -9,8 +9,9 @@ OpenCV per frame, as its camshift sample: cvtColor(BGR2HSV), inRange, calcBackPr
 (back-projection evaluated only inside the windows CamShift reads; same results) and a
 full-frame acquisition (one fused pass + CamShift until the window settles). Ratios:
 tracking = cv2 full pipeline / ours fast path; acquisition = cv2 front end (the three
-passes plus &=) / ours acquisition. cv2 times include Python's per-call overhead
-(a few microseconds per frame).
+passes plus &=) / ours acquisition, both over the sequence (each frame new, so read
+from memory) and cache-hot (each frame 8 times in a row, median of single calls).
+cv2 times include Python's per-call overhead (a few microseconds per frame).
 """
 
 import argparse
@@ -56,7 +57,17 @@ def cv2_times(cv2, np, seq, reps):
             prob = cv2.calcBackProject([hsv], [0], hist, [0, 180], 1)
             prob &= mask
         front.append((time.perf_counter() - t) / n * 1e6)
-    return statistics.median(full), min(full), statistics.median(front), min(front)
+    hot = []
+    for f in seq.frames:
+        for _ in range(8):
+            t = time.perf_counter()
+            hsv = cv2.cvtColor(f, cv2.COLOR_BGR2HSV)
+            mask = cv2.inRange(hsv, lo, hi)
+            prob = cv2.calcBackProject([hsv], [0], hist, [0, 180], 1)
+            prob &= mask
+            hot.append((time.perf_counter() - t) * 1e6)
+    return (statistics.median(full), min(full), statistics.median(front), min(front),
+            statistics.median(hot))
 
 
 def main():
@@ -72,10 +83,12 @@ def main():
           f"(median, min in brackets)")
     seqs = [s for s in cc.make_sequences() if s.name in SEQUENCES]
     head = (f"{'sequence':<15}{'frames':>7}{'cv2 full':>16}{'ours track':>16}{'ratio':>7}"
-            f"{'cv2 3-pass':>16}{'ours acquire':>16}{'ratio':>7}{'ours fused bp':>16}{'px/frame':>10}")
+            f"{'cv2 3-pass':>16}{'ours acquire':>16}{'ratio':>7}{'ours fused bp':>16}{'px/frame':>10}"
+            f"{'hot: cv2 3-pass':>16}{'ours acq':>9}{'ratio':>7}")
     print(head)
     print("-" * len(head))
-    tot = {"cv_full": [], "ours_track": [], "cv_front": [], "ours_acq": []}
+    tot = {"cv_full": [], "ours_track": [], "cv_front": [], "ours_acq": [], "cv_front_hot": [],
+           "ours_acq_hot": []}
     with tempfile.TemporaryDirectory() as tmp:
         for seq in seqs:
             d = os.path.join(tmp, seq.name)
@@ -89,14 +102,18 @@ def main():
             if p.returncode != 0:
                 sys.exit(f"grasp track --bench failed: {p.stderr}")
             ours = json.loads(p.stdout)
-            full_med, full_min, front_med, front_min = cv2_times(cv2, np, seq, args.reps)
+            full_med, full_min, front_med, front_min, front_hot = cv2_times(cv2, np, seq, args.reps)
             tr, acq, bp = ours["track_fast_us"], ours["acquire_us"], ours["backproject_fused_us"]
             print(f"{seq.name:<15}{len(seq.frames):>7}"
                   f"{full_med:>9.1f} [{full_min:>4.0f}]{tr['median']:>9.1f} [{tr['min']:>4.0f}]"
                   f"{full_med / tr['median']:>6.1f}x"
                   f"{front_med:>9.1f} [{front_min:>4.0f}]{acq['median']:>9.1f} [{acq['min']:>4.0f}]"
                   f"{front_med / acq['median']:>6.2f}x"
-                  f"{bp['median']:>9.1f} [{bp['min']:>4.0f}]{ours['evaluated_pixels_per_frame']:>10.0f}")
+                  f"{bp['median']:>9.1f} [{bp['min']:>4.0f}]{ours['evaluated_pixels_per_frame']:>10.0f}"
+                  f"{front_hot:>16.1f}{ours['acquire_hot_us']['median']:>9.1f}"
+                  f"{front_hot / ours['acquire_hot_us']['median']:>6.2f}x")
+            tot["cv_front_hot"].append(front_hot)
+            tot["ours_acq_hot"].append(ours["acquire_hot_us"]["median"])
             tot["cv_full"].append(full_med)
             tot["ours_track"].append(tr["median"])
             tot["cv_front"].append(front_med)
@@ -106,7 +123,9 @@ def main():
     print(f"SUMMARY: tracking {m['cv_full']:.0f} us (cv2) vs {m['ours_track']:.1f} us (ours) = "
           f"{m['cv_full'] / m['ours_track']:.1f}x faster; acquisition {m['cv_front']:.0f} us (cv2 "
           f"cvtColor+inRange+calcBackProject+&=) vs {m['ours_acq']:.0f} us (ours, incl. CamShift) = "
-          f"{m['cv_front'] / m['ours_acq']:.2f}x faster (mean of per-sequence medians; SIMD path: {simd})")
+          f"{m['cv_front'] / m['ours_acq']:.2f}x faster; cache-hot acquisition {m['cv_front_hot']:.0f} vs "
+          f"{m['ours_acq_hot']:.0f} us = {m['cv_front_hot'] / m['ours_acq_hot']:.2f}x "
+          f"(means of per-sequence medians; SIMD path: {simd})")
     return 0
 
 

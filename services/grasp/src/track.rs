@@ -351,6 +351,23 @@ fn bench(args: &TrackArgs, s: &Setup, first: Frame, rest: &[PathBuf]) -> Result<
         }
         backproject.push(t.elapsed().as_secs_f64());
     }
+    // Cache-hot figures: each frame HOT_REPEATS times in a row, median of single calls
+    // (the frame just written by the camera is usually still in cache).
+    const HOT_REPEATS: usize = 8;
+    let mut acquire_hot = Vec::new();
+    let mut backproject_hot = Vec::new();
+    for f in &frames {
+        let view = f.view()?;
+        for _ in 0..HOT_REPEATS {
+            tracker.reset();
+            let t = Instant::now();
+            let _ = tracker.step(view);
+            acquire_hot.push(t.elapsed().as_secs_f64());
+            let t = Instant::now();
+            kernel.back_project(view, &mut bp);
+            backproject_hot.push(t.elapsed().as_secs_f64());
+        }
+    }
     // The state machine over the sequence (tracking, losing, re-acquiring).
     let mut tracker_pass = Vec::with_capacity(reps);
     let mut tracked = 0usize;
@@ -372,6 +389,8 @@ fn bench(args: &TrackArgs, s: &Setup, first: Frame, rest: &[PathBuf]) -> Result<
     let (acq_med, acq_min) = per_frame_us(acquire, n);
     let (bp_med, bp_min) = per_frame_us(backproject, n);
     let (tr_med, tr_min) = per_frame_us(tracker_pass, n);
+    let (acq_hot_med, acq_hot_min) = per_frame_us(acquire_hot, 1);
+    let (bp_hot_med, bp_hot_min) = per_frame_us(backproject_hot, 1);
     let out = json!({
         "frames": n,
         "width": frames[0].width,
@@ -381,11 +400,13 @@ fn bench(args: &TrackArgs, s: &Setup, first: Frame, rest: &[PathBuf]) -> Result<
         "track_reference_us": {"median": ref_med, "min": ref_min},
         "acquire_us": {"median": acq_med, "min": acq_min},
         "backproject_fused_us": {"median": bp_med, "min": bp_min},
+        "acquire_hot_us": {"median": acq_hot_med, "min": acq_hot_min},
+        "backproject_fused_hot_us": {"median": bp_hot_med, "min": bp_hot_min},
         "tracker_state_machine_us": {"median": tr_med, "min": tr_min},
         "evaluated_pixels_per_frame": evaluated as f64 / n as f64,
         "acquired_frames": acquired,
         "tracker_tracked_frames": tracked,
-        "simd": kernel.uses_simd(),
+        "simd": format!("{:?}", kernel.simd()),
     });
     println!("{out}");
     Ok(())

@@ -302,6 +302,7 @@ pub fn mean_shift<S: MomentSource + ?Sized>(
     let niters = criteria.max_count.map_or(100, |n| n.max(1));
 
     let mut cur = window;
+    let mut prev: Option<(Rect, AbsMoments)> = None;
     let mut i = 0;
     while i < niters {
         cur = cur.intersect(&image);
@@ -311,7 +312,12 @@ pub fn mean_shift<S: MomentSource + ?Sized>(
         }
         cur.width = cur.width.max(1);
         cur.height = cur.height.max(1);
-        let m = src.moments(cur, false);
+        let abs = match prev {
+            Some((pr, pm)) => shifted_moments(src, pr, pm, cur),
+            None => AbsMoments::of(src, cur),
+        };
+        prev = Some((cur, abs));
+        let m = abs.local(cur);
         if m.m00 == 0 {
             break;
         }
@@ -332,6 +338,88 @@ pub fn mean_shift<S: MomentSource + ?Sized>(
         window: cur,
         iterations: i,
     })
+}
+
+/// Order 0 and 1 moments in image coordinates, so that moments of overlapping
+/// windows can be combined. Exact integers; wrapping arithmetic is exact here because
+/// every final value is a true non-negative sum that fits in u64.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct AbsMoments {
+    m00: u64,
+    m10: u64,
+    m01: u64,
+}
+
+impl AbsMoments {
+    fn of<S: MomentSource + ?Sized>(src: &mut S, r: Rect) -> Self {
+        if r.is_empty() {
+            return Self::default();
+        }
+        let m = src.moments(r, false);
+        Self {
+            m00: m.m00,
+            m10: m.m10 + r.x as u64 * m.m00,
+            m01: m.m01 + r.y as u64 * m.m00,
+        }
+    }
+    fn add(self, o: Self) -> Self {
+        Self {
+            m00: self.m00.wrapping_add(o.m00),
+            m10: self.m10.wrapping_add(o.m10),
+            m01: self.m01.wrapping_add(o.m01),
+        }
+    }
+    fn sub(self, o: Self) -> Self {
+        Self {
+            m00: self.m00.wrapping_sub(o.m00),
+            m10: self.m10.wrapping_sub(o.m10),
+            m01: self.m01.wrapping_sub(o.m01),
+        }
+    }
+    /// Back to coordinates local to `r`, as cv::moments on the ROI gives them.
+    fn local(self, r: Rect) -> RawMoments {
+        RawMoments {
+            m00: self.m00,
+            m10: self.m10.wrapping_sub(r.x as u64 * self.m00),
+            m01: self.m01.wrapping_sub(r.y as u64 * self.m00),
+            ..RawMoments::default()
+        }
+    }
+}
+
+/// `r` minus `inner` (which lies inside `r`) as up to four disjoint rectangles.
+fn difference(r: Rect, inner: Rect) -> [Rect; 4] {
+    let (rx1, ry1) = (r.x + r.width, r.y + r.height);
+    let (ix1, iy1) = (inner.x + inner.width, inner.y + inner.height);
+    [
+        Rect::new(r.x, r.y, inner.x - r.x, r.height),
+        Rect::new(ix1, r.y, rx1 - ix1, r.height),
+        Rect::new(inner.x, r.y, inner.width, inner.y - r.y),
+        Rect::new(inner.x, iy1, inner.width, ry1 - iy1),
+    ]
+}
+
+/// Moments of `new` from those of `old`: subtract what leaves, add what enters.
+/// meanShift windows keep their size and move a few pixels, so this reads a thin
+/// border instead of the whole window; when the two barely overlap it reads `new`.
+fn shifted_moments<S: MomentSource + ?Sized>(
+    src: &mut S,
+    old: Rect,
+    old_m: AbsMoments,
+    new: Rect,
+) -> AbsMoments {
+    let inter = old.intersect(&new);
+    if inter.area() * 2 < new.area() {
+        return AbsMoments::of(src, new);
+    }
+    let mut m = old_m;
+    for r in difference(old, inter) {
+        m = m.sub(AbsMoments::of(src, r));
+    }
+    for r in difference(new, inter) {
+        m = m.add(AbsMoments::of(src, r));
+    }
+    m
 }
 
 /// Pixels CamShift adds on each side of the meanShift window before taking the moments.
@@ -495,6 +583,29 @@ mod tests {
             (m.m00, m.m10, m.m01, m.m20),
             (255 * 8192, 255 * 4095 * 4096, 255 * 4096, 0)
         );
+    }
+
+    #[test]
+    fn shifted_moments_equal_direct_moments() {
+        let img = ellipse(120, 90, 60.0, 40.0, 30.0, 15.0, 20.0, 255);
+        let mut v = img.view();
+        let old = Rect::new(30, 20, 50, 40);
+        let om = AbsMoments::of(&mut v, old);
+        for (dx, dy) in [
+            (0, 0),
+            (3, -2),
+            (-7, 5),
+            (20, 0),
+            (0, -15),
+            (40, 30),
+            (-30, 25),
+        ] {
+            let new = Rect::new(old.x + dx, old.y + dy, old.width, old.height);
+            let new = new.intersect(&Rect::new(0, 0, 120, 90));
+            let want = AbsMoments::of(&mut v, new);
+            assert_eq!(shifted_moments(&mut v, old, om, new), want, "{dx} {dy}");
+            assert_eq!(want.local(new).m10, v.moments(new, false).m10);
+        }
     }
 
     #[test]

@@ -27,7 +27,15 @@ pub struct FusedKernel {
     /// The same tables widened for 32-bit gathers.
     dmin32: [i32; 256],
     lut32: [i32; 256],
-    simd: bool,
+    simd: Simd,
+}
+
+/// Which row kernel runs, chosen once from the CPU's features.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Simd {
+    None,
+    Avx2,
+    Avx512,
 }
 
 impl FusedKernel {
@@ -55,14 +63,20 @@ impl FusedKernel {
         }
     }
 
-    /// The kernel without the SIMD path (for comparing the two).
-    pub fn scalar_only(mut self) -> Self {
-        self.simd = false;
+    /// The same kernel restricted to `simd` (or less, if the CPU lacks it), for
+    /// comparing the paths.
+    pub fn with_simd(mut self, simd: Simd) -> Self {
+        let best = simd_available();
+        self.simd = match (simd, best) {
+            (Simd::Avx512, Simd::Avx512) => Simd::Avx512,
+            (Simd::Avx512 | Simd::Avx2, Simd::Avx512 | Simd::Avx2) => Simd::Avx2,
+            _ => Simd::None,
+        };
         self
     }
 
-    /// True when rows use the AVX2 path.
-    pub fn uses_simd(&self) -> bool {
+    /// The row kernel in use.
+    pub fn simd(&self) -> Simd {
         self.simd
     }
 
@@ -90,12 +104,15 @@ impl FusedKernel {
     pub fn eval_row(&self, rgb: &[u8], out: &mut [u8]) {
         let n = out.len().min(rgb.len() / 3);
         let (rgb, out) = (&rgb[..3 * n], &mut out[..n]);
-        let mut done = 0;
+        // SAFETY: `simd` names a feature set only after it was detected on this CPU.
         #[cfg(target_arch = "x86_64")]
-        if self.simd {
-            // SAFETY: `simd` is only true when AVX2 was detected on this CPU.
-            done = unsafe { avx2::eval_row(self, rgb, out) };
-        }
+        let done = match self.simd {
+            Simd::Avx512 => unsafe { avx512::eval_row(self, rgb, out) },
+            Simd::Avx2 => unsafe { avx2::eval_row(self, rgb, out) },
+            Simd::None => 0,
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let done = 0;
         for (o, p) in out[done..].iter_mut().zip(rgb[3 * done..].chunks_exact(3)) {
             *o = self.eval(p[0], p[1], p[2]);
         }
@@ -105,21 +122,47 @@ impl FusedKernel {
     /// frame).
     pub fn back_project(&self, frame: RgbView<'_>, out: &mut GrayImage) {
         out.resize(frame.width(), frame.height());
-        for y in 0..frame.height() {
+        let h = frame.height();
+        for y in 0..h {
+            if y + PREFETCH_ROWS < h {
+                prefetch(frame.row(y + PREFETCH_ROWS));
+            }
             self.eval_row(frame.row(y), out.row_mut(y));
         }
     }
 }
 
-fn simd_available() -> bool {
+/// How many rows ahead to prefetch. A new camera frame is usually not in cache; the
+/// hardware prefetcher restarts at every 4 KiB page, and asking for the rows a few ahead
+/// cut a cold 640x480 pass by about a quarter (measured on the dev VM).
+const PREFETCH_ROWS: usize = 6;
+
+#[inline]
+fn prefetch(bytes: &[u8]) {
     #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2")
+    for off in (0..bytes.len()).step_by(64) {
+        // SAFETY: a prefetch is only a hint and never faults; the address is inside
+        // `bytes` anyway.
+        unsafe {
+            use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+            _mm_prefetch::<_MM_HINT_T0>(bytes.as_ptr().add(off).cast());
+        }
     }
     #[cfg(not(target_arch = "x86_64"))]
+    let _ = bytes;
+}
+
+fn simd_available() -> Simd {
+    #[cfg(target_arch = "x86_64")]
     {
-        false
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            return Simd::Avx512;
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return Simd::Avx2;
+        }
     }
+    Simd::None
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -219,6 +262,97 @@ mod avx2 {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::FusedKernel;
+    use crate::hsv::HDIV;
+    use std::arch::x86_64::*;
+
+    /// [`super::avx2::eval_row`] 16 pixels at a time; returns how many were done.
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn eval_row(k: &FusedKernel, rgb: &[u8], out: &mut [u8]) -> usize {
+        let n = out.len().min(rgb.len() / 3);
+        const Z: i8 = -1;
+        // Per 8 pixels (24 bytes) as in the AVX2 kernel: pixels 0..=4 from a load at byte
+        // 0, 5..=7 from a load at byte 8; bytes land in the low 8 of each pick.
+        let pick = |c: i8| {
+            (
+                _mm_setr_epi8(
+                    c,
+                    c + 3,
+                    c + 6,
+                    c + 9,
+                    c + 12,
+                    Z,
+                    Z,
+                    Z,
+                    Z,
+                    Z,
+                    Z,
+                    Z,
+                    Z,
+                    Z,
+                    Z,
+                    Z,
+                ),
+                _mm_setr_epi8(Z, Z, Z, Z, Z, c + 7, c + 10, c + 13, Z, Z, Z, Z, Z, Z, Z, Z),
+            )
+        };
+        let picks = [pick(0), pick(1), pick(2)];
+        let half = _mm512_set1_epi32(1 << 11);
+        let k180 = _mm512_set1_epi32(180);
+        let k255 = _mm512_set1_epi32(255);
+        let zero = _mm512_setzero_si512();
+        let mut i = 0;
+        while i + 16 <= n {
+            // SAFETY: pixels i..i+16 are inside `rgb`, so the four 16-byte loads (bytes
+            // 3i + {0, 8, 24, 32} .. +16, at most 3i + 48) are in bounds; the 16-byte
+            // store covers out[i..i+16]; gathers index 256-entry tables with values in
+            // 0..=255.
+            unsafe {
+                let p = rgb.as_ptr().add(3 * i);
+                let l0 = _mm_loadu_si128(p.cast());
+                let l1 = _mm_loadu_si128(p.add(8).cast());
+                let l2 = _mm_loadu_si128(p.add(24).cast());
+                let l3 = _mm_loadu_si128(p.add(32).cast());
+                let chan = |(a, b): (__m128i, __m128i)| {
+                    let first = _mm_or_si128(_mm_shuffle_epi8(l0, a), _mm_shuffle_epi8(l1, b));
+                    let second = _mm_or_si128(_mm_shuffle_epi8(l2, a), _mm_shuffle_epi8(l3, b));
+                    _mm512_cvtepu8_epi32(_mm_unpacklo_epi64(first, second))
+                };
+                let r = chan(picks[0]);
+                let g = chan(picks[1]);
+                let b = chan(picks[2]);
+                let v = _mm512_max_epi32(_mm512_max_epi32(r, g), b);
+                let mn = _mm512_min_epi32(_mm512_min_epi32(r, g), b);
+                let d = _mm512_sub_epi32(v, mn);
+                let dmin = _mm512_i32gather_epi32::<4>(v, k.dmin32.as_ptr());
+                let pass = _mm512_cmpge_epi32_mask(d, dmin);
+                let h_r = _mm512_sub_epi32(g, b);
+                let h_g = _mm512_add_epi32(_mm512_sub_epi32(b, r), _mm512_add_epi32(d, d));
+                let h_b = _mm512_add_epi32(_mm512_sub_epi32(r, g), _mm512_slli_epi32::<2>(d));
+                let is_r = _mm512_cmpeq_epi32_mask(v, r);
+                let is_g = _mm512_cmpeq_epi32_mask(v, g);
+                let h = _mm512_mask_blend_epi32(is_g, h_b, h_g);
+                let h = _mm512_mask_blend_epi32(is_r, h, h_r);
+                let hdiv = _mm512_i32gather_epi32::<4>(d, HDIV.as_ptr());
+                let h =
+                    _mm512_srai_epi32::<12>(_mm512_add_epi32(_mm512_mullo_epi32(h, hdiv), half));
+                let neg = _mm512_cmplt_epi32_mask(h, zero);
+                let h = _mm512_mask_add_epi32(h, neg, h, k180);
+                let h = _mm512_and_si512(h, k255);
+                let val = _mm512_mask_i32gather_epi32::<4>(zero, pass, h, k.lut32.as_ptr());
+                _mm_storeu_si128(out.as_mut_ptr().add(i).cast(), _mm512_cvtepi32_epi8(val));
+            }
+            i += 16;
+        }
+        i
+    }
+}
+
 /// Reusable scratch for the lazy back-projection: a frame-sized value cache plus, per
 /// row, the interval of columns already evaluated for the current frame. Windows move
 /// a few pixels per meanShift iteration, so each row's evaluated columns stay one
@@ -291,7 +425,11 @@ impl LazyBackProjection<'_, '_> {
 
     fn ensure(&mut self, r: Rect) {
         let (x0, x1) = (r.x as u32, (r.x + r.width) as u32);
-        for y in r.y as usize..(r.y + r.height) as usize {
+        let y_end = (r.y + r.height) as usize;
+        for y in r.y as usize..y_end {
+            if y + PREFETCH_ROWS < y_end {
+                prefetch(&self.frame.row(y + PREFETCH_ROWS)[3 * x0 as usize..3 * x1 as usize]);
+            }
             let (lo, hi) = (self.scratch.lo[y], self.scratch.hi[y]);
             if lo >= hi {
                 self.eval_span(y, x0 as usize, x1 as usize);
@@ -379,9 +517,12 @@ mod tests {
 
     #[test]
     fn simd_rows_equal_scalar_on_all_colours() {
-        for model in models() {
-            let k = FusedKernel::new(&model);
-            let scalar = k.clone().scalar_only();
+        for (model, simd) in models()
+            .into_iter()
+            .flat_map(|m| [(m.clone(), Simd::Avx2), (m, Simd::Avx512)])
+        {
+            let k = FusedKernel::new(&model).with_simd(simd);
+            let scalar = k.clone().with_simd(Simd::None);
             // One row per (r, g): all 256 b values, then odd-length rows to exercise
             // tails. Every r in release builds, every 5th in debug builds (opt-level 0
             // makes the scalar reference slow).
@@ -401,7 +542,7 @@ mod tests {
                     };
                     k.eval_row(&rgb[..3 * len], &mut a[..len]);
                     scalar.eval_row(&rgb[..3 * len], &mut b[..len]);
-                    assert_eq!(a[..len], b[..len], "r {r} g {g}");
+                    assert_eq!(a[..len], b[..len], "{:?} r {r} g {g}", k.simd());
                 }
             }
         }

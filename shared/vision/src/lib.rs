@@ -33,7 +33,7 @@ pub use camshift::{
     TermCriteria, cam_shift, mean_shift,
 };
 pub use error::VisionError;
-pub use fast::{FastBackProjection, FusedKernel};
+pub use fast::{FastBackProjection, FusedKernel, Simd};
 pub use hsv::HsvImage;
 pub use image::{GrayImage, GrayView, MAX_DIMENSION, RgbView};
 pub use model::{HueModel, MaskParams};

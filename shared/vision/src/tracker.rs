@@ -272,12 +272,19 @@ impl Tracker {
 fn strongest_region(prob: &GrayImage) -> Option<Rect> {
     let (w, h) = (prob.width(), prob.height());
     let (bw, bh) = (w.div_ceil(ACQUIRE_BLOCK), h.div_ceil(ACQUIRE_BLOCK));
+    // Column sums over each band of ACQUIRE_BLOCK rows (16 * 255 fits u16, and the
+    // column loop vectorises), then per-block sums of those.
     let mut sums = vec![0u32; bw * bh];
-    for y in 0..h {
-        let row = &prob.as_slice()[y * w..(y + 1) * w];
-        let base = (y / ACQUIRE_BLOCK) * bw;
-        for (bx, chunk) in row.chunks(ACQUIRE_BLOCK).enumerate() {
-            sums[base + bx] += chunk.iter().map(|&v| u32::from(v)).sum::<u32>();
+    let mut cols = vec![0u16; w];
+    for by in 0..bh {
+        cols.fill(0);
+        for y in by * ACQUIRE_BLOCK..((by + 1) * ACQUIRE_BLOCK).min(h) {
+            for (c, &v) in cols.iter_mut().zip(&prob.as_slice()[y * w..(y + 1) * w]) {
+                *c += u16::from(v);
+            }
+        }
+        for (bx, chunk) in cols.chunks(ACQUIRE_BLOCK).enumerate() {
+            sums[by * bw + bx] = chunk.iter().map(|&c| u32::from(c)).sum();
         }
     }
     // Ties go to the first block in raster order, so the result is deterministic.
