@@ -83,6 +83,11 @@ fn secs(v: f64, flag: &str) -> Result<Duration> {
 }
 
 fn main() -> ExitCode {
+    // Like any Unix filter: `grasp topics | head` ends quietly when the reader goes.
+    // SAFETY: restoring the default disposition of SIGPIPE before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     match run(cli) {
         Ok(code) => code,

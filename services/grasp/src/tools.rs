@@ -154,6 +154,7 @@ fn subscribe_lines(
         Kind::HeadCommand => typed!(m::HeadCommand),
         Kind::HeadState => typed!(m::HeadState),
         Kind::GroundTruth => typed!(m::GroundTruth),
+        Kind::SimToolPose => typed!(m::SimToolPose),
         Kind::Stamp => typed!(m::Stamp),
     }
 }

@@ -101,6 +101,7 @@ impl Bus {
             Kind::HeadCommand => ports_of!(self, topic, b.publish_subscribe::<m::HeadCommand>()),
             Kind::HeadState => ports_of!(self, topic, b.publish_subscribe::<m::HeadState>()),
             Kind::GroundTruth => ports_of!(self, topic, b.publish_subscribe::<m::GroundTruth>()),
+            Kind::SimToolPose => ports_of!(self, topic, b.publish_subscribe::<m::SimToolPose>()),
             Kind::Stamp => ports_of!(self, topic, b.publish_subscribe::<m::Stamp>()),
         })
     }

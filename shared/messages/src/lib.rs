@@ -355,6 +355,19 @@ pub struct GroundTruth {
     pub hand_axis: [f64; 3],
 }
 
+/// The arm's TRUE tool pose, published by the simulated arm for the simulated cameras
+/// (which must draw the hand where it really is). Simulator-only, like [`GroundTruth`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("stereograsp::SimToolPose")]
+#[repr(C)]
+pub struct SimToolPose {
+    pub seq: u64,
+    pub time_ns: u64,
+    pub position: [f64; 3],
+    /// Quaternion [x, y, z, w].
+    pub orientation: [f64; 4],
+}
+
 /// Cooperative stop request broadcast by the supervisor on [`topics::CONTROL`].
 pub const CONTROL_EVENT_STOP: usize = 1;
 
@@ -379,6 +392,7 @@ mod tests {
         assert_eq!(size_of::<HeadCommand>(), 72);
         assert_eq!(size_of::<HeadState>(), 120);
         assert_eq!(size_of::<GroundTruth>(), 112);
+        assert_eq!(size_of::<SimToolPose>(), 72);
         for a in [
             align_of::<FrameHeader>(),
             align_of::<EllipseTrack>(),

@@ -16,6 +16,7 @@ pub enum Kind {
     HeadCommand,
     HeadState,
     GroundTruth,
+    SimToolPose,
     /// A bare [`crate::Stamp`] (benchmark acknowledgements).
     Stamp,
 }
@@ -42,6 +43,8 @@ pub const ARM_STATE: &str = "stereograsp/arm/state";
 pub const HEAD_COMMAND: &str = "stereograsp/head/command";
 pub const HEAD_STATE: &str = "stereograsp/head/state";
 pub const GROUND_TRUTH: &str = "stereograsp/sim/ground_truth";
+/// The simulated arm's true tool pose (simulator only: the renderer draws the hand there).
+pub const SIM_TOOL_POSE: &str = "stereograsp/sim/tool_pose";
 /// Demo / smoke-test frames of the foundation's publisher.
 pub const DEMO_FRAMES: &str = "stereograsp/demo/frames";
 /// Event-only service on which the supervisor asks every service to stop.

@@ -1,0 +1,21 @@
+//! `sg-arm`: the simulated 6-DOF arm as a process. Takes Cartesian velocity commands,
+//! pose targets and gripper commands; integrates at a fixed rate; publishes what the
+//! arm believes (its state through the believed base pose) and, for the simulated
+//! cameras only, where its tool really is.
+
+mod run;
+
+use anyhow::Context;
+use clap::Parser;
+
+fn main() -> anyhow::Result<()> {
+    let args = run::Args::parse();
+    bus::cli::init_logging(&args.log);
+    let text = std::fs::read_to_string(&args.config)
+        .with_context(|| format!("cannot read arm config {}", args.config.display()))?;
+    let cfg: arm::ArmConfig =
+        toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", args.config.display()))?;
+    let sim = run::build(&cfg, &args)
+        .with_context(|| format!("{}: invalid arm", args.config.display()))?;
+    run::run(&args, sim)
+}

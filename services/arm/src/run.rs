@@ -1,0 +1,173 @@
+use anyhow::{Result, bail};
+use arm::{ArmConfig, ArmSim, GripperCommand, MoveLimits, MoveStatus, Twist};
+use bus::{Bus, EventLoop, Flow, Wake};
+use messages::{ArmMotion, ArmState, SimToolPose, StageTimes, Stamp, topics};
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(clap::Parser, Debug)]
+#[command(about = "Simulated 6-DOF arm")]
+pub struct Args {
+    /// Arm config (TOML): DH joints, limits, tool, true and believed base, home pose.
+    #[arg(long, default_value = "config/arm.toml")]
+    pub config: PathBuf,
+    /// Integration and state-publishing rate.
+    #[arg(long, default_value_t = 200.0)]
+    pub rate_hz: f64,
+    #[arg(long, default_value = "info")]
+    pub log: String,
+    #[command(flatten)]
+    pub bus: bus::cli::BusArgs,
+}
+
+pub fn build(cfg: &ArmConfig, a: &Args) -> Result<ArmSim> {
+    if !(a.rate_hz.is_finite() && a.rate_hz >= 10.0 && a.rate_hz <= 5000.0) {
+        bail!("--rate-hz = {}: must be in [10, 5000]", a.rate_hz);
+    }
+    let (model_true, model_believed, home) = cfg.build()?;
+    Ok(ArmSim::new(model_true, model_believed, home, 0.0)?)
+}
+
+fn quat(q: &UnitQuaternion<f64>) -> [f64; 4] {
+    [q.i, q.j, q.k, q.w]
+}
+
+fn iso_from(position: [f64; 3], q: [f64; 4]) -> Option<Isometry3<f64>> {
+    let quat = Quaternion::new(q[3], q[0], q[1], q[2]);
+    if !position.iter().chain(q.iter()).all(|v| v.is_finite()) || quat.norm() < 1e-9 {
+        return None;
+    }
+    Some(Isometry3::from_parts(
+        Translation3::new(position[0], position[1], position[2]),
+        UnitQuaternion::from_quaternion(quat),
+    ))
+}
+
+pub fn run(a: &Args, mut sim: ArmSim) -> Result<()> {
+    let bus = Bus::open(&a.bus.options(), "arm")?;
+    let vel = bus.subscriber::<messages::ArmVelocityCommand>(topics::ARM_VELOCITY)?;
+    let pose = bus.subscriber::<messages::ArmPoseTarget>(topics::ARM_POSE_TARGET)?;
+    let grip = bus.subscriber::<messages::GripperCommand>(topics::ARM_GRIPPER)?;
+    let state_pub = bus.publisher::<ArmState>(topics::ARM_STATE)?;
+    let truth_pub = bus.publisher::<SimToolPose>(topics::SIM_TOOL_POSE)?;
+    let control = bus.control_listener()?;
+    let dt = 1.0 / a.rate_hz;
+    // The simulation runs on its own clock (seconds since start) advanced by dt per
+    // tick; commands are placed on it at arrival, so their validity horizon is honoured.
+    let t0_ns = bus::monotonic_ns();
+    let sim_now = |ns: u64| ns.saturating_sub(t0_ns) as f64 * 1e-9;
+    let mut seq = 0u64;
+    let mut last_cmd_stamp = Stamp::default();
+    let mut last_cmd_stages = StageTimes::default();
+    let mut moving = false;
+    tracing::info!(rate_hz = a.rate_hz, tcp = ?sim.reported_tcp_pose().translation.vector, "arm ready");
+    let exit = EventLoop::new()
+        .control(&control)
+        .input(vel.listener(), None)
+        .input(pose.listener(), None)
+        .input(grip.listener(), None)
+        .tick(Duration::from_secs_f64(dt))
+        .run(|w| -> Result<Flow> {
+            match w {
+                Wake::Input(0) => {
+                    if let Some(c) = vel.latest()? {
+                        let twist = Twist::new(Vector3::from(c.linear), Vector3::from(c.angular));
+                        let now = sim_now(bus::monotonic_ns());
+                        match sim.command_velocity(twist, now, c.valid_for_ns as f64 * 1e-9) {
+                            Ok(()) => {
+                                moving = false;
+                                last_cmd_stamp = c.stamp;
+                                last_cmd_stages = c.stages;
+                                last_cmd_stages.set(messages::Stage::Arm, bus::monotonic_ns());
+                            }
+                            Err(e) => {
+                                tracing::warn!(error = %e, seq = c.seq, "velocity command refused")
+                            }
+                        }
+                    }
+                }
+                Wake::Input(1) => {
+                    if let Some(p) = pose.latest()? {
+                        let limits = MoveLimits {
+                            max_linear_speed: if p.max_linear_speed > 0.0 {
+                                p.max_linear_speed
+                            } else {
+                                0.25
+                            },
+                            max_angular_speed: if p.max_angular_speed > 0.0 {
+                                p.max_angular_speed
+                            } else {
+                                1.0
+                            },
+                            ..MoveLimits::default()
+                        };
+                        match iso_from(p.position, p.orientation)
+                            .map(|t| sim.command_pose(t, limits))
+                        {
+                            Some(Ok(())) => {
+                                moving = true;
+                                tracing::info!(target = ?p.position, "moving to pose target");
+                            }
+                            Some(Err(e)) => tracing::warn!(error = %e, "pose target refused"),
+                            None => tracing::warn!(
+                                seq = p.seq,
+                                "pose target with a non-finite or zero quaternion refused"
+                            ),
+                        }
+                    }
+                }
+                Wake::Input(_) => {
+                    if let Some(g) = grip.latest()? {
+                        sim.command_gripper(if g.close != 0 {
+                            GripperCommand::Close
+                        } else {
+                            GripperCommand::Open
+                        });
+                    }
+                }
+                Wake::Missed(_) => {}
+                Wake::Tick => {
+                    sim.step(dt)?;
+                    let now_ns = bus::monotonic_ns();
+                    let reported = sim.reported_tcp_pose();
+                    let motion = match sim.move_status() {
+                        Some(MoveStatus::InProgress) if moving => ArmMotion::MovingToTarget,
+                        Some(MoveStatus::Reached) => ArmMotion::Reached,
+                        Some(MoveStatus::Unreachable(_)) => ArmMotion::Unreachable,
+                        _ if sim.last_step().is_some_and(|s| s.qd.norm() > 1e-9) => {
+                            ArmMotion::Velocity
+                        }
+                        _ => ArmMotion::Idle,
+                    };
+                    let q = sim.q();
+                    let qd = sim.last_step().map(|s| s.qd).unwrap_or_default();
+                    let mut st = ArmState {
+                        seq,
+                        time_ns: now_ns,
+                        tcp_position: reported.translation.vector.into(),
+                        tcp_orientation: quat(&reported.rotation),
+                        gripper_width: sim.gripper().width,
+                        motion: motion.code(),
+                        last_command_stamp: last_cmd_stamp,
+                        last_command_stages: last_cmd_stages,
+                        ..ArmState::default()
+                    };
+                    st.joints.copy_from_slice(q.as_slice());
+                    st.joint_velocities.copy_from_slice(qd.as_slice());
+                    state_pub.send(st)?;
+                    let truth = sim.true_tcp_pose();
+                    truth_pub.send(SimToolPose {
+                        seq,
+                        time_ns: now_ns,
+                        position: truth.translation.vector.into(),
+                        orientation: quat(&truth.rotation),
+                    })?;
+                    seq += 1;
+                }
+            }
+            Ok(Flow::Continue)
+        })?;
+    tracing::info!(?exit, steps = seq, "arm stopped");
+    Ok(())
+}
