@@ -26,6 +26,9 @@ import time
 import camshift_common as cc
 
 SEQUENCES = ("translate", "distractor", "noise_clutter", "huge_180bins")
+# A target covering half the frame: our cost grows with the window, OpenCV's does not.
+# Reported on its own line rather than averaged into the typical figures.
+WORST = "huge_180bins"
 
 
 def cv2_times(cv2, np, seq, reps):
@@ -112,15 +115,21 @@ def main():
                   f"{bp['median']:>9.1f} [{bp['min']:>4.0f}]{ours['evaluated_pixels_per_frame']:>10.0f}"
                   f"{front_hot:>16.1f}{ours['acquire_hot_us']['median']:>9.1f}"
                   f"{front_hot / ours['acquire_hot_us']['median']:>6.2f}x")
-            tot["cv_front_hot"].append(front_hot)
-            tot["ours_acq_hot"].append(ours["acquire_hot_us"]["median"])
-            tot["cv_full"].append(full_med)
-            tot["ours_track"].append(tr["median"])
-            tot["cv_front"].append(front_med)
-            tot["ours_acq"].append(acq["median"])
+            if seq.name == WORST:
+                worst = (full_med / tr["median"], front_med / acq["median"],
+                         front_hot / ours["acquire_hot_us"]["median"])
+            else:
+                tot["cv_full"].append(full_med)
+                tot["ours_track"].append(tr["median"])
+                tot["cv_front"].append(front_med)
+                tot["ours_acq"].append(acq["median"])
+                tot["cv_front_hot"].append(front_hot)
+                tot["ours_acq_hot"].append(ours["acquire_hot_us"]["median"])
             simd = ours.get("simd")
     m = {k: statistics.mean(v) for k, v in tot.items()}
-    print(f"SUMMARY: tracking {m['cv_full']:.0f} us (cv2) vs {m['ours_track']:.1f} us (ours) = "
+    print(f"worst case {WORST} (target covers half the frame): tracking {worst[0]:.1f}x, "
+          f"acquisition {worst[1]:.2f}x (cache-hot {worst[2]:.2f}x)")
+    print(f"SUMMARY (typical sequences): tracking {m['cv_full']:.0f} us (cv2) vs {m['ours_track']:.1f} us (ours) = "
           f"{m['cv_full'] / m['ours_track']:.1f}x faster; acquisition {m['cv_front']:.0f} us (cv2 "
           f"cvtColor+inRange+calcBackProject+&=) vs {m['ours_acq']:.0f} us (ours, incl. CamShift) = "
           f"{m['cv_front'] / m['ours_acq']:.2f}x faster; cache-hot acquisition {m['cv_front_hot']:.0f} vs "

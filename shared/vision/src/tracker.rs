@@ -38,7 +38,7 @@ impl Default for TrackerConfig {
             min_fill: 0.05,
             min_axis: 2.0,
             max_window_fraction: 0.7,
-            acquire_iterations: 4,
+            acquire_iterations: 2,
         }
     }
 }
