@@ -413,6 +413,7 @@ fn bench(args: &TrackArgs, s: &Setup, first: Frame, rest: &[PathBuf]) -> Result<
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
