@@ -855,6 +855,73 @@ mod tests {
         assert!(checked >= 20, "only {checked} spheres in view");
     }
 
+    /// The same check through the project's head model (the chain the reconstructor
+    /// uses): both cameras of the pan/tilt head at several joint settings.
+    #[test]
+    fn sphere_centroids_match_head_model_projection_at_several_pan_tilt() {
+        use geometry::{CameraId, HeadModel};
+        let centres = [
+            Point3::new(-0.05, 1.3, -0.33),
+            Point3::new(0.2, 1.2, -0.2),
+            Point3::new(-0.25, 1.5, -0.1),
+        ];
+        let colors: [Rgb; 3] = [[255, 0, 0], [0, 255, 0], [0, 0, 255]];
+        let objects = centres
+            .iter()
+            .zip(colors)
+            .map(|(c, col)| {
+                object(
+                    Shape::Ellipsoid,
+                    [0.03; 3],
+                    Isometry3::translation(c.x, c.y, c.z),
+                    col,
+                )
+            })
+            .collect();
+        let scene = flat_scene(objects);
+        let head = HeadModel::ptu_default();
+        let mut r = Renderer::new();
+        let mut checked = 0;
+        for deg in [
+            [0.0, -10.0, 0.0, -10.0],
+            [5.0, -15.0, -5.0, -14.0],
+            [-8.0, -5.0, 3.0, -20.0],
+            [10.0, -12.0, 12.0, -12.0],
+        ] {
+            let joints: Vec<f64> = deg.iter().map(|d: &f64| d.to_radians()).collect();
+            for cam in CameraId::BOTH {
+                let view = head.view(cam, &joints).expect("valid joints");
+                let k = view.intrinsics;
+                let img = render(&mut r, &scene, &view.world_from_camera, &k);
+                let cam_from_world = view.world_from_camera.inverse();
+                for (c, col) in centres.iter().zip(colors) {
+                    let Some(expected) = k.project(&(cam_from_world * c)) else {
+                        continue;
+                    };
+                    if expected.x < 20.0
+                        || expected.x > 620.0
+                        || expected.y < 20.0
+                        || expected.y > 460.0
+                    {
+                        continue;
+                    }
+                    let m = mask(&img, col);
+                    let n = m.len() as f64;
+                    assert!(n > 100.0, "sphere too small: {n}");
+                    let cu = m.iter().map(|p| p.0 as f64).sum::<f64>() / n;
+                    let cv = m.iter().map(|p| p.1 as f64).sum::<f64>() / n;
+                    let err = ((cu - expected.x).powi(2) + (cv - expected.y).powi(2)).sqrt();
+                    assert!(
+                        err < 0.5,
+                        "{cam:?} {deg:?}: centroid ({cu}, {cv}) vs {expected}: {err}"
+                    );
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked >= 16, "only {checked} spheres in view");
+    }
+
     #[test]
     fn box_seen_head_on_has_expected_extent() {
         // Front face at y = 0.95, x ∈ [−0.08, 0.12], z ∈ [−0.04, 0.06]; it straddles the
