@@ -152,3 +152,76 @@ fn a_bad_camera_config_is_refused_naming_the_key() {
         "{err}"
     );
 }
+
+#[test]
+fn the_files_source_replays_pngs_with_their_recorded_head_angles() {
+    let d = Domain::new("files");
+    let rec = d.dir.join("rec");
+    for side in ["left", "right"] {
+        std::fs::create_dir_all(rec.join(side)).unwrap();
+        for i in 0..3u8 {
+            let img = image::RgbImage::from_pixel(
+                640,
+                480,
+                image::Rgb([10 * i, 100, if side == "left" { 1 } else { 2 }]),
+            );
+            img.save(rec.join(side).join(format!("{i:04}.png")))
+                .unwrap();
+        }
+    }
+    std::fs::write(
+        rec.join("joints.csv"),
+        "# lp, lt, rp, rt\n0.1, -0.2, 0.0, -0.2\n0.11,-0.2,0.01,-0.2\n0.12,-0.2,0.02,-0.2\n",
+    )
+    .unwrap();
+    let cam_cfg = std::fs::read_to_string(repo_root().join("config/camera.toml"))
+        .unwrap()
+        .replace("source = \"sim\"", "source = \"files\"")
+        .replace(
+            "initial = \"fixate-target\"",
+            "initial = [0.0, 0.0, 0.0, 0.0]",
+        )
+        .replace(
+            "# [files]\n# dir = \"../recordings/bench1\"",
+            "[files]\ndir = \"rec\"",
+        );
+    let cam_path = d.dir.join("camera-files.toml");
+    std::fs::write(&cam_path, cam_cfg).unwrap();
+    let cfg = d.run_config(
+        "files.toml",
+        "",
+        &format!(
+            "[[process]]\nname = \"camera\"\nbinary = {:?}\nargs = [\"--config\", {:?}]\n",
+            bin("sg-camera").display().to_string(),
+            cam_path.display().to_string()
+        ),
+    );
+    let _run = Run::start(&cfg);
+    let (status, out, err) = d.grasp(&["echo", "camera/left", "--count", "6"]);
+    assert!(status.success(), "{err}");
+    let lines: Vec<&str> = out.lines().collect();
+    assert_eq!(lines.len(), 6, "{out}");
+    assert!(
+        lines
+            .iter()
+            .all(|l| l.contains("payload=921600B") && l.contains("head_joint_count: 4")),
+        "{out}"
+    );
+    // Frame k carries the angles of line k % 3 of joints.csv.
+    for l in &lines {
+        let seq: u64 = l
+            .split("seq: ")
+            .nth(1)
+            .unwrap()
+            .split(',')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap();
+        let want = format!(
+            "head_joints: [{}, -0.2,",
+            [0.1, 0.11, 0.12][(seq % 3) as usize]
+        );
+        assert!(l.contains(&want), "frame {seq}: {l}");
+    }
+}
