@@ -53,8 +53,8 @@ pub fn run(a: &Args, mut sim: ArmSim) -> Result<()> {
     let truth_pub = bus.publisher::<SimToolPose>(topics::SIM_TOOL_POSE)?;
     let control = bus.control_listener()?;
     let dt = 1.0 / a.rate_hz;
-    // The simulation runs on its own clock (seconds since start) advanced by dt per
-    // tick; commands are placed on it at arrival, so their validity horizon is honoured.
+    // The simulation runs on its own clock (seconds since start), advanced in fixed
+    // steps of dt that are kept in step with CLOCK_MONOTONIC.
     let t0_ns = bus::monotonic_ns();
     let sim_now = |ns: u64| ns.saturating_sub(t0_ns) as f64 * 1e-9;
     let mut seq = 0u64;
@@ -73,7 +73,9 @@ pub fn run(a: &Args, mut sim: ArmSim) -> Result<()> {
                 Wake::Input(0) => {
                     if let Some(c) = vel.latest()? {
                         let twist = Twist::new(Vector3::from(c.linear), Vector3::from(c.angular));
-                        let now = sim_now(bus::monotonic_ns());
+                        // Placed on the arm's own clock: the horizon then counts the
+                        // motion actually integrated, even if the process fell behind.
+                        let now = sim.time();
                         match sim.command_velocity(twist, now, c.valid_for_ns as f64 * 1e-9) {
                             Ok(()) => {
                                 moving = false;
@@ -128,7 +130,18 @@ pub fn run(a: &Args, mut sim: ArmSim) -> Result<()> {
                 }
                 Wake::Missed(_) => {}
                 Wake::Tick => {
-                    sim.step(dt)?;
+                    // Fixed-step integration kept in step with the wall clock: a late
+                    // tick (loaded machine) is made up with extra steps, so command
+                    // horizons and speeds hold in real time. A long stall (> 10 steps)
+                    // is not replayed: the arm just resumes.
+                    let mut steps = 0;
+                    while sim.time() + 0.5 * dt < sim_now(bus::monotonic_ns()) && steps < 10 {
+                        sim.step(dt)?;
+                        steps += 1;
+                    }
+                    if steps == 10 {
+                        tracing::warn!("arm integration fell more than 10 steps behind; resuming");
+                    }
                     let now_ns = bus::monotonic_ns();
                     let reported = sim.reported_tcp_pose();
                     let motion = match sim.move_status() {
