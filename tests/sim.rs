@@ -29,19 +29,6 @@ args = ["--config", {ac:?}, "--rate-hz", "200"]
     )
 }
 
-fn mean_rate(out: &str) -> f64 {
-    let summary = out
-        .lines()
-        .find(|l| l.starts_with("summary"))
-        .unwrap_or_else(|| panic!("{out}"));
-    summary
-        .split("mean rate ")
-        .nth(1)
-        .and_then(|r| r.split_whitespace().next())
-        .and_then(|r| r.parse().ok())
-        .unwrap_or_else(|| panic!("{summary}"))
-}
-
 #[test]
 fn cameras_publish_at_the_configured_rate_and_the_arm_follows_velocity_commands() {
     let d = Domain::new("sim");
@@ -51,7 +38,7 @@ fn cameras_publish_at_the_configured_rate_and_the_arm_follows_velocity_commands(
     for topic in ["camera/left", "camera/right"] {
         let (status, out, err) = d.grasp(&["hz", topic, "--duration", "3"]);
         assert!(status.success(), "{err}");
-        let rate = mean_rate(&out);
+        let rate = hz_median_window_rate(&out);
         assert!((rate - 30.0).abs() < 3.0, "{topic}: {rate} Hz\n{out}");
     }
 

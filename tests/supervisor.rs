@@ -164,19 +164,10 @@ fn hz_reports_the_configured_rate() {
     wait_report(&d.dir.join("report.json"), LONG, |v| {
         v["received"].as_u64() >= Some(5)
     });
-    let (status, out, err) = d.grasp(&["hz", "demo/frames", "--duration", "3"]);
+    let (status, out, err) = d.grasp(&["hz", "demo/frames", "--duration", "4"]);
     assert!(status.success(), "{err}");
-    let summary = out
-        .lines()
-        .find(|l| l.starts_with("summary"))
-        .unwrap_or_else(|| panic!("{out}"));
-    let rate: f64 = summary
-        .split("mean rate ")
-        .nth(1)
-        .and_then(|r| r.split_whitespace().next())
-        .and_then(|r| r.parse().ok())
-        .unwrap_or_else(|| panic!("{summary}"));
-    assert!((rate - 30.0).abs() < 3.0, "{summary}");
+    let rate = hz_median_window_rate(&out);
+    assert!((rate - 30.0).abs() < 3.0, "{rate} Hz\n{out}");
     let (status, out, _) = d.grasp(&["topics"]);
     assert!(status.success());
     assert!(out.contains("stereograsp/demo/frames"), "{out}");

@@ -283,3 +283,32 @@ pub fn wait_report(
         std::thread::sleep(Duration::from_millis(50));
     }
 }
+
+/// CPU time (user + system) a process has used, in seconds.
+pub fn cpu_seconds(pid: i32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+    let fields: Vec<&str> = stat
+        .rsplit(')')
+        .next()
+        .unwrap()
+        .split_whitespace()
+        .collect();
+    // After the command: state is field 3; utime and stime are fields 14 and 15.
+    let ticks: f64 = fields[11].parse::<f64>().unwrap() + fields[12].parse::<f64>().unwrap();
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
+    ticks / hz
+}
+
+/// The median of the per-window rates `grasp hz` printed: the steady rate, not skewed
+/// by a start-up stall of the processes that just connected.
+pub fn hz_median_window_rate(out: &str) -> f64 {
+    let mut v: Vec<f64> = out
+        .lines()
+        .filter(|l| !l.starts_with("summary") && l.ends_with(" Hz"))
+        .filter_map(|l| l.rsplit(": ").next()?.trim_end_matches(" Hz").parse().ok())
+        .collect();
+    assert!(!v.is_empty(), "no rate lines in:\n{out}");
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}

@@ -57,6 +57,8 @@ pub fn run(a: &Args, mut sim: ArmSim) -> Result<()> {
     // steps of dt that are kept in step with CLOCK_MONOTONIC.
     let t0_ns = bus::monotonic_ns();
     let sim_now = |ns: u64| ns.saturating_sub(t0_ns) as f64 * 1e-9;
+    // Wall-clock time the simulation skipped after stalls (never replayed).
+    let mut skipped_s = 0.0f64;
     let mut seq = 0u64;
     let mut last_cmd_stamp = Stamp::default();
     let mut last_cmd_stages = StageTimes::default();
@@ -134,13 +136,18 @@ pub fn run(a: &Args, mut sim: ArmSim) -> Result<()> {
                     // tick (loaded machine) is made up with extra steps, so command
                     // horizons and speeds hold in real time. A long stall (> 10 steps)
                     // is not replayed: the arm just resumes.
+                    let target_t = sim_now(bus::monotonic_ns()) - skipped_s;
                     let mut steps = 0;
-                    while sim.time() + 0.5 * dt < sim_now(bus::monotonic_ns()) && steps < 10 {
+                    while sim.time() + 0.5 * dt < target_t && steps < 10 {
                         sim.step(dt)?;
                         steps += 1;
                     }
-                    if steps == 10 {
-                        tracing::warn!("arm integration fell more than 10 steps behind; resuming");
+                    if sim.time() + 0.5 * dt < target_t {
+                        skipped_s += target_t - sim.time();
+                        tracing::warn!(
+                            skipped_ms = format!("{:.0}", (target_t - sim.time()) * 1e3),
+                            "arm integration fell more than 10 steps behind; resuming"
+                        );
                     }
                     let now_ns = bus::monotonic_ns();
                     let reported = sim.reported_tcp_pose();

@@ -275,6 +275,34 @@ mod tests {
         assert!(e.contains("/nonexistent/iceoryx2.toml"), "{e}");
     }
 
+    /// Skipping to the newest of several pending frames holds two samples at once; this
+    /// once exceeded the subscriber's borrow limit and killed the tracker.
+    #[test]
+    fn latest_frame_skips_older_ones() {
+        let opts = BusOptions {
+            config_file: None,
+            prefix: Some(format!("sgut{}_", std::process::id())),
+        };
+        let bus = Bus::open(&opts, "unit").unwrap();
+        let publ = bus.frame_publisher("stereograsp/unit/frames", 64).unwrap();
+        let sub = bus.frame_subscriber("stereograsp/unit/frames").unwrap();
+        for seq in 0..3 {
+            let mut l = publ.loan(64).unwrap();
+            l.header_mut().seq = seq;
+            l.payload_mut().fill(seq as u8);
+            l.send().unwrap();
+        }
+        let (s, skipped) = sub.latest().unwrap().unwrap();
+        // The buffer keeps the newest two (safe overflow dropped frame 0): one skipped.
+        assert_eq!((s.user_header().seq, skipped), (2, 1));
+        assert!(s.payload().iter().all(|&b| b == 2));
+        drop(s);
+        assert!(sub.latest().unwrap().is_none());
+        drop((sub, publ, bus));
+        let cfg = load_config(&opts).unwrap();
+        remove_all_resources(&cfg).unwrap();
+    }
+
     #[test]
     fn options_round_trip_to_args() {
         let o = BusOptions {

@@ -17,13 +17,14 @@ use std::mem::MaybeUninit;
 const MSG_MAX_PUBLISHERS: usize = 4;
 const MSG_MAX_SUBSCRIBERS: usize = 12;
 const MSG_BUFFER: usize = 8;
-/// Frames: up to 4 trackers plus tools (recorder, echo, hz) and spare ports. A tracker
-/// holds one frame at a time, so one borrowed sample per subscriber keeps the
-/// preallocated shared memory (subscribers x (buffer + borrowed) + loans) small.
+/// Frames: up to 4 trackers plus tools (recorder, echo, hz) and spare ports. A consumer
+/// holds one frame and, while skipping to the newest ([`FrameSubscriber::latest`]),
+/// briefly a second: two borrowed samples. Preallocated shared memory per publisher is
+/// subscribers x (buffer + borrowed) + loans = 34 frames (31 MB at 640x480 RGB).
 const FRAME_MAX_PUBLISHERS: usize = 2;
 const FRAME_MAX_SUBSCRIBERS: usize = 8;
 const FRAME_BUFFER: usize = 2;
-const FRAME_BORROWED: usize = 1;
+const FRAME_BORROWED: usize = 2;
 const FRAME_LOANS: usize = 2;
 
 pub(crate) fn service_name(topic: &str) -> Result<ServiceName> {

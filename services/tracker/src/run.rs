@@ -1,0 +1,138 @@
+use crate::config::Loaded;
+use anyhow::{Result, bail};
+use bus::{Bus, EventLoop, Flow, Wake};
+use messages::{CameraId, EllipseTrack, Stage, StageTimes, TargetId, TrackStatus, topics};
+use std::path::PathBuf;
+use std::time::Duration;
+use vision::{LostReason, RgbView, TrackOutcome, Tracker};
+
+#[derive(clap::Parser, Debug)]
+#[command(about = "CAMSHIFT tracker for one camera and one target")]
+pub struct Args {
+    #[arg(long, default_value = "config/trackers.toml")]
+    pub config: PathBuf,
+    /// left | right
+    #[arg(long)]
+    pub camera: String,
+    /// object | hand (a key of [targets] in the config)
+    #[arg(long)]
+    pub target: String,
+    /// Warn when no frame arrives for this long (ms).
+    #[arg(long, default_value_t = 1000)]
+    pub frame_deadline_ms: u64,
+    #[arg(long, default_value = "info")]
+    pub log: String,
+    #[command(flatten)]
+    pub bus: bus::cli::BusArgs,
+}
+
+fn lost_code(r: &LostReason) -> u32 {
+    match r {
+        LostReason::NoMass => 1,
+        LostReason::TooLittleMass { .. } => 2,
+        LostReason::TooSparse { .. } => 3,
+        LostReason::Collapsed { .. } => 4,
+        LostReason::Runaway { .. } => 5,
+    }
+}
+
+pub fn run(a: &Args, cfg: Loaded) -> Result<()> {
+    let camera = match a.camera.as_str() {
+        "left" => CameraId::Left,
+        "right" => CameraId::Right,
+        c => bail!("--camera {c:?}: expected left or right"),
+    };
+    let target = match a.target.as_str() {
+        "object" => TargetId::Object,
+        "hand" => TargetId::Hand,
+        t => bail!("--target {t:?}: expected object or hand"),
+    };
+    let name = format!("tracker-{}-{}", a.camera, a.target);
+    let bus = Bus::open(&a.bus.options(), &name)?;
+    let frames = bus.frame_subscriber(topics::camera(camera))?;
+    let out = bus.publisher::<EllipseTrack>(topics::track(camera, target))?;
+    let control = bus.control_listener()?;
+    let mut tracker = Tracker::new(cfg.model, cfg.tracker)?;
+    let (mut tracked, mut lost, mut skipped, mut was_lost) = (0u64, 0u64, 0u64, true);
+    tracing::info!(camera = %a.camera, target = %a.target, "tracker ready");
+    let exit = EventLoop::new()
+        .control(&control)
+        .input(
+            frames.listener(),
+            Some(Duration::from_millis(a.frame_deadline_ms)),
+        )
+        .run(|w| -> Result<Flow> {
+            match w {
+                Wake::Input(_) => {
+                    // Only the newest frame matters; older ones are released unread.
+                    let Some((sample, n_skipped)) = frames.latest()? else {
+                        return Ok(Flow::Continue);
+                    };
+                    skipped += n_skipped;
+                    let h = *sample.user_header();
+                    let view = match RgbView::new(
+                        sample.payload(),
+                        h.width as usize,
+                        h.height as usize,
+                        h.stride as usize,
+                    ) {
+                        Ok(v) => v,
+                        Err(e) => {
+                            tracing::warn!(seq = h.seq, error = %e, "frame refused");
+                            return Ok(Flow::Continue);
+                        }
+                    };
+                    let outcome = tracker.step(view);
+                    drop(sample);
+                    let mut stages = StageTimes::default();
+                    stages.set(Stage::Camera, h.publish_ns);
+                    let mut m = EllipseTrack {
+                        stamp: h.stamp(),
+                        camera: camera.code(),
+                        target: target.code(),
+                        head_joint_count: h.head_joint_count,
+                        head_joints: h.head_joints,
+                        ..EllipseTrack::default()
+                    };
+                    match outcome {
+                        TrackOutcome::Tracked(t) => {
+                            tracked += 1;
+                            if was_lost {
+                                tracing::info!(seq = h.seq, window = ?t.window, "target acquired");
+                            }
+                            was_lost = false;
+                            m.status = TrackStatus::Tracked.code();
+                            m.window = [t.window.x, t.window.y, t.window.width, t.window.height];
+                            m.center = [f64::from(t.rect.center.x), f64::from(t.rect.center.y)];
+                            m.size = [f64::from(t.rect.size.width), f64::from(t.rect.size.height)];
+                            m.angle_deg = f64::from(t.rect.angle_deg);
+                            m.p1 = [t.major.0.x, t.major.0.y];
+                            m.p2 = [t.major.1.x, t.major.1.y];
+                            m.q1 = [t.minor.0.x, t.minor.0.y];
+                            m.q2 = [t.minor.1.x, t.minor.1.y];
+                            m.mass = t.mass;
+                        }
+                        TrackOutcome::Lost(r) => {
+                            lost += 1;
+                            if !was_lost {
+                                tracing::info!(seq = h.seq, reason = ?r, "target lost");
+                            }
+                            was_lost = true;
+                            m.status = TrackStatus::Lost.code();
+                            m.lost_reason = lost_code(&r);
+                        }
+                    }
+                    stages.set(Stage::Tracker, bus::monotonic_ns());
+                    m.stages = stages;
+                    out.send(m)?;
+                }
+                Wake::Missed(_) => {
+                    tracing::warn!(camera = %a.camera, "no frame for {} ms", a.frame_deadline_ms)
+                }
+                Wake::Tick => {}
+            }
+            Ok(Flow::Continue)
+        })?;
+    tracing::info!(?exit, tracked, lost, skipped, "tracker stopped");
+    Ok(())
+}
