@@ -890,3 +890,107 @@ mod tests {
         assert_eq!(sol.joints.values[0], 0.0, "neck pan is not a gaze joint");
     }
 }
+
+/// The TOML-facing description of a two-pan/tilt-unit head (degrees, metres, pixels),
+/// shared by the simulated camera (true parameters) and the reconstructor (calibrated
+/// ones) so both read the same format.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PtuHeadConfig {
+    pub baseline_m: f64,
+    pub optical_offset_m: [f64; 3],
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub width: u32,
+    pub height: u32,
+    pub pan_limits_deg: [f64; 2],
+    pub tilt_limits_deg: [f64; 2],
+}
+
+/// A bad value in a [`PtuHeadConfig`], naming its key.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{key} = {value}: {reason}")]
+pub struct HeadConfigError {
+    pub key: &'static str,
+    pub value: String,
+    pub reason: &'static str,
+}
+
+impl PtuHeadConfig {
+    pub fn intrinsics(&self) -> Intrinsics {
+        Intrinsics {
+            fx: self.fx,
+            fy: self.fy,
+            cx: self.cx,
+            cy: self.cy,
+            width: self.width,
+            height: self.height,
+        }
+    }
+
+    pub fn build(&self) -> Result<HeadModel, HeadConfigError> {
+        let bad = |key, value: String, reason| Err(HeadConfigError { key, value, reason });
+        if !(self.fx.is_finite() && self.fy.is_finite() && self.fx > 0.0 && self.fy > 0.0) {
+            return bad(
+                "fx/fy",
+                format!("{}/{}", self.fx, self.fy),
+                "must be positive",
+            );
+        }
+        if !(self.cx.is_finite() && self.cy.is_finite()) {
+            return bad(
+                "cx/cy",
+                format!("{}/{}", self.cx, self.cy),
+                "must be finite",
+            );
+        }
+        if self.width == 0 || self.height == 0 || self.width > 4096 || self.height > 4096 {
+            return bad(
+                "width/height",
+                format!("{}x{}", self.width, self.height),
+                "must be 1..=4096",
+            );
+        }
+        if !(self.baseline_m > 0.0 && self.baseline_m < 5.0) {
+            return bad(
+                "baseline_m",
+                self.baseline_m.to_string(),
+                "must be in (0, 5) m",
+            );
+        }
+        if !self
+            .optical_offset_m
+            .iter()
+            .all(|v| v.is_finite() && v.abs() < 1.0)
+        {
+            return bad(
+                "optical_offset_m",
+                format!("{:?}", self.optical_offset_m),
+                "must be finite, below 1 m",
+            );
+        }
+        for (key, l) in [
+            ("pan_limits_deg", self.pan_limits_deg),
+            ("tilt_limits_deg", self.tilt_limits_deg),
+        ] {
+            if !(l[0] < l[1] && l[0] >= -180.0 && l[1] <= 180.0) {
+                return bad(key, format!("{l:?}"), "need min < max within [-180, 180]");
+            }
+        }
+        Ok(HeadModel::ptu(&PtuHeadSpec {
+            baseline: self.baseline_m,
+            optical_offset: self.optical_offset_m,
+            intrinsics: self.intrinsics(),
+            pan_limits: (
+                self.pan_limits_deg[0].to_radians(),
+                self.pan_limits_deg[1].to_radians(),
+            ),
+            tilt_limits: (
+                self.tilt_limits_deg[0].to_radians(),
+                self.tilt_limits_deg[1].to_radians(),
+            ),
+        }))
+    }
+}

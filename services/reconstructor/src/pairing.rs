@@ -1,0 +1,105 @@
+//! Pairs left and right tracks of one target by frame sequence number. A side that does
+//! not arrive within the timeout is reported missing, never guessed.
+
+use messages::EllipseTrack;
+use std::collections::BTreeMap;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Paired {
+    Both(EllipseTrack, EllipseTrack),
+    MissingLeft(EllipseTrack),
+    MissingRight(EllipseTrack),
+}
+
+/// Most frames waiting for their other side; older ones are reported missing.
+const MAX_PENDING: usize = 32;
+
+#[derive(Default)]
+pub struct Pairer {
+    pending: BTreeMap<u64, (Option<EllipseTrack>, Option<EllipseTrack>, u64)>,
+}
+
+impl Pairer {
+    /// Adds a track (`left` says which side) received at `now_ns`; returns what is
+    /// complete. A newer complete pair also flushes older incomplete frames as missing:
+    /// frames arrive in order per side, so their other side will not come any more.
+    pub fn push(&mut self, t: EllipseTrack, left: bool, now_ns: u64, out: &mut Vec<Paired>) {
+        let seq = t.stamp.seq;
+        let e = self.pending.entry(seq).or_insert((None, None, now_ns));
+        if left {
+            e.0 = Some(t)
+        } else {
+            e.1 = Some(t)
+        }
+        if let (Some(l), Some(r)) = (e.0, e.1) {
+            self.pending.remove(&seq);
+            let older: Vec<u64> = self.pending.range(..seq).map(|(k, _)| *k).collect();
+            for k in older {
+                if let Some(p) = self.pending.remove(&k) {
+                    out.extend(incomplete(p));
+                }
+            }
+            out.push(Paired::Both(l, r));
+        }
+        while self.pending.len() > MAX_PENDING {
+            if let Some((_, p)) = self.pending.pop_first() {
+                out.extend(incomplete(p));
+            }
+        }
+    }
+
+    /// Reports frames whose other side is overdue.
+    pub fn expire(&mut self, now_ns: u64, timeout_ns: u64, out: &mut Vec<Paired>) {
+        let overdue: Vec<u64> = self
+            .pending
+            .iter()
+            .filter(|(_, p)| now_ns.saturating_sub(p.2) >= timeout_ns)
+            .map(|(k, _)| *k)
+            .collect();
+        for k in overdue {
+            if let Some(p) = self.pending.remove(&k) {
+                out.extend(incomplete(p));
+            }
+        }
+    }
+}
+
+fn incomplete(p: (Option<EllipseTrack>, Option<EllipseTrack>, u64)) -> Option<Paired> {
+    match p {
+        (Some(l), Some(r), _) => Some(Paired::Both(l, r)),
+        (Some(l), None, _) => Some(Paired::MissingRight(l)),
+        (None, Some(r), _) => Some(Paired::MissingLeft(r)),
+        (None, None, _) => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t(seq: u64) -> EllipseTrack {
+        let mut e = EllipseTrack::default();
+        e.stamp.seq = seq;
+        e
+    }
+
+    #[test]
+    fn pairs_by_sequence_and_reports_missing_sides() {
+        let mut p = Pairer::default();
+        let mut out = Vec::new();
+        p.push(t(1), true, 0, &mut out);
+        p.push(t(2), true, 10, &mut out);
+        assert!(out.is_empty());
+        p.push(t(2), false, 20, &mut out);
+        // Frame 1's right side never came: reported missing, then the pair.
+        assert_eq!(out.len(), 2);
+        assert!(matches!(out[0], Paired::MissingRight(l) if l.stamp.seq == 1));
+        assert!(matches!(out[1], Paired::Both(l, r) if l.stamp.seq == 2 && r.stamp.seq == 2));
+        out.clear();
+        p.push(t(3), false, 100, &mut out);
+        p.expire(150, 100, &mut out);
+        assert!(out.is_empty());
+        p.expire(200, 100, &mut out);
+        assert!(matches!(out[0], Paired::MissingLeft(r) if r.stamp.seq == 3));
+    }
+}
