@@ -2,7 +2,6 @@
 //! sequence number, triangulates the major-axis endpoints through the head model at the
 //! frame's joint angles (eq. 3–5) and publishes the object's and the hand's 3D axis.
 
-mod pairing;
 mod run;
 
 use anyhow::Context;

@@ -1,10 +1,11 @@
-use crate::pairing::{Paired, Pairer};
 use anyhow::{Context, Result};
 use bus::{Bus, EventLoop, Flow, Wake};
 use geometry::head::PtuHeadConfig;
-use geometry::{AxisConfig, EllipseObservation, HeadModel, StereoViews, reconstruct_axis};
+use geometry::{HeadModel, StereoViews};
 use messages::{EllipseTrack, Pose3d, PoseStatus, Stage, TargetId, TrackStatus, topics};
-use nalgebra::{Point2, Vector3};
+use nalgebra::Vector3;
+use reconstructor_service::estimate::estimate;
+use reconstructor_service::pairing::{Paired, Pairer};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -31,14 +32,11 @@ struct Raw {
 #[serde(deny_unknown_fields)]
 struct RawPairing {
     timeout_ms: u64,
-    #[serde(default)]
-    use_minor_axis: bool,
 }
 
 pub struct Config {
     pub head: HeadModel,
     pub timeout_ns: u64,
-    pub use_minor_axis: bool,
 }
 
 impl Config {
@@ -58,15 +56,7 @@ impl Config {
         Ok(Config {
             head,
             timeout_ns: raw.pairing.timeout_ms * 1_000_000,
-            use_minor_axis: raw.pairing.use_minor_axis,
         })
-    }
-}
-
-fn observation(t: &EllipseTrack, minor: bool) -> EllipseObservation {
-    EllipseObservation {
-        major: [Point2::new(t.p1[0], t.p1[1]), Point2::new(t.p2[0], t.p2[1])],
-        minor: minor.then(|| [Point2::new(t.q1[0], t.q1[1]), Point2::new(t.q2[0], t.q2[1])]),
     }
 }
 
@@ -99,31 +89,19 @@ impl Target {
                 return pose;
             }
         };
-        let axis_cfg = AxisConfig {
-            sign_reference: self.last_axis.unwrap_or_else(Vector3::z),
-            ..AxisConfig::default()
-        };
-        match reconstruct_axis(
-            &views,
-            &observation(&l, cfg.use_minor_axis),
-            &observation(&r, cfg.use_minor_axis),
-            &axis_cfg,
-        ) {
-            Ok(a) => {
-                self.last_axis = Some(a.axis.into_inner());
+        let reference = self.last_axis.unwrap_or_else(Vector3::z);
+        match estimate(&views, &l, &r, &reference) {
+            Ok(e) => {
+                self.last_axis = Some(e.axis.into_inner());
                 pose.status = PoseStatus::Valid.code();
-                pose.position = a.midpoint.coords.into();
-                pose.axis = a.axis.into_inner().into();
-                pose.residual_px = a.residual_px;
-                pose.pairing_margin_px = a.pairing_margin_px;
-                if let Some(m) = a.minor_axis() {
-                    let q = nalgebra::UnitQuaternion::from_rotation_matrix(&m.orientation);
-                    pose.orientation = [q.i, q.j, q.k, q.w];
-                    pose.has_orientation = 1;
-                }
+                pose.position = e.position.coords.into();
+                pose.axis = e.axis.into_inner().into();
+                pose.residual_px = e.residual_px;
+                pose.pairing_margin_px = e.pairing_margin_px;
+                pose.plane_angle_deg = e.plane_angle.to_degrees();
             }
-            Err(e) => {
-                tracing::debug!(seq = l.stamp.seq, error = %e, "reconstruction failed");
+            Err(err) => {
+                tracing::debug!(seq = l.stamp.seq, error = %err, "reconstruction failed");
                 pose.status = PoseStatus::IllConditioned.code();
             }
         }
@@ -174,7 +152,6 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
     }
     tracing::info!(
         timeout_ms = cfg.timeout_ns / 1_000_000,
-        minor_axis = cfg.use_minor_axis,
         "reconstructor ready"
     );
     let exit = lp

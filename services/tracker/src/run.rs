@@ -111,6 +111,9 @@ pub fn run(a: &Args, cfg: Loaded) -> Result<()> {
                             m.q1 = [t.minor.0.x, t.minor.0.y];
                             m.q2 = [t.minor.1.x, t.minor.1.y];
                             m.mass = t.mass;
+                            m.centroid = [t.centroid.x, t.centroid.y];
+                            m.axis_p1 = [t.major_at_centroid.0.x, t.major_at_centroid.0.y];
+                            m.axis_p2 = [t.major_at_centroid.1.x, t.major_at_centroid.1.y];
                         }
                         TrackOutcome::Lost(r) => {
                             lost += 1;

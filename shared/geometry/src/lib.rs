@@ -14,6 +14,7 @@
 pub mod axis;
 pub mod camera;
 pub mod head;
+pub mod line_axis;
 pub mod rng;
 pub mod triangulate;
 

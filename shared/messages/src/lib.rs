@@ -225,6 +225,12 @@ pub struct EllipseTrack {
     pub q2: [f64; 2],
     /// Back-projection mass (m00 / 255) inside the final window.
     pub mass: f64,
+    /// Sub-pixel centroid (first moments). `center` is OpenCV's box centre, the centre
+    /// of an integer window; stereo wants this one.
+    pub centroid: [f64; 2],
+    /// Major-axis endpoints about `centroid`, direction from the central moments.
+    pub axis_p1: [f64; 2],
+    pub axis_p2: [f64; 2],
     pub head_joint_count: u32,
     /// Copied from the frame so the reconstructor needs nothing else.
     pub head_joints: [f64; MAX_HEAD_JOINTS],
@@ -252,6 +258,9 @@ pub struct Pose3d {
     pub residual_px: f64,
     /// How much worse the other endpoint pairing was (px); small = ambiguous.
     pub pairing_margin_px: f64,
+    /// Angle between the planes back-projected from the two image axes (deg): how well
+    /// the axis direction is conditioned (small = axis near the epipolar plane).
+    pub plane_angle_deg: f64,
 }
 
 /// Cartesian velocity for the arm: `linear` is the velocity of the tool centre point and
@@ -383,8 +392,8 @@ mod tests {
         assert_eq!(size_of::<Stamp>(), 16);
         assert_eq!(size_of::<StageTimes>(), 64);
         assert_eq!(size_of::<FrameHeader>(), 96);
-        assert_eq!(size_of::<EllipseTrack>(), 280);
-        assert_eq!(size_of::<Pose3d>(), 192);
+        assert_eq!(size_of::<EllipseTrack>(), 328);
+        assert_eq!(size_of::<Pose3d>(), 200);
         assert_eq!(size_of::<ArmVelocityCommand>(), 144);
         assert_eq!(size_of::<ArmPoseTarget>(), 96);
         assert_eq!(size_of::<GripperCommand>(), 24);

@@ -97,6 +97,13 @@ pub struct Track {
     pub fill: f64,
     /// True when this frame was a full-frame acquisition rather than a tracking step.
     pub acquired: bool,
+    /// Sub-pixel centroid of the back-projection in the grown window. OpenCV's box
+    /// centre is the centre of an integer window (quantised to 0.5 px); stereo needs the
+    /// unquantised first moment, which is the image of the blob's centre of mass.
+    pub centroid: Point2,
+    /// Major-axis endpoints about [`Track::centroid`], direction from the central
+    /// moments in f64, half-length as OpenCV's box (2 sigma).
+    pub major_at_centroid: (Point2, Point2),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -254,6 +261,7 @@ impl Tracker {
         if fraction > c.max_window_fraction {
             return TrackOutcome::Lost(LostReason::Runaway { fraction });
         }
+        let (centroid, major_at_centroid) = centroid_axis(cs);
         TrackOutcome::Tracked(Track {
             rect: cs.rect,
             window: cs.window,
@@ -262,8 +270,41 @@ impl Tracker {
             mass,
             fill,
             acquired,
+            centroid,
+            major_at_centroid,
         })
     }
+}
+
+/// Centroid and major-axis endpoints from the grown window's raw moments (exact integer
+/// sums), in f64 and image coordinates.
+fn centroid_axis(cs: &CamShift) -> (Point2, (Point2, Point2)) {
+    let m = &cs.moments;
+    let m00 = m.m00 as f64;
+    let (cx, cy) = (m.m10 as f64 / m00, m.m01 as f64 / m00);
+    let mu20 = m.m20 as f64 / m00 - cx * cx;
+    let mu02 = m.m02 as f64 / m00 - cy * cy;
+    let mu11 = m.m11 as f64 / m00 - cx * cy;
+    let phi = 0.5 * (2.0 * mu11).atan2(mu20 - mu02);
+    let c = Point2 {
+        x: cx + f64::from(cs.grown.x),
+        y: cy + f64::from(cs.grown.y),
+    };
+    let half = f64::from(cs.rect.size.height) * 0.5;
+    let (dx, dy) = (half * phi.cos(), half * phi.sin());
+    (
+        c,
+        (
+            Point2 {
+                x: c.x + dx,
+                y: c.y + dy,
+            },
+            Point2 {
+                x: c.x - dx,
+                y: c.y - dy,
+            },
+        ),
+    )
 }
 
 /// Bounding window of the strongest connected region: the block with the most mass,

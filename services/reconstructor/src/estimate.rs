@@ -1,0 +1,67 @@
+//! The reconstructor's estimator, pure: from one frame's left and right tracks of a
+//! target to its 3D position and axis.
+//!
+//! Position: the triangulated blob centroids (eq. 3–5), the image of the centre of mass.
+//! Axis: the intersection of the planes back-projected from the two image axis lines
+//! (see `geometry::line_axis`). When those planes are nearly parallel (axis close to
+//! the epipolar plane) the intersection is ill-conditioned; then the axis comes from the
+//! triangulated centroid-based endpoints, which are biased for bodies whose ends look
+//! different from the two cameras, and the pose says so through `plane_angle`.
+
+use geometry::line_axis::{LineObservation, reconstruct_line_axis};
+use geometry::{AxisConfig, EllipseObservation, GeometryError, StereoViews, reconstruct_axis};
+use messages::EllipseTrack;
+use nalgebra::{Point2, Point3, Unit, Vector2, Vector3};
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate {
+    pub position: Point3<f64>,
+    pub axis: Unit<Vector3<f64>>,
+    /// Angle between the back-projected axis planes (rad): the axis's conditioning.
+    pub plane_angle: f64,
+    /// The axis came from the plane intersection (true) or the endpoints (false).
+    pub from_planes: bool,
+    pub residual_px: f64,
+    pub pairing_margin_px: f64,
+}
+
+/// Below this plane angle the endpoint estimate is used for the axis.
+pub const MIN_PLANE_ANGLE: f64 = 0.0873; // 5 degrees
+
+pub fn estimate(
+    views: &StereoViews,
+    l: &EllipseTrack,
+    r: &EllipseTrack,
+    sign_reference: &Vector3<f64>,
+) -> Result<Estimate, GeometryError> {
+    let line = |t: &EllipseTrack| LineObservation {
+        centroid: Point2::new(t.centroid[0], t.centroid[1]),
+        direction: Vector2::new(t.axis_p1[0] - t.axis_p2[0], t.axis_p1[1] - t.axis_p2[1]),
+    };
+    let ends = |t: &EllipseTrack| EllipseObservation {
+        major: [
+            Point2::new(t.axis_p1[0], t.axis_p1[1]),
+            Point2::new(t.axis_p2[0], t.axis_p2[1]),
+        ],
+        minor: None,
+    };
+    let la = reconstruct_line_axis(views, &line(l), &line(r), sign_reference)?;
+    let ep = reconstruct_axis(
+        views,
+        &ends(l),
+        &ends(r),
+        &AxisConfig {
+            sign_reference: *sign_reference,
+            ..AxisConfig::default()
+        },
+    )?;
+    let from_planes = la.plane_angle >= MIN_PLANE_ANGLE;
+    Ok(Estimate {
+        position: la.position,
+        axis: if from_planes { la.axis } else { ep.axis },
+        plane_angle: la.plane_angle,
+        from_planes,
+        residual_px: la.residual_px,
+        pairing_margin_px: ep.pairing_margin_px,
+    })
+}
