@@ -3,6 +3,7 @@
 
 mod bench;
 mod config;
+mod summary;
 mod supervisor;
 mod tools;
 mod track;
@@ -34,6 +35,11 @@ enum Cmd {
         /// Override the config's iceoryx2 prefix (isolates parallel runs).
         #[arg(long)]
         bus_prefix: Option<String>,
+        /// Write the run summary (JSON) here; it replaces `{summary}` in process args
+        /// (the monitor's). Without it the summary goes to a temporary file and is
+        /// printed at the end.
+        #[arg(long)]
+        summary: Option<PathBuf>,
     },
     /// List nodes and topics with their publishers and subscribers.
     Topics(#[command(flatten)] bus::cli::BusArgs),
@@ -100,7 +106,11 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.cmd {
-        Cmd::Run { config, bus_prefix } => {
+        Cmd::Run {
+            config,
+            bus_prefix,
+            summary,
+        } => {
             let exe_dir = std::env::current_exe()?
                 .parent()
                 .map(|p| p.to_path_buf())
@@ -115,8 +125,25 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 bus::validate_prefix(&p)?;
                 cfg.prefix = p;
             }
+            let wants_summary = cfg
+                .processes
+                .iter()
+                .any(|p| p.args.iter().any(|a| a.contains("{summary}")));
+            let summary_path = summary.clone().unwrap_or_else(|| {
+                std::env::temp_dir()
+                    .join(format!("stereograsp-summary-{}.json", std::process::id()))
+            });
+            for p in &mut cfg.processes {
+                for a in &mut p.args {
+                    *a = a.replace("{summary}", &summary_path.display().to_string());
+                }
+            }
             let ending = supervisor::run(&cfg)?;
-            Ok(if ending.success() {
+            let mut ok = ending.success();
+            if wants_summary {
+                ok &= summary::report(&summary_path, summary.is_none())?;
+            }
+            Ok(if ok {
                 ExitCode::SUCCESS
             } else {
                 ExitCode::FAILURE

@@ -155,6 +155,7 @@ fn subscribe_lines(
         Kind::HeadState => typed!(m::HeadState),
         Kind::GroundTruth => typed!(m::GroundTruth),
         Kind::SimToolPose => typed!(m::SimToolPose),
+        Kind::ServoStatus => typed!(m::ServoStatus),
         Kind::Stamp => typed!(m::Stamp),
     }
 }

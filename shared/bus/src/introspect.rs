@@ -102,6 +102,7 @@ impl Bus {
             Kind::HeadState => ports_of!(self, topic, b.publish_subscribe::<m::HeadState>()),
             Kind::GroundTruth => ports_of!(self, topic, b.publish_subscribe::<m::GroundTruth>()),
             Kind::SimToolPose => ports_of!(self, topic, b.publish_subscribe::<m::SimToolPose>()),
+            Kind::ServoStatus => ports_of!(self, topic, b.publish_subscribe::<m::ServoStatus>()),
             Kind::Stamp => ports_of!(self, topic, b.publish_subscribe::<m::Stamp>()),
         })
     }

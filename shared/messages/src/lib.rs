@@ -377,6 +377,42 @@ pub struct SimToolPose {
     pub orientation: [f64; 4],
 }
 
+code_enum!(
+    /// The servo's phase (the stereo-ellipses paper's two phases plus bookkeeping).
+    ServoPhase, "servo_phase" { Acquire = 0, ReachPreparation = 1, GraspPreparation = 2, Grasp = 3, Converged = 4, Failed = 5 }
+);
+code_enum!(
+    /// How a servo run ended; `Running` until it has.
+    ServoOutcome, "servo_outcome" { Running = 0, Converged = 1, Timeout = 2, Failed = 3 }
+);
+
+/// What the servo is doing, published every step (for the monitor and the tools).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("stereograsp::ServoStatus")]
+#[repr(C)]
+pub struct ServoStatus {
+    pub seq: u64,
+    pub time_ns: u64,
+    /// Stamp of the newest hand pose the step used (zero before the hand is seen).
+    pub stamp: Stamp,
+    /// [`ServoPhase`] code.
+    pub phase: u32,
+    /// [`ServoOutcome`] code.
+    pub outcome: u32,
+    /// |t_h − t_goal| and the angle between the axes, as the servo estimates them.
+    pub position_error_m: f64,
+    pub theta_deg: f64,
+    /// Eq. 2's u = o_t × o_h.
+    pub u: [f64; 3],
+    /// θ and u at the first grasp-preparation step (the paper's table).
+    pub initial_theta_deg: f64,
+    pub initial_u: [f64; 3],
+    /// The hand's goal relative to the target's centre (world frame, m).
+    pub goal_offset: [f64; 3],
+    pub dwell: u32,
+    pub _pad: u32,
+}
+
 /// Cooperative stop request broadcast by the supervisor on [`topics::CONTROL`].
 pub const CONTROL_EVENT_STOP: usize = 1;
 
@@ -402,6 +438,7 @@ mod tests {
         assert_eq!(size_of::<HeadState>(), 120);
         assert_eq!(size_of::<GroundTruth>(), 112);
         assert_eq!(size_of::<SimToolPose>(), 72);
+        assert_eq!(size_of::<ServoStatus>(), 144);
         for a in [
             align_of::<FrameHeader>(),
             align_of::<EllipseTrack>(),

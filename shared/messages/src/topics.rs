@@ -17,6 +17,7 @@ pub enum Kind {
     HeadState,
     GroundTruth,
     SimToolPose,
+    ServoStatus,
     /// A bare [`crate::Stamp`] (benchmark acknowledgements).
     Stamp,
 }
@@ -40,6 +41,7 @@ pub const ARM_VELOCITY: &str = "stereograsp/arm/velocity";
 pub const ARM_POSE_TARGET: &str = "stereograsp/arm/pose_target";
 pub const ARM_GRIPPER: &str = "stereograsp/arm/gripper";
 pub const ARM_STATE: &str = "stereograsp/arm/state";
+pub const SERVO_STATUS: &str = "stereograsp/servo/status";
 pub const HEAD_COMMAND: &str = "stereograsp/head/command";
 pub const HEAD_STATE: &str = "stereograsp/head/state";
 pub const GROUND_TRUTH: &str = "stereograsp/sim/ground_truth";

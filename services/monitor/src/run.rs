@@ -1,0 +1,231 @@
+use anyhow::{Context, Result};
+use bus::{Bus, EventLoop, Exit, Flow, Wake};
+use hdrhistogram::Histogram;
+use messages::{
+    ArmVelocityCommand, EllipseTrack, GroundTruth, Pose3d, PoseStatus, ServoOutcome, ServoStatus,
+    Stage, TrackStatus, topics,
+};
+use nalgebra::Vector3;
+use serde_json::json;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(clap::Parser, Debug)]
+#[command(about = "Evaluate a simulated run against ground truth and write its summary")]
+pub struct Args {
+    /// Write the summary (JSON) here.
+    #[arg(long)]
+    pub summary: PathBuf,
+    #[arg(long, default_value = "info")]
+    pub log: String,
+    #[command(flatten)]
+    pub bus: bus::cli::BusArgs,
+}
+
+/// Messages seen on one topic and the sequence numbers that never arrived.
+#[derive(Default)]
+struct Flowmeter {
+    received: u64,
+    dropped: u64,
+    last: Option<u64>,
+}
+
+impl Flowmeter {
+    fn see(&mut self, seq: u64) {
+        self.received += 1;
+        if let Some(l) = self.last
+            && seq > l + 1
+        {
+            self.dropped += seq - l - 1;
+        }
+        self.last = Some(seq);
+    }
+    fn json(&self) -> serde_json::Value {
+        json!({ "received": self.received, "dropped": self.dropped })
+    }
+}
+
+fn hist() -> Result<Histogram<u64>> {
+    // 1 µs to 10 s at 3 significant digits.
+    Histogram::new_with_bounds(1, 10_000_000, 3).context("latency histogram")
+}
+
+fn percentiles(h: &Histogram<u64>) -> serde_json::Value {
+    if h.is_empty() {
+        return json!(null);
+    }
+    let ms = |v: u64| v as f64 / 1000.0;
+    json!({
+        "count": h.len(),
+        "p50_ms": ms(h.value_at_quantile(0.5)),
+        "p90_ms": ms(h.value_at_quantile(0.9)),
+        "p99_ms": ms(h.value_at_quantile(0.99)),
+        "max_ms": ms(h.max()),
+    })
+}
+
+fn angle_deg(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+    if a.norm() < 1e-9 || b.norm() < 1e-9 {
+        return f64::NAN;
+    }
+    a.normalize()
+        .dot(&b.normalize())
+        .abs()
+        .min(1.0)
+        .acos()
+        .to_degrees()
+}
+
+pub fn run(a: &Args) -> Result<()> {
+    let bus = Bus::open(&a.bus.options(), "monitor")?;
+    let truth_sub = bus.subscriber::<GroundTruth>(topics::GROUND_TRUTH)?;
+    let status_sub = bus.subscriber::<ServoStatus>(topics::SERVO_STATUS)?;
+    let pose_subs = [
+        bus.subscriber::<Pose3d>(topics::POSE_OBJECT)?,
+        bus.subscriber::<Pose3d>(topics::POSE_HAND)?,
+    ];
+    let cmd_sub = bus.subscriber::<ArmVelocityCommand>(topics::ARM_VELOCITY)?;
+    let track_names = ["left/object", "right/object", "left/hand", "right/hand"];
+    let track_subs = [
+        bus.subscriber::<EllipseTrack>(topics::TRACK_LEFT_OBJECT)?,
+        bus.subscriber::<EllipseTrack>(topics::TRACK_RIGHT_OBJECT)?,
+        bus.subscriber::<EllipseTrack>(topics::TRACK_LEFT_HAND)?,
+        bus.subscriber::<EllipseTrack>(topics::TRACK_RIGHT_HAND)?,
+    ];
+    let control = bus.control_listener()?;
+    let start = bus::monotonic_ns();
+
+    let mut truth: Option<GroundTruth> = None;
+    let mut status: Option<ServoStatus> = None;
+    let mut last_valid: [Option<Pose3d>; 2] = [None, None];
+    let mut pose_flow = [Flowmeter::default(), Flowmeter::default()];
+    let mut track_flow: [Flowmeter; 4] = Default::default();
+    let mut lost = [0u64; 4];
+    let mut e2e = hist()?;
+    let mut stage_h: Vec<Histogram<u64>> = (0..4).map(|_| hist()).collect::<Result<_>>()?;
+    let mut outcome = ServoOutcome::Running;
+
+    let mut lp = EventLoop::new()
+        .control(&control)
+        .input(truth_sub.listener(), None)
+        .input(status_sub.listener(), None);
+    lp = lp
+        .input(pose_subs[0].listener(), None)
+        .input(pose_subs[1].listener(), None)
+        .input(cmd_sub.listener(), None);
+    for t in &track_subs {
+        lp = lp.input(t.listener(), None);
+    }
+    tracing::info!(summary = %a.summary.display(), "monitor ready");
+    let exit = lp.tick(Duration::from_secs(1)).run(|w| -> Result<Flow> {
+        match w {
+            Wake::Input(0) => truth = truth_sub.latest()?.or(truth),
+            Wake::Input(1) => {
+                while let Some(s) = status_sub.receive()? {
+                    status = Some(s);
+                    if s.outcome != ServoOutcome::Running.code() {
+                        outcome =
+                            ServoOutcome::from_code(s.outcome).unwrap_or(ServoOutcome::Failed);
+                        return Ok(Flow::Stop);
+                    }
+                }
+            }
+            Wake::Input(i @ 2..=3) => {
+                let k = i - 2;
+                while let Some(p) = pose_subs[k].receive()? {
+                    pose_flow[k].see(p.stamp.seq);
+                    if p.status == PoseStatus::Valid.code() {
+                        last_valid[k] = Some(p);
+                    }
+                }
+            }
+            Wake::Input(4) => {
+                while let Some(c) = cmd_sub.receive()? {
+                    let cap = c.stamp.capture_ns;
+                    let Some(servo_t) = c.stages.get(Stage::Servo) else {
+                        continue;
+                    };
+                    if cap == 0 {
+                        continue;
+                    }
+                    let us = |a: u64, b: u64| (b.saturating_sub(a) / 1000).max(1);
+                    let _ = e2e.record(us(cap, servo_t));
+                    let chain = [
+                        Some(cap),
+                        c.stages.get(Stage::Camera),
+                        c.stages.get(Stage::Tracker),
+                        c.stages.get(Stage::Reconstructor),
+                        Some(servo_t),
+                    ];
+                    for s in 0..4 {
+                        if let (Some(x), Some(y)) = (chain[s], chain[s + 1]) {
+                            let _ = stage_h[s].record(us(x, y));
+                        }
+                    }
+                }
+            }
+            Wake::Input(i) => {
+                let k = i - 5;
+                while let Some(t) = track_subs[k].receive()? {
+                    track_flow[k].see(t.stamp.seq);
+                    if t.status == TrackStatus::Lost.code() {
+                        lost[k] += 1;
+                    }
+                }
+            }
+            Wake::Missed(_) | Wake::Tick => {}
+        }
+        Ok(Flow::Continue)
+    })?;
+    if exit != Exit::Finished {
+        // Stopped from outside (Ctrl-C, run_for_s) before the servo finished.
+        outcome = ServoOutcome::Timeout;
+    }
+
+    let v3 = |a: [f64; 3]| Vector3::new(a[0], a[1], a[2]);
+    let goal = status
+        .map(|s| v3(s.goal_offset))
+        .unwrap_or_else(Vector3::zeros);
+    let (pos_err, ang_err) = match &truth {
+        Some(t) => (
+            (v3(t.hand_position) - (v3(t.target_position) + goal)).norm(),
+            angle_deg(&v3(t.hand_axis), &v3(t.target_axis)),
+        ),
+        None => (f64::NAN, f64::NAN),
+    };
+    let est = last_valid[0];
+    let summary = json!({
+        "outcome": match outcome { ServoOutcome::Converged => "converged", ServoOutcome::Timeout => "timeout", _ => "failed" },
+        "elapsed_s": (bus::monotonic_ns() - start) as f64 * 1e-9,
+        "final_position_error_m": pos_err,
+        "final_angle_error_deg": ang_err,
+        "goal_offset_m": goal.as_slice(),
+        "target": {
+            "estimated_position_m": est.map(|p| p.position),
+            "estimated_axis": est.map(|p| p.axis),
+            "true_position_m": truth.map(|t| t.target_position),
+            "true_axis": truth.map(|t| t.target_axis),
+            "position_error_m": match (&est, &truth) { (Some(p), Some(t)) => Some((v3(p.position) - v3(t.target_position)).norm()), _ => None },
+            "axis_error_deg": match (&est, &truth) { (Some(p), Some(t)) => Some(angle_deg(&v3(p.axis), &v3(t.target_axis))), _ => None },
+        },
+        "initial_theta_deg": status.map(|s| s.initial_theta_deg),
+        "initial_u": status.map(|s| s.initial_u),
+        "final_servo_estimate": status.map(|s| json!({ "position_error_m": s.position_error_m, "theta_deg": s.theta_deg })),
+        "frames": {
+            "tracks": track_names.iter().zip(track_flow.iter()).zip(lost.iter()).map(|((n, f), l)| (n.to_string(), json!({ "received": f.received, "dropped": f.dropped, "lost": l }))).collect::<serde_json::Map<_, _>>(),
+            "poses": { "object": pose_flow[0].json(), "hand": pose_flow[1].json() },
+        },
+        "latency": {
+            "capture_to_arm_command": percentiles(&e2e),
+            "capture_to_camera_publish": percentiles(&stage_h[0]),
+            "camera_to_tracker": percentiles(&stage_h[1]),
+            "tracker_to_reconstructor": percentiles(&stage_h[2]),
+            "reconstructor_to_servo": percentiles(&stage_h[3]),
+        },
+    });
+    let text = serde_json::to_string_pretty(&summary)?;
+    std::fs::write(&a.summary, &text)
+        .with_context(|| format!("cannot write the summary to {}", a.summary.display()))?;
+    tracing::info!(outcome = ?outcome, position_error_mm = format!("{:.1}", pos_err * 1e3), angle_error_deg = format!("{ang_err:.2}"), "summary written to {}", a.summary.display());
+    Ok(())
+}

@@ -1,0 +1,197 @@
+use crate::config::Config;
+use anyhow::Result;
+use bus::{Bus, EventLoop, Flow, Wake};
+use messages::{
+    ArmPoseTarget, ArmState, ArmVelocityCommand, GripperCommand, Pose3d, PoseStatus, ServoOutcome,
+    ServoPhase, ServoStatus, Stage, StageTimes, Stamp, topics,
+};
+use nalgebra::{Isometry3, Point3, Quaternion, Translation3, Unit, UnitQuaternion, Vector3};
+use servo::{AxisPose, Outcome, Phase, Servo, ServoCommand, ServoInput, TrackedPose};
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(clap::Parser, Debug)]
+#[command(about = "Two-phase reach and PBVS grasp preparation")]
+pub struct Args {
+    #[arg(long, default_value = "config/servo.toml")]
+    pub config: PathBuf,
+    /// Watchdog step rate when no pose arrives.
+    #[arg(long, default_value_t = 20.0)]
+    pub watchdog_hz: f64,
+    #[arg(long, default_value = "info")]
+    pub log: String,
+    #[command(flatten)]
+    pub bus: bus::cli::BusArgs,
+}
+
+/// A pose message as the servo uses it: the goal offset is applied to the target, so
+/// the law drives the hand's centre to `t_t + offset`.
+fn tracked(p: &Pose3d, offset: &Vector3<f64>) -> Option<TrackedPose> {
+    let axis = Vector3::from(p.axis);
+    let valid = p.status == PoseStatus::Valid.code()
+        && axis.norm() > 0.5
+        && p.position.iter().all(|v| v.is_finite());
+    if !valid && p.stamp.capture_ns == 0 {
+        return None;
+    }
+    Some(TrackedPose {
+        pose: AxisPose {
+            position: Point3::from(Vector3::from(p.position) + offset),
+            axis: if valid {
+                Unit::new_normalize(axis)
+            } else {
+                Vector3::z_axis()
+            },
+        },
+        stamp_ns: p.stamp.capture_ns,
+        lost: !valid,
+    })
+}
+
+fn arm_pose(s: &ArmState) -> Isometry3<f64> {
+    let q = s.tcp_orientation;
+    Isometry3::from_parts(
+        Translation3::new(s.tcp_position[0], s.tcp_position[1], s.tcp_position[2]),
+        UnitQuaternion::from_quaternion(Quaternion::new(q[3], q[0], q[1], q[2])),
+    )
+}
+
+fn phase_code(p: Phase) -> ServoPhase {
+    match p {
+        Phase::Acquire => ServoPhase::Acquire,
+        Phase::ReachPreparation => ServoPhase::ReachPreparation,
+        Phase::GraspPreparation => ServoPhase::GraspPreparation,
+        Phase::Grasp => ServoPhase::Grasp,
+        Phase::Converged => ServoPhase::Converged,
+        Phase::Failed => ServoPhase::Failed,
+    }
+}
+
+pub fn run(a: &Args, cfg: Config) -> Result<()> {
+    let bus = Bus::open(&a.bus.options(), "servo")?;
+    let obj_sub = bus.subscriber::<Pose3d>(topics::POSE_OBJECT)?;
+    let hand_sub = bus.subscriber::<Pose3d>(topics::POSE_HAND)?;
+    let arm_sub = bus.subscriber::<ArmState>(topics::ARM_STATE)?;
+    let vel_pub = bus.publisher::<ArmVelocityCommand>(topics::ARM_VELOCITY)?;
+    let pose_pub = bus.publisher::<ArmPoseTarget>(topics::ARM_POSE_TARGET)?;
+    let grip_pub = bus.publisher::<GripperCommand>(topics::ARM_GRIPPER)?;
+    let status_pub = bus.publisher::<ServoStatus>(topics::SERVO_STATUS)?;
+    let control = bus.control_listener()?;
+    let mut servo = Servo::new(cfg.servo)?;
+    let (mut target, mut hand, mut arm): (Option<Pose3d>, Option<Pose3d>, Option<ArmState>) =
+        (None, None, None);
+    let mut seq = 0u64;
+    let mut last_pose_target: Option<Isometry3<f64>> = None;
+    let mut initial: Option<(f64, [f64; 3])> = None;
+    let mut announced = None;
+    tracing::info!(lambda = cfg.servo.gains.lambda, goal_offset = ?cfg.goal_offset.as_slice(), "servo ready");
+    let exit = EventLoop::new()
+        .control(&control)
+        .input(obj_sub.listener(), None)
+        .input(hand_sub.listener(), None)
+        .input(arm_sub.listener(), None)
+        .tick(Duration::from_secs_f64(1.0 / a.watchdog_hz.clamp(1.0, 1000.0)))
+        .run(|w| -> Result<Flow> {
+            match w {
+                Wake::Input(0) => target = obj_sub.latest()?.or(target),
+                Wake::Input(1) => hand = hand_sub.latest()?.or(hand),
+                Wake::Input(_) => {
+                    arm = arm_sub.latest()?.or(arm);
+                    // Arm state alone does not warrant a step: it comes at 200 Hz.
+                    return Ok(Flow::Continue);
+                }
+                Wake::Missed(_) | Wake::Tick => {}
+            }
+            let now = bus::monotonic_ns();
+            let input = ServoInput {
+                now_ns: now,
+                target: target.as_ref().and_then(|p| tracked(p, &cfg.goal_offset)),
+                hand: hand.as_ref().and_then(|p| tracked(p, &Vector3::zeros())),
+                arm_ee: arm.as_ref().map(arm_pose),
+            };
+            let out = servo.step(&input);
+            if announced != Some(out.phase) {
+                tracing::info!(phase = ?out.phase, "servo phase");
+                announced = Some(out.phase);
+            }
+            let (stamp, stages) = match &hand {
+                Some(h) if out.phase == Phase::GraspPreparation => (h.stamp, h.stages),
+                _ => target.as_ref().map(|t| (t.stamp, t.stages)).unwrap_or((Stamp::default(), StageTimes::default())),
+            };
+            let mut outcome = ServoOutcome::Running;
+            match out.command {
+                ServoCommand::PoseTarget(p) => {
+                    if last_pose_target != Some(p) {
+                        let q = p.rotation;
+                        pose_pub.send(ArmPoseTarget {
+                            stamp,
+                            seq,
+                            position: p.translation.vector.into(),
+                            orientation: [q.i, q.j, q.k, q.w],
+                            max_linear_speed: 0.25,
+                            max_angular_speed: 1.0,
+                        })?;
+                        tracing::info!(target = ?p.translation.vector.as_slice(), "open-loop reach to the safe offset");
+                        last_pose_target = Some(p);
+                    }
+                }
+                ServoCommand::Velocity(t) => {
+                    let mut st = stages;
+                    st.set(Stage::Servo, bus::monotonic_ns());
+                    vel_pub.send(ArmVelocityCommand {
+                        stamp,
+                        stages: st,
+                        seq,
+                        linear: t.linear.into(),
+                        angular: t.angular.into(),
+                        valid_for_ns: cfg.command_valid_ns,
+                    })?;
+                    last_pose_target = None;
+                }
+                ServoCommand::Zero { reason } => {
+                    tracing::debug!(?reason, "zero velocity");
+                    vel_pub.send(ArmVelocityCommand { stamp, stages, seq, valid_for_ns: cfg.command_valid_ns, ..Default::default() })?;
+                }
+                ServoCommand::CloseGripper => {
+                    vel_pub.send(ArmVelocityCommand { stamp, stages, seq, valid_for_ns: cfg.command_valid_ns, ..Default::default() })?;
+                    grip_pub.send(GripperCommand { seq, time_ns: now, close: 1, _pad: 0 })?;
+                    tracing::info!("converged: closing the gripper");
+                }
+                ServoCommand::Done(o) => {
+                    outcome = match o {
+                        Outcome::Converged => ServoOutcome::Converged,
+                        Outcome::Timeout { .. } => ServoOutcome::Timeout,
+                    };
+                    vel_pub.send(ArmVelocityCommand { stamp, stages, seq, valid_for_ns: cfg.command_valid_ns, ..Default::default() })?;
+                }
+            }
+            if let Some(l) = &out.law
+                && initial.is_none()
+            {
+                initial = Some((l.theta.to_degrees(), l.u.into()));
+            }
+            let (theta, u, err) = out
+                .law
+                .map(|l| (l.theta.to_degrees(), l.u.into(), l.position_error.norm()))
+                .unwrap_or((f64::NAN, [f64::NAN; 3], f64::NAN));
+            status_pub.send(ServoStatus {
+                seq,
+                time_ns: now,
+                stamp,
+                phase: phase_code(out.phase).code(),
+                outcome: outcome.code(),
+                position_error_m: err,
+                theta_deg: theta,
+                u,
+                initial_theta_deg: initial.map_or(f64::NAN, |i| i.0),
+                initial_u: initial.map_or([f64::NAN; 3], |i| i.1),
+                goal_offset: cfg.goal_offset.into(),
+                dwell: out.dwell,
+                _pad: 0,
+            })?;
+            seq += 1;
+            Ok(Flow::Continue)
+        })?;
+    tracing::info!(?exit, steps = seq, "servo stopped");
+    Ok(())
+}
