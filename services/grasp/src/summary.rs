@@ -4,7 +4,7 @@
 use anyhow::{Context, Result};
 use std::path::Path;
 
-/// Prints the summary; returns whether the servo converged. `temporary` removes the
+/// Prints the summary; returns whether the servo converged (or, open loop, arrived). `temporary` removes the
 /// file afterwards (no `--summary` was given).
 pub fn report(path: &Path, temporary: bool) -> Result<bool> {
     let Ok(text) = std::fs::read_to_string(path) else {
@@ -44,5 +44,5 @@ pub fn report(path: &Path, temporary: bool) -> Result<bool> {
     } else {
         println!("summary            {}", path.display());
     }
-    Ok(outcome == "converged")
+    Ok(matches!(outcome, "converged" | "reached-open-loop"))
 }

@@ -104,6 +104,10 @@ pub fn run(a: &Args) -> Result<()> {
     let mut e2e = hist()?;
     let mut stage_h: Vec<Histogram<u64>> = (0..4).map(|_| hist()).collect::<Result<_>>()?;
     let mut outcome = ServoOutcome::Running;
+    // The servo also steps on its watchdog tick, re-using the newest pose: count each
+    // frame's first command only, so the figure is capture -> the command it caused.
+    let mut last_cmd_seq: Option<u64> = None;
+    let mut last_law: Option<ServoStatus> = None;
 
     let mut lp = EventLoop::new()
         .control(&control)
@@ -123,6 +127,9 @@ pub fn run(a: &Args) -> Result<()> {
             Wake::Input(1) => {
                 while let Some(s) = status_sub.receive()? {
                     status = Some(s);
+                    if s.theta_deg.is_finite() {
+                        last_law = Some(s);
+                    }
                     if s.outcome != ServoOutcome::Running.code() {
                         outcome =
                             ServoOutcome::from_code(s.outcome).unwrap_or(ServoOutcome::Failed);
@@ -145,9 +152,10 @@ pub fn run(a: &Args) -> Result<()> {
                     let Some(servo_t) = c.stages.get(Stage::Servo) else {
                         continue;
                     };
-                    if cap == 0 {
+                    if cap == 0 || last_cmd_seq.is_some_and(|l| c.stamp.seq <= l) {
                         continue;
                     }
+                    last_cmd_seq = Some(c.stamp.seq);
                     let us = |a: u64, b: u64| (b.saturating_sub(a) / 1000).max(1);
                     let _ = e2e.record(us(cap, servo_t));
                     let chain = [
@@ -195,7 +203,12 @@ pub fn run(a: &Args) -> Result<()> {
     };
     let est = last_valid[0];
     let summary = json!({
-        "outcome": match outcome { ServoOutcome::Converged => "converged", ServoOutcome::Timeout => "timeout", _ => "failed" },
+        "outcome": match outcome {
+            ServoOutcome::Converged => "converged",
+            ServoOutcome::Reached => "reached-open-loop",
+            ServoOutcome::Timeout => "timeout",
+            _ => "failed",
+        },
         "elapsed_s": (bus::monotonic_ns() - start) as f64 * 1e-9,
         "final_position_error_m": pos_err,
         "final_angle_error_deg": ang_err,
@@ -210,7 +223,7 @@ pub fn run(a: &Args) -> Result<()> {
         },
         "initial_theta_deg": status.map(|s| s.initial_theta_deg),
         "initial_u": status.map(|s| s.initial_u),
-        "final_servo_estimate": status.map(|s| json!({ "position_error_m": s.position_error_m, "theta_deg": s.theta_deg })),
+        "final_servo_estimate": last_law.map(|s| json!({ "position_error_m": s.position_error_m, "theta_deg": s.theta_deg })),
         "frames": {
             "tracks": track_names.iter().zip(track_flow.iter()).zip(lost.iter()).map(|((n, f), l)| (n.to_string(), json!({ "received": f.received, "dropped": f.dropped, "lost": l }))).collect::<serde_json::Map<_, _>>(),
             "poses": { "object": pose_flow[0].json(), "hand": pose_flow[1].json() },

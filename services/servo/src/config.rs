@@ -15,6 +15,14 @@ struct Raw {
     convergence: RawConvergence,
     reach: RawReach,
     watchdog: RawWatchdog,
+    hand: RawHand,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawHand {
+    /// The tracked hand's centre in the arm's tool frame (the scene's [hand] position).
+    centre_in_tool_m: [f64; 3],
 }
 
 #[derive(Deserialize)]
@@ -60,6 +68,7 @@ pub struct Config {
     /// Where the hand's centre should end up relative to the target's (world frame).
     pub goal_offset: Vector3<f64>,
     pub command_valid_ns: u64,
+    pub hand_in_tool: Vector3<f64>,
 }
 
 pub fn load(path: &Path) -> Result<Config> {
@@ -139,5 +148,12 @@ pub fn parse(text: &str, path: &Path) -> Result<Config> {
         servo,
         goal_offset: Vector3::from(raw.goal.offset_m),
         command_valid_ns: w.command_valid_ms * 1_000_000,
+        hand_in_tool: {
+            let h = raw.hand.centre_in_tool_m;
+            if !h.iter().all(|v| v.is_finite() && v.abs() < 1.0) {
+                bail!("{f}: hand.centre_in_tool_m = {h:?}: must be finite, under 1 m");
+            }
+            Vector3::from(h)
+        },
     })
 }

@@ -15,6 +15,10 @@ use std::time::Duration;
 pub struct Args {
     #[arg(long, default_value = "config/servo.toml")]
     pub config: PathBuf,
+    /// Open loop only (for comparison): move the hand to the goal through the arm's
+    /// kinematics and believed base, never look at the hand, stop when the arm arrives.
+    #[arg(long)]
+    pub open_loop_only: bool,
     /// Watchdog step rate when no pose arrives.
     #[arg(long, default_value_t = 20.0)]
     pub watchdog_hz: f64,
@@ -77,7 +81,11 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
     let grip_pub = bus.publisher::<GripperCommand>(topics::ARM_GRIPPER)?;
     let status_pub = bus.publisher::<ServoStatus>(topics::SERVO_STATUS)?;
     let control = bus.control_listener()?;
-    let mut servo = Servo::new(cfg.servo)?;
+    let mut servo_cfg = cfg.servo;
+    if a.open_loop_only {
+        servo_cfg.safe_offset.distance = 0.0;
+    }
+    let mut servo = Servo::new(servo_cfg)?;
     let (mut target, mut hand, mut arm): (Option<Pose3d>, Option<Pose3d>, Option<ArmState>) =
         (None, None, None);
     let mut seq = 0u64;
@@ -106,7 +114,9 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
             let input = ServoInput {
                 now_ns: now,
                 target: target.as_ref().and_then(|p| tracked(p, &cfg.goal_offset)),
-                hand: hand.as_ref().and_then(|p| tracked(p, &Vector3::zeros())),
+                // Open loop: the hand is never "seen", so the servo stays in reach
+                // preparation (configured with no safe distance: straight to the goal).
+                hand: if a.open_loop_only { None } else { hand.as_ref().and_then(|p| tracked(p, &Vector3::zeros())) },
                 arm_ee: arm.as_ref().map(arm_pose),
             };
             let out = servo.step(&input);
@@ -119,8 +129,17 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                 _ => target.as_ref().map(|t| (t.stamp, t.stages)).unwrap_or((Stamp::default(), StageTimes::default())),
             };
             let mut outcome = ServoOutcome::Running;
+            if a.open_loop_only
+                && last_pose_target.is_some()
+                && arm.is_some_and(|s| s.motion == messages::ArmMotion::Reached.code() || s.motion == messages::ArmMotion::Unreachable.code())
+            {
+                outcome = ServoOutcome::Reached;
+            }
             match out.command {
                 ServoCommand::PoseTarget(p) => {
+                    // The servo plans where the hand's centre goes; the arm moves its
+                    // tool centre point, which sits `hand_in_tool` away from it.
+                    let p = p * nalgebra::Translation3::from(-cfg.hand_in_tool);
                     if last_pose_target != Some(p) {
                         let q = p.rotation;
                         pose_pub.send(ArmPoseTarget {

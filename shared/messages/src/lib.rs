@@ -382,8 +382,9 @@ code_enum!(
     ServoPhase, "servo_phase" { Acquire = 0, ReachPreparation = 1, GraspPreparation = 2, Grasp = 3, Converged = 4, Failed = 5 }
 );
 code_enum!(
-    /// How a servo run ended; `Running` until it has.
-    ServoOutcome, "servo_outcome" { Running = 0, Converged = 1, Timeout = 2, Failed = 3 }
+    /// How a servo run ended; `Running` until it has. `Reached`: an open-loop-only run's
+    /// move finished (nothing was servoed).
+    ServoOutcome, "servo_outcome" { Running = 0, Converged = 1, Timeout = 2, Failed = 3, Reached = 4 }
 );
 
 /// What the servo is doing, published every step (for the monitor and the tools).
