@@ -312,3 +312,29 @@ pub fn hz_median_window_rate(out: &str) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
 }
+
+impl Domain {
+    /// A run config from the repo's `config/NAME`, moved into this domain: its own
+    /// iceoryx2 prefix, and every `config/...` path made absolute so the run does not
+    /// depend on the test's working directory.
+    pub fn repo_run_config(&self, name: &str, edit: impl Fn(String) -> String) -> PathBuf {
+        let root = repo_root();
+        let text = std::fs::read_to_string(root.join("config").join(name)).unwrap();
+        let text = text
+            .replace(
+                "iceoryx_config = \"iceoryx2.toml\"",
+                &format!(
+                    "iceoryx_config = {:?}",
+                    self.iceoryx_config().display().to_string()
+                ),
+            )
+            .replace(
+                "prefix = \"stereograsp_\"",
+                &format!("prefix = {:?}", self.prefix),
+            )
+            .replace("\"config/", &format!("\"{}/config/", root.display()));
+        let p = self.dir.join(name);
+        std::fs::write(&p, edit(text)).unwrap();
+        p
+    }
+}

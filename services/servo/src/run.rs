@@ -169,6 +169,9 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                 }
                 ServoCommand::Zero { reason } => {
                     tracing::debug!(?reason, "zero velocity");
+                    // The zero command also ends an open-loop move in progress: send the
+                    // reach target again once the poses are fresh.
+                    last_pose_target = None;
                     vel_pub.send(ArmVelocityCommand { stamp, stages, seq, valid_for_ns: cfg.command_valid_ns, ..Default::default() })?;
                 }
                 ServoCommand::CloseGripper => {

@@ -1,0 +1,13 @@
+//! `sg-gaze`: keeps the target (and, once seen, the hand) in view by panning and tilting
+//! the head, so the extrinsics change during a run as in both papers.
+
+mod run;
+
+use clap::Parser;
+
+fn main() -> anyhow::Result<()> {
+    let args = run::Args::parse();
+    bus::cli::init_logging(&args.log);
+    let head = run::load_head(&args.head_config)?;
+    run::run(&args, head)
+}

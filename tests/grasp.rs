@@ -1,0 +1,83 @@
+//! The main job: `grasp run config/grasp.toml`, the closed loop in simulation with a
+//! 3 cm / 5° arm-base calibration error, against the same run with the loop left open.
+#![allow(clippy::unwrap_used)]
+
+use std::time::Duration;
+use stereograsp_tests::*;
+
+fn run_with_summary(d: &Domain, name: &str) -> serde_json::Value {
+    let summary = d.dir.join(format!("{name}.json"));
+    let cfg = d.repo_run_config(name, |t| t);
+    let mut child = std::process::Command::new(bin("grasp"))
+        .arg("run")
+        .arg(&cfg)
+        .arg("--summary")
+        .arg(&summary)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let end = std::time::Instant::now() + Duration::from_secs(150);
+    while child.try_wait().unwrap().is_none() {
+        assert!(std::time::Instant::now() < end, "{name} did not finish");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let out = child.wait_with_output().unwrap();
+    let log = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "{name} failed:\n{log}");
+    let text = std::fs::read_to_string(&summary).unwrap_or_else(|_| panic!("no summary:\n{log}"));
+    serde_json::from_str(&text).unwrap()
+}
+
+#[test]
+fn the_closed_loop_converges_where_the_open_loop_misses() {
+    let d = Domain::new("grasp");
+    // One after the other: each run is eleven processes on this machine's cores.
+    let open = run_with_summary(&d, "grasp-open-loop.toml");
+    let closed = run_with_summary(&d, "grasp.toml");
+    let f = |v: &serde_json::Value, p: &str| {
+        v.pointer(p)
+            .and_then(|x| x.as_f64())
+            .unwrap_or_else(|| panic!("{p} missing in {v}"))
+    };
+    eprintln!(
+        "open loop: {:.1} mm / {:.2} deg; closed loop: {:.1} mm / {:.2} deg in {:.1} s",
+        f(&open, "/final_position_error_m") * 1e3,
+        f(&open, "/final_angle_error_deg"),
+        f(&closed, "/final_position_error_m") * 1e3,
+        f(&closed, "/final_angle_error_deg"),
+        f(&closed, "/elapsed_s")
+    );
+    assert_eq!(open["outcome"], "reached-open-loop", "{open}");
+    assert!(
+        f(&open, "/final_position_error_m") > 0.02,
+        "the calibration error should make the open loop miss: {open}"
+    );
+
+    assert_eq!(closed["outcome"], "converged", "{closed}");
+    assert!(f(&closed, "/final_position_error_m") <= 0.01, "{closed}");
+    assert!(f(&closed, "/final_angle_error_deg") <= 3.0, "{closed}");
+    assert!(f(&closed, "/target/position_error_m") <= 0.005, "{closed}");
+    assert!(f(&closed, "/target/axis_error_deg") <= 2.0, "{closed}");
+    for k in ["left/object", "right/object", "left/hand", "right/hand"] {
+        // A frame or two may be lost while the hand passes close to the target.
+        let lost = f(&closed, &format!("/frames/tracks/{k}/lost"));
+        let received = f(&closed, &format!("/frames/tracks/{k}/received"));
+        assert!(received > 50.0 && lost <= received * 0.05, "{k}: {closed}");
+    }
+    assert!(
+        f(&closed, "/latency/capture_to_arm_command/count") > 10.0,
+        "{closed}"
+    );
+    let (status, _, _) = d.grasp(&["topics"]);
+    assert!(
+        status.success() && d.shm_files().is_empty(),
+        "left behind: {:?}",
+        d.shm_files()
+    );
+}
