@@ -66,8 +66,8 @@ fn the_closed_loop_converges_where_the_open_loop_misses() {
     assert!(f(&closed, "/target/axis_error_deg") <= 2.0, "{closed}");
     for k in ["left/object", "right/object", "left/hand", "right/hand"] {
         // A frame or two may be lost while the hand passes close to the target.
-        let lost = f(&closed, &format!("/frames/tracks/{k}/lost"));
-        let received = f(&closed, &format!("/frames/tracks/{k}/received"));
+        let t = &closed["frames"]["tracks"][k];
+        let (lost, received) = (t["lost"].as_f64().unwrap(), t["received"].as_f64().unwrap());
         assert!(received > 50.0 && lost <= received * 0.05, "{k}: {closed}");
     }
     assert!(
