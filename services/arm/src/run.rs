@@ -78,7 +78,19 @@ pub fn run(a: &Args, mut sim: ArmSim) -> Result<()> {
                         // Placed on the arm's own clock: the horizon then counts the
                         // motion actually integrated, even if the process fell behind.
                         let now = sim.time();
-                        match sim.command_velocity(twist, now, c.valid_for_ns as f64 * 1e-9) {
+                        let horizon = c.valid_for_ns as f64 * 1e-9;
+                        let free = Vector3::from(c.free_axis);
+                        let res = if free.norm() > 1e-9 && free.iter().all(|v| v.is_finite()) {
+                            sim.command_velocity_free_axis(
+                                twist,
+                                nalgebra::Unit::new_normalize(free),
+                                now,
+                                horizon,
+                            )
+                        } else {
+                            sim.command_velocity(twist, now, horizon)
+                        };
+                        match res {
                             Ok(()) => {
                                 moving = false;
                                 last_cmd_stamp = c.stamp;

@@ -3,6 +3,7 @@
 
 mod bench;
 mod config;
+mod eval;
 mod summary;
 mod supervisor;
 mod tools;
@@ -67,6 +68,8 @@ enum Cmd {
     },
     /// Track a PNG sequence with CAMSHIFT (OpenCV-sample semantics), one JSON line per frame.
     Track(track::TrackArgs),
+    /// Randomized scenes, each a full closed-loop run: success rate and errors.
+    Eval(eval::EvalArgs),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCmd),
@@ -176,6 +179,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
             bench::transport(&a)?;
             Ok(ExitCode::SUCCESS)
         }
+        Cmd::Eval(a) => Ok(if eval::run(&a)? {
+            ExitCode::SUCCESS
+        } else {
+            ExitCode::FAILURE
+        }),
         Cmd::Track(a) => {
             track::run(&a)?;
             Ok(ExitCode::SUCCESS)

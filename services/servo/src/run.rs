@@ -164,6 +164,8 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                         linear: t.linear.into(),
                         angular: t.angular.into(),
                         valid_for_ns: cfg.command_valid_ns,
+                        // Roll about the hand's own axis does not matter to eq. 1-2.
+                        free_axis: out.law.map(|l| l.hand_axis.into_inner().into()).unwrap_or([0.0; 3]),
                     })?;
                     last_pose_target = None;
                 }

@@ -1,6 +1,6 @@
 //! Damped-least-squares velocity resolution with joint velocity and position limits.
 
-use nalgebra::{Matrix6, Vector6};
+use nalgebra::{Matrix3, Matrix6, Unit, Vector3, Vector6};
 
 use crate::model::{ArmModel, DOF, JointVector};
 
@@ -37,9 +37,22 @@ impl Default for DlsParams {
 
 /// Solves q̇ = Jᵀ(JJᵀ + μ²I)⁻¹ẋ with `params`' damping.
 pub fn dls_solve(jac: &Matrix6<f64>, xdot: &Vector6<f64>, params: &DlsParams) -> Vector6<f64> {
+    dls_solve_rank(jac, xdot, params, 0)
+}
+
+/// DLS where `structural_zeros` rows of `jac` are zero by construction (a dropped task
+/// row): those singular values are not a singularity and must not raise the damping.
+fn dls_solve_rank(
+    jac: &Matrix6<f64>,
+    xdot: &Vector6<f64>,
+    params: &DlsParams,
+    structural_zeros: usize,
+) -> Vector6<f64> {
     let mut mu2 = params.mu * params.mu;
     if let Some(a) = params.adaptive {
-        let sigma_min = jac.singular_values().min();
+        let mut sv: Vec<f64> = jac.singular_values().iter().copied().collect();
+        sv.sort_by(|x, y| x.total_cmp(y));
+        let sigma_min = sv.get(structural_zeros).copied().unwrap_or(0.0);
         if sigma_min < a.sigma_threshold && a.sigma_threshold > 0.0 {
             let r = sigma_min / a.sigma_threshold;
             mu2 += (1.0 - r * r) * a.mu_max * a.mu_max;
@@ -49,12 +62,10 @@ pub fn dls_solve(jac: &Matrix6<f64>, xdot: &Vector6<f64>, params: &DlsParams) ->
     if let Some(ch) = a.cholesky() {
         return jac.transpose() * ch.solve(xdot);
     }
-    // Undamped and singular: fall back to the minimum-norm pseudo-inverse solution.
     let svd = jac.svd(true, true);
     svd.solve(xdot, 1e-12).unwrap_or_else(|_| Vector6::zeros())
 }
 
-/// What limiting did during one resolved step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepOutcome {
     /// Joint velocity actually applied over the step, rad/s.
@@ -76,6 +87,53 @@ pub fn resolve_step(
     dt: f64,
     params: &DlsParams,
 ) -> StepOutcome {
+    resolve_step_with_free_axis(model, q, xdot, None, dt, params)
+}
+
+/// Gain (1/s) of the null-space motion toward mid-range used with a free axis.
+const CENTERING_GAIN: f64 = 0.5;
+
+/// The task as the solver sees it: with a free axis `a`, the angular rows are expressed
+/// in a basis (b1, b2, a) and the row along `a` is dropped (zeroed), so rotation about
+/// `a` is left to the solver — a 5-DOF task (aligning a line needs only two rotations).
+fn task(
+    jac: &Matrix6<f64>,
+    xdot: &Vector6<f64>,
+    free_axis: Option<Unit<Vector3<f64>>>,
+) -> (Matrix6<f64>, Vector6<f64>) {
+    let Some(a) = free_axis else {
+        return (*jac, *xdot);
+    };
+    let a = a.into_inner();
+    let helper = if a.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let b1 = a.cross(&helper).normalize();
+    let b2 = a.cross(&b1);
+    let r = Matrix3::from_rows(&[b1.transpose(), b2.transpose(), a.transpose()]);
+    let mut rot = Matrix6::identity();
+    rot.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
+    let mut j = rot * jac;
+    let mut x = rot * xdot;
+    j.row_mut(5).fill(0.0);
+    x[5] = 0.0;
+    (j, x)
+}
+
+/// [`resolve_step`] with an optional free rotation axis (world frame): the twist's
+/// angular component along it is not enforced, and the freed degree of freedom moves
+/// the joints toward the middle of their ranges (in the null space of the task), which
+/// keeps a long servo from winding a wrist into its limit.
+pub fn resolve_step_with_free_axis(
+    model: &ArmModel,
+    q: &mut JointVector,
+    xdot: &Vector6<f64>,
+    free_axis: Option<Unit<Vector3<f64>>>,
+    dt: f64,
+    params: &DlsParams,
+) -> StepOutcome {
     let joints = model.joints();
     let q0 = model.clamp(q);
     if dt <= 0.0 || !xdot.iter().all(|v| v.is_finite()) {
@@ -86,7 +144,17 @@ pub fn resolve_step(
             at_limit: [false; DOF],
         };
     }
-    let jac = model.jacobian(&q0);
+    let (jac, xdot) = task(&model.jacobian(&q0), xdot, free_axis);
+    let xdot = &xdot;
+    let centering = free_axis.map(|_| {
+        JointVector::from_fn(|i, _| {
+            let (lo, hi) = (joints[i].q_min, joints[i].q_max);
+            // Cubic in the normalised offset: joints near a limit dominate, joints near
+            // the middle are left alone.
+            let x = ((lo + hi) * 0.5 - q0[i]) / ((hi - lo) * 0.5).max(1e-6);
+            CENTERING_GAIN * x * x * x * joints[i].qd_max
+        })
+    });
     let mut locked = [false; DOF];
     let mut locked_qd = JointVector::zeros();
     let mut qd = JointVector::zeros();
@@ -101,7 +169,22 @@ pub fn resolve_step(
                 jf.column_mut(i).fill(0.0);
             }
         }
-        qd = dls_solve(&jf, &rest, params);
+        qd = dls_solve_rank(&jf, &rest, params, usize::from(free_axis.is_some()));
+        if let Some(c) = centering {
+            // Project the centering motion onto the task's null space (of the joints
+            // still free) with the exact pseudo-inverse: N = I - J+ J is a projector
+            // (norm <= 1) even near a singularity, and an exact one leaks nothing of the
+            // centering into the task, which damped inverses would.
+            let mut c = c;
+            for i in 0..DOF {
+                if locked[i] {
+                    c[i] = 0.0;
+                }
+            }
+            if let Ok(pinv) = jf.pseudo_inverse(1e-6) {
+                qd += c - pinv * (jf * c);
+            }
+        }
         for i in 0..DOF {
             if locked[i] {
                 qd[i] = locked_qd[i];
@@ -161,6 +244,52 @@ mod tests {
             mu: 0.0,
             adaptive: None,
         }
+    }
+
+    #[test]
+    fn a_free_axis_leaves_rotation_about_it_open_and_centres_the_joints() {
+        let m = ArmModel::ur5_default(Isometry3::identity());
+        // Wrist 1 far off its mid-range.
+        let q_start = JointVector::new(0.2, -1.1, 1.4, -5.6, -1.2, 0.3);
+        let axis = Unit::new_normalize(Vector3::new(0.2, 0.3, 1.0));
+        let xdot = Vector6::new(0.02, 0.0, -0.01, 0.0, 0.0, 0.0);
+        let (mut q, mut q_free) = (q_start, q_start);
+        for _ in 0..200 {
+            resolve_step(&m, &mut q, &xdot, 0.01, &DlsParams::default());
+            resolve_step_with_free_axis(
+                &m,
+                &mut q_free,
+                &xdot,
+                Some(axis),
+                0.01,
+                &DlsParams::default(),
+            );
+        }
+        // Both move the tool point the same way...
+        let moved =
+            |q: &JointVector| m.fk(q).translation.vector - m.fk(&q_start).translation.vector;
+        assert!(
+            (moved(&q) - moved(&q_free)).norm() < 2e-3,
+            "{:?} vs {:?}",
+            moved(&q),
+            moved(&q_free)
+        );
+        // ...and the free one keeps the tool axis direction it had about everything but `axis`.
+        let r0 = m.fk(&q_start).rotation;
+        let r1 = m.fk(&q_free).rotation;
+        let rel = (r1 * r0.inverse()).scaled_axis();
+        let off_axis = rel - axis.into_inner() * rel.dot(&axis);
+        assert!(
+            off_axis.norm() < 0.02,
+            "rotated off the free axis by {off_axis:?}"
+        );
+        // The freed degree of freedom brought wrist 1 toward the middle of its range.
+        assert!(
+            q_free[3] > q[3] + 0.05,
+            "wrist 1: {} (free) vs {} (fixed)",
+            q_free[3],
+            q[3]
+        );
     }
 
     #[test]

@@ -16,7 +16,9 @@ mod dls;
 mod model;
 mod sim;
 
-pub use dls::{AdaptiveDamping, DlsParams, StepOutcome, dls_solve, resolve_step};
+pub use dls::{
+    AdaptiveDamping, DlsParams, StepOutcome, dls_solve, resolve_step, resolve_step_with_free_axis,
+};
 pub use model::{ArmConfig, ArmModel, DOF, Joint, JointConfig, JointVector, PoseConfig};
 pub use sim::{ArmSim, Gripper, GripperCommand, MoveLimits, MoveStatus, Twist, UnreachableReason};
 

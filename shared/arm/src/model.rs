@@ -98,10 +98,11 @@ impl ArmModel {
     /// UR5-like default (the published UR5 DH table, reach ≈ 0.85 m from the shoulder),
     /// a 0.10 m tool along the flange z axis, and the base at `world_from_base`.
     ///
-    /// Limits are tighter than the real UR5's ±360° so the sim cannot wind its cables: base
-    /// and wrists ±270°, shoulder [−180°, 0°] (keeps the upper arm above the mounting
-    /// surface), elbow ±160° (self-collision margin). Speeds: 90°/s for the three big joints,
-    /// 180°/s for the wrists.
+    /// Limits: base ±270°; the wrists ±360° as on the real UR5 (with ±270° a long servo
+    /// from the home pose ran wrist 1 into its stop for some target orientations, seen in
+    /// `grasp eval`); shoulder [−180°, 0°] (keeps the upper arm above the mounting
+    /// surface), elbow ±160° (self-collision margin). Speeds: 90°/s for the three big
+    /// joints, 180°/s for the wrists.
     pub fn ur5_default(world_from_base: Isometry3<f64>) -> Self {
         use std::f64::consts::FRAC_PI_2 as H;
         let deg = |x: f64| x.to_radians();
@@ -120,9 +121,9 @@ impl ArmModel {
             j(0.0, H, 0.089159, deg(-270.0), deg(270.0), big),
             j(-0.425, 0.0, 0.0, deg(-180.0), deg(0.0), big),
             j(-0.39225, 0.0, 0.0, deg(-160.0), deg(160.0), big),
-            j(0.0, H, 0.10915, deg(-270.0), deg(270.0), wrist),
-            j(0.0, -H, 0.09465, deg(-270.0), deg(270.0), wrist),
-            j(0.0, 0.0, 0.0823, deg(-270.0), deg(270.0), wrist),
+            j(0.0, H, 0.10915, deg(-360.0), deg(360.0), wrist),
+            j(0.0, -H, 0.09465, deg(-360.0), deg(360.0), wrist),
+            j(0.0, 0.0, 0.0823, deg(-360.0), deg(360.0), wrist),
         ];
         Self {
             joints,

@@ -3,7 +3,7 @@
 use nalgebra::{Isometry3, Vector3, Vector6};
 
 use crate::ArmError;
-use crate::dls::{DlsParams, StepOutcome, resolve_step};
+use crate::dls::{DlsParams, StepOutcome, resolve_step_with_free_axis};
 use crate::model::{ArmModel, JointVector};
 
 /// A world-frame twist: linear velocity of the TCP point (m/s) and angular velocity (rad/s).
@@ -123,6 +123,7 @@ enum Mode {
     Idle,
     Velocity {
         twist: Twist,
+        free_axis: Option<nalgebra::Unit<Vector3<f64>>>,
         valid_until: f64,
     },
     Move {
@@ -240,8 +241,25 @@ impl ArmSim {
         }
         self.mode = Mode::Velocity {
             twist,
+            free_axis: None,
             valid_until: issued_at + horizon,
         };
+        Ok(())
+    }
+
+    /// As [`ArmSim::command_velocity`], with rotation about `free_axis` (world frame)
+    /// left open: for tasks that align a line, where roll about it does not matter.
+    pub fn command_velocity_free_axis(
+        &mut self,
+        twist: Twist,
+        free_axis: nalgebra::Unit<Vector3<f64>>,
+        issued_at: f64,
+        horizon: f64,
+    ) -> Result<(), ArmError> {
+        self.command_velocity(twist, issued_at, horizon)?;
+        if let Mode::Velocity { free_axis: f, .. } = &mut self.mode {
+            *f = Some(free_axis);
+        }
         Ok(())
     }
 
@@ -294,10 +312,17 @@ impl ArmSim {
             return Err(ArmError::BadTime);
         }
         let xdot = self.desired_twist(dt);
-        self.last = Some(resolve_step(
+        let free_axis = match self.mode {
+            Mode::Velocity { free_axis, .. } => free_axis,
+            _ => None,
+        };
+        // The believed base rotates world directions into the arm's own frame; the
+        // Jacobian already works in (believed) world coordinates.
+        self.last = Some(resolve_step_with_free_axis(
             &self.model_believed,
             &mut self.q,
             &xdot,
+            free_axis,
             dt,
             &self.dls,
         ));
@@ -320,7 +345,9 @@ impl ArmSim {
     fn desired_twist(&self, dt: f64) -> Vector6<f64> {
         match self.mode {
             Mode::Idle => Vector6::zeros(),
-            Mode::Velocity { twist, valid_until } => {
+            Mode::Velocity {
+                twist, valid_until, ..
+            } => {
                 // A step belongs to the command if its midpoint is inside the horizon: robust
                 // to the rounding of accumulated time, and off by at most half a step.
                 if self.time + 0.5 * dt < valid_until {

@@ -276,6 +276,10 @@ pub struct ArmVelocityCommand {
     pub linear: [f64; 3],
     pub angular: [f64; 3],
     pub valid_for_ns: u64,
+    /// World axis about which rotation is left free (zero vector: none). Aligning a
+    /// line needs two rotations; leaving the roll about it to the arm keeps its wrist
+    /// away from its limits.
+    pub free_axis: [f64; 3],
 }
 
 /// Open-loop move of the tool centre point to a world pose.
@@ -431,7 +435,7 @@ mod tests {
         assert_eq!(size_of::<FrameHeader>(), 96);
         assert_eq!(size_of::<EllipseTrack>(), 328);
         assert_eq!(size_of::<Pose3d>(), 200);
-        assert_eq!(size_of::<ArmVelocityCommand>(), 144);
+        assert_eq!(size_of::<ArmVelocityCommand>(), 168);
         assert_eq!(size_of::<ArmPoseTarget>(), 96);
         assert_eq!(size_of::<GripperCommand>(), 24);
         assert_eq!(size_of::<ArmState>(), 264);

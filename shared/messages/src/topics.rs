@@ -132,6 +132,16 @@ pub const ALL: &[Topic] = &[
         about: "simulator truth (evaluation only)",
     },
     Topic {
+        name: SIM_TOOL_POSE,
+        kind: Kind::SimToolPose,
+        about: "simulated arm's true tool pose (simulator only)",
+    },
+    Topic {
+        name: SERVO_STATUS,
+        kind: Kind::ServoStatus,
+        about: "servo phase and errors",
+    },
+    Topic {
         name: DEMO_FRAMES,
         kind: Kind::Frame,
         about: "demo frames (foundation smoke test)",
@@ -176,6 +186,34 @@ pub fn camera(camera: crate::CameraId) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_topic_constant_is_in_the_table() {
+        for name in [
+            CAMERA_LEFT,
+            CAMERA_RIGHT,
+            TRACK_LEFT_OBJECT,
+            TRACK_RIGHT_OBJECT,
+            TRACK_LEFT_HAND,
+            TRACK_RIGHT_HAND,
+            POSE_OBJECT,
+            POSE_HAND,
+            ARM_VELOCITY,
+            ARM_POSE_TARGET,
+            ARM_GRIPPER,
+            ARM_STATE,
+            SERVO_STATUS,
+            HEAD_COMMAND,
+            HEAD_STATE,
+            GROUND_TRUTH,
+            SIM_TOOL_POSE,
+            DEMO_FRAMES,
+            BENCH_FRAMES,
+            BENCH_ACK,
+        ] {
+            assert!(find(name).is_some(), "{name} is missing from ALL");
+        }
+    }
 
     #[test]
     fn names_are_unique_and_findable() {
