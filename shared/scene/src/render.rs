@@ -1292,8 +1292,8 @@ mod tests {
         };
         let truth = scene.hand_truth(&tool).expect("hand");
         let p = k.project(&(cam.inverse() * truth.centre)).expect("visible");
-        // ±45 px covers the 14 cm hand at this distance; the blue poster of the default
-        // scene lies just beyond it in this view.
+        // ±45 px covers the 14 cm hand here; the scene's blue wall poster, its only other
+        // blue-dominant surface, comes within 60 px of the hand in this view.
         let near = |v: Vec<(f64, f64)>| -> Vec<(f64, f64)> {
             v.into_iter()
                 .filter(|q| (q.0 - p.x).abs() < 45.0 && (q.1 - p.y).abs() < 45.0)
