@@ -2,8 +2,8 @@ use anyhow::{Context, Result};
 use bus::{Bus, EventLoop, Exit, Flow, Wake};
 use hdrhistogram::Histogram;
 use messages::{
-    ArmVelocityCommand, EllipseTrack, GroundTruth, Pose3d, PoseStatus, ServoOutcome, ServoStatus,
-    Stage, TrackStatus, topics,
+    ArmVelocityCommand, EllipseTrack, GroundTruth, HeadState, Pose3d, PoseStatus, ServoOutcome,
+    ServoStatus, Stage, TrackStatus, topics,
 };
 use nalgebra::Vector3;
 use serde_json::json;
@@ -92,6 +92,8 @@ pub fn run(a: &Args) -> Result<()> {
         bus.subscriber::<EllipseTrack>(topics::TRACK_LEFT_HAND)?,
         bus.subscriber::<EllipseTrack>(topics::TRACK_RIGHT_HAND)?,
     ];
+    // The camera publishes one head state per stereo pair, numbered like the frames.
+    let head_sub = bus.subscriber::<HeadState>(topics::HEAD_STATE)?;
     let control = bus.control_listener()?;
     let start = bus::monotonic_ns();
 
@@ -101,6 +103,8 @@ pub fn run(a: &Args) -> Result<()> {
     let mut pose_flow = [Flowmeter::default(), Flowmeter::default()];
     let mut track_flow: [Flowmeter; 4] = Default::default();
     let mut lost = [0u64; 4];
+    let mut camera_flow = Flowmeter::default();
+    let mut commands = 0u64;
     let mut e2e = hist()?;
     let mut stage_h: Vec<Histogram<u64>> = (0..4).map(|_| hist()).collect::<Result<_>>()?;
     let mut outcome = ServoOutcome::Running;
@@ -120,6 +124,7 @@ pub fn run(a: &Args) -> Result<()> {
     for t in &track_subs {
         lp = lp.input(t.listener(), None);
     }
+    lp = lp.input(head_sub.listener(), None);
     tracing::info!(summary = %a.summary.display(), "monitor ready");
     let exit = lp.tick(Duration::from_secs(1)).run(|w| -> Result<Flow> {
         match w {
@@ -148,6 +153,7 @@ pub fn run(a: &Args) -> Result<()> {
             }
             Wake::Input(4) => {
                 while let Some(c) = cmd_sub.receive()? {
+                    commands += 1;
                     let cap = c.stamp.capture_ns;
                     let Some(servo_t) = c.stages.get(Stage::Servo) else {
                         continue;
@@ -170,6 +176,11 @@ pub fn run(a: &Args) -> Result<()> {
                             let _ = stage_h[s].record(us(x, y));
                         }
                     }
+                }
+            }
+            Wake::Input(9) => {
+                while let Some(h) = head_sub.receive()? {
+                    camera_flow.see(h.seq);
                 }
             }
             Wake::Input(i) => {
@@ -225,6 +236,8 @@ pub fn run(a: &Args) -> Result<()> {
         "initial_u": status.map(|s| s.initial_u),
         "final_servo_estimate": last_law.map(|s| json!({ "position_error_m": s.position_error_m, "theta_deg": s.theta_deg })),
         "frames": {
+            "camera_pairs": camera_flow.json(),
+            "arm_velocity_commands": commands,
             "tracks": track_names.iter().zip(track_flow.iter()).zip(lost.iter()).map(|((n, f), l)| (n.to_string(), json!({ "received": f.received, "dropped": f.dropped, "lost": l }))).collect::<serde_json::Map<_, _>>(),
             "poses": { "object": pose_flow[0].json(), "hand": pose_flow[1].json() },
         },
