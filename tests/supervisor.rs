@@ -98,20 +98,33 @@ fn a_killed_child_is_restarted_and_the_stream_resumes() {
     assert!(d.shm_files().is_empty(), "left behind: {:?}", d.shm_files());
 }
 
-#[test]
-fn after_kill9_of_everything_the_next_grasp_command_leaves_nothing() {
-    let d = Domain::new("k9");
+/// A running demo pair that has delivered a few frames: (domain, run, pub pid, sub pid).
+fn streaming_pair(tag: &str) -> (Domain, Run, i32, i32) {
+    let d = Domain::new(tag);
     let cfg = d.run_config(
         "run.toml",
         "",
         &demo_pair(&d, r#""--rate-hz", "50""#, "", ""),
     );
-    let mut run = Run::start(&cfg);
+    let run = Run::start(&cfg);
     let p = run.started_pid("demo-pub", 0);
     let s = run.started_pid("demo-sub", 0);
     wait_report(&d.dir.join("report.json"), LONG, |v| {
         v["received"].as_u64() >= Some(10)
     });
+    (d, run, p, s)
+}
+
+/// The next `grasp` command on the domain succeeds and leaves no file of it.
+fn next_command_leaves_nothing(d: &Domain) {
+    let (status, _, err) = d.grasp(&["topics"]);
+    assert!(status.success(), "{err}");
+    assert!(d.shm_files().is_empty(), "left behind: {:?}", d.shm_files());
+}
+
+#[test]
+fn after_kill9_of_everything_the_next_grasp_command_leaves_nothing() {
+    let (d, mut run, p, s) = streaming_pair("k9");
     // Children first, so none of them gets the chance to clean up; then the supervisor.
     kill9(p);
     kill9(s);
@@ -123,33 +136,18 @@ fn after_kill9_of_everything_the_next_grasp_command_leaves_nothing() {
         !d.shm_files().is_empty(),
         "kill -9 should have left files to clean"
     );
-    let (status, _out, err) = d.grasp(&["topics"]);
-    assert!(status.success(), "{err}");
-    assert!(d.shm_files().is_empty(), "left behind: {:?}", d.shm_files());
+    next_command_leaves_nothing(&d);
 }
 
 #[test]
 fn children_stop_when_the_supervisor_is_killed() {
-    let d = Domain::new("ps");
-    let cfg = d.run_config(
-        "run.toml",
-        "",
-        &demo_pair(&d, r#""--rate-hz", "50""#, "", ""),
-    );
-    let mut run = Run::start(&cfg);
-    let p = run.started_pid("demo-pub", 0);
-    let s = run.started_pid("demo-sub", 0);
-    wait_report(&d.dir.join("report.json"), LONG, |v| {
-        v["received"].as_u64() >= Some(10)
-    });
+    let (d, mut run, p, s) = streaming_pair("ps");
     kill9(run.child.id() as i32);
     let _ = run.wait(LONG);
     // PR_SET_PDEATHSIG: the kernel sends SIGTERM; they leave their loops cleanly.
     wait_gone(p, LONG);
     wait_gone(s, LONG);
-    let (status, _, err) = d.grasp(&["topics"]);
-    assert!(status.success(), "{err}");
-    assert!(d.shm_files().is_empty(), "left behind: {:?}", d.shm_files());
+    next_command_leaves_nothing(&d);
 }
 
 #[test]

@@ -88,6 +88,22 @@ pub(crate) fn drain(listener: &Listener<ipc::Service>) {
     let _ = listener.try_wait(|_| {});
 }
 
+/// The pub-sub service of a fixed-size topic, with the one QoS every opener shares.
+fn message_service<T: ZeroCopySend + Debug + Copy + 'static>(
+    node: &Node<ipc::Service>,
+    topic: &str,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>> {
+    node.service_builder(&service_name(topic)?)
+        .publish_subscribe::<T>()
+        .max_publishers(MSG_MAX_PUBLISHERS)
+        .max_subscribers(MSG_MAX_SUBSCRIBERS)
+        .subscriber_max_buffer_size(MSG_BUFFER)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| svc_err(topic, e))
+}
+
 /// Publisher of a fixed-size message type `T`, notifying subscribers on every send.
 pub struct Publisher<T: ZeroCopySend + Debug + Copy + 'static> {
     publisher: iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>,
@@ -97,16 +113,7 @@ pub struct Publisher<T: ZeroCopySend + Debug + Copy + 'static> {
 
 impl<T: ZeroCopySend + Debug + Copy + 'static> Publisher<T> {
     pub(crate) fn create(node: &Node<ipc::Service>, topic: &str) -> Result<Self> {
-        let svc = node
-            .service_builder(&service_name(topic)?)
-            .publish_subscribe::<T>()
-            .max_publishers(MSG_MAX_PUBLISHERS)
-            .max_subscribers(MSG_MAX_SUBSCRIBERS)
-            .subscriber_max_buffer_size(MSG_BUFFER)
-            .history_size(0)
-            .enable_safe_overflow(true)
-            .open_or_create()
-            .map_err(|e| svc_err(topic, e))?;
+        let svc = message_service::<T>(node, topic)?;
         let publisher = svc
             .publisher_builder()
             .create()
@@ -145,16 +152,7 @@ pub struct Subscriber<T: ZeroCopySend + Debug + Copy + 'static> {
 
 impl<T: ZeroCopySend + Debug + Copy + 'static> Subscriber<T> {
     pub(crate) fn create(node: &Node<ipc::Service>, topic: &str) -> Result<Self> {
-        let svc = node
-            .service_builder(&service_name(topic)?)
-            .publish_subscribe::<T>()
-            .max_publishers(MSG_MAX_PUBLISHERS)
-            .max_subscribers(MSG_MAX_SUBSCRIBERS)
-            .subscriber_max_buffer_size(MSG_BUFFER)
-            .history_size(0)
-            .enable_safe_overflow(true)
-            .open_or_create()
-            .map_err(|e| svc_err(topic, e))?;
+        let svc = message_service::<T>(node, topic)?;
         let subscriber = svc
             .subscriber_builder()
             .create()
