@@ -81,3 +81,44 @@ fn the_closed_loop_converges_where_the_open_loop_misses() {
         d.shm_files()
     );
 }
+
+/// Fault fixture: a tracker killed with SIGKILL in the middle of grasp preparation.
+/// The supervisor restarts it, the reconstructor reports the missing side meanwhile,
+/// the servo's watchdog holds the arm, and the grasp still converges.
+#[test]
+fn a_tracker_killed_mid_grasp_is_restarted_and_the_grasp_still_converges() {
+    let d = Domain::new("kt");
+    let cfg = d.repo_run_config("grasp.toml", |t| t);
+    let mut run = Run::start(&cfg);
+    run.wait_line(
+        "servo phase phase=GraspPreparation",
+        0,
+        Duration::from_secs(60),
+    );
+    let victim = run.started_pid("tracker-left-hand", 0);
+    kill9(victim);
+    run.wait_line(
+        "tracker-left-hand exited (killed by signal 9)",
+        0,
+        Duration::from_secs(30),
+    );
+    assert_ne!(run.started_pid("tracker-left-hand", 1), victim);
+    let status = run.wait(Duration::from_secs(150));
+    let out = run.output();
+    assert!(status.success(), "{out}");
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("outcome"))
+        .unwrap_or_else(|| panic!("{out}"));
+    assert!(line.contains("converged"), "{line}\n{out}");
+    let err = out
+        .lines()
+        .find(|l| l.starts_with("final error"))
+        .unwrap_or_else(|| panic!("{out}"));
+    let mm: f64 = err
+        .split_whitespace()
+        .nth(2)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{err}"));
+    assert!(mm <= 10.0, "{err}");
+}
