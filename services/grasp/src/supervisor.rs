@@ -111,7 +111,22 @@ pub fn run(cfg: &RunConfig) -> Result<Ending> {
             if let State::Waiting { until } = procs[idx].state
                 && until <= now
             {
-                spawn(&mut procs[idx], idx, &bus_args, &tx)?;
+                if procs[idx].generation > 0 {
+                    // The previous instance is reaped; free its ports (a publisher slot
+                    // held by a SIGKILLed camera would refuse the new one) before it
+                    // starts again.
+                    if let Err(e) = bus::cleanup_dead_nodes(&icfg) {
+                        log(format!("dead-node cleanup failed: {e}"));
+                    }
+                }
+                if let Err(e) = spawn(&mut procs[idx], idx, &bus_args, &tx) {
+                    // A failed start (binary being replaced, EAGAIN under load) counts
+                    // like a crash: retried with backoff, not fatal for the whole run.
+                    log(format!("{e:#}"));
+                    if let Some(end) = schedule_restart(&mut procs[idx]) {
+                        ending = Some(end);
+                    }
+                }
             }
         }
         let mut next = cfg.run_for.map(|d| started + d);
@@ -182,6 +197,12 @@ fn on_exit(p: &mut Proc, generation: u64, status: ExitStatus) -> Option<Ending> 
     if since.elapsed() >= STABLE_AFTER {
         p.restarts = 0;
     }
+    schedule_restart(p)
+}
+
+/// Puts a process that stopped (or failed to start) back in line after its backoff, or
+/// gives up on it after `max_restarts` consecutive failures.
+fn schedule_restart(p: &mut Proc) -> Option<Ending> {
     if p.restarts >= p.spec.max_restarts {
         log(format!(
             "{} failed {} times in a row: giving up and stopping the run",

@@ -158,7 +158,7 @@ pub fn run(a: &Args) -> Result<()> {
                     let Some(servo_t) = c.stages.get(Stage::Servo) else {
                         continue;
                     };
-                    if cap == 0 || last_cmd_seq.is_some_and(|l| c.stamp.seq <= l) {
+                    if cap == 0 || last_cmd_seq == Some(c.stamp.seq) {
                         continue;
                     }
                     last_cmd_seq = Some(c.stamp.seq);

@@ -54,14 +54,21 @@ pub fn estimate(
             sign_reference: *sign_reference,
             ..AxisConfig::default()
         },
-    )?;
+    );
     let from_planes = la.plane_angle >= MIN_PLANE_ANGLE;
+    // The endpoint estimate is needed only as the fallback: its failure must not throw
+    // away a well-conditioned plane estimate.
+    let axis = if from_planes {
+        la.axis
+    } else {
+        ep.as_ref().map_err(|e| e.clone())?.axis
+    };
     Ok(Estimate {
         position: la.position,
-        axis: if from_planes { la.axis } else { ep.axis },
+        axis,
         plane_angle: la.plane_angle,
         from_planes,
         residual_px: la.residual_px,
-        pairing_margin_px: ep.pairing_margin_px,
+        pairing_margin_px: ep.map_or(f64::NAN, |e| e.pairing_margin_px),
     })
 }

@@ -17,6 +17,9 @@ const MAX_PENDING: usize = 32;
 #[derive(Default)]
 pub struct Pairer {
     pending: BTreeMap<u64, (Option<EllipseTrack>, Option<EllipseTrack>, u64)>,
+    /// Highest sequence number already reported (paired or missing): a side arriving
+    /// for it after all is dropped, not reported a second time.
+    done_upto: Option<u64>,
 }
 
 impl Pairer {
@@ -25,6 +28,9 @@ impl Pairer {
     /// frames arrive in order per side, so their other side will not come any more.
     pub fn push(&mut self, t: EllipseTrack, left: bool, now_ns: u64, out: &mut Vec<Paired>) {
         let seq = t.stamp.seq;
+        if self.done_upto.is_some_and(|d| seq <= d) && !self.pending.contains_key(&seq) {
+            return;
+        }
         let e = self.pending.entry(seq).or_insert((None, None, now_ns));
         if left {
             e.0 = Some(t)
@@ -35,17 +41,27 @@ impl Pairer {
             self.pending.remove(&seq);
             let older: Vec<u64> = self.pending.range(..seq).map(|(k, _)| *k).collect();
             for k in older {
-                if let Some(p) = self.pending.remove(&k) {
-                    out.extend(incomplete(p));
-                }
+                self.report(k, out);
             }
             out.push(Paired::Both(l, r));
+            self.mark(seq);
         }
         while self.pending.len() > MAX_PENDING {
-            if let Some((_, p)) = self.pending.pop_first() {
-                out.extend(incomplete(p));
+            if let Some(&k) = self.pending.keys().next() {
+                self.report(k, out);
             }
         }
+    }
+
+    fn mark(&mut self, seq: u64) {
+        self.done_upto = Some(self.done_upto.map_or(seq, |d| d.max(seq)));
+    }
+
+    fn report(&mut self, seq: u64, out: &mut Vec<Paired>) {
+        if let Some(p) = self.pending.remove(&seq) {
+            out.extend(incomplete(p));
+        }
+        self.mark(seq);
     }
 
     /// Reports frames whose other side is overdue.
@@ -57,9 +73,7 @@ impl Pairer {
             .map(|(k, _)| *k)
             .collect();
         for k in overdue {
-            if let Some(p) = self.pending.remove(&k) {
-                out.extend(incomplete(p));
-            }
+            self.report(k, out);
         }
     }
 }
@@ -101,5 +115,10 @@ mod tests {
         assert!(out.is_empty());
         p.expire(200, 100, &mut out);
         assert!(matches!(out[0], Paired::MissingLeft(r) if r.stamp.seq == 3));
+        // Frame 3's left side turns up late: already reported, not reported again.
+        out.clear();
+        p.push(t(3), true, 210, &mut out);
+        p.expire(1_000, 100, &mut out);
+        assert!(out.is_empty(), "{out:?}");
     }
 }

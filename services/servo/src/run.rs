@@ -92,6 +92,9 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
     let mut last_pose_target: Option<Isometry3<f64>> = None;
     let mut initial: Option<(f64, [f64; 3])> = None;
     let mut announced = None;
+    // Open loop: the arm has reported moving toward the target sent last, so a later
+    // "reached" is about that target and not the previous state.
+    let mut seen_moving = false;
     tracing::info!(lambda = cfg.servo.gains.lambda, goal_offset = ?cfg.goal_offset.as_slice(), "servo ready");
     let exit = EventLoop::new()
         .control(&control)
@@ -105,6 +108,9 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                 Wake::Input(1) => hand = hand_sub.latest()?.or(hand),
                 Wake::Input(_) => {
                     arm = arm_sub.latest()?.or(arm);
+                    if arm.is_some_and(|s| s.motion == messages::ArmMotion::MovingToTarget.code()) {
+                        seen_moving = true;
+                    }
                     // Arm state alone does not warrant a step: it comes at 200 Hz.
                     return Ok(Flow::Continue);
                 }
@@ -131,6 +137,7 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
             let mut outcome = ServoOutcome::Running;
             if a.open_loop_only
                 && last_pose_target.is_some()
+                && seen_moving
                 && arm.is_some_and(|s| s.motion == messages::ArmMotion::Reached.code() || s.motion == messages::ArmMotion::Unreachable.code())
             {
                 outcome = ServoOutcome::Reached;
@@ -151,6 +158,7 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                             max_angular_speed: 1.0,
                         })?;
                         tracing::info!(target = ?p.translation.vector.as_slice(), "open-loop reach to the safe offset");
+                        seen_moving = false;
                         last_pose_target = Some(p);
                     }
                 }

@@ -47,6 +47,9 @@ pub fn run(a: &Args, cfg: Loaded) -> Result<()> {
         "hand" => TargetId::Hand,
         t => bail!("--target {t:?}: expected object or hand"),
     };
+    if a.frame_deadline_ms == 0 {
+        bail!("--frame-deadline-ms must be at least 1");
+    }
     let name = format!("tracker-{}-{}", a.camera, a.target);
     let bus = Bus::open(&a.bus.options(), &name)?;
     let frames = bus.frame_subscriber(topics::camera(camera))?;

@@ -85,8 +85,20 @@ pub fn cleanup_dead_nodes(cfg: &Config) -> crate::Result<CleanupReport> {
 /// whose names start with the domain's prefix are touched, and only when no node of
 /// the domain is alive. Returns the paths removed.
 pub fn remove_all_resources(cfg: &Config) -> crate::Result<Vec<std::path::PathBuf>> {
-    let nodes = list_nodes(cfg)?;
-    if nodes.iter().any(|n| n.alive) {
+    // Only when every node is known dead: an alive node, or one we cannot inspect
+    // (another user's, or being created), may still be using the files.
+    let mut only_dead = true;
+    Node::<ipc::Service>::list(cfg, |state| {
+        if !matches!(state, NodeState::Dead(_)) {
+            only_dead = false;
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| crate::BusError::Node {
+        node: "(list)".into(),
+        reason: format!("{e:?}"),
+    })?;
+    if !only_dead {
         return Ok(Vec::new());
     }
     let prefix = cfg.global.prefix.to_string();
