@@ -141,9 +141,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     *a = a.replace("{summary}", &summary_path.display().to_string());
                 }
             }
-            let ending = supervisor::run(&cfg)?;
-            let mut ok = ending.success();
+            let outcome = supervisor::run(&cfg)?;
+            eprint!("{}", supervisor::usage_table(&outcome.usage));
+            let mut ok = outcome.ending.success();
             if wants_summary {
+                summary::add_processes(&summary_path, &outcome.usage);
                 ok &= summary::report(&summary_path, summary.is_none())?;
             }
             Ok(if ok {

@@ -4,6 +4,25 @@
 use anyhow::{Context, Result};
 use std::path::Path;
 
+/// Adds the supervisor's per-process CPU figures to the summary the monitor wrote, as
+/// `processes`. A missing or unreadable summary is left alone: `report` says so.
+pub fn add_processes(path: &Path, usage: &[crate::supervisor::ProcessUsage]) {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return;
+    };
+    let Ok(mut v) = serde_json::from_str::<serde_json::Value>(&text) else {
+        return;
+    };
+    if let Some(obj) = v.as_object_mut() {
+        obj.insert("processes".into(), serde_json::json!(usage));
+        if let Ok(out) = serde_json::to_string_pretty(&v)
+            && let Err(e) = std::fs::write(path, out)
+        {
+            crate::supervisor::log(format!("cannot add CPU figures to {}: {e}", path.display()));
+        }
+    }
+}
+
 /// Prints the summary; returns whether the servo converged (or, open loop, arrived). `temporary` removes the
 /// file afterwards (no `--summary` was given).
 pub fn report(path: &Path, temporary: bool) -> Result<bool> {

@@ -24,6 +24,8 @@ enum Event {
         idx: usize,
         generation: u64,
         status: ExitStatus,
+        /// User + system CPU seconds of the whole process (wait4's rusage).
+        cpu_s: f64,
     },
 }
 
@@ -46,6 +48,72 @@ struct Proc {
     state: State,
     restarts: u32,
     generation: u64,
+    usage: profile::cpu::CpuUsage,
+}
+
+/// CPU time of one configured process over the run (all its restarts), and the cores
+/// it was seen running on (sampled from /proc every second).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ProcessUsage {
+    pub name: String,
+    pub pinned_core: Option<usize>,
+    pub starts: u64,
+    pub cpu_s: f64,
+    pub wall_s: f64,
+    pub cpu_percent: f64,
+    pub cores_seen: std::collections::BTreeMap<String, u64>,
+}
+
+/// What `run` leaves: how it ended and what each process used.
+pub struct Outcome {
+    pub ending: Ending,
+    pub usage: Vec<ProcessUsage>,
+}
+
+/// Seconds between the /proc samples of where each child runs.
+const SAMPLE_EVERY: Duration = Duration::from_secs(1);
+
+fn sample_cores(procs: &mut [Proc]) {
+    for p in procs.iter_mut() {
+        if let State::Running { pid, .. } = p.state
+            && let Ok(text) = std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            && let Ok(st) = profile::ProcStat::parse(&text)
+        {
+            p.usage.see_core(st.processor);
+        }
+    }
+}
+
+/// Books a reaped instance's CPU and wall time on its process.
+fn account(p: &mut Proc, since: Instant, cpu_s: f64) {
+    p.usage.cpu_s += cpu_s;
+    p.usage.wall_s += since.elapsed().as_secs_f64();
+}
+
+pub fn usage_table(usage: &[ProcessUsage]) -> String {
+    let mut out = format!(
+        "{:<22} {:>6} {:>6} {:>9} {:>7}  {}\n",
+        "process", "pinned", "starts", "cpu s", "cpu %", "cores seen (samples)"
+    );
+    for u in usage {
+        let cores: Vec<String> = u
+            .cores_seen
+            .iter()
+            .map(|(c, n)| format!("{c}:{n}"))
+            .collect();
+        out.push_str(&format!(
+            "{:<22} {:>6} {:>6} {:>9.3} {:>7.1}  {}\n",
+            u.name,
+            u.pinned_core
+                .map(|c| c.to_string())
+                .unwrap_or_else(|| "-".into()),
+            u.starts,
+            u.cpu_s,
+            u.cpu_percent,
+            cores.join(" ")
+        ));
+    }
+    out
 }
 
 /// How the run ended.
@@ -75,7 +143,7 @@ pub fn log(msg: impl std::fmt::Display) {
     let _ = writeln!(e, "[grasp] {msg}");
 }
 
-pub fn run(cfg: &RunConfig) -> Result<Ending> {
+pub fn run(cfg: &RunConfig) -> Result<Outcome> {
     let opts = bus::BusOptions {
         config_file: cfg.iceoryx_config.clone(),
         prefix: Some(cfg.prefix.clone()),
@@ -99,13 +167,19 @@ pub fn run(cfg: &RunConfig) -> Result<Ending> {
             },
             restarts: 0,
             generation: 0,
+            usage: Default::default(),
         })
         .collect();
     let bus_args = opts.to_args();
     let started = Instant::now();
     let mut ending: Option<Ending> = None;
+    let mut next_sample = Instant::now() + SAMPLE_EVERY;
 
     while ending.is_none() {
+        if Instant::now() >= next_sample {
+            sample_cores(&mut procs);
+            next_sample = Instant::now() + SAMPLE_EVERY;
+        }
         let now = Instant::now();
         for idx in 0..procs.len() {
             if let State::Waiting { until } = procs[idx].state
@@ -135,6 +209,7 @@ pub fn run(cfg: &RunConfig) -> Result<Ending> {
                 next = Some(next.map_or(until, |n: Instant| n.min(until)));
             }
         }
+        let next = Some(next.map_or(next_sample, |n: Instant| n.min(next_sample)));
         let timeout = next.map_or(Duration::from_secs(3600), |n| {
             n.saturating_duration_since(Instant::now())
         });
@@ -145,8 +220,8 @@ pub fn run(cfg: &RunConfig) -> Result<Ending> {
                 ending = Some(Ending::Signal(sig));
             }
             recv(rx) -> ev => {
-                if let Ok(Event::Exited { idx, generation, status }) = ev {
-                    ending = on_exit(&mut procs[idx], generation, status);
+                if let Ok(Event::Exited { idx, generation, status, cpu_s }) = ev {
+                    ending = on_exit(&mut procs[idx], generation, status, cpu_s);
                 }
             }
             default(timeout) => {
@@ -158,16 +233,29 @@ pub fn run(cfg: &RunConfig) -> Result<Ending> {
         }
     }
 
+    sample_cores(&mut procs);
     stop_all(cfg, &mut procs, &control, &rx);
     drop(control);
     drop(supervisor_bus);
     crate::tools::clean_domain(&icfg, false)?;
     let ending = ending.unwrap_or(Ending::Timer);
     log(format!("run ended: {ending:?}"));
-    Ok(ending)
+    let usage = procs
+        .iter()
+        .map(|p| ProcessUsage {
+            name: p.spec.name.clone(),
+            pinned_core: p.spec.core,
+            starts: p.generation,
+            cpu_s: p.usage.cpu_s,
+            wall_s: p.usage.wall_s,
+            cpu_percent: p.usage.percent(),
+            cores_seen: p.usage.cores_seen.clone(),
+        })
+        .collect();
+    Ok(Outcome { ending, usage })
 }
 
-fn on_exit(p: &mut Proc, generation: u64, status: ExitStatus) -> Option<Ending> {
+fn on_exit(p: &mut Proc, generation: u64, status: ExitStatus, cpu_s: f64) -> Option<Ending> {
     let since = match p.state {
         State::Running {
             generation: g,
@@ -176,6 +264,7 @@ fn on_exit(p: &mut Proc, generation: u64, status: ExitStatus) -> Option<Ending> 
         } if g == generation => since,
         _ => return None,
     };
+    account(p, since, cpu_s);
     let success = status.success();
     log(format!("{} exited ({})", p.spec.name, describe(status)));
     if p.spec.ends_run && (success || p.spec.restart == Restart::Never) {
@@ -297,13 +386,28 @@ fn spawn(p: &mut Proc, idx: usize, bus_args: &[String], tx: &Sender<Event>) -> R
     std::thread::Builder::new()
         .name(format!("wait-{}", spec.name))
         .spawn(move || {
-            // wait() reaps the child, so it never lingers as a zombie that iceoryx2
-            // would still count as alive.
-            if let Ok(status) = child.wait() {
+            // wait4() reaps the child, so it never lingers as a zombie that iceoryx2
+            // would still count as alive, and reports the CPU its threads used.
+            let _keep = child;
+            let mut raw = 0i32;
+            // SAFETY: plain syscall on our own child; `ru` is written by the kernel.
+            let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+            let r = loop {
+                let r = unsafe { libc::wait4(pid, &mut raw, 0, &mut ru) };
+                if r < 0
+                    && std::io::Error::last_os_error().kind() == std::io::ErrorKind::Interrupted
+                {
+                    continue;
+                }
+                break r;
+            };
+            if r == pid {
+                let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
                 let _ = tx.send(Event::Exited {
                     idx,
                     generation,
-                    status,
+                    status: ExitStatus::from_raw(raw),
+                    cpu_s: tv(ru.ru_utime) + tv(ru.ru_stime),
                 });
             }
         })?;
@@ -355,10 +459,16 @@ fn await_exits(procs: &mut [Proc], rx: &Receiver<Event>, deadline: Instant) {
                 idx,
                 generation,
                 status,
+                cpu_s,
             }) => {
-                if let State::Running { generation: g, .. } = procs[idx].state
+                if let State::Running {
+                    generation: g,
+                    since,
+                    ..
+                } = procs[idx].state
                     && g == generation
                 {
+                    account(&mut procs[idx], since, cpu_s);
                     log(format!(
                         "{} stopped ({})",
                         procs[idx].spec.name,

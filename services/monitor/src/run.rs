@@ -1,9 +1,8 @@
 use anyhow::{Context, Result};
 use bus::{Bus, EventLoop, Exit, Flow, Wake};
-use hdrhistogram::Histogram;
 use messages::{
     ArmVelocityCommand, EllipseTrack, GroundTruth, HeadState, Pose3d, PoseStatus, ServoOutcome,
-    ServoStatus, Stage, TrackStatus, topics,
+    ServoStatus, TrackStatus, topics,
 };
 use nalgebra::Vector3;
 use serde_json::json;
@@ -45,23 +44,14 @@ impl Flowmeter {
     }
 }
 
-fn hist() -> Result<Histogram<u64>> {
-    // 1 µs to 10 s at 3 significant digits.
-    Histogram::new_with_bounds(1, 10_000_000, 3).context("latency histogram")
-}
-
-fn percentiles(h: &Histogram<u64>) -> serde_json::Value {
-    if h.is_empty() {
-        return json!(null);
+/// Span name → percentiles (null when that span saw nothing), in pipeline order.
+fn latency_json(r: &profile::LatencyReport) -> serde_json::Value {
+    let mut m = serde_json::Map::new();
+    for (name, stats) in &r.spans {
+        m.insert(name.clone(), json!(stats));
     }
-    let ms = |v: u64| v as f64 / 1000.0;
-    json!({
-        "count": h.len(),
-        "p50_ms": ms(h.value_at_quantile(0.5)),
-        "p90_ms": ms(h.value_at_quantile(0.9)),
-        "p99_ms": ms(h.value_at_quantile(0.99)),
-        "max_ms": ms(h.max()),
-    })
+    m.insert("frames".into(), json!(r.frames));
+    serde_json::Value::Object(m)
 }
 
 fn angle_deg(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
@@ -105,12 +95,8 @@ pub fn run(a: &Args) -> Result<()> {
     let mut lost = [0u64; 4];
     let mut camera_flow = Flowmeter::default();
     let mut commands = 0u64;
-    let mut e2e = hist()?;
-    let mut stage_h: Vec<Histogram<u64>> = (0..4).map(|_| hist()).collect::<Result<_>>()?;
+    let mut latency = profile::LatencyProfile::new();
     let mut outcome = ServoOutcome::Running;
-    // The servo also steps on its watchdog tick, re-using the newest pose: count each
-    // frame's first command only, so the figure is capture -> the command it caused.
-    let mut last_cmd_seq: Option<u64> = None;
     let mut last_law: Option<ServoStatus> = None;
 
     let mut lp = EventLoop::new()
@@ -154,28 +140,8 @@ pub fn run(a: &Args) -> Result<()> {
             Wake::Input(4) => {
                 while let Some(c) = cmd_sub.receive()? {
                     commands += 1;
-                    let cap = c.stamp.capture_ns;
-                    let Some(servo_t) = c.stages.get(Stage::Servo) else {
-                        continue;
-                    };
-                    if cap == 0 || last_cmd_seq == Some(c.stamp.seq) {
-                        continue;
-                    }
-                    last_cmd_seq = Some(c.stamp.seq);
-                    let us = |a: u64, b: u64| (b.saturating_sub(a) / 1000).max(1);
-                    let _ = e2e.record(us(cap, servo_t));
-                    let chain = [
-                        Some(cap),
-                        c.stages.get(Stage::Camera),
-                        c.stages.get(Stage::Tracker),
-                        c.stages.get(Stage::Reconstructor),
-                        Some(servo_t),
-                    ];
-                    for s in 0..4 {
-                        if let (Some(x), Some(y)) = (chain[s], chain[s + 1]) {
-                            let _ = stage_h[s].record(us(x, y));
-                        }
-                    }
+                    // Counts each frame's first command only (see LatencyProfile).
+                    latency.record_command(c.stamp, &c.stages);
                 }
             }
             Wake::Input(9) => {
@@ -241,13 +207,7 @@ pub fn run(a: &Args) -> Result<()> {
             "tracks": track_names.iter().zip(track_flow.iter()).zip(lost.iter()).map(|((n, f), l)| (n.to_string(), json!({ "received": f.received, "dropped": f.dropped, "lost": l }))).collect::<serde_json::Map<_, _>>(),
             "poses": { "object": pose_flow[0].json(), "hand": pose_flow[1].json() },
         },
-        "latency": {
-            "capture_to_arm_command": percentiles(&e2e),
-            "capture_to_camera_publish": percentiles(&stage_h[0]),
-            "camera_to_tracker": percentiles(&stage_h[1]),
-            "tracker_to_reconstructor": percentiles(&stage_h[2]),
-            "reconstructor_to_servo": percentiles(&stage_h[3]),
-        },
+        "latency": latency_json(&latency.report()),
     });
     let text = serde_json::to_string_pretty(&summary)?;
     std::fs::write(&a.summary, &text)

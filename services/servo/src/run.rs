@@ -134,6 +134,13 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                 Some(h) if out.phase == Phase::GraspPreparation => (h.stamp, h.stages),
                 _ => target.as_ref().map(|t| (t.stamp, t.stages)).unwrap_or((Stamp::default(), StageTimes::default())),
             };
+            // Every command carries the servo's publish time, so capture → command is
+            // measured whatever the phase (the profile counts each frame once).
+            let stamped = || {
+                let mut st = stages;
+                st.set(Stage::Servo, bus::monotonic_ns());
+                st
+            };
             let mut outcome = ServoOutcome::Running;
             if a.open_loop_only
                 && last_pose_target.is_some()
@@ -163,11 +170,9 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                     }
                 }
                 ServoCommand::Velocity(t) => {
-                    let mut st = stages;
-                    st.set(Stage::Servo, bus::monotonic_ns());
                     vel_pub.send(ArmVelocityCommand {
                         stamp,
-                        stages: st,
+                        stages: stamped(),
                         seq,
                         linear: t.linear.into(),
                         angular: t.angular.into(),
@@ -182,10 +187,10 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                     // The zero command also ends an open-loop move in progress: send the
                     // reach target again once the poses are fresh.
                     last_pose_target = None;
-                    vel_pub.send(ArmVelocityCommand { stamp, stages, seq, valid_for_ns: cfg.command_valid_ns, ..Default::default() })?;
+                    vel_pub.send(ArmVelocityCommand { stamp, stages: stamped(), seq, valid_for_ns: cfg.command_valid_ns, ..Default::default() })?;
                 }
                 ServoCommand::CloseGripper => {
-                    vel_pub.send(ArmVelocityCommand { stamp, stages, seq, valid_for_ns: cfg.command_valid_ns, ..Default::default() })?;
+                    vel_pub.send(ArmVelocityCommand { stamp, stages: stamped(), seq, valid_for_ns: cfg.command_valid_ns, ..Default::default() })?;
                     grip_pub.send(GripperCommand { seq, time_ns: now, close: 1, _pad: 0 })?;
                     tracing::info!("converged: closing the gripper");
                 }
@@ -194,7 +199,7 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                         Outcome::Converged => ServoOutcome::Converged,
                         Outcome::Timeout { .. } => ServoOutcome::Timeout,
                     };
-                    vel_pub.send(ArmVelocityCommand { stamp, stages, seq, valid_for_ns: cfg.command_valid_ns, ..Default::default() })?;
+                    vel_pub.send(ArmVelocityCommand { stamp, stages: stamped(), seq, valid_for_ns: cfg.command_valid_ns, ..Default::default() })?;
                 }
             }
             if let Some(l) = &out.law
