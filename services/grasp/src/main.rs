@@ -4,6 +4,7 @@
 mod bench;
 mod config;
 mod eval;
+mod profile_cmd;
 mod summary;
 mod supervisor;
 mod tools;
@@ -66,6 +67,9 @@ enum Cmd {
         #[command(flatten)]
         bus: bus::cli::BusArgs,
     },
+    /// Latency per stage (HDR percentiles), missed frames and CPU per process of a
+    /// running system, for `--duration` seconds; optional JSON and SVG plot.
+    Profile(profile_cmd::ProfileArgs),
     /// Track a PNG sequence with CAMSHIFT (OpenCV-sample semantics), one JSON line per frame.
     Track(track::TrackArgs),
     /// Randomized scenes, each a full closed-loop run: success rate and errors.
@@ -153,6 +157,13 @@ fn run(cli: Cli) -> Result<ExitCode> {
             } else {
                 ExitCode::FAILURE
             })
+        }
+        Cmd::Profile(p) => {
+            let d = secs(p.duration, "duration")?;
+            tools::with_tool_bus(&p.bus.options(), "grasp-profile", |b| {
+                profile_cmd::run(b, &p, d)
+            })?;
+            Ok(ExitCode::SUCCESS)
         }
         Cmd::Topics(b) => {
             tools::with_tool_bus(&b.options(), "grasp-topics", tools::topics_cmd)?;
