@@ -15,6 +15,9 @@ struct RawRun {
     supervisor: RawSupervisor,
     #[serde(default)]
     process: Vec<RawProcess>,
+    /// `{name}` placeholders in process args and their defaults (`grasp run --var`).
+    #[serde(default)]
+    vars: std::collections::BTreeMap<String, String>,
 }
 
 #[derive(Debug, Deserialize, Default)]
@@ -81,6 +84,57 @@ pub struct RunConfig {
     pub term_timeout: Duration,
     pub run_for: Option<Duration>,
     pub processes: Vec<ProcessSpec>,
+    /// Defaults of the `{name}` placeholders in process args.
+    pub vars: std::collections::BTreeMap<String, String>,
+}
+
+impl RunConfig {
+    /// Replaces `{name}` in every process argument: `summary` and the config's `[vars]`,
+    /// the latter overridden by `overrides` ("name=value"). An override naming no
+    /// declared variable, or a placeholder left unfilled, is an error naming it.
+    pub fn substitute(&mut self, summary: &str, overrides: &[String]) -> Result<()> {
+        let file = self.file.display().to_string();
+        let mut vars = self.vars.clone();
+        for o in overrides {
+            let Some((k, v)) = o.split_once('=') else {
+                bail!("--var {o:?}: expected NAME=VALUE");
+            };
+            if !vars.contains_key(k) {
+                let known: Vec<&str> = vars.keys().map(|k| k.as_str()).collect();
+                bail!(
+                    "--var {k}: {file} declares no such variable in [vars] (it has: {})",
+                    if known.is_empty() {
+                        "none".into()
+                    } else {
+                        known.join(", ")
+                    }
+                );
+            }
+            vars.insert(k.to_string(), v.to_string());
+        }
+        vars.insert("summary".into(), summary.to_string());
+        for p in &mut self.processes {
+            for a in &mut p.args {
+                for (k, v) in &vars {
+                    *a = a.replace(&format!("{{{k}}}"), v);
+                }
+                if let Some(open) = a.find('{')
+                    && let Some(len) = a[open..].find('}')
+                {
+                    let name = &a[open + 1..open + len];
+                    if !name.is_empty()
+                        && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
+                    {
+                        bail!(
+                            "{file}: process {:?} argument {a:?} uses {{{name}}}, which is neither `summary` nor in [vars]",
+                            p.name
+                        );
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 pub const DEFAULT_PREFIX: &str = "stereograsp_";
@@ -222,6 +276,7 @@ pub fn parse(text: &str, path: &Path, host: &Host<'_>) -> Result<RunConfig> {
         term_timeout: ms(raw.supervisor.term_timeout_ms, 2000),
         run_for,
         processes,
+        vars: raw.vars,
     })
 }
 

@@ -4,7 +4,10 @@
 mod bench;
 mod config;
 mod eval;
+mod mcapfmt;
 mod profile_cmd;
+mod record;
+mod replay;
 mod summary;
 mod supervisor;
 mod tools;
@@ -42,6 +45,10 @@ enum Cmd {
         /// printed at the end.
         #[arg(long)]
         summary: Option<PathBuf>,
+        /// Set a `{NAME}` placeholder of the config's process args (declared with its
+        /// default in the config's [vars]), e.g. --var recording=bench.mcap. Repeatable.
+        #[arg(long = "var", value_name = "NAME=VALUE")]
+        vars: Vec<String>,
     },
     /// List nodes and topics with their publishers and subscribers.
     Topics(#[command(flatten)] bus::cli::BusArgs),
@@ -70,6 +77,11 @@ enum Cmd {
     /// Latency per stage (HDR percentiles), missed frames and CPU per process of a
     /// running system, for `--duration` seconds; optional JSON and SVG plot.
     Profile(profile_cmd::ProfileArgs),
+    /// Record bus topics (frames included) to an MCAP file that Foxglove and Rerun open.
+    Record(record::RecordArgs),
+    /// Publish a recording back onto the bus (recorded timing, a fixed rate, or as fast
+    /// as the consumers allow), so trackers and everything downstream run without a camera.
+    Replay(replay::ReplayArgs),
     /// Track a PNG sequence with CAMSHIFT (OpenCV-sample semantics), one JSON line per frame.
     Track(track::TrackArgs),
     /// Randomized scenes, each a full closed-loop run: success rate and errors.
@@ -117,6 +129,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             config,
             bus_prefix,
             summary,
+            vars,
         } => {
             let exe_dir = std::env::current_exe()?
                 .parent()
@@ -140,11 +153,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 std::env::temp_dir()
                     .join(format!("stereograsp-summary-{}.json", std::process::id()))
             });
-            for p in &mut cfg.processes {
-                for a in &mut p.args {
-                    *a = a.replace("{summary}", &summary_path.display().to_string());
-                }
-            }
+            cfg.substitute(&summary_path.display().to_string(), &vars)?;
             let outcome = supervisor::run(&cfg)?;
             eprint!("{}", supervisor::usage_table(&outcome.usage));
             let mut ok = outcome.ending.success();
@@ -163,6 +172,16 @@ fn run(cli: Cli) -> Result<ExitCode> {
             tools::with_tool_bus(&p.bus.options(), "grasp-profile", |b| {
                 profile_cmd::run(b, &p, d)
             })?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Record(r) => {
+            bus::cli::init_logging(&r.log);
+            record::run(&r)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Replay(r) => {
+            bus::cli::init_logging(&r.log);
+            replay::run(&r)?;
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Topics(b) => {

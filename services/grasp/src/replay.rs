@@ -1,0 +1,538 @@
+//! `grasp replay IN.mcap`: publishes a recording back onto the bus — the bench setup in
+//! which the trackers and everything downstream run with no camera or simulator.
+//!
+//! The whole selection is decoded into memory first, so what is measured downstream
+//! does not include decompression. Frames are re-stamped as a camera would stamp them
+//! (capture = publish = now); everything else is sent as recorded. Pacing: the recorded
+//! timing, a fixed pair rate (`--rate`), or as fast as the consumers allow
+//! (`--as-fast-as-consumers`: each pair waits until every `--wait-for` topic has
+//! answered the previous one), which also makes a replay deterministic: no consumer
+//! ever has two frames queued, so none skips one.
+
+use crate::mcapfmt;
+use anyhow::{Context, Result, bail};
+use bus::{Bus, EventLoop, Exit, Flow};
+use foxglove::Decode;
+use messages::topics::{self, Kind, Topic};
+use messages::{EllipseTrack, FrameHeader, GroundTruth, HeadState, Pose3d};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+#[derive(clap::Args, Debug)]
+pub struct ReplayArgs {
+    /// Recording made by `grasp record`.
+    pub input: PathBuf,
+    /// Topics to publish, comma separated; default: what a camera publishes (both
+    /// cameras' frames and the head state).
+    #[arg(long, value_delimiter = ',')]
+    pub topics: Vec<String>,
+    /// Publish stereo pairs at this rate (Hz) instead of the recorded timing (0: the
+    /// recorded timing).
+    #[arg(long)]
+    pub rate: Option<f64>,
+    /// Publish each pair as soon as every `--wait-for` topic has answered the previous
+    /// one (with `--rate`, whichever comes later).
+    #[arg(long)]
+    pub as_fast_as_consumers: bool,
+    /// Topics whose messages (by frame sequence) answer a pair.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "track/left/object,track/right/object,track/left/hand,track/right/hand"
+    )]
+    pub wait_for: Vec<String>,
+    /// Also write every answer received (the `--wait-for` topics) to this MCAP file:
+    /// what the pipeline computed from the replay, for comparing runs.
+    #[arg(long)]
+    pub answers: Option<PathBuf>,
+    /// Seconds a consumer may take to answer before the pair counts as unanswered.
+    #[arg(long, default_value_t = 2.0)]
+    pub consumer_timeout: f64,
+    /// Play the recording this many times; sequence numbers keep rising.
+    #[arg(long, default_value_t = 1)]
+    pub repeat: u32,
+    /// Wait (up to 20 s) until each frame topic has this many subscribers.
+    #[arg(long, default_value_t = 1)]
+    pub subscribers: usize,
+    /// Milliseconds to stay on the bus after the last message (consumers finish).
+    #[arg(long, default_value_t = 500)]
+    pub linger_ms: u64,
+    #[arg(long, default_value = "info")]
+    pub log: String,
+    #[command(flatten)]
+    pub bus: bus::cli::BusArgs,
+}
+
+enum Payload {
+    Frame {
+        header: FrameHeader,
+        pixels: Vec<u8>,
+    },
+    Raw(Vec<u8>),
+}
+
+struct Item {
+    topic: &'static Topic,
+    log_ns: u64,
+    payload: Payload,
+}
+
+/// A recording's selected messages, decoded, in file order.
+pub struct Loaded {
+    items: Vec<Item>,
+    pub frames: usize,
+    pub unpaired_images: usize,
+}
+
+/// Reads `path` and keeps the raw messages of `want` (frames joined with their images).
+fn load(path: &Path, want: &[&'static Topic]) -> Result<Loaded> {
+    let buf = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let stream = mcap::MessageStream::new(&buf)
+        .with_context(|| format!("{} is not an MCAP file", path.display()))?;
+    let mut items = Vec::new();
+    let mut pending: HashMap<(&'static str, u32), FrameHeader> = HashMap::new();
+    let mut checked: HashMap<u16, ()> = HashMap::new();
+    let (mut frames, mut unpaired) = (0usize, 0usize);
+    for m in stream {
+        let m = m.with_context(|| format!("{}: damaged MCAP record", path.display()))?;
+        let ch = &m.channel;
+        if ch.message_encoding == mcapfmt::RAW_ENCODING {
+            let Some(t) = want.iter().find(|t| t.name == ch.topic) else {
+                continue;
+            };
+            if checked.insert(ch.id, ()).is_none() {
+                let (name, size) = mcapfmt::raw_type(t.kind);
+                let schema = ch.schema.as_ref();
+                let got_name = schema.map(|s| s.name.as_str()).unwrap_or("(none)");
+                let got_size = schema.and_then(|s| mcapfmt::raw_schema_size(&s.data));
+                if got_name != name || got_size != Some(size) {
+                    bail!(
+                        "{}: channel {} holds {got_name} of {got_size:?} bytes, this build's {name} has {size}: recorded by an incompatible version",
+                        path.display(),
+                        ch.topic
+                    );
+                }
+            }
+            if t.kind == Kind::Frame {
+                let h: FrameHeader = mcapfmt::read(&m.data, t.name)?;
+                pending.insert((t.name, m.sequence), h);
+            } else {
+                items.push(Item {
+                    topic: t,
+                    log_ns: m.log_time,
+                    payload: Payload::Raw(m.data.to_vec()),
+                });
+            }
+        } else if let Some(of) = ch.metadata.get(mcapfmt::META_FRAME_OF) {
+            let Some(t) = want.iter().find(|t| t.name == of.as_str()) else {
+                continue;
+            };
+            let Some(header) = pending.remove(&(t.name, m.sequence)) else {
+                unpaired += 1;
+                continue;
+            };
+            let img = foxglove::messages::RawImage::decode(&m.data[..])
+                .with_context(|| format!("{}: bad image on {}", path.display(), ch.topic))?;
+            if img.data.len() < header.payload_len() {
+                bail!(
+                    "{}: image {} of {} has {} bytes, its header needs {}",
+                    path.display(),
+                    header.seq,
+                    t.name,
+                    img.data.len(),
+                    header.payload_len()
+                );
+            }
+            frames += 1;
+            items.push(Item {
+                topic: t,
+                // A pair's two frames share their capture time, which orders them
+                // together whatever order the recorder happened to drain them in.
+                log_ns: header.capture_ns,
+                payload: Payload::Frame {
+                    header,
+                    pixels: img.data.to_vec(),
+                },
+            });
+        }
+    }
+    items.sort_by_key(|i| i.log_ns);
+    Ok(Loaded {
+        items,
+        frames,
+        unpaired_images: unpaired + pending.len(),
+    })
+}
+
+/// Publishes recorded bytes of one typed topic.
+trait RawPub {
+    /// `seq_offset` is added to sequence numbers that count frames (repeats).
+    fn send(&self, raw: &[u8], now: u64, seq_offset: u64) -> Result<()>;
+}
+
+struct TypedPub<T: mcapfmt::Recordable + iceoryx2::prelude::ZeroCopySend> {
+    p: bus::Publisher<T>,
+    topic: &'static str,
+    restamp: fn(&mut T, u64, u64),
+}
+
+impl<T: mcapfmt::Recordable + iceoryx2::prelude::ZeroCopySend> RawPub for TypedPub<T> {
+    fn send(&self, raw: &[u8], now: u64, seq_offset: u64) -> Result<()> {
+        let mut v: T = mcapfmt::read(raw, self.topic)?;
+        (self.restamp)(&mut v, now, seq_offset);
+        self.p.send(v)?;
+        Ok(())
+    }
+}
+
+fn keep<T>(_: &mut T, _: u64, _: u64) {}
+
+fn typed_pub(bus: &Bus, t: &'static Topic) -> Result<Box<dyn RawPub>> {
+    macro_rules! p {
+        ($ty:ty, $re:expr) => {
+            Box::new(TypedPub::<$ty> {
+                p: bus.publisher::<$ty>(t.name)?,
+                topic: t.name,
+                restamp: $re,
+            })
+        };
+    }
+    use messages as m;
+    Ok(match t.kind {
+        Kind::Frame => bail!("frames have their own publisher"),
+        Kind::EllipseTrack => p!(m::EllipseTrack, keep),
+        Kind::Pose3d => p!(m::Pose3d, keep),
+        Kind::ArmVelocityCommand => p!(m::ArmVelocityCommand, keep),
+        Kind::ArmPoseTarget => p!(m::ArmPoseTarget, keep),
+        Kind::GripperCommand => p!(m::GripperCommand, keep),
+        Kind::ArmState => p!(m::ArmState, keep),
+        Kind::HeadCommand => p!(m::HeadCommand, keep),
+        // Numbered like the frames, stamped when the camera publishes.
+        Kind::HeadState => p!(HeadState, |h: &mut HeadState, now, off| {
+            h.seq += off;
+            h.time_ns = now;
+        }),
+        Kind::GroundTruth => p!(GroundTruth, |g: &mut GroundTruth, now, off| {
+            g.seq += off;
+            g.time_ns = now;
+        }),
+        Kind::SimToolPose => p!(m::SimToolPose, keep),
+        Kind::ServoStatus => p!(m::ServoStatus, keep),
+        Kind::Stamp => p!(m::Stamp, keep),
+    })
+}
+
+/// Answers to the pairs sent, per `--wait-for` topic: the newest frame sequence seen.
+struct Answers {
+    tracks: Vec<(bus::Subscriber<EllipseTrack>, &'static str)>,
+    poses: Vec<(bus::Subscriber<Pose3d>, &'static str)>,
+    newest: Vec<Option<u64>>,
+    sink: Option<crate::record::Sink>,
+}
+
+impl Answers {
+    fn open(bus: &Bus, names: &[String], record: Option<&Path>) -> Result<Answers> {
+        let (mut tracks, mut poses, mut all) = (Vec::new(), Vec::new(), Vec::new());
+        for n in names {
+            let t = topics::find(n).with_context(|| format!("--wait-for: unknown topic {n:?}"))?;
+            all.push(t);
+            match t.kind {
+                Kind::EllipseTrack => {
+                    tracks.push((bus.subscriber::<EllipseTrack>(t.name)?, t.name))
+                }
+                Kind::Pose3d => poses.push((bus.subscriber::<Pose3d>(t.name)?, t.name)),
+                k => bail!(
+                    "--wait-for {}: a {k:?} topic carries no frame sequence; use tracks or poses",
+                    t.name
+                ),
+            }
+        }
+        let n = tracks.len() + poses.len();
+        let sink = match record {
+            Some(p) => Some(crate::record::Sink::create(p, &all, "none")?),
+            None => None,
+        };
+        Ok(Answers {
+            tracks,
+            poses,
+            newest: vec![None; n],
+            sink,
+        })
+    }
+    fn drain(&mut self) -> Result<()> {
+        for (i, (s, topic)) in self.tracks.iter().enumerate() {
+            while let Some(m) = s.receive()? {
+                self.newest[i] = Some(self.newest[i].map_or(m.stamp.seq, |v| v.max(m.stamp.seq)));
+                if let Some(sink) = &mut self.sink {
+                    sink.write_message(topic, &m)?;
+                }
+            }
+        }
+        let k = self.tracks.len();
+        for (i, (s, topic)) in self.poses.iter().enumerate() {
+            while let Some(m) = s.receive()? {
+                let j = k + i;
+                self.newest[j] = Some(self.newest[j].map_or(m.stamp.seq, |v| v.max(m.stamp.seq)));
+                if let Some(sink) = &mut self.sink {
+                    sink.write_message(topic, &m)?;
+                }
+            }
+        }
+        Ok(())
+    }
+    fn answered(&self, seq: u64) -> bool {
+        self.newest.iter().all(|n| n.is_some_and(|v| v >= seq))
+    }
+    fn listeners(
+        &self,
+    ) -> Vec<&iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>> {
+        self.tracks
+            .iter()
+            .map(|s| s.0.listener())
+            .chain(self.poses.iter().map(|s| s.0.listener()))
+            .collect()
+    }
+}
+
+/// Blocks (in a WaitSet, not spinning) until `deadline` has passed and, with
+/// `answer`, every answer topic has reached that sequence or `give_up` passed.
+/// Returns false when the run is being stopped.
+fn wait(
+    control: &iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>,
+    answers: &mut Answers,
+    deadline: Instant,
+    answer: Option<(u64, Instant)>,
+    unanswered: &mut u64,
+) -> Result<bool> {
+    loop {
+        answers.drain()?;
+        let now = Instant::now();
+        let answered = answer.is_none_or(|(s, _)| answers.answered(s));
+        let gave_up = answer.is_some_and(|(_, g)| now >= g);
+        if now >= deadline && (answered || gave_up) {
+            if !answered {
+                *unanswered += 1;
+            }
+            return Ok(true);
+        }
+        let mut until = deadline;
+        if !answered && let Some((_, g)) = answer {
+            until = if now >= deadline { g } else { deadline.min(g) };
+        }
+        let nap = until
+            .saturating_duration_since(now)
+            .max(Duration::from_micros(50));
+        let ls = answers.listeners();
+        let mut lp = EventLoop::new().control(control).tick(nap);
+        for l in ls {
+            lp = lp.input(l, None);
+        }
+        let exit = lp.run(|_| -> Result<Flow> { Ok(Flow::Stop) })?;
+        if exit != Exit::Finished {
+            return Ok(false);
+        }
+    }
+}
+
+pub fn run(a: &ReplayArgs) -> Result<()> {
+    let want: Vec<&'static Topic> = if a.topics.is_empty() {
+        vec![
+            topics::find(topics::CAMERA_LEFT).context("camera topic")?,
+            topics::find(topics::CAMERA_RIGHT).context("camera topic")?,
+            topics::find(topics::HEAD_STATE).context("head topic")?,
+        ]
+    } else {
+        crate::record::resolve_topics(&a.topics)?
+    };
+    if let Some(r) = a.rate
+        && !(r.is_finite() && r >= 0.0)
+    {
+        bail!("--rate = {r}: must be a number of pairs per second (0: recorded timing)");
+    }
+    let rate = a.rate.filter(|r| *r > 0.0);
+    if !(a.consumer_timeout.is_finite() && a.consumer_timeout > 0.0) {
+        bail!(
+            "--consumer-timeout = {}: must be positive seconds",
+            a.consumer_timeout
+        );
+    }
+    if let Some(p) = &a.answers
+        && p.exists()
+    {
+        bail!("--answers {}: exists; not overwriting it", p.display());
+    }
+    if a.repeat == 0 {
+        bail!("--repeat = 0: nothing would be replayed");
+    }
+    let loaded = load(&a.input, &want)?;
+    if loaded.items.is_empty() {
+        bail!(
+            "{}: none of the selected topics ({}) is in the recording",
+            a.input.display(),
+            want.iter().map(|t| t.name).collect::<Vec<_>>().join(", ")
+        );
+    }
+    let bus = Bus::open(&a.bus.options(), &format!("replay-{}", std::process::id()))?;
+    let control = bus.control_listener()?;
+    let mut frame_pubs: HashMap<&'static str, bus::FramePublisher> = HashMap::new();
+    let mut typed: HashMap<&'static str, Box<dyn RawPub>> = HashMap::new();
+    let mut max_seq = 0u64;
+    for t in &want {
+        if t.kind == Kind::Frame {
+            let max_len = loaded
+                .items
+                .iter()
+                .filter(|i| i.topic.name == t.name)
+                .filter_map(|i| match &i.payload {
+                    Payload::Frame { header, .. } => Some(header.payload_len()),
+                    _ => None,
+                })
+                .max();
+            if let Some(len) = max_len {
+                frame_pubs.insert(t.name, bus.frame_publisher(t.name, len)?);
+            }
+        } else {
+            typed.insert(t.name, typed_pub(&bus, t)?);
+        }
+    }
+    for i in &loaded.items {
+        if let Payload::Frame { header, .. } = &i.payload {
+            max_seq = max_seq.max(header.seq);
+        }
+    }
+    if a.answers.is_some() && !a.as_fast_as_consumers {
+        bail!("--answers needs --as-fast-as-consumers (it records the --wait-for topics)");
+    }
+    let wait_for: &[String] = if a.as_fast_as_consumers {
+        &a.wait_for
+    } else {
+        &[]
+    };
+    let mut answers = Answers::open(&bus, wait_for, a.answers.as_deref())?;
+    // Consumers start at their own pace under the supervisor: wait for them, so the
+    // first pairs are not published to nobody.
+    let t_sub = Instant::now();
+    while frame_pubs
+        .values()
+        .any(|p| p.subscriber_count() < a.subscribers)
+    {
+        if t_sub.elapsed() > Duration::from_secs(20) {
+            bail!(
+                "no {} subscriber(s) on the frame topics after 20 s",
+                a.subscribers
+            );
+        }
+        if !wait(
+            &control,
+            &mut answers,
+            Instant::now() + Duration::from_millis(20),
+            None,
+            &mut 0,
+        )? {
+            return Ok(());
+        }
+    }
+    tracing::info!(
+        file = %a.input.display(), frames = loaded.frames, messages = loaded.items.len(),
+        unpaired_images = loaded.unpaired_images, rate = ?rate, consumers = a.as_fast_as_consumers,
+        "replaying"
+    );
+    let t0 = loaded.items[0].log_ns;
+    let span = loaded.items.last().map_or(0, |i| i.log_ns - t0);
+    let pair_gap = if loaded.frames > 2 {
+        span / (loaded.frames as u64 / 2).max(1)
+    } else {
+        33_000_000
+    };
+    let start = Instant::now();
+    let (mut pairs, mut unanswered, mut sent) = (0u64, 0u64, 0u64);
+    let mut current: Option<u64> = None;
+    'outer: for rep in 0..a.repeat as u64 {
+        let seq_off = rep * (max_seq + 1);
+        let time_off = rep * (span + pair_gap);
+        for it in &loaded.items {
+            let pair_seq = match &it.payload {
+                Payload::Frame { header, .. } => Some(header.seq + seq_off),
+                _ => None,
+            };
+            let new_pair = pair_seq.is_some_and(|s| current.is_none_or(|c| s > c));
+            let deadline = match rate {
+                Some(r) if new_pair => start + Duration::from_secs_f64(pairs as f64 / r),
+                Some(_) => Instant::now(),
+                None => start + Duration::from_nanos(it.log_ns - t0 + time_off),
+            };
+            let answer = match (new_pair && a.as_fast_as_consumers, current) {
+                (true, Some(prev)) => Some((
+                    prev,
+                    Instant::now() + Duration::from_secs_f64(a.consumer_timeout),
+                )),
+                _ => None,
+            };
+            if (deadline > Instant::now() || answer.is_some())
+                && !wait(&control, &mut answers, deadline, answer, &mut unanswered)?
+            {
+                break 'outer;
+            }
+            if new_pair {
+                current = pair_seq;
+                pairs += 1;
+            }
+            let now = bus::monotonic_ns();
+            match &it.payload {
+                Payload::Frame { header, pixels } => {
+                    let p = &frame_pubs[it.topic.name];
+                    let mut loan = p.loan(header.payload_len())?;
+                    *loan.header_mut() = FrameHeader {
+                        seq: header.seq + seq_off,
+                        capture_ns: now,
+                        publish_ns: bus::monotonic_ns(),
+                        ..*header
+                    };
+                    loan.payload_mut()
+                        .copy_from_slice(&pixels[..header.payload_len()]);
+                    loan.send()?;
+                }
+                Payload::Raw(raw) => typed[it.topic.name].send(raw, now, seq_off)?,
+            }
+            sent += 1;
+        }
+    }
+    // The last pair's answers, then a moment for whatever runs after the answers.
+    if a.as_fast_as_consumers
+        && let Some(last) = current
+    {
+        let give_up = Instant::now() + Duration::from_secs_f64(a.consumer_timeout);
+        wait(
+            &control,
+            &mut answers,
+            Instant::now(),
+            Some((last, give_up)),
+            &mut unanswered,
+        )?;
+    }
+    let elapsed = start.elapsed().as_secs_f64();
+    wait(
+        &control,
+        &mut answers,
+        Instant::now() + Duration::from_millis(a.linger_ms),
+        None,
+        &mut 0,
+    )?;
+    tracing::info!(
+        pairs,
+        messages = sent,
+        unanswered,
+        seconds = format!("{elapsed:.2}"),
+        pair_rate_hz = format!("{:.1}", pairs as f64 / elapsed.max(1e-9)),
+        "replay finished"
+    );
+    if unanswered > 0 {
+        tracing::warn!(unanswered, "pairs not answered within --consumer-timeout");
+    }
+    if let (Some(sink), Some(p)) = (answers.sink.take(), &a.answers) {
+        sink.finish()
+            .with_context(|| format!("cannot finish {}", p.display()))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,197 @@
+//! Recording and replay, the bench setup: a simulated run recorded to MCAP, then played
+//! back twice into the four trackers and the reconstructor with no camera or simulator.
+//! Both replays must compute the same thing, message for message.
+#![allow(clippy::unwrap_used)]
+
+use messages::{EllipseTrack, Pose3d, PoseStatus, StageTimes, TrackStatus, topics};
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::{Duration, Instant};
+use stereograsp_tests::*;
+
+fn grasp_run(args: &[&str], what: &str) -> String {
+    let mut child = std::process::Command::new(bin("grasp"))
+        .arg("run")
+        .args(args)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let end = Instant::now() + Duration::from_secs(120);
+    while child.try_wait().unwrap().is_none() {
+        assert!(Instant::now() < end, "{what} did not finish");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let out = child.wait_with_output().unwrap();
+    let log = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "{what} failed:\n{log}");
+    log
+}
+
+/// Raw messages per topic, in file order.
+fn raw_messages(path: &Path) -> BTreeMap<String, Vec<Vec<u8>>> {
+    let buf = std::fs::read(path).unwrap();
+    let mut out: BTreeMap<String, Vec<Vec<u8>>> = BTreeMap::new();
+    for m in mcap::MessageStream::new(&buf).unwrap() {
+        let m = m.unwrap();
+        if m.channel.message_encoding == "stereograsp-reprc" {
+            out.entry(m.channel.topic.clone())
+                .or_default()
+                .push(m.data.to_vec());
+        }
+    }
+    out
+}
+
+fn pod<T: Copy>(b: &[u8]) -> T {
+    assert_eq!(b.len(), size_of::<T>());
+    // SAFETY: length checked; the message types are plain #[repr(C)] data.
+    unsafe { std::ptr::read_unaligned(b.as_ptr().cast::<T>()) }
+}
+
+/// What a stage computed, without the times at which it happened.
+fn track_content(b: &[u8]) -> EllipseTrack {
+    let mut t: EllipseTrack = pod(b);
+    t.stamp.capture_ns = 0;
+    t.stages = StageTimes::default();
+    t
+}
+fn pose_content(b: &[u8]) -> Pose3d {
+    let mut p: Pose3d = pod(b);
+    p.stamp.capture_ns = 0;
+    p.stages = StageTimes::default();
+    p
+}
+
+fn replay_config(d: &Domain, name: &str, recording: &Path, answers: &Path) -> std::path::PathBuf {
+    let root = repo_root();
+    let trackers = root.join("config/trackers.toml").display().to_string();
+    let mut procs = String::new();
+    for (cam, target) in [
+        ("left", "object"),
+        ("right", "object"),
+        ("left", "hand"),
+        ("right", "hand"),
+    ] {
+        procs += &format!(
+            "[[process]]\nname = \"tracker-{cam}-{target}\"\nbinary = \"sg-tracker\"\nargs = [\"--config\", {trackers:?}, \"--camera\", \"{cam}\", \"--target\", \"{target}\"]\n\n"
+        );
+    }
+    procs += &format!(
+        "[[process]]\nname = \"reconstructor\"\nbinary = \"sg-reconstructor\"\nargs = [\"--config\", {:?}]\n\n",
+        root.join("config/reconstructor.toml").display().to_string()
+    );
+    procs += &format!(
+        "[[process]]\nname = \"replay\"\nbinary = \"grasp\"\nargs = [\"replay\", {:?}, \"--as-fast-as-consumers\", \"--subscribers\", \"2\", \
+         \"--wait-for\", \"track/left/object,track/right/object,track/left/hand,track/right/hand,pose/object,pose/hand\", \
+         \"--answers\", {:?}]\nends_run = true\nrestart = \"never\"\n",
+        recording.display().to_string(),
+        answers.display().to_string()
+    );
+    d.run_config(name, "run_for_s = 100", &procs)
+}
+
+#[test]
+fn a_recording_replays_identically_twice_without_camera_or_simulator() {
+    let d = Domain::new("replay");
+    let rec = d.dir.join("sim.mcap");
+    let cfg = d.repo_run_config("record-sim.toml", |t| t);
+    let out_var = format!("out={}", rec.display());
+    grasp_run(
+        &[
+            cfg.to_str().unwrap(),
+            "--var",
+            &out_var,
+            "--var",
+            "seconds=2",
+        ],
+        "recording",
+    );
+    let recorded = raw_messages(&rec);
+    let pairs = recorded[topics::CAMERA_LEFT].len();
+    assert!(
+        pairs >= 30,
+        "2 s at 30 Hz should give ~60 pairs, got {pairs}"
+    );
+    assert_eq!(recorded[topics::CAMERA_RIGHT].len(), pairs);
+    assert!(
+        !recorded[topics::POSE_OBJECT].is_empty(),
+        "poses are recorded too"
+    );
+
+    let mut answers = Vec::new();
+    for i in 0..2 {
+        let ans = d.dir.join(format!("answers{i}.mcap"));
+        let cfg = replay_config(&d, &format!("replay{i}.toml"), &rec, &ans);
+        let log = grasp_run(&[cfg.to_str().unwrap()], "replay");
+        assert!(log.contains("replay finished"), "{log}");
+        assert!(log.contains("unanswered=0"), "every pair answered:\n{log}");
+        answers.push(raw_messages(&ans));
+    }
+    let (a, b) = (&answers[0], &answers[1]);
+    for t in [
+        topics::TRACK_LEFT_OBJECT,
+        topics::TRACK_RIGHT_OBJECT,
+        topics::TRACK_LEFT_HAND,
+        topics::TRACK_RIGHT_HAND,
+    ] {
+        let (ta, tb): (Vec<_>, Vec<_>) = (
+            a[t].iter().map(|m| track_content(m)).collect(),
+            b[t].iter().map(|m| track_content(m)).collect(),
+        );
+        // Every recorded pair was tracked once: nothing skipped, nothing repeated.
+        assert_eq!(ta.len(), pairs, "{t}");
+        assert!(
+            ta.iter()
+                .filter(|x| x.status == TrackStatus::Tracked.code())
+                .count()
+                > pairs / 2,
+            "{t}: the replayed images must be trackable"
+        );
+        assert_eq!(
+            ta, tb,
+            "{t}: two replays of one file must track identically"
+        );
+    }
+    for t in [topics::POSE_OBJECT, topics::POSE_HAND] {
+        let (pa, pb): (Vec<_>, Vec<_>) = (
+            a[t].iter().map(|m| pose_content(m)).collect(),
+            b[t].iter().map(|m| pose_content(m)).collect(),
+        );
+        assert_eq!(pa.len(), pairs, "{t}");
+        assert!(
+            pa.iter().any(|p| p.status == PoseStatus::Valid.code()),
+            "{t}"
+        );
+        assert_eq!(pa, pb, "{t}: two replays must reconstruct identically");
+    }
+}
+
+#[test]
+fn replay_refuses_bad_input_naming_it() {
+    let d = Domain::new("replaybad");
+    let missing = d.dir.join("nope.mcap");
+    let (st, _, err) = d.grasp(&["replay", missing.to_str().unwrap()]);
+    assert!(!st.success());
+    assert!(err.contains("nope.mcap"), "{err}");
+    let junk = d.dir.join("junk.mcap");
+    std::fs::write(&junk, b"not an mcap file at all").unwrap();
+    let (st, _, err) = d.grasp(&["replay", junk.to_str().unwrap()]);
+    assert!(!st.success());
+    assert!(err.contains("junk.mcap") && err.contains("MCAP"), "{err}");
+    let (st, _, err) = d.grasp(&["replay", junk.to_str().unwrap(), "--rate=-3"]);
+    assert!(!st.success());
+    assert!(err.contains("--rate"), "{err}");
+    // An existing recording is never overwritten by accident.
+    let keep = d.dir.join("keep.mcap");
+    std::fs::write(&keep, b"precious").unwrap();
+    let (st, _, err) = d.grasp(&["record", keep.to_str().unwrap(), "--duration", "1"]);
+    assert!(!st.success());
+    assert!(err.contains("--force"), "{err}");
+    assert_eq!(std::fs::read(&keep).unwrap(), b"precious");
+}
