@@ -9,7 +9,7 @@ use geometry::head::PtuHeadConfig;
 use geometry::{HeadModel, StereoViews};
 use messages::EllipseTrack;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
-use reconstructor_service::estimate::{Estimate, estimate};
+use stages::reconstruct::estimate::{Estimate, estimate};
 use std::path::PathBuf;
 use vision::{HueModel, MaskParams, RgbView, TrackOutcome, Tracker, TrackerConfig};
 

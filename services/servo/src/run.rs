@@ -2,11 +2,12 @@ use crate::config::Config;
 use anyhow::Result;
 use bus::{Bus, EventLoop, Flow, Wake};
 use messages::{
-    ArmPoseTarget, ArmState, ArmVelocityCommand, GripperCommand, Pose3d, PoseStatus, ServoOutcome,
-    ServoPhase, ServoStatus, Stage, StageTimes, Stamp, topics,
+    ArmPoseTarget, ArmState, ArmVelocityCommand, GripperCommand, Pose3d, ServoOutcome, ServoStatus,
+    Stage, StageTimes, Stamp, topics,
 };
-use nalgebra::{Isometry3, Point3, Quaternion, Translation3, Unit, UnitQuaternion, Vector3};
-use servo::{AxisPose, Outcome, Phase, Servo, ServoCommand, ServoInput, TrackedPose};
+use nalgebra::{Isometry3, Vector3};
+use servo::{Outcome, Phase, Servo, ServoCommand, ServoInput};
+use stages::servo_io::{arm_pose, phase_code, tracked};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -26,49 +27,6 @@ pub struct Args {
     pub log: String,
     #[command(flatten)]
     pub bus: bus::cli::BusArgs,
-}
-
-/// A pose message as the servo uses it: the goal offset is applied to the target, so
-/// the law drives the hand's centre to `t_t + offset`.
-fn tracked(p: &Pose3d, offset: &Vector3<f64>) -> Option<TrackedPose> {
-    let axis = Vector3::from(p.axis);
-    let valid = p.status == PoseStatus::Valid.code()
-        && axis.norm() > 0.5
-        && p.position.iter().all(|v| v.is_finite());
-    if !valid && p.stamp.capture_ns == 0 {
-        return None;
-    }
-    Some(TrackedPose {
-        pose: AxisPose {
-            position: Point3::from(Vector3::from(p.position) + offset),
-            axis: if valid {
-                Unit::new_normalize(axis)
-            } else {
-                Vector3::z_axis()
-            },
-        },
-        stamp_ns: p.stamp.capture_ns,
-        lost: !valid,
-    })
-}
-
-fn arm_pose(s: &ArmState) -> Isometry3<f64> {
-    let q = s.tcp_orientation;
-    Isometry3::from_parts(
-        Translation3::new(s.tcp_position[0], s.tcp_position[1], s.tcp_position[2]),
-        UnitQuaternion::from_quaternion(Quaternion::new(q[3], q[0], q[1], q[2])),
-    )
-}
-
-fn phase_code(p: Phase) -> ServoPhase {
-    match p {
-        Phase::Acquire => ServoPhase::Acquire,
-        Phase::ReachPreparation => ServoPhase::ReachPreparation,
-        Phase::GraspPreparation => ServoPhase::GraspPreparation,
-        Phase::Grasp => ServoPhase::Grasp,
-        Phase::Converged => ServoPhase::Converged,
-        Phase::Failed => ServoPhase::Failed,
-    }
 }
 
 pub fn run(a: &Args, cfg: Config) -> Result<()> {

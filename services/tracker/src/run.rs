@@ -1,10 +1,10 @@
 use crate::config::Loaded;
 use anyhow::{Result, bail};
 use bus::{Bus, EventLoop, Flow, Wake};
-use messages::{CameraId, EllipseTrack, Stage, StageTimes, TargetId, TrackStatus, topics};
+use messages::{CameraId, EllipseTrack, Stage, TargetId, topics};
 use std::path::PathBuf;
 use std::time::Duration;
-use vision::{LostReason, RgbView, TrackOutcome, Tracker};
+use vision::{RgbView, TrackOutcome, Tracker};
 
 #[derive(clap::Parser, Debug)]
 #[command(about = "CAMSHIFT tracker for one camera and one target")]
@@ -24,16 +24,6 @@ pub struct Args {
     pub log: String,
     #[command(flatten)]
     pub bus: bus::cli::BusArgs,
-}
-
-fn lost_code(r: &LostReason) -> u32 {
-    match r {
-        LostReason::NoMass => 1,
-        LostReason::TooLittleMass { .. } => 2,
-        LostReason::TooSparse { .. } => 3,
-        LostReason::Collapsed { .. } => 4,
-        LostReason::Runaway { .. } => 5,
-    }
 }
 
 pub fn run(a: &Args, cfg: Loaded) -> Result<()> {
@@ -87,36 +77,14 @@ pub fn run(a: &Args, cfg: Loaded) -> Result<()> {
                     };
                     let outcome = tracker.step(view);
                     drop(sample);
-                    let mut stages = StageTimes::default();
-                    stages.set(Stage::Camera, h.publish_ns);
-                    let mut m = EllipseTrack {
-                        stamp: h.stamp(),
-                        camera: camera.code(),
-                        target: target.code(),
-                        head_joint_count: h.head_joint_count,
-                        head_joints: h.head_joints,
-                        ..EllipseTrack::default()
-                    };
-                    match outcome {
+                    let mut m = stages::track::message(&outcome, &h, camera, target);
+                    match &outcome {
                         TrackOutcome::Tracked(t) => {
                             tracked += 1;
                             if was_lost {
                                 tracing::info!(seq = h.seq, window = ?t.window, "target acquired");
                             }
                             was_lost = false;
-                            m.status = TrackStatus::Tracked.code();
-                            m.window = [t.window.x, t.window.y, t.window.width, t.window.height];
-                            m.center = [f64::from(t.rect.center.x), f64::from(t.rect.center.y)];
-                            m.size = [f64::from(t.rect.size.width), f64::from(t.rect.size.height)];
-                            m.angle_deg = f64::from(t.rect.angle_deg);
-                            m.p1 = [t.major.0.x, t.major.0.y];
-                            m.p2 = [t.major.1.x, t.major.1.y];
-                            m.q1 = [t.minor.0.x, t.minor.0.y];
-                            m.q2 = [t.minor.1.x, t.minor.1.y];
-                            m.mass = t.mass;
-                            m.centroid = [t.centroid.x, t.centroid.y];
-                            m.axis_p1 = [t.major_at_centroid.0.x, t.major_at_centroid.0.y];
-                            m.axis_p2 = [t.major_at_centroid.1.x, t.major_at_centroid.1.y];
                         }
                         TrackOutcome::Lost(r) => {
                             lost += 1;
@@ -124,12 +92,9 @@ pub fn run(a: &Args, cfg: Loaded) -> Result<()> {
                                 tracing::info!(seq = h.seq, reason = ?r, "target lost");
                             }
                             was_lost = true;
-                            m.status = TrackStatus::Lost.code();
-                            m.lost_reason = lost_code(&r);
                         }
                     }
-                    stages.set(Stage::Tracker, bus::monotonic_ns());
-                    m.stages = stages;
+                    m.stages.set(Stage::Tracker, bus::monotonic_ns());
                     out.send(m)?;
                 }
                 Wake::Missed(_) => {

@@ -1,0 +1,48 @@
+//! The servo stage's adapters: bus messages to the servo's inputs and back.
+
+use messages::{ArmState, Pose3d, PoseStatus, ServoPhase};
+use nalgebra::{Isometry3, Point3, Quaternion, Translation3, Unit, UnitQuaternion, Vector3};
+use servo::{AxisPose, Phase, TrackedPose};
+
+/// A pose message as the servo uses it: the goal offset is applied to the target, so
+/// the law drives the hand's centre to `t_t + offset`.
+pub fn tracked(p: &Pose3d, offset: &Vector3<f64>) -> Option<TrackedPose> {
+    let axis = Vector3::from(p.axis);
+    let valid = p.status == PoseStatus::Valid.code()
+        && axis.norm() > 0.5
+        && p.position.iter().all(|v| v.is_finite());
+    if !valid && p.stamp.capture_ns == 0 {
+        return None;
+    }
+    Some(TrackedPose {
+        pose: AxisPose {
+            position: Point3::from(Vector3::from(p.position) + offset),
+            axis: if valid {
+                Unit::new_normalize(axis)
+            } else {
+                Vector3::z_axis()
+            },
+        },
+        stamp_ns: p.stamp.capture_ns,
+        lost: !valid,
+    })
+}
+
+pub fn arm_pose(s: &ArmState) -> Isometry3<f64> {
+    let q = s.tcp_orientation;
+    Isometry3::from_parts(
+        Translation3::new(s.tcp_position[0], s.tcp_position[1], s.tcp_position[2]),
+        UnitQuaternion::from_quaternion(Quaternion::new(q[3], q[0], q[1], q[2])),
+    )
+}
+
+pub fn phase_code(p: Phase) -> ServoPhase {
+    match p {
+        Phase::Acquire => ServoPhase::Acquire,
+        Phase::ReachPreparation => ServoPhase::ReachPreparation,
+        Phase::GraspPreparation => ServoPhase::GraspPreparation,
+        Phase::Grasp => ServoPhase::Grasp,
+        Phase::Converged => ServoPhase::Converged,
+        Phase::Failed => ServoPhase::Failed,
+    }
+}
