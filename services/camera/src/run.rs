@@ -16,6 +16,12 @@ pub struct Args {
     /// Camera/head config (TOML).
     #[arg(long, default_value = "config/camera.toml")]
     pub config: PathBuf,
+    /// Override the config's rate_hz (benchmarks).
+    #[arg(long)]
+    pub rate_hz: Option<f64>,
+    /// Stop after this many stereo pairs (default: run until stopped).
+    #[arg(long)]
+    pub frames: Option<u64>,
     #[arg(long, default_value = "info")]
     pub log: String,
     #[command(flatten)]
@@ -148,7 +154,16 @@ fn iso(p: &SimToolPose) -> Isometry3<f64> {
     )
 }
 
-pub fn run(a: &Args, cfg: CameraConfig) -> Result<()> {
+pub fn run(a: &Args, mut cfg: CameraConfig) -> Result<()> {
+    if let Some(r) = a.rate_hz {
+        if !(r.is_finite() && r > 0.0 && r <= 1000.0) {
+            bail!("--rate-hz = {r}: must be in (0, 1000]");
+        }
+        cfg.rate_hz = r;
+    }
+    if a.frames == Some(0) {
+        bail!("--frames = 0: nothing to capture");
+    }
     let bus = Bus::open(&a.bus.options(), "camera")?;
     let w = cfg.intrinsics.width;
     let h = cfg.intrinsics.height;
@@ -225,6 +240,9 @@ pub fn run(a: &Args, cfg: CameraConfig) -> Result<()> {
                 }
                 Wake::Missed(_) => {}
                 Wake::Tick => {
+                    if a.frames.is_some_and(|n| seq >= n) {
+                        return Ok(Flow::Stop);
+                    }
                     let moving = if files.is_none() {
                         step_joints(&mut joints, &target, cfg.max_speed * dt)
                     } else {

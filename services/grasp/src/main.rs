@@ -2,6 +2,7 @@
 //! inspects the bus, and benchmarks the transport.
 
 mod bench;
+mod bench_pipeline;
 mod config;
 mod eval;
 mod mcapfmt;
@@ -89,6 +90,9 @@ enum Cmd {
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCmd),
+    /// Internal: the observer process of `grasp bench pipeline`.
+    #[command(hide = true)]
+    BenchObserve(bench_pipeline::ObserveArgs),
     /// Internal: the receiving side of `grasp bench transport`.
     #[command(hide = true)]
     BenchPeer(bench::PeerArgs),
@@ -98,6 +102,8 @@ enum Cmd {
 enum BenchCmd {
     /// Zero-copy iceoryx2 frames vs a copying Unix-socket baseline, process to process.
     Transport(bench::TransportArgs),
+    /// The full pipeline as processes vs the same stages in one process (crossbeam).
+    Pipeline(bench_pipeline::PipelineArgs),
 }
 
 fn secs(v: f64, flag: &str) -> Result<Duration> {
@@ -222,6 +228,15 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Cmd::BenchPeer(a) => {
             bench::peer(&a)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Bench(BenchCmd::Pipeline(a)) => {
+            bench_pipeline::run(&a)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::BenchObserve(a) => {
+            bus::cli::init_logging(&a.log);
+            bench_pipeline::observe(&a)?;
             Ok(ExitCode::SUCCESS)
         }
     }

@@ -52,6 +52,9 @@ pub struct ReplayArgs {
     /// Play the recording this many times; sequence numbers keep rising.
     #[arg(long, default_value_t = 1)]
     pub repeat: u32,
+    /// Stop after this many stereo pairs (with --repeat, across the repeats).
+    #[arg(long)]
+    pub max_pairs: Option<u64>,
     /// Wait (up to 20 s) until each frame topic has this many subscribers.
     #[arg(long, default_value_t = 1)]
     pub subscribers: usize,
@@ -474,6 +477,9 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
             {
                 break 'outer;
             }
+            if new_pair && a.max_pairs.is_some_and(|m| pairs >= m) {
+                break 'outer;
+            }
             if new_pair {
                 current = pair_seq;
                 pairs += 1;
@@ -535,4 +541,36 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
             .with_context(|| format!("cannot finish {}", p.display()))?;
     }
     Ok(())
+}
+
+/// The stereo pairs of a recording in order, decoded (for the one-process baseline of
+/// `grasp bench pipeline`): frames whose partner is missing are left out.
+pub fn load_pairs(path: &Path) -> Result<Vec<[(FrameHeader, Vec<u8>); 2]>> {
+    let want = [
+        topics::find(topics::CAMERA_LEFT).context("camera topic")?,
+        topics::find(topics::CAMERA_RIGHT).context("camera topic")?,
+    ];
+    let loaded = load(path, &want)?;
+    let mut left: HashMap<u64, (FrameHeader, Vec<u8>)> = HashMap::new();
+    let mut right: HashMap<u64, (FrameHeader, Vec<u8>)> = HashMap::new();
+    for it in loaded.items {
+        if let Payload::Frame { header, pixels } = it.payload {
+            let side = if it.topic.name == topics::CAMERA_LEFT {
+                &mut left
+            } else {
+                &mut right
+            };
+            side.insert(header.seq, (header, pixels));
+        }
+    }
+    let mut seqs: Vec<u64> = left
+        .keys()
+        .filter(|s| right.contains_key(s))
+        .copied()
+        .collect();
+    seqs.sort_unstable();
+    Ok(seqs
+        .into_iter()
+        .filter_map(|s| Some([left.remove(&s)?, right.remove(&s)?]))
+        .collect())
 }

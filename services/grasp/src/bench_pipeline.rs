@@ -1,0 +1,991 @@
+//! `grasp bench pipeline`: the perception-to-command pipeline for a fixed number of
+//! stereo pairs at a given rate, as separate processes under the supervisor (the
+//! product) and, in the same invocation, as its baseline: the same stages (the
+//! `stages` crate, the same tracker/reconstructor/servo code) on the same frames in one
+//! process, threads passing data over crossbeam channels. The ratio of the two is the
+//! measured cost of the process boundary.
+//!
+//! Sources: `replay` (a recording: bit-identical frames for both, the renderer's cost
+//! out of the measure) or `sim` (the simulator renders in the loop; the baseline renders
+//! the same scene through the same head with the hand held at the arm's home pose).
+//!
+//! Measured per pair from the stamps (capture → camera publish → tracker → reconstructor
+//! → servo command), drops per stage against the pairs the source published, the
+//! sustained pair rate, and CPU per process (baseline: per thread).
+
+use crate::config;
+use crate::replay;
+use anyhow::{Context, Result, bail};
+use bus::{Bus, EventLoop, Flow, Wake};
+use crossbeam_channel::{RecvTimeoutError, Sender, unbounded};
+use messages::{
+    ArmVelocityCommand, CameraId, EllipseTrack, FrameHeader, HeadState, MAX_HEAD_JOINTS,
+    PixelFormat, Pose3d, PoseStatus, Stage, TargetId, topics,
+};
+use profile::{LatencyProfile, LatencyReport, Span};
+use serde::{Deserialize, Serialize};
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+#[derive(clap::Args, Debug)]
+pub struct PipelineArgs {
+    /// Frame source: replay (a recording; see --recording) or sim.
+    #[arg(long, default_value = "replay")]
+    pub source: String,
+    /// Recording for --source replay (make one with `grasp run config/record-sim.toml`).
+    #[arg(long, default_value = "target/recordings/sim.mcap")]
+    pub recording: PathBuf,
+    /// Stereo pairs per measurement.
+    #[arg(long, default_value_t = 300)]
+    pub frames: u64,
+    /// Pair rates (Hz) to measure, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "30")]
+    pub rates: Vec<f64>,
+    /// Pairs at the start left out of the figures (acquisition, page faults).
+    #[arg(long, default_value_t = 10)]
+    pub warmup: u64,
+    /// Skip the one-process baseline.
+    #[arg(long)]
+    pub no_baseline: bool,
+    /// Folder of the stage configs (trackers.toml, reconstructor.toml, …).
+    #[arg(long, default_value = "config")]
+    pub config_dir: PathBuf,
+    /// Write the figures as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Write the latency distributions (capture → command, both ways) as SVG here.
+    #[arg(long)]
+    pub svg: Option<PathBuf>,
+}
+
+/// What one measurement found.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Measured {
+    /// Pairs the source published after the warm-up.
+    pub pairs: u64,
+    pub sustained_hz: f64,
+    pub latency: LatencyReport,
+    /// Distribution points per span, for plots.
+    pub curves: Vec<(String, Vec<(f64, f64)>)>,
+    pub drops: Drops,
+    pub zero_drops: bool,
+    /// (process or thread, CPU % of one core).
+    pub cpu: Vec<(String, f64)>,
+    pub cpu_total_percent: f64,
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct Drops {
+    /// Per tracker (left/object, right/object, left/hand, right/hand): pairs it never
+    /// reported (skipped because a newer frame was waiting, or lost in transport).
+    pub tracker_skipped: [u64; 4],
+    /// Per target: pairs without a pose.
+    pub pose_missing: [u64; 2],
+    /// Poses reported with one side missing (a track came too late to pair).
+    pub pose_one_side: u64,
+    /// Pairs that never led to an arm command.
+    pub without_command: u64,
+}
+
+impl Drops {
+    fn total(&self) -> u64 {
+        self.tracker_skipped.iter().sum::<u64>()
+            + self.pose_missing.iter().sum::<u64>()
+            + self.pose_one_side
+            + self.without_command
+    }
+}
+
+/// Per-pair bookkeeping shared by the observer and the baseline's servo thread.
+#[derive(Default)]
+struct Tally {
+    pairs: HashSet<u64>,
+    first_pair: Option<u64>,
+    pair_times: Vec<u64>,
+    tracks: [HashSet<u64>; 4],
+    poses: [HashSet<u64>; 2],
+    one_side: u64,
+    commanded: HashSet<u64>,
+    latency: LatencyProfile,
+}
+
+impl Tally {
+    fn counted(&self, seq: u64, warmup: u64) -> bool {
+        self.first_pair.is_some_and(|f| seq >= f + warmup)
+    }
+    fn pair(&mut self, seq: u64, now: u64, warmup: u64) {
+        self.first_pair.get_or_insert(seq);
+        if self.counted(seq, warmup) {
+            self.pairs.insert(seq);
+            self.pair_times.push(now);
+        }
+    }
+    fn track(&mut self, i: usize, t: &EllipseTrack, warmup: u64) {
+        if self.counted(t.stamp.seq, warmup) {
+            self.tracks[i].insert(t.stamp.seq);
+        }
+    }
+    fn pose(&mut self, k: usize, p: &Pose3d, warmup: u64) {
+        if self.counted(p.stamp.seq, warmup) {
+            self.poses[k].insert(p.stamp.seq);
+            if p.status == PoseStatus::MissingLeft.code()
+                || p.status == PoseStatus::MissingRight.code()
+            {
+                self.one_side += 1;
+            }
+        }
+    }
+    fn command(&mut self, c: &ArmVelocityCommand, warmup: u64) {
+        if self.counted(c.stamp.seq, warmup) && self.latency.record_command(c.stamp, &c.stages) {
+            self.commanded.insert(c.stamp.seq);
+        }
+    }
+    fn measured(&self) -> Measured {
+        let missing =
+            |s: &HashSet<u64>| self.pairs.iter().filter(|p| !s.contains(p)).count() as u64;
+        let drops = Drops {
+            tracker_skipped: [0, 1, 2, 3].map(|i| missing(&self.tracks[i])),
+            pose_missing: [0, 1].map(|k| missing(&self.poses[k])),
+            pose_one_side: self.one_side,
+            without_command: missing(&self.commanded),
+        };
+        let mut t = self.pair_times.clone();
+        t.sort_unstable();
+        let sustained_hz = match (t.first(), t.last()) {
+            (Some(a), Some(b)) if b > a => (t.len() - 1) as f64 / ((b - a) as f64 * 1e-9),
+            _ => 0.0,
+        };
+        Measured {
+            pairs: self.pairs.len() as u64,
+            sustained_hz,
+            latency: self.latency.report(),
+            curves: Span::ALL
+                .iter()
+                .map(|s| (s.name().to_string(), self.latency.curve(*s)))
+                .collect(),
+            zero_drops: drops.total() == 0 && !self.pairs.is_empty(),
+            drops,
+            cpu: Vec::new(),
+            cpu_total_percent: 0.0,
+        }
+    }
+}
+
+// ---------------------------------------------------------------- the observer
+
+#[derive(clap::Args, Debug)]
+pub struct ObserveArgs {
+    /// Pairs the source will publish.
+    #[arg(long)]
+    pub pairs: u64,
+    #[arg(long, default_value_t = 10)]
+    pub warmup: u64,
+    /// Write the figures (JSON) here.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// End after this long without any message once pairs have flowed.
+    #[arg(long, default_value_t = 2000)]
+    pub idle_ms: u64,
+    #[arg(long, default_value = "warn")]
+    pub log: String,
+    #[command(flatten)]
+    pub bus: bus::cli::BusArgs,
+}
+
+/// The bench's eyes inside the multi-process run: every stage's output, by pair.
+pub fn observe(a: &ObserveArgs) -> Result<()> {
+    let bus = Bus::open(&a.bus.options(), "bench-observer")?;
+    let head = bus.subscriber::<HeadState>(topics::HEAD_STATE)?;
+    let tracks = [
+        bus.subscriber::<EllipseTrack>(topics::TRACK_LEFT_OBJECT)?,
+        bus.subscriber::<EllipseTrack>(topics::TRACK_RIGHT_OBJECT)?,
+        bus.subscriber::<EllipseTrack>(topics::TRACK_LEFT_HAND)?,
+        bus.subscriber::<EllipseTrack>(topics::TRACK_RIGHT_HAND)?,
+    ];
+    let poses = [
+        bus.subscriber::<Pose3d>(topics::POSE_OBJECT)?,
+        bus.subscriber::<Pose3d>(topics::POSE_HAND)?,
+    ];
+    let cmds = bus.subscriber::<ArmVelocityCommand>(topics::ARM_VELOCITY)?;
+    let control = bus.control_listener()?;
+    let mut tally = Tally::default();
+    let (mut seen, mut last_seq) = (0u64, 0u64);
+    let mut last_activity = Instant::now();
+    let idle = Duration::from_millis(a.idle_ms);
+    let start = Instant::now();
+    let mut lp = EventLoop::new()
+        .control(&control)
+        .input(head.listener(), None)
+        .input(cmds.listener(), None)
+        .tick(Duration::from_millis(100));
+    for t in &tracks {
+        lp = lp.input(t.listener(), None);
+    }
+    for p in &poses {
+        lp = lp.input(p.listener(), None);
+    }
+    lp.run(|w| -> Result<Flow> {
+        match w {
+            Wake::Input(0) => {
+                while let Some(h) = head.receive()? {
+                    seen += 1;
+                    last_seq = h.seq;
+                    tally.pair(h.seq, bus::monotonic_ns(), a.warmup);
+                }
+                last_activity = Instant::now();
+            }
+            Wake::Input(1) => {
+                while let Some(c) = cmds.receive()? {
+                    tally.command(&c, a.warmup);
+                }
+                last_activity = Instant::now();
+            }
+            Wake::Input(i @ 2..=5) => {
+                while let Some(t) = tracks[i - 2].receive()? {
+                    tally.track(i - 2, &t, a.warmup);
+                }
+                last_activity = Instant::now();
+            }
+            Wake::Input(i) => {
+                while let Some(p) = poses[i - 6].receive()? {
+                    tally.pose(i - 6, &p, a.warmup);
+                }
+                last_activity = Instant::now();
+            }
+            Wake::Missed(_) | Wake::Tick => {}
+        }
+        let all_in = seen >= a.pairs && tally.commanded.contains(&last_seq);
+        let stalled = seen > 0 && last_activity.elapsed() > idle;
+        let never = seen == 0 && start.elapsed() > Duration::from_secs(60);
+        Ok(if all_in || stalled || never {
+            Flow::Stop
+        } else {
+            Flow::Continue
+        })
+    })?;
+    let m = tally.measured();
+    std::fs::write(&a.out, serde_json::to_string(&m)?)
+        .with_context(|| format!("cannot write {}", a.out.display()))?;
+    Ok(())
+}
+
+// ---------------------------------------------------------------- multi-process
+
+fn abs(p: &Path) -> Result<PathBuf> {
+    std::fs::canonicalize(p).with_context(|| format!("{}: no such file or folder", p.display()))
+}
+
+fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -> Result<Measured> {
+    let dir = abs(&a.config_dir)?;
+    let c = |name: &str| dir.join(name).display().to_string();
+    let out = scratch.join(format!("observer-{k}.json"));
+    let _ = std::fs::remove_file(&out);
+    let quiet = r#""--log", "warn""#;
+    let mut procs = String::new();
+    let mut add = |name: &str, binary: &str, args: String, core: Option<u8>, extra: &str| {
+        procs += &format!(
+            "[[process]]\nname = \"{name}\"\nbinary = \"{binary}\"\nargs = [{args}]\n{}{extra}\n",
+            core.map(|c| format!("core = {c}\n")).unwrap_or_default()
+        );
+    };
+    let total = a.frames + a.warmup;
+    match a.source.as_str() {
+        "replay" => add(
+            "replay",
+            "grasp",
+            format!(
+                "\"replay\", {:?}, \"--rate\", \"{rate}\", \"--repeat\", \"1000000\", \"--max-pairs\", \"{total}\", \"--subscribers\", \"2\", \"--linger-ms\", \"0\", {quiet}",
+                abs(&a.recording)?.display().to_string()
+            ),
+            Some(0),
+            "restart = \"never\"\n",
+        ),
+        _ => {
+            add(
+                "camera",
+                "sg-camera",
+                format!(
+                    "\"--config\", {:?}, \"--rate-hz\", \"{rate}\", \"--frames\", \"{total}\", {quiet}",
+                    c("camera.toml")
+                ),
+                Some(0),
+                "restart = \"never\"\n",
+            );
+            add(
+                "gaze",
+                "sg-gaze",
+                format!("\"--head-config\", {:?}, {quiet}", c("reconstructor.toml")),
+                Some(1),
+                "",
+            );
+        }
+    }
+    add(
+        "arm",
+        "sg-arm",
+        format!(
+            "\"--config\", {:?}, \"--rate-hz\", \"200\", {quiet}",
+            c("arm.toml")
+        ),
+        Some(1),
+        "",
+    );
+    for (i, (cam, target)) in [
+        ("left", "object"),
+        ("right", "object"),
+        ("left", "hand"),
+        ("right", "hand"),
+    ]
+    .iter()
+    .enumerate()
+    {
+        add(
+            &format!("tracker-{cam}-{target}"),
+            "sg-tracker",
+            format!(
+                "\"--config\", {:?}, \"--camera\", \"{cam}\", \"--target\", \"{target}\", {quiet}",
+                c("trackers.toml")
+            ),
+            Some((i % 2) as u8),
+            "",
+        );
+    }
+    add(
+        "reconstructor",
+        "sg-reconstructor",
+        format!("\"--config\", {:?}, {quiet}", c("reconstructor.toml")),
+        Some(1),
+        "",
+    );
+    add(
+        "servo",
+        "sg-servo",
+        format!("\"--config\", {:?}, {quiet}", c("servo.toml")),
+        Some(0),
+        "",
+    );
+    add(
+        "observer",
+        "grasp",
+        format!(
+            "\"bench-observe\", \"--pairs\", \"{total}\", \"--warmup\", \"{}\", \"--out\", {:?}",
+            a.warmup,
+            out.display().to_string()
+        ),
+        None,
+        "ends_run = true\nrestart = \"never\"\n",
+    );
+    let text = format!(
+        "[bus]\niceoryx_config = {:?}\nprefix = \"sgbench{}x{k}_\"\n\n[supervisor]\nrun_for_s = {}\n\n{procs}",
+        c("iceoryx2.toml"),
+        std::process::id(),
+        (total as f64 / rate + 90.0).ceil()
+    );
+    let cfg_path = scratch.join(format!("pipeline-{k}.toml"));
+    std::fs::write(&cfg_path, &text)?;
+    let exe_dir = std::env::current_exe()?
+        .parent()
+        .map(|p| p.to_path_buf())
+        .unwrap_or_default();
+    let dirs = [exe_dir];
+    let host = config::Host {
+        cpus: config::host_cpus(),
+        search_dirs: &dirs,
+    };
+    let cfg = config::load(&cfg_path, &host)?;
+    let outcome = crate::supervisor::run(&cfg)?;
+    let text = std::fs::read_to_string(&out).with_context(|| {
+        format!(
+            "the observer wrote no figures ({}): see the log above",
+            out.display()
+        )
+    })?;
+    let mut m: Measured = serde_json::from_str(&text)?;
+    m.cpu = outcome
+        .usage
+        .iter()
+        .filter(|u| u.name != "observer")
+        .map(|u| (u.name.clone(), u.cpu_percent))
+        .collect();
+    m.cpu_total_percent = m.cpu.iter().map(|c| c.1).sum();
+    Ok(m)
+}
+
+// ---------------------------------------------------------------- one process
+
+struct Frame {
+    header: FrameHeader,
+    pixels: Arc<Vec<u8>>,
+}
+
+fn thread_cpu_s() -> f64 {
+    // SAFETY: getrusage writes the struct; RUSAGE_THREAD is Linux's per-thread usage.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_THREAD, &mut ru) } != 0 {
+        return 0.0;
+    }
+    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    tv(ru.ru_utime) + tv(ru.ru_stime)
+}
+
+/// Where the baseline's frames come from.
+enum BaseSource {
+    Pairs(Vec<[(FrameHeader, Vec<u8>); 2]>),
+    Sim(Box<SimSource>),
+}
+
+struct SimSource {
+    scene: scene::Scene,
+    head: geometry::HeadModel,
+    intr: geometry::Intrinsics,
+    joints: [f64; 4],
+    tool: nalgebra::Isometry3<f64>,
+    seed: u64,
+    renderer: scene::Renderer,
+}
+
+impl SimSource {
+    fn open(dir: &Path) -> Result<SimSource> {
+        let cam_path = dir.join("camera.toml");
+        let text = std::fs::read_to_string(&cam_path)
+            .with_context(|| format!("cannot read {}", cam_path.display()))?;
+        let v: toml::Value =
+            toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", cam_path.display()))?;
+        let head_cfg: geometry::head::PtuHeadConfig = v
+            .get("head")
+            .cloned()
+            .context("camera.toml: [head] missing")?
+            .try_into()
+            .map_err(|e| anyhow::anyhow!("{}: head: {e}", cam_path.display()))?;
+        let head = head_cfg
+            .build()
+            .map_err(|e| anyhow::anyhow!("{}: head.{e}", cam_path.display()))?;
+        let scene_rel = v
+            .get("scene")
+            .and_then(|s| s.as_str())
+            .context("camera.toml: scene missing")?;
+        let scene_path = dir.join(scene_rel);
+        let st = std::fs::read_to_string(&scene_path)
+            .with_context(|| format!("cannot read {}", scene_path.display()))?;
+        let scene = scene::Scene::from_toml_str(&st, &scene_path.display().to_string())?;
+        let seed = v.get("seed").and_then(|s| s.as_integer()).unwrap_or(0) as u64;
+        let t = scene.target_truth().context("the scene has no target")?;
+        let sol = head.fixate(&t.centre, &[0.0; 4])?;
+        let mut joints = [0.0; 4];
+        joints.copy_from_slice(&sol.joints.as_slice()[..4]);
+        let arm_path = dir.join("arm.toml");
+        let at = std::fs::read_to_string(&arm_path)
+            .with_context(|| format!("cannot read {}", arm_path.display()))?;
+        let arm_cfg: arm::ArmConfig =
+            toml::from_str(&at).map_err(|e| anyhow::anyhow!("{}: {e}", arm_path.display()))?;
+        let (true_model, _, home) = arm_cfg
+            .build()
+            .map_err(|e| anyhow::anyhow!("{}: {e}", arm_path.display()))?;
+        Ok(SimSource {
+            intr: head_cfg.intrinsics(),
+            scene,
+            head,
+            joints,
+            tool: true_model.fk(&home),
+            seed,
+            renderer: scene::Renderer::new(),
+        })
+    }
+
+    /// Renders pair `seq` as the camera does: capture stamp, then both images.
+    fn pair(&mut self, seq: u64) -> Result<[Frame; 2]> {
+        let capture_ns = bus::monotonic_ns();
+        let (w, h) = (self.intr.width, self.intr.height);
+        let stride = w * 3;
+        let mut out = Vec::with_capacity(2);
+        for (k, (gcam, mcam)) in [
+            (geometry::CameraId::Left, CameraId::Left),
+            (geometry::CameraId::Right, CameraId::Right),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let pose = self.head.camera_pose(gcam, &self.joints)?;
+            let mut buf = vec![0u8; stride as usize * h as usize];
+            self.renderer.render(
+                &self.scene,
+                Some(&self.tool),
+                &pose,
+                &self.intr,
+                scene::frame_seed(self.seed, 2 * seq + k as u64),
+                &mut buf,
+                stride as usize,
+            )?;
+            let mut hj = [0.0; MAX_HEAD_JOINTS];
+            hj[..4].copy_from_slice(&self.joints);
+            out.push(Frame {
+                header: FrameHeader {
+                    seq,
+                    capture_ns,
+                    publish_ns: bus::monotonic_ns(),
+                    width: w,
+                    height: h,
+                    stride,
+                    pixel_format: PixelFormat::Rgb8.code(),
+                    camera: mcam.code(),
+                    head_joint_count: 4,
+                    head_joints: hj,
+                },
+                pixels: Arc::new(buf),
+            });
+        }
+        let r = out.pop().context("two frames")?;
+        let l = out.pop().context("two frames")?;
+        Ok([l, r])
+    }
+}
+
+fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<Measured> {
+    let dir = abs(&a.config_dir)?;
+    let tracker_cfg = dir.join("trackers.toml");
+    let tracker_text = std::fs::read_to_string(&tracker_cfg)
+        .with_context(|| format!("cannot read {}", tracker_cfg.display()))?;
+    let rec_path = dir.join("reconstructor.toml");
+    let rec_cfg =
+        stages::reconstruct::Config::parse(&std::fs::read_to_string(&rec_path)?, &rec_path)?;
+    let servo_path = dir.join("servo.toml");
+    let servo_cfg =
+        stages::servo_config::parse(&std::fs::read_to_string(&servo_path)?, &servo_path)?;
+    let arm_path = dir.join("arm.toml");
+    let arm_cfg: arm::ArmConfig = toml::from_str(&std::fs::read_to_string(&arm_path)?)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", arm_path.display()))?;
+    let (_, believed, home) = arm_cfg
+        .build()
+        .map_err(|e| anyhow::anyhow!("{}: {e}", arm_path.display()))?;
+    let arm_ee = believed.fk(&home);
+
+    let (track_tx, track_rx) = unbounded::<(usize, EllipseTrack)>();
+    let (pose_tx, pose_rx) = unbounded::<(usize, Pose3d)>();
+    let mut frame_txs: Vec<Sender<Arc<Frame>>> = Vec::new();
+    let mut handles = Vec::new();
+    let targets = [("object", TargetId::Object), ("hand", TargetId::Hand)];
+    // Tracker i: camera i % 2, target i / 2 (the observer's topic order).
+    for i in 0..4 {
+        let (tx, rx) = unbounded::<Arc<Frame>>();
+        frame_txs.push(tx);
+        let camera = if i % 2 == 0 {
+            CameraId::Left
+        } else {
+            CameraId::Right
+        };
+        let (tname, target) = targets[i / 2];
+        let loaded =
+            stages::tracker_config::parse(&tracker_text, &tracker_cfg, tname, &|p: &Path| {
+                let img = image::open(p).map_err(|e| e.to_string())?.to_rgb8();
+                let (w, h) = (img.width() as usize, img.height() as usize);
+                Ok((img.into_raw(), w, h))
+            })?;
+        let out = track_tx.clone();
+        handles.push((
+            format!(
+                "tracker-{}-{tname}",
+                if i % 2 == 0 { "left" } else { "right" }
+            ),
+            std::thread::Builder::new()
+                .name(format!("tracker{i}"))
+                .spawn(move || -> Result<f64> {
+                    let mut tracker = vision::Tracker::new(loaded.model, loaded.tracker)?;
+                    while let Ok(mut f) = rx.recv() {
+                        // Only the newest frame, as the service does.
+                        while let Ok(n) = rx.try_recv() {
+                            f = n;
+                        }
+                        let h = f.header;
+                        let view = vision::RgbView::new(
+                            &f.pixels,
+                            h.width as usize,
+                            h.height as usize,
+                            h.stride as usize,
+                        )?;
+                        let outcome = tracker.step(view);
+                        let mut m = stages::track::message(&outcome, &h, camera, target);
+                        m.stages.set(Stage::Tracker, bus::monotonic_ns());
+                        if out.send((i, m)).is_err() {
+                            break;
+                        }
+                    }
+                    Ok(thread_cpu_s())
+                })?,
+        ));
+    }
+    drop(track_tx);
+    let timeout_ns = rec_cfg.timeout_ns;
+    // Which pairs each tracker reported (the observer's view of the track topics).
+    let seen_tracks: Arc<std::sync::Mutex<[HashSet<u64>; 4]>> = Arc::default();
+    let seen_in_thread = seen_tracks.clone();
+    handles.push((
+        "reconstructor".into(),
+        std::thread::Builder::new()
+            .name("reconstructor".into())
+            .spawn(move || -> Result<f64> {
+                let mut ts = [
+                    stages::reconstruct::Target::new(TargetId::Object),
+                    stages::reconstruct::Target::new(TargetId::Hand),
+                ];
+                let mut paired = Vec::new();
+                let tick = Duration::from_nanos(timeout_ns / 2);
+                loop {
+                    let msg = track_rx.recv_timeout(tick);
+                    let now = bus::monotonic_ns();
+                    let done = matches!(msg, Err(RecvTimeoutError::Disconnected));
+                    match msg {
+                        Ok((i, t)) => {
+                            if let Ok(mut s) = seen_in_thread.lock() {
+                                s[i].insert(t.stamp.seq);
+                            }
+                            ts[i / 2].pairer.push(t, i % 2 == 0, now, &mut paired)
+                        }
+                        Err(_) => {
+                            for t in ts.iter_mut() {
+                                t.pairer.expire(
+                                    if done { u64::MAX } else { now },
+                                    timeout_ns,
+                                    &mut paired,
+                                );
+                            }
+                        }
+                    }
+                    for p in paired.drain(..) {
+                        let k = match &p {
+                            stages::reconstruct::pairing::Paired::Both(l, _)
+                            | stages::reconstruct::pairing::Paired::MissingRight(l) => {
+                                l.target as usize
+                            }
+                            stages::reconstruct::pairing::Paired::MissingLeft(r) => {
+                                r.target as usize
+                            }
+                        };
+                        let mut pose = ts[k].solve(&rec_cfg, p);
+                        pose.stages.set(Stage::Reconstructor, bus::monotonic_ns());
+                        if pose_tx.send((k, pose)).is_err() {
+                            return Ok(thread_cpu_s());
+                        }
+                    }
+                    if done {
+                        return Ok(thread_cpu_s());
+                    }
+                }
+            })?,
+    ));
+    let warmup = a.warmup;
+    let servo_thread = std::thread::Builder::new().name("servo".into()).spawn(
+        move || -> Result<(Tally, f64)> {
+            let mut servo = servo::Servo::new(servo_cfg.servo)?;
+            // The source numbers pairs from 0; the warm-up counts from there.
+            let mut tally = Tally {
+                first_pair: Some(0),
+                ..Tally::default()
+            };
+            let (mut target, mut hand): (Option<Pose3d>, Option<Pose3d>) = (None, None);
+            while let Ok((k, p)) = pose_rx.recv() {
+                tally.pose(k, &p, warmup);
+                if k == 0 {
+                    target = Some(p)
+                } else {
+                    hand = Some(p)
+                }
+                let input = servo::ServoInput {
+                    now_ns: bus::monotonic_ns(),
+                    target: target
+                        .as_ref()
+                        .and_then(|p| stages::servo_io::tracked(p, &servo_cfg.goal_offset)),
+                    hand: hand
+                        .as_ref()
+                        .and_then(|p| stages::servo_io::tracked(p, &nalgebra::Vector3::zeros())),
+                    arm_ee: Some(arm_ee),
+                };
+                let out = servo.step(&input);
+                let src = match &hand {
+                    Some(h) if out.phase == servo::Phase::GraspPreparation => h,
+                    _ => target.as_ref().unwrap_or(&p),
+                };
+                let mut c = ArmVelocityCommand {
+                    stamp: src.stamp,
+                    stages: src.stages,
+                    valid_for_ns: servo_cfg.command_valid_ns,
+                    ..Default::default()
+                };
+                if let servo::ServoCommand::Velocity(t) = out.command {
+                    c.linear = t.linear.into();
+                    c.angular = t.angular.into();
+                }
+                c.stages.set(Stage::Servo, bus::monotonic_ns());
+                tally.command(&c, warmup);
+            }
+            Ok((tally, thread_cpu_s()))
+        },
+    )?;
+
+    // The source, on this thread: pairs at `rate`, stamped as the camera stamps them.
+    let total = a.frames + a.warmup;
+    let start = Instant::now();
+    let mut pair_log: Vec<(u64, u64)> = Vec::with_capacity(total as usize);
+    let cpu0 = thread_cpu_s();
+    for n in 0..total {
+        let due = start + Duration::from_secs_f64(n as f64 / rate);
+        if let Some(d) = due.checked_duration_since(Instant::now()) {
+            std::thread::sleep(d);
+        }
+        let frames = match source {
+            BaseSource::Pairs(p) => {
+                let pair = &p[n as usize % p.len()];
+                let capture_ns = bus::monotonic_ns();
+                let mk = |(h, px): &(FrameHeader, Vec<u8>)| Frame {
+                    header: FrameHeader {
+                        seq: n,
+                        capture_ns,
+                        publish_ns: bus::monotonic_ns(),
+                        ..*h
+                    },
+                    pixels: Arc::new(px.clone()),
+                };
+                [mk(&pair[0]), mk(&pair[1])]
+            }
+            BaseSource::Sim(s) => s.pair(n)?,
+        };
+        pair_log.push((n, bus::monotonic_ns()));
+        for (cam, f) in frames.into_iter().enumerate() {
+            let f = Arc::new(f);
+            for (i, tx) in frame_txs.iter().enumerate() {
+                if i % 2 == cam {
+                    let _ = tx.send(f.clone());
+                }
+            }
+        }
+    }
+    let source_cpu = thread_cpu_s() - cpu0;
+    let wall = start.elapsed().as_secs_f64();
+    drop(frame_txs);
+    let mut cpu = vec![("source".to_string(), source_cpu)];
+    for (name, h) in handles {
+        let s = h
+            .join()
+            .map_err(|_| anyhow::anyhow!("{name} thread panicked"))??;
+        cpu.push((name, s));
+    }
+    let (mut tally, servo_cpu) = servo_thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("servo thread panicked"))??;
+    cpu.push(("servo".into(), servo_cpu));
+    if let Ok(s) = seen_tracks.lock() {
+        for (i, set) in s.iter().enumerate() {
+            tally.tracks[i] = set.iter().filter(|q| **q >= a.warmup).copied().collect();
+        }
+    }
+    // The pairs, as the observer counts them from the camera's head state.
+    for (seq, t) in pair_log {
+        tally.pair(seq, t, a.warmup);
+    }
+    let mut m = tally.measured();
+    m.cpu = cpu
+        .into_iter()
+        .map(|(n, s)| (n, 100.0 * s / wall))
+        .collect();
+    m.cpu_total_percent = m.cpu.iter().map(|c| c.1).sum();
+    Ok(m)
+}
+
+// ---------------------------------------------------------------- the command
+
+#[derive(Serialize)]
+struct RateResult {
+    rate_hz: f64,
+    multi_process: Measured,
+    one_process: Option<Measured>,
+    /// multi / one, capture → command.
+    ratio_p50: Option<f64>,
+    ratio_p99: Option<f64>,
+}
+
+fn p(m: &Measured, s: Span) -> (f64, f64) {
+    m.latency
+        .get(s)
+        .map_or((f64::NAN, f64::NAN), |x| (x.p50_ms, x.p99_ms))
+}
+
+fn row(label: &str, rate: f64, m: &Measured) {
+    let (e50, e99) = p(m, Span::CaptureToCommand);
+    let (c50, c99) = p(m, Span::CameraToCommand);
+    println!(
+        "{label:<13} {rate:>6.0} {:>8.1} {:>6} {:>7} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>7.1}",
+        m.sustained_hz,
+        m.pairs,
+        m.drops.total(),
+        e50,
+        e99,
+        c50,
+        c99,
+        m.cpu_total_percent
+    );
+}
+
+pub fn run(a: &PipelineArgs) -> Result<()> {
+    if !matches!(a.source.as_str(), "replay" | "sim") {
+        bail!("--source {:?}: expected replay or sim", a.source);
+    }
+    if a.frames < 10 {
+        bail!("--frames = {}: at least 10 pairs", a.frames);
+    }
+    if a.rates.is_empty()
+        || a.rates
+            .iter()
+            .any(|r| !(r.is_finite() && *r > 0.0 && *r <= 1000.0))
+    {
+        bail!("--rates {:?}: each must be in (0, 1000] Hz", a.rates);
+    }
+    if a.source == "replay" && !a.recording.is_file() {
+        bail!(
+            "--recording {}: no such file (record one with: grasp run config/record-sim.toml)",
+            a.recording.display()
+        );
+    }
+    let scratch = std::env::temp_dir().join(format!("stereograsp-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&scratch)?;
+    let mut base_source = if a.no_baseline {
+        None
+    } else if a.source == "replay" {
+        let pairs = replay::load_pairs(&a.recording)?;
+        if pairs.is_empty() {
+            bail!(
+                "{}: no stereo pairs in the recording",
+                a.recording.display()
+            );
+        }
+        Some(BaseSource::Pairs(pairs))
+    } else {
+        Some(BaseSource::Sim(Box::new(SimSource::open(&abs(
+            &a.config_dir
+        )?)?)))
+    };
+    let mut results = Vec::new();
+    for (k, &rate) in a.rates.iter().enumerate() {
+        crate::supervisor::log(format!(
+            "bench pipeline: {} at {rate} Hz, {} pairs, multi-process",
+            a.source, a.frames
+        ));
+        let multi = run_multi(a, rate, k, &scratch)?;
+        let one = match &mut base_source {
+            Some(s) => {
+                crate::supervisor::log(format!(
+                    "bench pipeline: {} at {rate} Hz, one process",
+                    a.source
+                ));
+                Some(run_baseline(a, rate, s)?)
+            }
+            None => None,
+        };
+        let ratio = |q: fn((f64, f64)) -> f64| {
+            one.as_ref()
+                .map(|o| q(p(&multi, Span::CaptureToCommand)) / q(p(o, Span::CaptureToCommand)))
+        };
+        results.push(RateResult {
+            rate_hz: rate,
+            ratio_p50: ratio(|x| x.0),
+            ratio_p99: ratio(|x| x.1),
+            multi_process: multi,
+            one_process: one,
+        });
+    }
+    let _ = std::fs::remove_dir_all(&scratch);
+    println!(
+        "== bench pipeline: source {}, {} pairs per run after {} warm-up (ms; cpu % of one core, all processes)",
+        a.source, a.frames, a.warmup
+    );
+    println!(
+        "{:<13} {:>6} {:>8} {:>6} {:>7} {:>8} {:>8} {:>8} {:>8} {:>7}",
+        "",
+        "rate",
+        "got Hz",
+        "pairs",
+        "drops",
+        "e2e p50",
+        "e2e p99",
+        "pipe p50",
+        "pipe p99",
+        "cpu %"
+    );
+    for r in &results {
+        row("processes", r.rate_hz, &r.multi_process);
+        if let Some(o) = &r.one_process {
+            row("one process", r.rate_hz, o);
+            println!(
+                "{:<13} {:>6.0} ratio capture->command p50 {:.2}x, p99 {:.2}x",
+                "",
+                r.rate_hz,
+                r.ratio_p50.unwrap_or(f64::NAN),
+                r.ratio_p99.unwrap_or(f64::NAN)
+            );
+        }
+    }
+    let best = |f: fn(&RateResult) -> Option<&Measured>| {
+        results
+            .iter()
+            .filter(|r| f(r).is_some_and(|m| m.zero_drops && m.sustained_hz >= 0.97 * r.rate_hz))
+            .map(|r| r.rate_hz)
+            .fold(None, |acc: Option<f64>, v| {
+                Some(acc.map_or(v, |a| a.max(v)))
+            })
+    };
+    let max_multi = best(|r| Some(&r.multi_process));
+    let max_one = best(|r| r.one_process.as_ref());
+    println!(
+        "highest rate with zero drops: processes {}, one process {}",
+        max_multi.map_or("none".into(), |v| format!("{v} Hz")),
+        max_one.map_or("none".into(), |v| format!("{v} Hz"))
+    );
+    for r in &results {
+        let d = &r.multi_process.drops;
+        if d.total() > 0 {
+            println!(
+                "drops at {} Hz (processes): trackers skipped {:?}, poses missing {:?}, one-sided poses {}, pairs without command {}",
+                r.rate_hz, d.tracker_skipped, d.pose_missing, d.pose_one_side, d.without_command
+            );
+        }
+    }
+    if let Some(path) = &a.json {
+        let v = serde_json::json!({
+            "source": a.source,
+            "frames": a.frames,
+            "warmup": a.warmup,
+            "runs": results,
+            "max_zero_drop_rate_hz": { "multi_process": max_multi, "one_process": max_one },
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&v)?)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    if let Some(path) = &a.svg {
+        let mut series = Vec::new();
+        for r in &results {
+            let pick = |m: &Measured| {
+                m.curves
+                    .iter()
+                    .find(|(n, _)| n == Span::CaptureToCommand.name())
+                    .map(|c| c.1.clone())
+                    .unwrap_or_default()
+            };
+            series.push((
+                format!("processes {} Hz", r.rate_hz),
+                pick(&r.multi_process),
+            ));
+            if let Some(o) = &r.one_process {
+                series.push((format!("one process {} Hz", r.rate_hz), pick(o)));
+            }
+        }
+        std::fs::write(
+            path,
+            profile::svg::percentile_plot(
+                &format!("capture -> arm command, source {}", a.source),
+                &series,
+            ),
+        )
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(())
+}
