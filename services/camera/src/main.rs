@@ -10,7 +10,7 @@ use clap::Parser;
 
 fn main() -> anyhow::Result<()> {
     let args = run::Args::parse();
-    bus::cli::init_logging(&args.log);
+    let _trace = bus::cli::init_service(&args.log, &args.bus);
     let cfg = config::load(&args.config)?;
     run::run(&args, cfg)
 }

@@ -7,6 +7,6 @@ use clap::Parser;
 
 fn main() -> anyhow::Result<()> {
     let args = run::Args::parse();
-    bus::cli::init_logging(&args.log);
+    let _trace = bus::cli::init_service(&args.log, &args.bus);
     run::run(&args)
 }

@@ -7,7 +7,7 @@ use clap::Parser;
 
 fn main() -> anyhow::Result<()> {
     let args = run::Args::parse();
-    bus::cli::init_logging(&args.log);
+    let _trace = bus::cli::init_service(&args.log, &args.bus);
     let head = run::load_head(&args.head_config)?;
     run::run(&args, head)
 }

@@ -86,6 +86,8 @@ pub struct RunConfig {
     pub processes: Vec<ProcessSpec>,
     /// Defaults of the `{name}` placeholders in process args.
     pub vars: std::collections::BTreeMap<String, String>,
+    /// With `grasp run --trace`: the folder where each child writes its trace file.
+    pub trace_dir: Option<PathBuf>,
 }
 
 impl RunConfig {
@@ -277,6 +279,7 @@ pub fn parse(text: &str, path: &Path, host: &Host<'_>) -> Result<RunConfig> {
         run_for,
         processes,
         vars: raw.vars,
+        trace_dir: None,
     })
 }
 

@@ -12,9 +12,10 @@ mod replay;
 mod summary;
 mod supervisor;
 mod tools;
+mod trace_merge;
 mod track;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -50,6 +51,10 @@ enum Cmd {
         /// default in the config's [vars]), e.g. --var recording=bench.mcap. Repeatable.
         #[arg(long = "var", value_name = "NAME=VALUE")]
         vars: Vec<String>,
+        /// Write one Chrome/Perfetto trace (JSON) of every process's spans here, a
+        /// track per process on the shared monotonic clock.
+        #[arg(long, value_name = "FILE")]
+        trace: Option<PathBuf>,
     },
     /// List nodes and topics with their publishers and subscribers.
     Topics(#[command(flatten)] bus::cli::BusArgs),
@@ -136,6 +141,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             bus_prefix,
             summary,
             vars,
+            trace,
         } => {
             let exe_dir = std::env::current_exe()?
                 .parent()
@@ -160,7 +166,20 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     .join(format!("stereograsp-summary-{}.json", std::process::id()))
             });
             cfg.substitute(&summary_path.display().to_string(), &vars)?;
+            if let Some(t) = &trace {
+                let dir = trace_merge::parts_dir(t);
+                std::fs::create_dir_all(&dir)
+                    .with_context(|| format!("--trace: cannot create {}", dir.display()))?;
+                cfg.trace_dir = Some(dir);
+            }
             let outcome = supervisor::run(&cfg)?;
+            if let (Some(t), Some(dir)) = (&trace, &cfg.trace_dir) {
+                let (files, events, bad) = trace_merge::merge(dir, t)?;
+                supervisor::log(format!(
+                    "trace: {events} events from {files} processes in {} ({bad} torn lines dropped)",
+                    t.display()
+                ));
+            }
             eprint!("{}", supervisor::usage_table(&outcome.usage));
             let mut ok = outcome.ending.success();
             if wants_summary {
@@ -181,12 +200,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Record(r) => {
-            bus::cli::init_logging(&r.log);
+            let _trace = bus::cli::init_service(&r.log, &r.bus);
             record::run(&r)?;
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Replay(r) => {
-            bus::cli::init_logging(&r.log);
+            let _trace = bus::cli::init_service(&r.log, &r.bus);
             replay::run(&r)?;
             Ok(ExitCode::SUCCESS)
         }
@@ -235,7 +254,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Cmd::BenchObserve(a) => {
-            bus::cli::init_logging(&a.log);
+            let _trace = bus::cli::init_service(&a.log, &a.bus);
             bench_pipeline::observe(&a)?;
             Ok(ExitCode::SUCCESS)
         }

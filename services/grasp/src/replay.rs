@@ -485,6 +485,7 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
                 pairs += 1;
             }
             let now = bus::monotonic_ns();
+            let _span = tracing::info_span!("replay_publish", topic = it.topic.name).entered();
             match &it.payload {
                 Payload::Frame { header, pixels } => {
                     let p = &frame_pubs[it.topic.name];

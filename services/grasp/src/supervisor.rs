@@ -193,7 +193,13 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
                         log(format!("dead-node cleanup failed: {e}"));
                     }
                 }
-                if let Err(e) = spawn(&mut procs[idx], idx, &bus_args, &tx) {
+                if let Err(e) = spawn(
+                    &mut procs[idx],
+                    idx,
+                    &bus_args,
+                    cfg.trace_dir.as_deref(),
+                    &tx,
+                ) {
                     // A failed start (binary being replaced, EAGAIN under load) counts
                     // like a crash: retried with backoff, not fatal for the whole run.
                     log(format!("{e:#}"));
@@ -332,12 +338,26 @@ fn describe(status: ExitStatus) -> String {
     }
 }
 
-fn spawn(p: &mut Proc, idx: usize, bus_args: &[String], tx: &Sender<Event>) -> Result<()> {
+fn spawn(
+    p: &mut Proc,
+    idx: usize,
+    bus_args: &[String],
+    trace_dir: Option<&std::path::Path>,
+    tx: &Sender<Event>,
+) -> Result<()> {
     let spec = &p.spec;
     let mut cmd = Command::new(&spec.binary);
-    cmd.args(&spec.args)
-        .args(bus_args)
-        .stdin(Stdio::null())
+    cmd.args(&spec.args).args(bus_args);
+    if let Some(dir) = trace_dir {
+        // One file per instance: a restarted process must not truncate its
+        // predecessor's trace.
+        let file = match p.generation {
+            0 => format!("{}.trace.json", spec.name),
+            g => format!("{}~{}.trace.json", spec.name, g + 1),
+        };
+        cmd.arg("--trace").arg(dir.join(file));
+    }
+    cmd.stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         // Own process group: a Ctrl-C in the terminal reaches only the supervisor,

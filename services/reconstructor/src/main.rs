@@ -9,7 +9,7 @@ use clap::Parser;
 
 fn main() -> anyhow::Result<()> {
     let args = run::Args::parse();
-    bus::cli::init_logging(&args.log);
+    let _trace = bus::cli::init_service(&args.log, &args.bus);
     let text = std::fs::read_to_string(&args.config)
         .with_context(|| format!("cannot read reconstructor config {}", args.config.display()))?;
     let cfg = run::Config::parse(&text, &args.config)?;

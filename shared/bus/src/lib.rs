@@ -19,6 +19,8 @@ mod clock;
 mod event_loop;
 mod introspect;
 mod ports;
+#[cfg(feature = "cli")]
+pub mod trace;
 
 pub use cleanup::{CleanupReport, NodeInfo, cleanup_dead_nodes, list_nodes, remove_all_resources};
 pub use clock::monotonic_ns;
