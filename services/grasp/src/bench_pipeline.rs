@@ -40,9 +40,11 @@ pub struct PipelineArgs {
     /// Stereo pairs per measurement.
     #[arg(long, default_value_t = 300)]
     pub frames: u64,
-    /// Pair rates (Hz) to measure, comma separated.
+    /// Pair rates (Hz) to measure, comma separated; `max` (replay only): each pair is
+    /// sent when the previous one's arm command is out, so nothing can be dropped and
+    /// the rate reached is the pipeline's zero-drop capacity.
     #[arg(long, value_delimiter = ',', default_value = "30")]
-    pub rates: Vec<f64>,
+    pub rates: Vec<String>,
     /// Pairs at the start left out of the figures (acquisition, page faults).
     #[arg(long, default_value_t = 10)]
     pub warmup: u64,
@@ -74,6 +76,56 @@ pub struct Measured {
     /// (process or thread, CPU % of one core).
     pub cpu: Vec<(String, f64)>,
     pub cpu_total_percent: f64,
+    /// The machine's own scheduling stalls during the run: 1 ms sleeps of a probe
+    /// thread that woke more than a pair period late (10 ms for `max`), and the worst.
+    pub host_stalls: u64,
+    pub host_worst_stall_ms: f64,
+}
+
+/// Sleeps 1 ms at a time until told to stop; counts wake-ups later than `limit`. A VM's
+/// vCPU can be descheduled for tens of ms: such stalls, not the pipeline, explain drops
+/// at low rates, so every measurement reports them.
+struct StallProbe {
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    handle: std::thread::JoinHandle<(u64, f64)>,
+}
+
+impl StallProbe {
+    fn start(limit: Duration) -> Result<StallProbe> {
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let s = stop.clone();
+        let handle = std::thread::Builder::new()
+            .name("stall-probe".into())
+            .spawn(move || {
+                let (mut n, mut worst) = (0u64, Duration::ZERO);
+                while !s.load(std::sync::atomic::Ordering::Relaxed) {
+                    let t = Instant::now();
+                    std::thread::sleep(Duration::from_millis(1));
+                    let late = t.elapsed().saturating_sub(Duration::from_millis(1));
+                    worst = worst.max(late);
+                    if late > limit {
+                        n += 1;
+                    }
+                }
+                (n, worst.as_secs_f64() * 1e3)
+            })?;
+        Ok(StallProbe { stop, handle })
+    }
+    fn finish(self, m: &mut Measured) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Ok((n, w)) = self.handle.join() {
+            m.host_stalls = n;
+            m.host_worst_stall_ms = w;
+        }
+    }
+}
+
+fn stall_limit(rate: f64) -> Duration {
+    if rate > 0.0 {
+        Duration::from_secs_f64(1.0 / rate)
+    } else {
+        Duration::from_millis(10)
+    }
 }
 
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
@@ -169,6 +221,8 @@ impl Tally {
             drops,
             cpu: Vec::new(),
             cpu_total_percent: 0.0,
+            host_stalls: 0,
+            host_worst_stall_ms: 0.0,
         }
     }
 }
@@ -234,29 +288,30 @@ pub fn observe(a: &ObserveArgs) -> Result<()> {
                     last_seq = h.seq;
                     tally.pair(h.seq, bus::monotonic_ns(), a.warmup);
                 }
+                // Only the source counts as activity: the servo's watchdog keeps
+                // publishing commands after the last pair.
                 last_activity = Instant::now();
             }
             Wake::Input(1) => {
                 while let Some(c) = cmds.receive()? {
                     tally.command(&c, a.warmup);
                 }
-                last_activity = Instant::now();
             }
             Wake::Input(i @ 2..=5) => {
                 while let Some(t) = tracks[i - 2].receive()? {
                     tally.track(i - 2, &t, a.warmup);
                 }
-                last_activity = Instant::now();
             }
             Wake::Input(i) => {
                 while let Some(p) = poses[i - 6].receive()? {
                     tally.pose(i - 6, &p, a.warmup);
                 }
-                last_activity = Instant::now();
             }
             Wake::Missed(_) | Wake::Tick => {}
         }
-        let all_in = seen >= a.pairs && tally.commanded.contains(&last_seq);
+        let all_in = seen >= a.pairs
+            && (tally.commanded.contains(&last_seq)
+                || last_activity.elapsed() > Duration::from_millis(500));
         let stalled = seen > 0 && last_activity.elapsed() > idle;
         let never = seen == 0 && start.elapsed() > Duration::from_secs(60);
         Ok(if all_in || stalled || never {
@@ -291,12 +346,17 @@ fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -> Result<Me
         );
     };
     let total = a.frames + a.warmup;
+    let pace = if rate > 0.0 {
+        format!("\"--rate\", \"{rate}\"")
+    } else {
+        "\"--as-fast-as-consumers\", \"--wait-for\", \"arm/velocity\"".to_string()
+    };
     match a.source.as_str() {
         "replay" => add(
             "replay",
             "grasp",
             format!(
-                "\"replay\", {:?}, \"--rate\", \"{rate}\", \"--repeat\", \"1000000\", \"--max-pairs\", \"{total}\", \"--subscribers\", \"2\", \"--linger-ms\", \"0\", {quiet}",
+                "\"replay\", {:?}, {pace}, \"--repeat\", \"1000000\", \"--max-pairs\", \"{total}\", \"--subscribers\", \"2\", \"--linger-ms\", \"0\", {quiet}",
                 abs(&a.recording)?.display().to_string()
             ),
             Some(0),
@@ -381,7 +441,7 @@ fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -> Result<Me
         "[bus]\niceoryx_config = {:?}\nprefix = \"sgbench{}x{k}_\"\n\n[supervisor]\nrun_for_s = {}\n\n{procs}",
         c("iceoryx2.toml"),
         std::process::id(),
-        (total as f64 / rate + 90.0).ceil()
+        (total as f64 / if rate > 0.0 { rate } else { 30.0 } + 90.0).ceil()
     );
     let cfg_path = scratch.join(format!("pipeline-{k}.toml"));
     std::fs::write(&cfg_path, &text)?;
@@ -395,7 +455,11 @@ fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -> Result<Me
         search_dirs: &dirs,
     };
     let cfg = config::load(&cfg_path, &host)?;
-    let outcome = crate::supervisor::run(&cfg)?;
+    let probe = StallProbe::start(stall_limit(rate))?;
+    let outcome = crate::supervisor::run(&cfg);
+    let mut stalls = Measured::empty();
+    probe.finish(&mut stalls);
+    let outcome = outcome?;
     let text = std::fs::read_to_string(&out).with_context(|| {
         format!(
             "the observer wrote no figures ({}): see the log above",
@@ -410,7 +474,15 @@ fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -> Result<Me
         .map(|u| (u.name.clone(), u.cpu_percent))
         .collect();
     m.cpu_total_percent = m.cpu.iter().map(|c| c.1).sum();
+    m.host_stalls = stalls.host_stalls;
+    m.host_worst_stall_ms = stalls.host_worst_stall_ms;
     Ok(m)
+}
+
+impl Measured {
+    fn empty() -> Measured {
+        Tally::default().measured()
+    }
 }
 
 // ---------------------------------------------------------------- one process
@@ -675,6 +747,8 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
             })?,
     ));
     let warmup = a.warmup;
+    // `max`: the servo tells the source which pair its last command came from.
+    let (done_tx, done_rx) = unbounded::<u64>();
     let servo_thread = std::thread::Builder::new().name("servo".into()).spawn(
         move || -> Result<(Tally, f64)> {
             let mut servo = servo::Servo::new(servo_cfg.servo)?;
@@ -718,6 +792,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                 }
                 c.stages.set(Stage::Servo, bus::monotonic_ns());
                 tally.command(&c, warmup);
+                let _ = done_tx.send(c.stamp.seq);
             }
             Ok((tally, thread_cpu_s()))
         },
@@ -728,25 +803,55 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
     let start = Instant::now();
     let mut pair_log: Vec<(u64, u64)> = Vec::with_capacity(total as usize);
     let cpu0 = thread_cpu_s();
+    let probe = StallProbe::start(stall_limit(rate))?;
+    // Frame buffers are reused, like the camera's shared-memory samples: a fresh
+    // allocation per frame would pay page faults the processes do not pay.
+    const POOL: usize = 8;
+    let mut pool: [Vec<Arc<Vec<u8>>>; 2] = [Vec::new(), Vec::new()];
+    let mut newest_done: Option<u64> = None;
     for n in 0..total {
-        let due = start + Duration::from_secs_f64(n as f64 / rate);
-        if let Some(d) = due.checked_duration_since(Instant::now()) {
-            std::thread::sleep(d);
+        if rate > 0.0 {
+            let due = start + Duration::from_secs_f64(n as f64 / rate);
+            if let Some(d) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(d);
+            }
+        } else if n > 0 {
+            let give_up = Instant::now() + Duration::from_secs(2);
+            while newest_done.is_none_or(|d| d < n - 1) {
+                match done_rx.recv_deadline(give_up) {
+                    Ok(s) => newest_done = Some(newest_done.map_or(s, |d| d.max(s))),
+                    Err(_) => break,
+                }
+            }
         }
         let frames = match source {
             BaseSource::Pairs(p) => {
                 let pair = &p[n as usize % p.len()];
                 let capture_ns = bus::monotonic_ns();
-                let mk = |(h, px): &(FrameHeader, Vec<u8>)| Frame {
-                    header: FrameHeader {
-                        seq: n,
-                        capture_ns,
-                        publish_ns: bus::monotonic_ns(),
-                        ..*h
-                    },
-                    pixels: Arc::new(px.clone()),
-                };
-                [mk(&pair[0]), mk(&pair[1])]
+                let slot = n as usize % POOL;
+                let mut out = Vec::with_capacity(2);
+                for (cam, (h, px)) in pair.iter().enumerate() {
+                    let ring = &mut pool[cam];
+                    if ring.len() < POOL {
+                        ring.push(Arc::new(px.clone()));
+                    }
+                    match Arc::get_mut(&mut ring[slot]) {
+                        Some(buf) if buf.len() == px.len() => buf.copy_from_slice(px),
+                        _ => ring[slot] = Arc::new(px.clone()),
+                    }
+                    out.push(Frame {
+                        header: FrameHeader {
+                            seq: n,
+                            capture_ns,
+                            publish_ns: bus::monotonic_ns(),
+                            ..*h
+                        },
+                        pixels: ring[slot].clone(),
+                    });
+                }
+                let r = out.pop().context("two frames")?;
+                let l = out.pop().context("two frames")?;
+                [l, r]
             }
             BaseSource::Sim(s) => s.pair(n)?,
         };
@@ -784,6 +889,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
         tally.pair(seq, t, a.warmup);
     }
     let mut m = tally.measured();
+    probe.finish(&mut m);
     m.cpu = cpu
         .into_iter()
         .map(|(n, s)| (n, 100.0 * s / wall))
@@ -810,11 +916,24 @@ fn p(m: &Measured, s: Span) -> (f64, f64) {
         .map_or((f64::NAN, f64::NAN), |x| (x.p50_ms, x.p99_ms))
 }
 
+fn label(rate: f64) -> String {
+    if rate > 0.0 {
+        format!("{rate} Hz")
+    } else {
+        "max".into()
+    }
+}
+
 fn row(label: &str, rate: f64, m: &Measured) {
     let (e50, e99) = p(m, Span::CaptureToCommand);
     let (c50, c99) = p(m, Span::CameraToCommand);
     println!(
-        "{label:<13} {rate:>6.0} {:>8.1} {:>6} {:>7} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>7.1}",
+        "{label:<13} {:>6} {:>8.1} {:>6} {:>7} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>7.1} {:>7} {:>8.1}",
+        if rate > 0.0 {
+            format!("{rate:.0}")
+        } else {
+            "max".into()
+        },
         m.sustained_hz,
         m.pairs,
         m.drops.total(),
@@ -822,7 +941,9 @@ fn row(label: &str, rate: f64, m: &Measured) {
         e99,
         c50,
         c99,
-        m.cpu_total_percent
+        m.cpu_total_percent,
+        m.host_stalls,
+        m.host_worst_stall_ms
     );
 }
 
@@ -833,12 +954,23 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
     if a.frames < 10 {
         bail!("--frames = {}: at least 10 pairs", a.frames);
     }
-    if a.rates.is_empty()
-        || a.rates
-            .iter()
-            .any(|r| !(r.is_finite() && *r > 0.0 && *r <= 1000.0))
-    {
-        bail!("--rates {:?}: each must be in (0, 1000] Hz", a.rates);
+    // 0 stands for `max`.
+    let mut rates = Vec::new();
+    for r in &a.rates {
+        let v = match r.trim() {
+            "max" if a.source == "replay" => 0.0,
+            "max" => {
+                bail!("--rates max needs --source replay (a camera cannot wait for its consumers)")
+            }
+            t => match t.parse::<f64>() {
+                Ok(v) if v.is_finite() && v > 0.0 && v <= 1000.0 => v,
+                _ => bail!("--rates {t:?}: each must be a rate in (0, 1000] Hz or max"),
+            },
+        };
+        rates.push(v);
+    }
+    if rates.is_empty() {
+        bail!("--rates: give at least one rate");
     }
     if a.source == "replay" && !a.recording.is_file() {
         bail!(
@@ -865,10 +997,12 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
         )?)?)))
     };
     let mut results = Vec::new();
-    for (k, &rate) in a.rates.iter().enumerate() {
+    for (k, &rate) in rates.iter().enumerate() {
         crate::supervisor::log(format!(
-            "bench pipeline: {} at {rate} Hz, {} pairs, multi-process",
-            a.source, a.frames
+            "bench pipeline: {} at {}, {} pairs, multi-process",
+            a.source,
+            label(rate),
+            a.frames
         ));
         let multi = run_multi(a, rate, k, &scratch)?;
         let one = match &mut base_source {
@@ -899,7 +1033,7 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
         a.source, a.frames, a.warmup
     );
     println!(
-        "{:<13} {:>6} {:>8} {:>6} {:>7} {:>8} {:>8} {:>8} {:>8} {:>7}",
+        "{:<13} {:>6} {:>8} {:>6} {:>7} {:>8} {:>8} {:>8} {:>8} {:>7} {:>7} {:>8}",
         "",
         "rate",
         "got Hz",
@@ -909,7 +1043,9 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
         "e2e p99",
         "pipe p50",
         "pipe p99",
-        "cpu %"
+        "cpu %",
+        "stalls",
+        "worst ms"
     );
     for r in &results {
         row("processes", r.rate_hz, &r.multi_process);
@@ -927,8 +1063,16 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
     let best = |f: fn(&RateResult) -> Option<&Measured>| {
         results
             .iter()
-            .filter(|r| f(r).is_some_and(|m| m.zero_drops && m.sustained_hz >= 0.97 * r.rate_hz))
-            .map(|r| r.rate_hz)
+            .filter_map(|r| {
+                let m = f(r)?;
+                let kept_up = r.rate_hz == 0.0 || m.sustained_hz >= 0.97 * r.rate_hz;
+                // `max` runs reach whatever rate the consumers allow: that rate counts.
+                (m.zero_drops && kept_up).then_some(if r.rate_hz > 0.0 {
+                    r.rate_hz
+                } else {
+                    m.sustained_hz
+                })
+            })
             .fold(None, |acc: Option<f64>, v| {
                 Some(acc.map_or(v, |a| a.max(v)))
             })

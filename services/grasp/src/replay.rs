@@ -230,13 +230,15 @@ fn typed_pub(bus: &Bus, t: &'static Topic) -> Result<Box<dyn RawPub>> {
 struct Answers {
     tracks: Vec<(bus::Subscriber<EllipseTrack>, &'static str)>,
     poses: Vec<(bus::Subscriber<Pose3d>, &'static str)>,
+    commands: Vec<(bus::Subscriber<messages::ArmVelocityCommand>, &'static str)>,
     newest: Vec<Option<u64>>,
     sink: Option<crate::record::Sink>,
 }
 
 impl Answers {
     fn open(bus: &Bus, names: &[String], record: Option<&Path>) -> Result<Answers> {
-        let (mut tracks, mut poses, mut all) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut tracks, mut poses, mut commands, mut all) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for n in names {
             let t = topics::find(n).with_context(|| format!("--wait-for: unknown topic {n:?}"))?;
             all.push(t);
@@ -245,13 +247,17 @@ impl Answers {
                     tracks.push((bus.subscriber::<EllipseTrack>(t.name)?, t.name))
                 }
                 Kind::Pose3d => poses.push((bus.subscriber::<Pose3d>(t.name)?, t.name)),
+                Kind::ArmVelocityCommand => commands.push((
+                    bus.subscriber::<messages::ArmVelocityCommand>(t.name)?,
+                    t.name,
+                )),
                 k => bail!(
-                    "--wait-for {}: a {k:?} topic carries no frame sequence; use tracks or poses",
+                    "--wait-for {}: a {k:?} topic carries no frame sequence; use tracks, poses or arm/velocity",
                     t.name
                 ),
             }
         }
-        let n = tracks.len() + poses.len();
+        let n = tracks.len() + poses.len() + commands.len();
         let sink = match record {
             Some(p) => Some(crate::record::Sink::create(p, &all, "none")?),
             None => None,
@@ -259,6 +265,7 @@ impl Answers {
         Ok(Answers {
             tracks,
             poses,
+            commands,
             newest: vec![None; n],
             sink,
         })
@@ -282,6 +289,16 @@ impl Answers {
                 }
             }
         }
+        let k = self.tracks.len() + self.poses.len();
+        for (i, (s, topic)) in self.commands.iter().enumerate() {
+            while let Some(m) = s.receive()? {
+                let j = k + i;
+                self.newest[j] = Some(self.newest[j].map_or(m.stamp.seq, |v| v.max(m.stamp.seq)));
+                if let Some(sink) = &mut self.sink {
+                    sink.write_message(topic, &m)?;
+                }
+            }
+        }
         Ok(())
     }
     fn answered(&self, seq: u64) -> bool {
@@ -294,6 +311,7 @@ impl Answers {
             .iter()
             .map(|s| s.0.listener())
             .chain(self.poses.iter().map(|s| s.0.listener()))
+            .chain(self.commands.iter().map(|s| s.0.listener()))
             .collect()
     }
 }
@@ -463,6 +481,8 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
             let deadline = match rate {
                 Some(r) if new_pair => start + Duration::from_secs_f64(pairs as f64 / r),
                 Some(_) => Instant::now(),
+                // As fast as the consumers allow: no clock, only their answers.
+                None if a.as_fast_as_consumers => Instant::now(),
                 None => start + Duration::from_nanos(it.log_ns - t0 + time_off),
             };
             let answer = match (new_pair && a.as_fast_as_consumers, current) {
