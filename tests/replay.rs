@@ -6,32 +6,8 @@
 use messages::{EllipseTrack, Pose3d, PoseStatus, StageTimes, TrackStatus, topics};
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use stereograsp_tests::*;
-
-fn grasp_run(args: &[&str], what: &str) -> String {
-    let mut child = std::process::Command::new(bin("grasp"))
-        .arg("run")
-        .args(args)
-        .stdin(std::process::Stdio::null())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let end = Instant::now() + Duration::from_secs(120);
-    while child.try_wait().unwrap().is_none() {
-        assert!(Instant::now() < end, "{what} did not finish");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    let out = child.wait_with_output().unwrap();
-    let log = format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(out.status.success(), "{what} failed:\n{log}");
-    log
-}
 
 /// Raw messages per topic, in file order.
 fn raw_messages(path: &Path) -> BTreeMap<String, Vec<Vec<u8>>> {
@@ -99,19 +75,7 @@ fn replay_config(d: &Domain, name: &str, recording: &Path, answers: &Path) -> st
 #[test]
 fn a_recording_replays_identically_twice_without_camera_or_simulator() {
     let d = Domain::new("replay");
-    let rec = d.dir.join("sim.mcap");
-    let cfg = d.repo_run_config("record-sim.toml", |t| t);
-    let out_var = format!("out={}", rec.display());
-    grasp_run(
-        &[
-            cfg.to_str().unwrap(),
-            "--var",
-            &out_var,
-            "--var",
-            "seconds=2",
-        ],
-        "recording",
-    );
+    let rec = d.record_sim(2);
     let recorded = raw_messages(&rec);
     let pairs = recorded[topics::CAMERA_LEFT].len();
     assert!(
@@ -128,7 +92,7 @@ fn a_recording_replays_identically_twice_without_camera_or_simulator() {
     for i in 0..2 {
         let ans = d.dir.join(format!("answers{i}.mcap"));
         let cfg = replay_config(&d, &format!("replay{i}.toml"), &rec, &ans);
-        let log = grasp_run(&[cfg.to_str().unwrap()], "replay");
+        let log = grasp_run_ok(&[cfg.to_str().unwrap()], "replay", Duration::from_secs(120));
         assert!(log.contains("replay finished"), "{log}");
         assert!(log.contains("unanswered=0"), "every pair answered:\n{log}");
         answers.push(raw_messages(&ans));

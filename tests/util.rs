@@ -338,3 +338,50 @@ impl Domain {
         p
     }
 }
+
+/// Runs `grasp run ARGS…` to completion (at most `limit`), asserting success; returns
+/// its stdout and stderr.
+pub fn grasp_run_ok(args: &[&str], what: &str, limit: Duration) -> String {
+    let mut child = Command::new(bin("grasp"))
+        .arg("run")
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let end = Instant::now() + limit;
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() > end {
+            let _ = child.kill();
+            panic!("{what} did not finish within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let out = child.wait_with_output().unwrap();
+    let log = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "{what} failed:\n{log}");
+    log
+}
+
+impl Domain {
+    /// Records `seconds` of the simulated closed loop (config/record-sim.toml) into this
+    /// domain's folder and returns the file.
+    pub fn record_sim(&self, seconds: u32) -> PathBuf {
+        let rec = self.dir.join("sim.mcap");
+        let cfg = self.repo_run_config("record-sim.toml", |t| t);
+        let out_var = format!("out={}", rec.display());
+        let secs = format!("seconds={seconds}");
+        grasp_run_ok(
+            &[cfg.to_str().unwrap(), "--var", &out_var, "--var", &secs],
+            "recording",
+            Duration::from_secs(120),
+        );
+        assert!(rec.is_file(), "no recording at {}", rec.display());
+        rec
+    }
+}

@@ -51,6 +51,10 @@ pub struct PipelineArgs {
     /// Skip the one-process baseline.
     #[arg(long)]
     pub no_baseline: bool,
+    /// Leave the processes unpinned (default: pinned alternately to cores 0 and 1, as
+    /// in config/grasp.toml). The baseline's threads are never pinned.
+    #[arg(long)]
+    pub no_pin: bool,
     /// Folder of the stage configs (trackers.toml, reconstructor.toml, …).
     #[arg(long, default_value = "config")]
     pub config_dir: PathBuf,
@@ -339,7 +343,9 @@ fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -> Result<Me
     let _ = std::fs::remove_file(&out);
     let quiet = r#""--log", "warn""#;
     let mut procs = String::new();
+    let pin = !a.no_pin;
     let mut add = |name: &str, binary: &str, args: String, core: Option<u8>, extra: &str| {
+        let core = core.filter(|_| pin);
         procs += &format!(
             "[[process]]\nname = \"{name}\"\nbinary = \"{binary}\"\nargs = [{args}]\n{}{extra}\n",
             core.map(|c| format!("core = {c}\n")).unwrap_or_default()
@@ -810,6 +816,28 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
     let mut pool: [Vec<Arc<Vec<u8>>>; 2] = [Vec::new(), Vec::new()];
     let mut newest_done: Option<u64> = None;
     for n in 0..total {
+        // Recorded frames go into their buffers before the pair's time, as the replay
+        // process does with its shared-memory loans.
+        let staged = match &*source {
+            BaseSource::Pairs(p) => {
+                let pair = &p[n as usize % p.len()];
+                let slot = n as usize % POOL;
+                let mut out = Vec::with_capacity(2);
+                for (cam, (h, px)) in pair.iter().enumerate() {
+                    let ring = &mut pool[cam];
+                    if ring.len() < POOL {
+                        ring.push(Arc::new(px.clone()));
+                    }
+                    match Arc::get_mut(&mut ring[slot]) {
+                        Some(buf) if buf.len() == px.len() => buf.copy_from_slice(px),
+                        _ => ring[slot] = Arc::new(px.clone()),
+                    }
+                    out.push((*h, ring[slot].clone()));
+                }
+                Some(out)
+            }
+            BaseSource::Sim(_) => None,
+        };
         if rate > 0.0 {
             let due = start + Duration::from_secs_f64(n as f64 / rate);
             if let Some(d) = due.checked_duration_since(Instant::now()) {
@@ -824,36 +852,25 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                 }
             }
         }
-        let frames = match source {
-            BaseSource::Pairs(p) => {
-                let pair = &p[n as usize % p.len()];
+        let frames = match (&mut *source, staged) {
+            (_, Some(mut staged)) => {
                 let capture_ns = bus::monotonic_ns();
-                let slot = n as usize % POOL;
-                let mut out = Vec::with_capacity(2);
-                for (cam, (h, px)) in pair.iter().enumerate() {
-                    let ring = &mut pool[cam];
-                    if ring.len() < POOL {
-                        ring.push(Arc::new(px.clone()));
-                    }
-                    match Arc::get_mut(&mut ring[slot]) {
-                        Some(buf) if buf.len() == px.len() => buf.copy_from_slice(px),
-                        _ => ring[slot] = Arc::new(px.clone()),
-                    }
-                    out.push(Frame {
+                let mut mk = || -> Result<Frame> {
+                    let (h, pixels) = staged.remove(0);
+                    Ok(Frame {
                         header: FrameHeader {
                             seq: n,
                             capture_ns,
                             publish_ns: bus::monotonic_ns(),
-                            ..*h
+                            ..h
                         },
-                        pixels: ring[slot].clone(),
-                    });
-                }
-                let r = out.pop().context("two frames")?;
-                let l = out.pop().context("two frames")?;
-                [l, r]
+                        pixels,
+                    })
+                };
+                [mk()?, mk()?]
             }
-            BaseSource::Sim(s) => s.pair(n)?,
+            (BaseSource::Sim(s), None) => s.pair(n)?,
+            (BaseSource::Pairs(_), None) => bail!("recorded pair {n} was not staged"),
         };
         pair_log.push((n, bus::monotonic_ns()));
         for (cam, f) in frames.into_iter().enumerate() {

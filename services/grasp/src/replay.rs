@@ -472,12 +472,56 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
     'outer: for rep in 0..a.repeat as u64 {
         let seq_off = rep * (max_seq + 1);
         let time_off = rep * (span + pair_gap);
-        for it in &loaded.items {
-            let pair_seq = match &it.payload {
-                Payload::Frame { header, .. } => Some(header.seq + seq_off),
-                _ => None,
+        let items = &loaded.items;
+        let mut idx = 0;
+        while idx < items.len() {
+            let it = &items[idx];
+            let Payload::Frame { header, .. } = &it.payload else {
+                // Head state, ground truth, …: at their recorded time, or right after
+                // the pair they came with.
+                let deadline = match rate {
+                    None if !a.as_fast_as_consumers => {
+                        start + Duration::from_nanos(it.log_ns - t0 + time_off)
+                    }
+                    _ => Instant::now(),
+                };
+                if deadline > Instant::now()
+                    && !wait(&control, &mut answers, deadline, None, &mut unanswered)?
+                {
+                    break 'outer;
+                }
+                let now = bus::monotonic_ns();
+                if let Payload::Raw(raw) = &it.payload {
+                    typed[it.topic.name].send(raw, now, seq_off)?;
+                }
+                sent += 1;
+                idx += 1;
+                continue;
             };
-            let new_pair = pair_seq.is_some_and(|s| current.is_none_or(|c| s > c));
+            // The pair: this frame and the next ones of the same sequence (sorted by
+            // capture time, they are adjacent).
+            let seq = header.seq + seq_off;
+            let mut end = idx + 1;
+            while end < items.len()
+                && matches!(&items[end].payload, Payload::Frame { header: h, .. } if h.seq == header.seq)
+            {
+                end += 1;
+            }
+            let new_pair = current.is_none_or(|c| seq > c);
+            if new_pair && a.max_pairs.is_some_and(|m| pairs >= m) {
+                break 'outer;
+            }
+            // Like a camera driver, the images are in the buffers before the frame is
+            // announced: copy now, stamp and send at the pair's time.
+            let mut loans = Vec::with_capacity(end - idx);
+            for item in &items[idx..end] {
+                if let Payload::Frame { header: h, pixels } = &item.payload {
+                    let mut loan = frame_pubs[item.topic.name].loan(h.payload_len())?;
+                    loan.payload_mut()
+                        .copy_from_slice(&pixels[..h.payload_len()]);
+                    loans.push((loan, *h));
+                }
+            }
             let deadline = match rate {
                 Some(r) if new_pair => start + Duration::from_secs_f64(pairs as f64 / r),
                 Some(_) => Instant::now(),
@@ -497,32 +541,23 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
             {
                 break 'outer;
             }
-            if new_pair && a.max_pairs.is_some_and(|m| pairs >= m) {
-                break 'outer;
-            }
             if new_pair {
-                current = pair_seq;
+                current = Some(seq);
                 pairs += 1;
             }
-            let now = bus::monotonic_ns();
-            let _span = tracing::info_span!("replay_publish", topic = it.topic.name).entered();
-            match &it.payload {
-                Payload::Frame { header, pixels } => {
-                    let p = &frame_pubs[it.topic.name];
-                    let mut loan = p.loan(header.payload_len())?;
-                    *loan.header_mut() = FrameHeader {
-                        seq: header.seq + seq_off,
-                        capture_ns: now,
-                        publish_ns: bus::monotonic_ns(),
-                        ..*header
-                    };
-                    loan.payload_mut()
-                        .copy_from_slice(&pixels[..header.payload_len()]);
-                    loan.send()?;
-                }
-                Payload::Raw(raw) => typed[it.topic.name].send(raw, now, seq_off)?,
+            let _span = tracing::info_span!("replay_publish", seq).entered();
+            let capture_ns = bus::monotonic_ns();
+            for (mut loan, h) in loans {
+                *loan.header_mut() = FrameHeader {
+                    seq: h.seq + seq_off,
+                    capture_ns,
+                    publish_ns: bus::monotonic_ns(),
+                    ..h
+                };
+                loan.send()?;
+                sent += 1;
             }
-            sent += 1;
+            idx = end;
         }
     }
     // The last pair's answers, then a moment for whatever runs after the answers.

@@ -1,0 +1,192 @@
+//! The bench tools on a live system: `grasp profile` while a replay runs, the merged
+//! trace of `grasp run --trace`, and `grasp bench pipeline` end to end (both ways).
+#![allow(clippy::unwrap_used)]
+
+use stereograsp_tests::*;
+
+#[test]
+fn profile_and_trace_see_every_stage_of_a_replayed_run() {
+    let d = Domain::new("prof");
+    let rec = d.record_sim(2);
+    let cfg = d.repo_run_config("replay.toml", |t| t);
+    let trace = d.dir.join("trace.json");
+    let rec_var = format!("recording={}", rec.display());
+    // Four passes over the recording: long enough for a 2 s profile window.
+    let mut run = std::process::Command::new(bin("grasp"))
+        .args([
+            "run",
+            cfg.to_str().unwrap(),
+            "--var",
+            &rec_var,
+            "--var",
+            "repeat=4",
+            "--trace",
+        ])
+        .arg(&trace)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until pairs flow (five head states seen), then profile for 2 s.
+    let (st, out, err) = d.grasp(&["echo", "head/state", "--count", "5"]);
+    assert!(st.success(), "{out}\n{err}");
+    let json = d.dir.join("profile.json");
+    let svg = d.dir.join("profile.svg");
+    let (st, out, err) = d.grasp(&[
+        "profile",
+        "--duration",
+        "2",
+        "--json",
+        json.to_str().unwrap(),
+        "--svg",
+        svg.to_str().unwrap(),
+    ]);
+    assert!(st.success(), "{out}\n{err}");
+    assert!(out.contains("capture_to_arm_command"), "{out}");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(v["frames"].as_u64().unwrap() >= 20, "2 s at 30 Hz: {v}");
+    let e2e = &v["latency"]["capture_to_arm_command"];
+    assert!(e2e["p50_ms"].as_f64().unwrap() > 0.0, "{e2e}");
+    assert!(e2e["p99_ms"].as_f64().unwrap() >= e2e["p50_ms"].as_f64().unwrap());
+    let nodes: Vec<&str> = v["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["node"].as_str().unwrap())
+        .collect();
+    for n in [
+        "tracker-left-object",
+        "tracker-right-hand",
+        "reconstructor",
+        "servo",
+    ] {
+        assert!(nodes.contains(&n), "{n} missing from {nodes:?}");
+    }
+    assert!(std::fs::read_to_string(&svg).unwrap().starts_with("<svg"));
+
+    let status = run.wait().unwrap();
+    assert!(status.success());
+    let t: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&trace).unwrap()).unwrap();
+    let events = t["traceEvents"].as_array().unwrap();
+    let names: std::collections::HashMap<i64, String> = events
+        .iter()
+        .filter(|e| e["ph"] == "M")
+        .map(|e| {
+            (
+                e["pid"].as_i64().unwrap(),
+                e["args"]["name"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    let count = |process: &str, span: &str| {
+        events
+            .iter()
+            .filter(|e| e["ph"] == "X" && e["name"] == span)
+            .filter(|e| {
+                names
+                    .get(&e["pid"].as_i64().unwrap())
+                    .is_some_and(|n| n == process)
+            })
+            .count()
+    };
+    for tracker in [
+        "tracker-left-object",
+        "tracker-right-object",
+        "tracker-left-hand",
+        "tracker-right-hand",
+    ] {
+        assert!(
+            count(tracker, "track") >= 20,
+            "{tracker}: {:?}",
+            names.values()
+        );
+    }
+    assert!(count("reconstructor", "reconstruct") >= 20);
+    assert!(count("servo", "servo_step") >= 20);
+    assert!(count("replay", "replay_publish") >= 40);
+    // One clock: a tracker's span for a frame starts after the replay published it.
+    let first = |process: &str, span: &str| {
+        events
+            .iter()
+            .filter(|e| e["ph"] == "X" && e["name"] == span)
+            .filter(|e| {
+                names
+                    .get(&e["pid"].as_i64().unwrap())
+                    .is_some_and(|n| n == process)
+            })
+            .map(|e| e["ts"].as_f64().unwrap())
+            .fold(f64::INFINITY, f64::min)
+    };
+    assert!(first("tracker-left-object", "track") > first("replay", "replay_publish"));
+}
+
+#[test]
+fn bench_pipeline_measures_processes_against_one_process() {
+    let d = Domain::new("bench");
+    let rec = d.record_sim(2);
+    let json = d.dir.join("pipeline.json");
+    let out = std::process::Command::new(bin("grasp"))
+        .args([
+            "bench",
+            "pipeline",
+            "--frames",
+            "40",
+            "--warmup",
+            "5",
+            "--rates",
+            "30,max",
+            "--recording",
+        ])
+        .arg(&rec)
+        .arg("--config-dir")
+        .arg(repo_root().join("config"))
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    let log = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "{log}");
+    assert!(log.contains("ratio capture->command"), "{log}");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let runs = v["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 2);
+    for r in runs {
+        for side in ["multi_process", "one_process"] {
+            let m = &r[side];
+            let pairs = m["pairs"].as_u64().unwrap();
+            assert!(pairs >= 30, "{side} at {}: {pairs} pairs", r["rate_hz"]);
+            let e2e = m["latency"]["spans"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|s| s[0] == "capture_to_arm_command")
+                .unwrap()[1]
+                .clone();
+            assert!(
+                e2e["count"].as_u64().unwrap() >= pairs * 9 / 10,
+                "{side}: {e2e}"
+            );
+            assert!(e2e["p50_ms"].as_f64().unwrap() > 0.0);
+        }
+        assert!(r["ratio_p50"].as_f64().unwrap() > 0.0);
+    }
+    // Paced by its consumers, the pipeline goes faster than the 30 Hz camera and, one
+    // pair in flight at a time, cannot skip a frame.
+    let max = &runs[1]["multi_process"];
+    assert!(max["sustained_hz"].as_f64().unwrap() > 30.0, "{max}");
+    let skipped: u64 = max["drops"]["tracker_skipped"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_u64().unwrap())
+        .sum();
+    assert_eq!(skipped, 0, "{max}");
+}
