@@ -6,8 +6,13 @@
 //! measured cost of the process boundary.
 //!
 //! Sources: `replay` (a recording: bit-identical frames for both, the renderer's cost
-//! out of the measure) or `sim` (the simulator renders in the loop; the baseline renders
-//! the same scene through the same head with the hand held at the arm's home pose).
+//! out of the measure; no arm process, and the baseline's servo has no arm pose either)
+//! or `sim` (the simulator renders in the loop with the arm and gaze processes; the
+//! baseline renders the same scene through the same head with the hand held at the
+//! arm's home pose).
+//!
+//! The observer process reads tracks and poses without being woken by them (quiet
+//! subscribers), so measuring adds no wake-up to the pipeline's hops.
 //!
 //! Measured per pair from the stamps (capture → camera publish → tracker → reconstructor
 //! → servo command), drops per stage against the pairs the source published, the
@@ -256,15 +261,17 @@ pub struct ObserveArgs {
 pub fn observe(a: &ObserveArgs) -> Result<()> {
     let bus = Bus::open(&a.bus.options(), "bench-observer")?;
     let head = bus.subscriber::<HeadState>(topics::HEAD_STATE)?;
+    // Tracks and poses are read when a command (or the head state) wakes the observer:
+    // it must not add a wake-up to every hop of the pipeline it measures.
     let tracks = [
-        bus.subscriber::<EllipseTrack>(topics::TRACK_LEFT_OBJECT)?,
-        bus.subscriber::<EllipseTrack>(topics::TRACK_RIGHT_OBJECT)?,
-        bus.subscriber::<EllipseTrack>(topics::TRACK_LEFT_HAND)?,
-        bus.subscriber::<EllipseTrack>(topics::TRACK_RIGHT_HAND)?,
+        bus.quiet_subscriber::<EllipseTrack>(topics::TRACK_LEFT_OBJECT)?,
+        bus.quiet_subscriber::<EllipseTrack>(topics::TRACK_RIGHT_OBJECT)?,
+        bus.quiet_subscriber::<EllipseTrack>(topics::TRACK_LEFT_HAND)?,
+        bus.quiet_subscriber::<EllipseTrack>(topics::TRACK_RIGHT_HAND)?,
     ];
     let poses = [
-        bus.subscriber::<Pose3d>(topics::POSE_OBJECT)?,
-        bus.subscriber::<Pose3d>(topics::POSE_HAND)?,
+        bus.quiet_subscriber::<Pose3d>(topics::POSE_OBJECT)?,
+        bus.quiet_subscriber::<Pose3d>(topics::POSE_HAND)?,
     ];
     let cmds = bus.subscriber::<ArmVelocityCommand>(topics::ARM_VELOCITY)?;
     let control = bus.control_listener()?;
@@ -273,17 +280,24 @@ pub fn observe(a: &ObserveArgs) -> Result<()> {
     let mut last_activity = Instant::now();
     let idle = Duration::from_millis(a.idle_ms);
     let start = Instant::now();
-    let mut lp = EventLoop::new()
+    let lp = EventLoop::new()
         .control(&control)
         .input(head.listener(), None)
         .input(cmds.listener(), None)
         .tick(Duration::from_millis(100));
-    for t in &tracks {
-        lp = lp.input(t.listener(), None);
-    }
-    for p in &poses {
-        lp = lp.input(p.listener(), None);
-    }
+    let drain_quiet = |tally: &mut Tally| -> Result<()> {
+        for (i, t) in tracks.iter().enumerate() {
+            while let Some(m) = t.receive()? {
+                tally.track(i, &m, a.warmup);
+            }
+        }
+        for (k, p) in poses.iter().enumerate() {
+            while let Some(m) = p.receive()? {
+                tally.pose(k, &m, a.warmup);
+            }
+        }
+        Ok(())
+    };
     lp.run(|w| -> Result<Flow> {
         match w {
             Wake::Input(0) => {
@@ -296,22 +310,14 @@ pub fn observe(a: &ObserveArgs) -> Result<()> {
                 // publishing commands after the last pair.
                 last_activity = Instant::now();
             }
-            Wake::Input(1) => {
+            Wake::Input(_) => {
+                // Tracks and poses of a pair are out before its command.
+                drain_quiet(&mut tally)?;
                 while let Some(c) = cmds.receive()? {
                     tally.command(&c, a.warmup);
                 }
             }
-            Wake::Input(i @ 2..=5) => {
-                while let Some(t) = tracks[i - 2].receive()? {
-                    tally.track(i - 2, &t, a.warmup);
-                }
-            }
-            Wake::Input(i) => {
-                while let Some(p) = poses[i - 6].receive()? {
-                    tally.pose(i - 6, &p, a.warmup);
-                }
-            }
-            Wake::Missed(_) | Wake::Tick => {}
+            Wake::Missed(_) | Wake::Tick => drain_quiet(&mut tally)?,
         }
         let all_in = seen >= a.pairs
             && (tally.commanded.contains(&last_seq)
@@ -324,6 +330,7 @@ pub fn observe(a: &ObserveArgs) -> Result<()> {
             Flow::Continue
         })
     })?;
+    drain_quiet(&mut tally)?;
     let m = tally.measured();
     std::fs::write(&a.out, serde_json::to_string(&m)?)
         .with_context(|| format!("cannot write {}", a.out.display()))?;
@@ -386,18 +393,19 @@ fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -> Result<Me
                 Some(1),
                 "",
             );
+            // The simulator draws the hand where the arm really is.
+            add(
+                "arm",
+                "sg-arm",
+                format!(
+                    "\"--config\", {:?}, \"--rate-hz\", \"200\", {quiet}",
+                    c("arm.toml")
+                ),
+                Some(1),
+                "",
+            );
         }
     }
-    add(
-        "arm",
-        "sg-arm",
-        format!(
-            "\"--config\", {:?}, \"--rate-hz\", \"200\", {quiet}",
-            c("arm.toml")
-        ),
-        Some(1),
-        "",
-    );
     for (i, (cam, target)) in [
         ("left", "object"),
         ("right", "object"),
@@ -637,7 +645,9 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
     let (_, believed, home) = arm_cfg
         .build()
         .map_err(|e| anyhow::anyhow!("{}: {e}", arm_path.display()))?;
-    let arm_ee = believed.fk(&home);
+    // As in the process run: with the simulator the arm reports its (home) pose; a
+    // replay runs without an arm.
+    let arm_ee = matches!(source, BaseSource::Sim(_)).then(|| believed.fk(&home));
 
     let (track_tx, track_rx) = unbounded::<(usize, EllipseTrack)>();
     let (pose_tx, pose_rx) = unbounded::<(usize, Pose3d)>();
@@ -779,7 +789,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                     hand: hand
                         .as_ref()
                         .and_then(|p| stages::servo_io::tracked(p, &nalgebra::Vector3::zeros())),
-                    arm_ee: Some(arm_ee),
+                    arm_ee,
                 };
                 let out = servo.step(&input);
                 let src = match &hand {

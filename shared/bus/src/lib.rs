@@ -26,7 +26,9 @@ pub use cleanup::{CleanupReport, NodeInfo, cleanup_dead_nodes, list_nodes, remov
 pub use clock::monotonic_ns;
 pub use event_loop::{EventLoop, Exit, Flow, Wake};
 pub use introspect::{TopicPorts, service_names};
-pub use ports::{FrameLoan, FramePublisher, FrameSample, FrameSubscriber, Publisher, Subscriber};
+pub use ports::{
+    FrameLoan, FramePublisher, FrameSample, FrameSubscriber, Publisher, QuietSubscriber, Subscriber,
+};
 
 use iceoryx2::prelude::*;
 use std::path::{Path, PathBuf};
@@ -219,6 +221,14 @@ impl Bus {
         topic: &str,
     ) -> Result<Subscriber<T>> {
         ports::Subscriber::create(&self.node, topic)
+    }
+
+    /// Subscriber that is never woken by its topic (see [`QuietSubscriber`]).
+    pub fn quiet_subscriber<T: ZeroCopySend + std::fmt::Debug + Copy + 'static>(
+        &self,
+        topic: &str,
+    ) -> Result<QuietSubscriber<T>> {
+        ports::QuietSubscriber::create(&self.node, topic)
     }
 
     /// Publisher of frames of at most `max_len` payload bytes, allocated once.

@@ -143,6 +143,37 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Publisher<T> {
     }
 }
 
+/// Subscriber without a wake-up listener, for an observer that reads a topic whenever
+/// something else wakes it: its publishers then notify nobody on its behalf, so
+/// watching a topic costs the watched process nothing. Messages wait in the queue
+/// (`MSG_BUFFER` deep, oldest dropped first) until read.
+pub struct QuietSubscriber<T: ZeroCopySend + Debug + Copy + 'static> {
+    subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>,
+    topic: String,
+}
+
+impl<T: ZeroCopySend + Debug + Copy + 'static> QuietSubscriber<T> {
+    pub(crate) fn create(node: &Node<ipc::Service>, topic: &str) -> Result<Self> {
+        let svc = message_service::<T>(node, topic)?;
+        let subscriber = svc
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port_err(topic, "subscriber", e))?;
+        Ok(QuietSubscriber {
+            subscriber,
+            topic: topic.to_string(),
+        })
+    }
+
+    pub fn receive(&self) -> Result<Option<T>> {
+        Ok(self
+            .subscriber
+            .receive()
+            .map_err(|e| io_err(&self.topic, "receive", e))?
+            .map(|s| *s.payload()))
+    }
+}
+
 /// Subscriber of a fixed-size message type `T` with its wake-up listener.
 pub struct Subscriber<T: ZeroCopySend + Debug + Copy + 'static> {
     subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>,
