@@ -60,6 +60,10 @@ pub struct PipelineArgs {
     /// in config/grasp.toml). The baseline's threads are never pinned.
     #[arg(long)]
     pub no_pin: bool,
+    /// Run every pipeline process (and, in the baseline, every stage thread) under
+    /// SCHED_FIFO at this priority (1..=99; needs CAP_SYS_NICE).
+    #[arg(long)]
+    pub rt_priority: Option<i32>,
     /// Folder of the stage configs (trackers.toml, reconstructor.toml, …).
     #[arg(long, default_value = "config")]
     pub config_dir: PathBuf,
@@ -353,9 +357,13 @@ fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -> Result<Me
     let pin = !a.no_pin;
     let mut add = |name: &str, binary: &str, args: String, core: Option<u8>, extra: &str| {
         let core = core.filter(|_| pin);
+        // The observer measures; it does not get the pipeline's priority.
+        let rt = a.rt_priority.filter(|_| name != "observer");
         procs += &format!(
-            "[[process]]\nname = \"{name}\"\nbinary = \"{binary}\"\nargs = [{args}]\n{}{extra}\n",
-            core.map(|c| format!("core = {c}\n")).unwrap_or_default()
+            "[[process]]\nname = \"{name}\"\nbinary = \"{binary}\"\nargs = [{args}]\n{}{}{extra}\n",
+            core.map(|c| format!("core = {c}\n")).unwrap_or_default(),
+            rt.map(|p| format!("rt_priority = {p}\n"))
+                .unwrap_or_default()
         );
     };
     let total = a.frames + a.warmup;
@@ -506,6 +514,23 @@ struct Frame {
     pixels: Arc<Vec<u8>>,
 }
 
+/// SCHED_FIFO at `prio` for the calling thread (None: back to SCHED_OTHER).
+fn set_thread_fifo(prio: Option<i32>) -> Result<()> {
+    let (policy, p) = match prio {
+        Some(p) => (libc::SCHED_FIFO, p),
+        None => (libc::SCHED_OTHER, 0),
+    };
+    let param = libc::sched_param { sched_priority: p };
+    // SAFETY: pid 0 is the calling thread; `param` outlives the call.
+    if unsafe { libc::sched_setscheduler(0, policy, &param) } != 0 {
+        bail!(
+            "cannot set SCHED_FIFO priority {prio:?}: {}",
+            std::io::Error::last_os_error()
+        );
+    }
+    Ok(())
+}
+
 fn thread_cpu_s() -> f64 {
     // SAFETY: getrusage writes the struct; RUSAGE_THREAD is Linux's per-thread usage.
     let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
@@ -649,6 +674,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
     // replay runs without an arm.
     let arm_ee = matches!(source, BaseSource::Sim(_)).then(|| believed.fk(&home));
 
+    let rt = a.rt_priority;
     let (track_tx, track_rx) = unbounded::<(usize, EllipseTrack)>();
     let (pose_tx, pose_rx) = unbounded::<(usize, Pose3d)>();
     let mut frame_txs: Vec<Sender<Arc<Frame>>> = Vec::new();
@@ -679,6 +705,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
             std::thread::Builder::new()
                 .name(format!("tracker{i}"))
                 .spawn(move || -> Result<f64> {
+                    set_thread_fifo(rt)?;
                     let mut tracker = vision::Tracker::new(loaded.model, loaded.tracker)?;
                     while let Ok(mut f) = rx.recv() {
                         // Only the newest frame, as the service does.
@@ -713,6 +740,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
         std::thread::Builder::new()
             .name("reconstructor".into())
             .spawn(move || -> Result<f64> {
+                set_thread_fifo(rt)?;
                 let mut ts = [
                     stages::reconstruct::Target::new(TargetId::Object),
                     stages::reconstruct::Target::new(TargetId::Hand),
@@ -767,6 +795,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
     let (done_tx, done_rx) = unbounded::<u64>();
     let servo_thread = std::thread::Builder::new().name("servo".into()).spawn(
         move || -> Result<(Tally, f64)> {
+            set_thread_fifo(rt)?;
             let mut servo = servo::Servo::new(servo_cfg.servo)?;
             // The source numbers pairs from 0; the warm-up counts from there.
             let mut tally = Tally {
@@ -818,6 +847,9 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
     let total = a.frames + a.warmup;
     let start = Instant::now();
     let mut pair_log: Vec<(u64, u64)> = Vec::with_capacity(total as usize);
+    if rt.is_some() {
+        set_thread_fifo(rt)?;
+    }
     let cpu0 = thread_cpu_s();
     let probe = StallProbe::start(stall_limit(rate))?;
     // Frame buffers are reused, like the camera's shared-memory samples: a fresh
@@ -893,6 +925,9 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
         }
     }
     let source_cpu = thread_cpu_s() - cpu0;
+    if rt.is_some() {
+        set_thread_fifo(None)?;
+    }
     let wall = start.elapsed().as_secs_f64();
     drop(frame_txs);
     let mut cpu = vec![("source".to_string(), source_cpu)];

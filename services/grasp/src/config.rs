@@ -43,6 +43,7 @@ struct RawProcess {
     #[serde(default)]
     args: Vec<String>,
     core: Option<i64>,
+    rt_priority: Option<i64>,
     restart: Option<String>,
     max_restarts: Option<u32>,
     backoff_ms: Option<u64>,
@@ -65,6 +66,10 @@ pub struct ProcessSpec {
     pub binary: PathBuf,
     pub args: Vec<String>,
     pub core: Option<usize>,
+    /// SCHED_FIFO priority (1..=99): the process preempts ordinary work the moment its
+    /// input arrives. Needs CAP_SYS_NICE (root, or an rtprio limit); refused at start
+    /// otherwise, naming the process.
+    pub rt_priority: Option<i32>,
     pub restart: Restart,
     pub max_restarts: u32,
     pub backoff: Duration,
@@ -239,6 +244,14 @@ pub fn parse(text: &str, path: &Path, host: &Host<'_>) -> Result<RunConfig> {
                 host.cpus.saturating_sub(1)
             ),
         };
+        let rt_priority = match p.rt_priority {
+            None => None,
+            Some(v @ 1..=99) => Some(v as i32),
+            Some(v) => bail!(
+                "{} = {v}: SCHED_FIFO priorities are 1..=99",
+                key("rt_priority")
+            ),
+        };
         let restart = match p.restart.as_deref() {
             None | Some("on-failure") => Restart::OnFailure,
             Some("never") => Restart::Never,
@@ -259,6 +272,7 @@ pub fn parse(text: &str, path: &Path, host: &Host<'_>) -> Result<RunConfig> {
             );
         }
         processes.push(ProcessSpec {
+            rt_priority,
             name: p.name,
             binary,
             args: p.args,

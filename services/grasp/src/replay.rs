@@ -547,6 +547,7 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
             }
             let _span = tracing::info_span!("replay_publish", seq).entered();
             let capture_ns = bus::monotonic_ns();
+            let mut wakes = Vec::with_capacity(loans.len());
             for (mut loan, h) in loans {
                 *loan.header_mut() = FrameHeader {
                     seq: h.seq + seq_off,
@@ -554,8 +555,12 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
                     publish_ns: bus::monotonic_ns(),
                     ..h
                 };
-                loan.send()?;
+                wakes.push(loan.send_deferred()?.1);
                 sent += 1;
+            }
+            // The pair is announced once both images are out.
+            for w in wakes {
+                w.wake()?;
             }
             idx = end;
         }

@@ -364,7 +364,9 @@ fn spawn(
         // which then runs the stop ladder instead of every child dying at once.
         .process_group(0);
     let core = spec.core;
-    // SAFETY: only async-signal-safe syscalls (prctl, getppid, sched_setaffinity)
+    let rt = spec.rt_priority;
+    // SAFETY: only async-signal-safe syscalls (prctl, getppid, sched_setscheduler,
+    // sched_setaffinity)
     // run between fork and exec, and they touch no memory shared with the parent.
     unsafe {
         cmd.pre_exec(move || {
@@ -374,6 +376,14 @@ fn spawn(
             if libc::getppid() == 1 {
                 // The supervisor died between fork and prctl: do not run orphaned.
                 return Err(std::io::Error::other("supervisor exited"));
+            }
+            if let Some(prio) = rt {
+                let param = libc::sched_param {
+                    sched_priority: prio,
+                };
+                if libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
             }
             if let Some(core) = core {
                 let mut set: libc::cpu_set_t = std::mem::zeroed();
@@ -584,6 +594,7 @@ mod tests {
             binary: "/bin/true".into(),
             args: vec![],
             core: None,
+            rt_priority: None,
             restart: Restart::Always,
             max_restarts: 5,
             backoff: Duration::from_millis(100),

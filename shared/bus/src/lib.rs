@@ -27,7 +27,8 @@ pub use clock::monotonic_ns;
 pub use event_loop::{EventLoop, Exit, Flow, Wake};
 pub use introspect::{TopicPorts, service_names};
 pub use ports::{
-    FrameLoan, FramePublisher, FrameSample, FrameSubscriber, Publisher, QuietSubscriber, Subscriber,
+    DeferredWake, FrameLoan, FramePublisher, FrameSample, FrameSubscriber, Publisher,
+    QuietSubscriber, Subscriber,
 };
 
 use iceoryx2::prelude::*;

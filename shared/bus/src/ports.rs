@@ -306,7 +306,7 @@ pub struct FrameLoan<'a> {
     owner: &'a FramePublisher,
 }
 
-impl FrameLoan<'_> {
+impl<'a> FrameLoan<'a> {
     pub fn header_mut(&mut self) -> &mut FrameHeader {
         self.sample.user_header_mut()
     }
@@ -325,16 +325,37 @@ impl FrameLoan<'_> {
 
     /// Publishes the frame and wakes the subscribers.
     pub fn send(self) -> Result<usize> {
+        let (n, wake) = self.send_deferred()?;
+        wake.wake()?;
+        Ok(n)
+    }
+
+    /// Publishes the frame but wakes nobody yet: a stereo pair is announced only once
+    /// both images are out (otherwise the first image's readers preempt the sender on
+    /// a shared core before the second is sent). Call [`DeferredWake::wake`] next.
+    pub fn send_deferred(self) -> Result<(usize, DeferredWake<'a>)> {
         // SAFETY: see `payload_mut`: every byte of the segment is a valid u8.
         let sample = unsafe { self.sample.assume_init() };
         let n = sample
             .send()
             .map_err(|e| io_err(&self.owner.topic, "send", e))?;
+        Ok((n, DeferredWake { owner: self.owner }))
+    }
+}
+
+/// The wake-up of a frame sent with [`FrameLoan::send_deferred`].
+#[must_use = "subscribers sleep until woken"]
+pub struct DeferredWake<'a> {
+    owner: &'a FramePublisher,
+}
+
+impl DeferredWake<'_> {
+    pub fn wake(self) -> Result<()> {
         self.owner
             .notifier
             .notify()
             .map_err(|e| io_err(&self.owner.topic, "notify", e))?;
-        Ok(n)
+        Ok(())
     }
 }
 
