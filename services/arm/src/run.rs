@@ -71,7 +71,7 @@ pub fn run(a: &Args, mut sim: ArmSim) -> Result<()> {
         .input(grip.listener(), None)
         .tick(Duration::from_secs_f64(dt))
         .run(|w| -> Result<Flow> {
-            let _span = tracing::info_span!("arm", wake = ?w).entered();
+            let _span = tracing::trace_span!("arm", wake = ?w).entered();
             match w {
                 Wake::Input(0) => {
                     if let Some(c) = vel.latest()? {

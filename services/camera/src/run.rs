@@ -249,7 +249,7 @@ pub fn run(a: &Args, mut cfg: CameraConfig) -> Result<()> {
                         false
                     };
                     let capture_ns = bus::monotonic_ns();
-                    let _span = tracing::info_span!("capture_pair", seq).entered();
+                    let _span = tracing::trace_span!("capture_pair", seq).entered();
                     let frame_idx = match &files {
                         Some(fs) if !fs.repeat && seq as usize >= fs.left.len() => {
                             return Ok(Flow::Stop);

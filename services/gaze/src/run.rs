@@ -85,7 +85,7 @@ pub fn run(a: &Args, head: HeadModel) -> Result<()> {
         .input(hand.listener(), None)
         .input(state.listener(), None)
         .run(|w| -> Result<Flow> {
-            let _span = tracing::info_span!("gaze", wake = ?w).entered();
+            let _span = tracing::trace_span!("gaze", wake = ?w).entered();
             match w {
                 Wake::Input(0) => o = obj.latest()?.or(o),
                 Wake::Input(1) => h = hand.latest()?.or(h),

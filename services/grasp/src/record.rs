@@ -305,7 +305,7 @@ pub fn run(a: &RecordArgs) -> Result<()> {
     tracing::info!(file = %a.out.display(), topics = topics.len(), "recording");
     let exit = lp.run(|w| -> Result<Flow> {
         if let Wake::Input(i) = w {
-            let _span = tracing::info_span!("record", input = i).entered();
+            let _span = tracing::trace_span!("record", input = i).entered();
             taps[i].drain(&mut sink)?;
         }
         Ok(if limit.is_some_and(|l| start.elapsed() >= l) {

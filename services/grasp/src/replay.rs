@@ -545,7 +545,7 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
                 current = Some(seq);
                 pairs += 1;
             }
-            let _span = tracing::info_span!("replay_publish", seq).entered();
+            let _span = tracing::trace_span!("replay_publish", seq).entered();
             let capture_ns = bus::monotonic_ns();
             let mut wakes = Vec::with_capacity(loans.len());
             for (mut loan, h) in loans {

@@ -113,7 +113,7 @@ pub fn run(a: &Args) -> Result<()> {
     lp = lp.input(head_sub.listener(), None);
     tracing::info!(summary = %a.summary.display(), "monitor ready");
     let exit = lp.tick(Duration::from_secs(1)).run(|w| -> Result<Flow> {
-        let _span = tracing::info_span!("monitor", wake = ?w).entered();
+        let _span = tracing::trace_span!("monitor", wake = ?w).entered();
         match w {
             Wake::Input(0) => truth = truth_sub.latest()?.or(truth),
             Wake::Input(1) => {

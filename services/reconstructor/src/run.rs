@@ -45,7 +45,7 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
         .tick(Duration::from_nanos(cfg.timeout_ns / 2))
         .run(|w| -> Result<Flow> {
             let now = bus::monotonic_ns();
-            let _span = tracing::info_span!("reconstruct").entered();
+            let _span = tracing::trace_span!("reconstruct").entered();
             let handle = |k: usize,
                           out: &mut Vec<Paired>,
                           targets: &mut [Target; 2],

@@ -75,7 +75,7 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                 Wake::Missed(_) | Wake::Tick => {}
             }
             let now = bus::monotonic_ns();
-            let _span = tracing::info_span!("servo_step").entered();
+            let _span = tracing::trace_span!("servo_step").entered();
             let input = ServoInput {
                 now_ns: now,
                 target: target.as_ref().and_then(|p| tracked(p, &cfg.goal_offset)),

@@ -63,7 +63,7 @@ pub fn run(a: &Args, cfg: Loaded) -> Result<()> {
                     };
                     skipped += n_skipped;
                     let h = *sample.user_header();
-                    let _span = tracing::info_span!("track", seq = h.seq).entered();
+                    let _span = tracing::trace_span!("track", seq = h.seq).entered();
                     let view = match RgbView::new(
                         sample.payload(),
                         h.width as usize,

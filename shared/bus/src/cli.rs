@@ -63,7 +63,13 @@ pub fn init_service(level: &str, bus: &BusArgs) -> crate::trace::TraceGuard {
         },
         None => (None, crate::trace::TraceGuard::none(), None),
     };
-    let layer = layer.map(|l| l.with_filter(tracing_subscriber::filter::LevelFilter::INFO));
+    // Spans are TRACE-level so the log lines stay free of span context (the fmt layer
+    // filters them out); the trace file takes every span and the INFO+ events.
+    let layer = layer.map(|l| {
+        l.with_filter(tracing_subscriber::filter::filter_fn(|m| {
+            m.is_span() || *m.level() <= tracing::Level::INFO
+        }))
+    });
     let _ = tracing_subscriber::registry()
         .with(fmt)
         .with(layer)
