@@ -8,7 +8,8 @@ implementation of the format) and checks what Foxglove and Rerun rely on:
 - poses are on /tf as foxglove.FrameTransforms;
 - every raw channel's messages have the size its schema declares.
 
-Usage: check_mcap.py FILE.mcap   (exit status 0 when everything holds)
+Usage: check_mcap.py FILE.mcap [--cameras]   (exit status 0 when everything holds;
+--cameras: the head's camera frames must be on /tf too)
 """
 
 import struct
@@ -68,7 +69,7 @@ def main(path):
         cams = [t for t in by_topic if t.startswith("stereograsp/camera/")]
         if not cams:
             problems.append("no camera channels")
-        headers, images, counts, tf = {}, {}, {}, 0
+        headers, images, counts, tf, camera_tf = {}, {}, {}, 0, 0
         for schema, channel, message in reader.iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             if channel.id in sizes and len(message.data) != sizes[channel.id]:
@@ -84,6 +85,7 @@ def main(path):
                 if schema.name != "foxglove.FrameTransforms":
                     problems.append(f"/tf schema {schema.name}")
                 tf += 1
+                camera_tf += b"camera_left" in message.data
         if set(headers) != set(images):
             problems.append(f"{len(headers)} frame headers vs {len(images)} images, unpaired: "
                             f"{sorted(set(headers) ^ set(images))[:5]}")
@@ -99,8 +101,11 @@ def main(path):
                 break
         if tf == 0:
             problems.append("no /tf transforms (poses)")
+        if "--cameras" in sys.argv and camera_tf == 0:
+            problems.append("no world -> camera_left transform on /tf (recorded with --head-config?)")
     print(f"check_mcap: {path}: {summary.statistics.message_count} messages, "
-          f"{len(channels)} channels, {len(headers)} frames, {tf} transform messages")
+          f"{len(channels)} channels, {len(headers)} frames, {tf} transform messages "
+          f"({camera_tf} with the cameras)")
     for t in sorted(counts):
         print(f"  {t}: {counts[t]}")
     if problems:
@@ -111,6 +116,6 @@ def main(path):
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 2:
+    if len(sys.argv) not in (2, 3) or (len(sys.argv) == 3 and sys.argv[2] != "--cameras"):
         sys.exit(__doc__)
     main(sys.argv[1])

@@ -245,6 +245,44 @@ pub fn transforms(topic: &str, raw: &[u8]) -> Option<FrameTransforms> {
     Some(FrameTransforms { transforms: t })
 }
 
+/// world → camera_left / camera_right (optical frames: x right, y down, z forward) at
+/// a head state's joints, so viewers can place the image planes in the 3D scene.
+pub fn camera_transforms(head: &geometry::HeadModel, raw: &[u8]) -> Option<FrameTransforms> {
+    let h: HeadState = read(raw, topics::HEAD_STATE).ok()?;
+    let n = (h.joint_count as usize).min(h.joints.len());
+    let mut out = Vec::with_capacity(2);
+    for (cam, name) in [
+        (geometry::CameraId::Left, "camera_left"),
+        (geometry::CameraId::Right, "camera_right"),
+    ] {
+        let pose = head.camera_pose(cam, &h.joints[..n]).ok()?;
+        let q = pose.rotation;
+        out.push(transform(
+            h.time_ns,
+            name,
+            pose.translation.vector.into(),
+            [q.i, q.j, q.k, q.w],
+        ));
+    }
+    Some(FrameTransforms { transforms: out })
+}
+
+/// The head model of a camera config's `[head]` table (config/camera.toml), for
+/// [`camera_transforms`].
+pub fn head_from_config(path: &std::path::Path) -> Result<geometry::HeadModel> {
+    let f = path.display();
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| anyhow::anyhow!("--head-config {f}: cannot read: {e}"))?;
+    let v: toml::Value = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{f}: {e}"))?;
+    let Some(head) = v.get("head").cloned() else {
+        bail!("{f}: no [head] table (expected a camera config such as config/camera.toml)");
+    };
+    let cfg: geometry::head::PtuHeadConfig = head
+        .try_into()
+        .map_err(|e| anyhow::anyhow!("{f}: head: {e}"))?;
+    cfg.build().map_err(|e| anyhow::anyhow!("{f}: head.{e}"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

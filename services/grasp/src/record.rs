@@ -33,6 +33,10 @@ pub struct RecordArgs {
     /// Replace OUT if it exists.
     #[arg(long)]
     pub force: bool,
+    /// Camera config with the head's `[head]` table (e.g. config/camera.toml): adds
+    /// world → camera_left / camera_right to /tf from each head state.
+    #[arg(long)]
+    pub head_config: Option<PathBuf>,
     #[arg(long, default_value = "info")]
     pub log: String,
     #[command(flatten)]
@@ -45,6 +49,7 @@ pub struct Sink {
     raw: HashMap<&'static str, u16>,
     images: HashMap<&'static str, u16>,
     tf: Option<u16>,
+    head: Option<geometry::HeadModel>,
     buf: Vec<u8>,
     pub counts: BTreeMap<&'static str, u64>,
     pub gaps: BTreeMap<&'static str, u64>,
@@ -52,7 +57,12 @@ pub struct Sink {
 }
 
 impl Sink {
-    pub fn create(path: &Path, topics: &[&'static Topic], compression: &str) -> Result<Sink> {
+    pub fn create(
+        path: &Path,
+        topics: &[&'static Topic],
+        compression: &str,
+        head: Option<geometry::HeadModel>,
+    ) -> Result<Sink> {
         let compression = match compression {
             "lz4" => Some(mcap::Compression::Lz4),
             "none" => None,
@@ -94,7 +104,7 @@ impl Sink {
             let shows_tf = matches!(
                 t.name,
                 topics::POSE_OBJECT | topics::POSE_HAND | topics::ARM_STATE | topics::GROUND_TRUTH
-            );
+            ) || (t.name == topics::HEAD_STATE && head.is_some());
             if shows_tf && tf.is_none() {
                 let s = foxglove::messages::FrameTransforms::get_schema()
                     .context("FrameTransforms schema")?;
@@ -107,6 +117,7 @@ impl Sink {
             raw,
             images,
             tf,
+            head,
             buf: Vec::with_capacity(1 << 20),
             counts: BTreeMap::new(),
             gaps: BTreeMap::new(),
@@ -138,7 +149,11 @@ impl Sink {
         let id = self.raw[topic];
         self.w
             .write_to_known_channel(&Self::header(id, m.seq(), now, m.time_ns()), raw)?;
-        if let (Some(tf_id), Some(tf)) = (self.tf, mcapfmt::transforms(topic, raw)) {
+        let tf = match (&self.head, topic) {
+            (Some(h), topics::HEAD_STATE) => mcapfmt::camera_transforms(h, raw),
+            _ => mcapfmt::transforms(topic, raw),
+        };
+        if let (Some(tf_id), Some(tf)) = (self.tf, tf) {
             self.buf.clear();
             tf.encode(&mut self.buf)?;
             self.w.write_to_known_channel(
@@ -270,8 +285,15 @@ pub fn resolve_topics(names: &[String]) -> Result<Vec<&'static Topic>> {
 }
 
 /// Checks the arguments before anything is opened: bad input must not cost a recording.
-pub fn check(a: &RecordArgs) -> Result<(Vec<&'static Topic>, PathBuf)> {
+pub fn check(
+    a: &RecordArgs,
+) -> Result<(Vec<&'static Topic>, PathBuf, Option<geometry::HeadModel>)> {
     let topics = resolve_topics(&a.topics)?;
+    let head = a
+        .head_config
+        .as_deref()
+        .map(mcapfmt::head_from_config)
+        .transpose()?;
     if a.out.exists() && !a.force {
         bail!(
             "{} exists: not overwriting a recording (use --force to replace it)",
@@ -285,14 +307,14 @@ pub fn check(a: &RecordArgs) -> Result<(Vec<&'static Topic>, PathBuf)> {
     }
     let mut part = a.out.clone().into_os_string();
     part.push(".part");
-    Ok((topics, PathBuf::from(part)))
+    Ok((topics, PathBuf::from(part), head))
 }
 
 pub fn run(a: &RecordArgs) -> Result<()> {
-    let (topics, part) = check(a)?;
+    let (topics, part, head) = check(a)?;
     let bus = Bus::open(&a.bus.options(), &format!("record-{}", std::process::id()))?;
     let taps: Vec<Box<dyn Tap>> = topics.iter().map(|t| tap(&bus, t)).collect::<Result<_>>()?;
-    let mut sink = Sink::create(&part, &topics, &a.compression)?;
+    let mut sink = Sink::create(&part, &topics, &a.compression, head)?;
     let control = bus.control_listener()?;
     let start = Instant::now();
     let limit = a.duration.map(Duration::from_secs_f64);

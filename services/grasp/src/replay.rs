@@ -259,7 +259,7 @@ impl Answers {
         }
         let n = tracks.len() + poses.len() + commands.len();
         let sink = match record {
-            Some(p) => Some(crate::record::Sink::create(p, &all, "none")?),
+            Some(p) => Some(crate::record::Sink::create(p, &all, "none", None)?),
             None => None,
         };
         Ok(Answers {
