@@ -170,10 +170,9 @@ fn bench_pipeline_measures_processes_against_one_process() {
                 .find(|s| s[0] == "capture_to_arm_command")
                 .unwrap()[1]
                 .clone();
-            assert!(
-                e2e["count"].as_u64().unwrap() >= pairs * 9 / 10,
-                "{side}: {e2e}"
-            );
+            // Pairs whose hand pose was lost send a pose target, not a velocity
+            // command: most, not all, pairs have a latency.
+            assert!(e2e["count"].as_u64().unwrap() >= pairs / 2, "{side}: {e2e}");
             assert!(e2e["p50_ms"].as_f64().unwrap() > 0.0);
         }
         assert!(r["ratio_p50"].as_f64().unwrap() > 0.0);
@@ -189,4 +188,5 @@ fn bench_pipeline_measures_processes_against_one_process() {
         .map(|x| x.as_u64().unwrap())
         .sum();
     assert_eq!(skipped, 0, "{max}");
+    assert_eq!(max["drops"]["without_servo_step"], 0, "{max}");
 }

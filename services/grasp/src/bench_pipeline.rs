@@ -46,7 +46,7 @@ pub struct PipelineArgs {
     #[arg(long, default_value_t = 300)]
     pub frames: u64,
     /// Pair rates (Hz) to measure, comma separated; `max` (replay only): each pair is
-    /// sent when the previous one's arm command is out, so nothing can be dropped and
+    /// sent when the servo has stepped on the previous one, so nothing can be dropped and
     /// the rate reached is the pipeline's zero-drop capacity.
     #[arg(long, value_delimiter = ',', default_value = "30")]
     pub rates: Vec<String>,
@@ -150,8 +150,9 @@ pub struct Drops {
     pub pose_missing: [u64; 2],
     /// Poses reported with one side missing (a track came too late to pair).
     pub pose_one_side: u64,
-    /// Pairs that never led to an arm command.
-    pub without_command: u64,
+    /// Pairs the servo never stepped on (its status names the pair of every step;
+    /// a step may rightly send no velocity command, e.g. while the hand is unseen).
+    pub without_servo_step: u64,
 }
 
 impl Drops {
@@ -159,7 +160,7 @@ impl Drops {
         self.tracker_skipped.iter().sum::<u64>()
             + self.pose_missing.iter().sum::<u64>()
             + self.pose_one_side
-            + self.without_command
+            + self.without_servo_step
     }
 }
 
@@ -173,6 +174,7 @@ struct Tally {
     poses: [HashSet<u64>; 2],
     one_side: u64,
     commanded: HashSet<u64>,
+    stepped: HashSet<u64>,
     latency: LatencyProfile,
 }
 
@@ -207,6 +209,11 @@ impl Tally {
             self.commanded.insert(c.stamp.seq);
         }
     }
+    fn servo_step(&mut self, seq: u64, warmup: u64) {
+        if self.counted(seq, warmup) {
+            self.stepped.insert(seq);
+        }
+    }
     fn measured(&self) -> Measured {
         let missing =
             |s: &HashSet<u64>| self.pairs.iter().filter(|p| !s.contains(p)).count() as u64;
@@ -214,7 +221,7 @@ impl Tally {
             tracker_skipped: [0, 1, 2, 3].map(|i| missing(&self.tracks[i])),
             pose_missing: [0, 1].map(|k| missing(&self.poses[k])),
             pose_one_side: self.one_side,
-            without_command: missing(&self.commanded),
+            without_servo_step: missing(&self.stepped),
         };
         let mut t = self.pair_times.clone();
         t.sort_unstable();
@@ -278,6 +285,7 @@ pub fn observe(a: &ObserveArgs) -> Result<()> {
         bus.quiet_subscriber::<Pose3d>(topics::POSE_HAND)?,
     ];
     let cmds = bus.subscriber::<ArmVelocityCommand>(topics::ARM_VELOCITY)?;
+    let status = bus.quiet_subscriber::<messages::ServoStatus>(topics::SERVO_STATUS)?;
     let control = bus.control_listener()?;
     let mut tally = Tally::default();
     let (mut seen, mut last_seq) = (0u64, 0u64);
@@ -299,6 +307,9 @@ pub fn observe(a: &ObserveArgs) -> Result<()> {
             while let Some(m) = p.receive()? {
                 tally.pose(k, &m, a.warmup);
             }
+        }
+        while let Some(m) = status.receive()? {
+            tally.servo_step(m.stamp.seq, a.warmup);
         }
         Ok(())
     };
@@ -324,7 +335,7 @@ pub fn observe(a: &ObserveArgs) -> Result<()> {
             Wake::Missed(_) | Wake::Tick => drain_quiet(&mut tally)?,
         }
         let all_in = seen >= a.pairs
-            && (tally.commanded.contains(&last_seq)
+            && (tally.stepped.contains(&last_seq)
                 || last_activity.elapsed() > Duration::from_millis(500));
         let stalled = seen > 0 && last_activity.elapsed() > idle;
         let never = seen == 0 && start.elapsed() > Duration::from_secs(60);
@@ -370,7 +381,7 @@ fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -> Result<Me
     let pace = if rate > 0.0 {
         format!("\"--rate\", \"{rate}\"")
     } else {
-        "\"--as-fast-as-consumers\", \"--wait-for\", \"arm/velocity\"".to_string()
+        "\"--as-fast-as-consumers\", \"--wait-for\", \"servo/status\"".to_string()
     };
     match a.source.as_str() {
         "replay" => add(
@@ -452,7 +463,7 @@ fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -> Result<Me
         "observer",
         "grasp",
         format!(
-            "\"bench-observe\", \"--pairs\", \"{total}\", \"--warmup\", \"{}\", \"--out\", {:?}",
+            "\"bench-observe\", \"--pairs\", \"{total}\", \"--warmup\", \"{}\", \"--idle-ms\", \"4000\", \"--out\", {:?}",
             a.warmup,
             out.display().to_string()
         ),
@@ -482,6 +493,25 @@ fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -> Result<Me
     let mut stalls = Measured::empty();
     probe.finish(&mut stalls);
     let outcome = outcome?;
+    // Figures from a run that failed or restarted a stage would describe something else.
+    if !outcome.ending.success() {
+        bail!(
+            "the process run ended badly ({:?}): see the log above",
+            outcome.ending
+        );
+    }
+    if let Some(u) = outcome
+        .usage
+        .iter()
+        .find(|u| u.starts > 1 || u.failed_exits > 0)
+    {
+        bail!(
+            "{} failed during the run ({} starts, {} failed exits): see the log above",
+            u.name,
+            u.starts,
+            u.failed_exits
+        );
+    }
     let text = std::fs::read_to_string(&out).with_context(|| {
         format!(
             "the observer wrote no figures ({}): see the log above",
@@ -555,6 +585,8 @@ struct SimSource {
     tool: nalgebra::Isometry3<f64>,
     seed: u64,
     renderer: scene::Renderer,
+    /// Reused image buffers per camera (the camera renders into reused shared memory).
+    pool: [Vec<Arc<Vec<u8>>>; 2],
 }
 
 impl SimSource {
@@ -602,15 +634,17 @@ impl SimSource {
             tool: true_model.fk(&home),
             seed,
             renderer: scene::Renderer::new(),
+            pool: [Vec::new(), Vec::new()],
         })
     }
 
-    /// Renders pair `seq` as the camera does: capture stamp, then both images.
-    fn pair(&mut self, seq: u64) -> Result<[Frame; 2]> {
+    /// Renders pair `seq` as the camera does: capture stamp, then each image, handed
+    /// to `send` as soon as it is rendered (sg-camera publishes the left image before
+    /// rendering the right one).
+    fn pair(&mut self, seq: u64, mut send: impl FnMut(usize, Frame)) -> Result<()> {
         let capture_ns = bus::monotonic_ns();
         let (w, h) = (self.intr.width, self.intr.height);
         let stride = w * 3;
-        let mut out = Vec::with_capacity(2);
         for (k, (gcam, mcam)) in [
             (geometry::CameraId::Left, CameraId::Left),
             (geometry::CameraId::Right, CameraId::Right),
@@ -619,37 +653,49 @@ impl SimSource {
         .enumerate()
         {
             let pose = self.head.camera_pose(gcam, &self.joints)?;
-            let mut buf = vec![0u8; stride as usize * h as usize];
+            let len = stride as usize * h as usize;
+            let ring = &mut self.pool[k];
+            let slot = seq as usize % 8;
+            while ring.len() <= slot {
+                ring.push(Arc::new(vec![0u8; len]));
+            }
+            if Arc::get_mut(&mut ring[slot]).is_none() {
+                ring[slot] = Arc::new(vec![0u8; len]);
+            }
+            let Some(buf) = Arc::get_mut(&mut ring[slot]) else {
+                bail!("image buffer still in use");
+            };
             self.renderer.render(
                 &self.scene,
                 Some(&self.tool),
                 &pose,
                 &self.intr,
                 scene::frame_seed(self.seed, 2 * seq + k as u64),
-                &mut buf,
+                buf,
                 stride as usize,
             )?;
             let mut hj = [0.0; MAX_HEAD_JOINTS];
             hj[..4].copy_from_slice(&self.joints);
-            out.push(Frame {
-                header: FrameHeader {
-                    seq,
-                    capture_ns,
-                    publish_ns: bus::monotonic_ns(),
-                    width: w,
-                    height: h,
-                    stride,
-                    pixel_format: PixelFormat::Rgb8.code(),
-                    camera: mcam.code(),
-                    head_joint_count: 4,
-                    head_joints: hj,
+            send(
+                k,
+                Frame {
+                    header: FrameHeader {
+                        seq,
+                        capture_ns,
+                        publish_ns: bus::monotonic_ns(),
+                        width: w,
+                        height: h,
+                        stride,
+                        pixel_format: PixelFormat::Rgb8.code(),
+                        camera: mcam.code(),
+                        head_joint_count: 4,
+                        head_joints: hj,
+                    },
+                    pixels: ring[slot].clone(),
                 },
-                pixels: Arc::new(buf),
-            });
+            );
         }
-        let r = out.pop().context("two frames")?;
-        let l = out.pop().context("two frames")?;
-        Ok([l, r])
+        Ok(())
     }
 }
 
@@ -758,15 +804,13 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                             }
                             ts[i / 2].pairer.push(t, i % 2 == 0, now, &mut paired)
                         }
-                        Err(_) => {
-                            for t in ts.iter_mut() {
-                                t.pairer.expire(
-                                    if done { u64::MAX } else { now },
-                                    timeout_ns,
-                                    &mut paired,
-                                );
-                            }
-                        }
+                        Err(_) => {}
+                    }
+                    // Overdue sides are reported on every pass, as the service's tick
+                    // does, not only when the tracks pause; on shutdown all of them.
+                    for t in ts.iter_mut() {
+                        t.pairer
+                            .expire(if done { u64::MAX } else { now }, timeout_ns, &mut paired);
                     }
                     for p in paired.drain(..) {
                         let k = match &p {
@@ -825,15 +869,24 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                     Some(h) if out.phase == servo::Phase::GraspPreparation => h,
                     _ => target.as_ref().unwrap_or(&p),
                 };
+                tally.servo_step(src.stamp.seq, warmup);
                 let mut c = ArmVelocityCommand {
                     stamp: src.stamp,
                     stages: src.stages,
                     valid_for_ns: servo_cfg.command_valid_ns,
                     ..Default::default()
                 };
-                if let servo::ServoCommand::Velocity(t) = out.command {
-                    c.linear = t.linear.into();
-                    c.angular = t.angular.into();
+                match out.command {
+                    servo::ServoCommand::Velocity(t) => {
+                        c.linear = t.linear.into();
+                        c.angular = t.angular.into();
+                    }
+                    // The service sends a pose target, not a velocity command, here.
+                    servo::ServoCommand::PoseTarget(_) => {
+                        let _ = done_tx.send(c.stamp.seq);
+                        continue;
+                    }
+                    _ => {}
                 }
                 c.stages.set(Stage::Servo, bus::monotonic_ns());
                 tally.command(&c, warmup);
@@ -847,17 +900,30 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
     let total = a.frames + a.warmup;
     let start = Instant::now();
     let mut pair_log: Vec<(u64, u64)> = Vec::with_capacity(total as usize);
+    // The probe first: it must not inherit the stages' SCHED_FIFO.
+    let probe = StallProbe::start(stall_limit(rate))?;
     if rt.is_some() {
         set_thread_fifo(rt)?;
     }
     let cpu0 = thread_cpu_s();
-    let probe = StallProbe::start(stall_limit(rate))?;
     // Frame buffers are reused, like the camera's shared-memory samples: a fresh
     // allocation per frame would pay page faults the processes do not pay.
     const POOL: usize = 8;
     let mut pool: [Vec<Arc<Vec<u8>>>; 2] = [Vec::new(), Vec::new()];
     let mut newest_done: Option<u64> = None;
+    let send = |cam: usize, f: Frame| {
+        let f = Arc::new(f);
+        for (i, tx) in frame_txs.iter().enumerate() {
+            if i % 2 == cam {
+                let _ = tx.send(f.clone());
+            }
+        }
+    };
+    let signals = crate::supervisor::signal_channel()?;
     for n in 0..total {
+        if let Ok(sig) = signals.try_recv() {
+            bail!("interrupted by signal {sig}");
+        }
         // Recorded frames go into their buffers before the pair's time, as the replay
         // process does with its shared-memory loans.
         let staged = match &*source {
@@ -911,17 +977,16 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                 };
                 [mk()?, mk()?]
             }
-            (BaseSource::Sim(s), None) => s.pair(n)?,
+            (BaseSource::Sim(s), None) => {
+                s.pair(n, |cam, f| send(cam, f))?;
+                pair_log.push((n, bus::monotonic_ns()));
+                continue;
+            }
             (BaseSource::Pairs(_), None) => bail!("recorded pair {n} was not staged"),
         };
         pair_log.push((n, bus::monotonic_ns()));
         for (cam, f) in frames.into_iter().enumerate() {
-            let f = Arc::new(f);
-            for (i, tx) in frame_txs.iter().enumerate() {
-                if i % 2 == cam {
-                    let _ = tx.send(f.clone());
-                }
-            }
+            send(cam, f);
         }
     }
     let source_cpu = thread_cpu_s() - cpu0;
@@ -1150,8 +1215,8 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
         let d = &r.multi_process.drops;
         if d.total() > 0 {
             println!(
-                "drops at {} Hz (processes): trackers skipped {:?}, poses missing {:?}, one-sided poses {}, pairs without command {}",
-                r.rate_hz, d.tracker_skipped, d.pose_missing, d.pose_one_side, d.without_command
+                "drops at {} Hz (processes): trackers skipped {:?}, poses missing {:?}, one-sided poses {}, pairs the servo never stepped on {}",
+                r.rate_hz, d.tracker_skipped, d.pose_missing, d.pose_one_side, d.without_servo_step
             );
         }
     }

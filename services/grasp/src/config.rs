@@ -125,18 +125,21 @@ impl RunConfig {
                 for (k, v) in &vars {
                     *a = a.replace(&format!("{{{k}}}"), v);
                 }
-                if let Some(open) = a.find('{')
-                    && let Some(len) = a[open..].find('}')
-                {
-                    let name = &a[open + 1..open + len];
+                // Every `{identifier}` left is an error, wherever it came from.
+                let mut rest = a.as_str();
+                while let Some(open) = rest.find('{') {
+                    let tail = &rest[open + 1..];
+                    let Some(close) = tail.find('}') else { break };
+                    let name = &tail[..close];
                     if !name.is_empty()
                         && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
                     {
                         bail!(
-                            "{file}: process {:?} argument {a:?} uses {{{name}}}, which is neither `summary` nor in [vars]",
+                            "{file}: process {:?} argument {a:?} uses {{{name}}}, which is neither `summary` nor in [vars] (nor filled by a --var value)",
                             p.name
                         );
                     }
+                    rest = &tail[close + 1..];
                 }
             }
         }

@@ -30,9 +30,9 @@ pub const TF_TOPIC: &str = "/tf";
 /// A bus message type whose bytes may be recorded and read back.
 ///
 /// # Safety
-/// Implementors are `#[repr(C)]` structs of integers and floats only (no pointers, no
-/// padding-dependent invariants, every bit pattern valid), as every type in `messages`
-/// is by that crate's contract.
+/// Implementors are `#[repr(C)]` structs of integers and floats only: no pointers,
+/// every bit pattern valid, and no implicit padding (its bytes would be uninitialised
+/// when viewed as `&[u8]`; `messages` pins this with `messages_have_no_implicit_padding`).
 pub unsafe trait Recordable: Copy + Default + std::fmt::Debug + 'static {
     fn seq(&self) -> u64;
     fn time_ns(&self) -> u64;

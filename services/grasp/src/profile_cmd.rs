@@ -33,6 +33,10 @@ struct CpuWatch {
     pid: i32,
     first: ProcStat,
     last: ProcStat,
+    /// When `first` and `last` were read: a process that started or ended inside the
+    /// window is divided by its own part of it.
+    first_at: Instant,
+    last_at: Instant,
     usage: profile::cpu::CpuUsage,
 }
 
@@ -70,14 +74,18 @@ pub fn run(bus: &Bus, a: &ProfileArgs, duration: Duration) -> Result<()> {
                 continue;
             };
             let Some(st) = read_stat(pid) else { continue };
+            let now = Instant::now();
             let w = watches.entry(pid).or_insert_with(|| CpuWatch {
                 node: n.name.clone(),
                 pid,
                 first: st,
                 last: st,
+                first_at: now,
+                last_at: now,
                 usage: Default::default(),
             });
             w.last = st;
+            w.last_at = now;
             w.usage.see_core(st.processor);
         }
         Ok(())
@@ -138,7 +146,7 @@ pub fn run(bus: &Bus, a: &ProfileArgs, duration: Duration) -> Result<()> {
     let mut procs = Vec::new();
     for w in watches.values_mut() {
         w.usage.cpu_s = w.last.cpu_ticks().saturating_sub(w.first.cpu_ticks()) as f64 / hz;
-        w.usage.wall_s = wall;
+        w.usage.wall_s = w.last_at.duration_since(w.first_at).as_secs_f64();
         let cores: Vec<String> = w
             .usage
             .cores_seen

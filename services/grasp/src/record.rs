@@ -68,8 +68,17 @@ impl Sink {
             "none" => None,
             other => bail!("--compression {other:?}: expected lz4 or none"),
         };
-        let file =
-            File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+        // create_new: two recorders aimed at one file must not truncate each other.
+        let file = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .with_context(|| {
+                format!(
+                    "cannot create {} (left by an unfinished recording, or another recorder is writing it?)",
+                    path.display()
+                )
+            })?;
         let mut w = mcap::WriteOptions::new()
             .compression(compression)
             .profile("")
@@ -312,6 +321,10 @@ pub fn check(
 
 pub fn run(a: &RecordArgs) -> Result<()> {
     let (topics, part, head) = check(a)?;
+    if a.force && part.exists() {
+        std::fs::remove_file(&part)
+            .with_context(|| format!("--force: cannot remove {}", part.display()))?;
+    }
     let bus = Bus::open(&a.bus.options(), &format!("record-{}", std::process::id()))?;
     let taps: Vec<Box<dyn Tap>> = topics.iter().map(|t| tap(&bus, t)).collect::<Result<_>>()?;
     let mut sink = Sink::create(&part, &topics, &a.compression, head)?;

@@ -226,77 +226,93 @@ fn typed_pub(bus: &Bus, t: &'static Topic) -> Result<Box<dyn RawPub>> {
     })
 }
 
+/// One `--wait-for` topic: a subscriber whose messages name the frame they answer.
+trait AnswerTap {
+    fn listener(&self) -> &iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>;
+    /// Reads what arrived (recording it in `sink`); returns the newest frame sequence.
+    fn drain(&self, sink: Option<&mut crate::record::Sink>) -> Result<Option<u64>>;
+}
+
+struct Tap<T: mcapfmt::Recordable + iceoryx2::prelude::ZeroCopySend> {
+    sub: bus::Subscriber<T>,
+    topic: &'static str,
+    frame_seq: fn(&T) -> u64,
+}
+
+impl<T: mcapfmt::Recordable + iceoryx2::prelude::ZeroCopySend> AnswerTap for Tap<T> {
+    fn listener(&self) -> &iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service> {
+        self.sub.listener()
+    }
+    fn drain(&self, mut sink: Option<&mut crate::record::Sink>) -> Result<Option<u64>> {
+        let mut newest = None;
+        while let Some(m) = self.sub.receive()? {
+            let s = (self.frame_seq)(&m);
+            newest = Some(newest.map_or(s, |v: u64| v.max(s)));
+            if let Some(sink) = sink.as_deref_mut() {
+                sink.write_message(self.topic, &m)?;
+            }
+        }
+        Ok(newest)
+    }
+}
+
 /// Answers to the pairs sent, per `--wait-for` topic: the newest frame sequence seen.
 struct Answers {
-    tracks: Vec<(bus::Subscriber<EllipseTrack>, &'static str)>,
-    poses: Vec<(bus::Subscriber<Pose3d>, &'static str)>,
-    commands: Vec<(bus::Subscriber<messages::ArmVelocityCommand>, &'static str)>,
+    taps: Vec<Box<dyn AnswerTap>>,
     newest: Vec<Option<u64>>,
     sink: Option<crate::record::Sink>,
 }
 
 impl Answers {
     fn open(bus: &Bus, names: &[String], record: Option<&Path>) -> Result<Answers> {
-        let (mut tracks, mut poses, mut commands, mut all) =
-            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut taps: Vec<Box<dyn AnswerTap>> = Vec::new();
+        let mut all = Vec::new();
         for n in names {
             let t = topics::find(n).with_context(|| format!("--wait-for: unknown topic {n:?}"))?;
             all.push(t);
-            match t.kind {
-                Kind::EllipseTrack => {
-                    tracks.push((bus.subscriber::<EllipseTrack>(t.name)?, t.name))
-                }
-                Kind::Pose3d => poses.push((bus.subscriber::<Pose3d>(t.name)?, t.name)),
-                Kind::ArmVelocityCommand => commands.push((
-                    bus.subscriber::<messages::ArmVelocityCommand>(t.name)?,
-                    t.name,
-                )),
+            let name = t.name;
+            taps.push(match t.kind {
+                Kind::EllipseTrack => Box::new(Tap::<EllipseTrack> {
+                    sub: bus.subscriber(name)?,
+                    topic: name,
+                    frame_seq: |m| m.stamp.seq,
+                }),
+                Kind::Pose3d => Box::new(Tap::<Pose3d> {
+                    sub: bus.subscriber(name)?,
+                    topic: name,
+                    frame_seq: |m| m.stamp.seq,
+                }),
+                Kind::ArmVelocityCommand => Box::new(Tap::<messages::ArmVelocityCommand> {
+                    sub: bus.subscriber(name)?,
+                    topic: name,
+                    frame_seq: |m| m.stamp.seq,
+                }),
+                // The servo reports every step, whatever it commanded.
+                Kind::ServoStatus => Box::new(Tap::<messages::ServoStatus> {
+                    sub: bus.subscriber(name)?,
+                    topic: name,
+                    frame_seq: |m| m.stamp.seq,
+                }),
                 k => bail!(
-                    "--wait-for {}: a {k:?} topic carries no frame sequence; use tracks, poses or arm/velocity",
+                    "--wait-for {}: a {k:?} topic carries no frame sequence; use tracks, poses, arm/velocity or servo/status",
                     t.name
                 ),
-            }
+            });
         }
-        let n = tracks.len() + poses.len() + commands.len();
         let sink = match record {
             Some(p) => Some(crate::record::Sink::create(p, &all, "none", None)?),
             None => None,
         };
         Ok(Answers {
-            tracks,
-            poses,
-            commands,
-            newest: vec![None; n],
+            newest: vec![None; taps.len()],
+            taps,
             sink,
         })
     }
     fn drain(&mut self) -> Result<()> {
-        for (i, (s, topic)) in self.tracks.iter().enumerate() {
-            while let Some(m) = s.receive()? {
-                self.newest[i] = Some(self.newest[i].map_or(m.stamp.seq, |v| v.max(m.stamp.seq)));
-                if let Some(sink) = &mut self.sink {
-                    sink.write_message(topic, &m)?;
-                }
-            }
-        }
-        let k = self.tracks.len();
-        for (i, (s, topic)) in self.poses.iter().enumerate() {
-            while let Some(m) = s.receive()? {
-                let j = k + i;
-                self.newest[j] = Some(self.newest[j].map_or(m.stamp.seq, |v| v.max(m.stamp.seq)));
-                if let Some(sink) = &mut self.sink {
-                    sink.write_message(topic, &m)?;
-                }
-            }
-        }
-        let k = self.tracks.len() + self.poses.len();
-        for (i, (s, topic)) in self.commands.iter().enumerate() {
-            while let Some(m) = s.receive()? {
-                let j = k + i;
-                self.newest[j] = Some(self.newest[j].map_or(m.stamp.seq, |v| v.max(m.stamp.seq)));
-                if let Some(sink) = &mut self.sink {
-                    sink.write_message(topic, &m)?;
-                }
+        for (i, t) in self.taps.iter().enumerate() {
+            if let Some(s) = t.drain(self.sink.as_mut())? {
+                self.newest[i] = Some(self.newest[i].map_or(s, |v| v.max(s)));
             }
         }
         Ok(())
@@ -307,12 +323,7 @@ impl Answers {
     fn listeners(
         &self,
     ) -> Vec<&iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>> {
-        self.tracks
-            .iter()
-            .map(|s| s.0.listener())
-            .chain(self.poses.iter().map(|s| s.0.listener()))
-            .chain(self.commands.iter().map(|s| s.0.listener()))
-            .collect()
+        self.taps.iter().map(|t| t.listener()).collect()
     }
 }
 
@@ -468,6 +479,7 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
     };
     let start = Instant::now();
     let (mut pairs, mut unanswered, mut sent) = (0u64, 0u64, 0u64);
+    let mut stopped = false;
     let mut current: Option<u64> = None;
     'outer: for rep in 0..a.repeat as u64 {
         let seq_off = rep * (max_seq + 1);
@@ -488,6 +500,7 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
                 if deadline > Instant::now()
                     && !wait(&control, &mut answers, deadline, None, &mut unanswered)?
                 {
+                    stopped = true;
                     break 'outer;
                 }
                 let now = bus::monotonic_ns();
@@ -507,7 +520,10 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
             {
                 end += 1;
             }
-            let new_pair = current.is_none_or(|c| seq > c);
+            // A source that numbered again from zero (camera restart inside the
+            // recording) starts new pairs too.
+            let new_pair = current
+                .is_none_or(|c| seq > c || seq + stages::reconstruct::pairing::RESTART_GAP < c);
             if new_pair && a.max_pairs.is_some_and(|m| pairs >= m) {
                 break 'outer;
             }
@@ -539,6 +555,7 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
             if (deadline > Instant::now() || answer.is_some())
                 && !wait(&control, &mut answers, deadline, answer, &mut unanswered)?
             {
+                stopped = true;
                 break 'outer;
             }
             if new_pair {
@@ -566,7 +583,9 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
         }
     }
     // The last pair's answers, then a moment for whatever runs after the answers.
+    // After a stop (Ctrl-C, the supervisor) the consumers are going too: no waiting.
     if a.as_fast_as_consumers
+        && !stopped
         && let Some(last) = current
     {
         let give_up = Instant::now() + Duration::from_secs_f64(a.consumer_timeout);
@@ -579,13 +598,15 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
         )?;
     }
     let elapsed = start.elapsed().as_secs_f64();
-    wait(
-        &control,
-        &mut answers,
-        Instant::now() + Duration::from_millis(a.linger_ms),
-        None,
-        &mut 0,
-    )?;
+    if !stopped {
+        wait(
+            &control,
+            &mut answers,
+            Instant::now() + Duration::from_millis(a.linger_ms),
+            None,
+            &mut 0,
+        )?;
+    }
     tracing::info!(
         pairs,
         messages = sent,

@@ -49,6 +49,8 @@ struct Proc {
     restarts: u32,
     generation: u64,
     usage: profile::cpu::CpuUsage,
+    /// Exits with a failure status while the run went on (not during the stop).
+    failed_exits: u32,
 }
 
 /// CPU time of one configured process over the run (all its restarts), and the cores
@@ -62,6 +64,8 @@ pub struct ProcessUsage {
     pub wall_s: f64,
     pub cpu_percent: f64,
     pub cores_seen: std::collections::BTreeMap<String, u64>,
+    /// Exits with a failure status during the run (crashes, errors).
+    pub failed_exits: u32,
 }
 
 /// What `run` leaves: how it ended and what each process used.
@@ -168,6 +172,7 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
             restarts: 0,
             generation: 0,
             usage: Default::default(),
+            failed_exits: 0,
         })
         .collect();
     let bus_args = opts.to_args();
@@ -256,6 +261,7 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
             wall_s: p.usage.wall_s,
             cpu_percent: p.usage.percent(),
             cores_seen: p.usage.cores_seen.clone(),
+            failed_exits: p.failed_exits,
         })
         .collect();
     Ok(Outcome { ending, usage })
@@ -272,6 +278,9 @@ fn on_exit(p: &mut Proc, generation: u64, status: ExitStatus, cpu_s: f64) -> Opt
     };
     account(p, since, cpu_s);
     let success = status.success();
+    if !success {
+        p.failed_exits += 1;
+    }
     log(format!("{} exited ({})", p.spec.name, describe(status)));
     if p.spec.ends_run && (success || p.spec.restart == Restart::Never) {
         p.state = State::Exited;
@@ -395,9 +404,20 @@ fn spawn(
             Ok(())
         });
     }
-    let mut child: Child = cmd
-        .spawn()
-        .with_context(|| format!("cannot start {} ({})", spec.name, spec.binary.display()))?;
+    let mut child: Child = cmd.spawn().with_context(|| {
+        format!(
+            "cannot start {} ({}){}",
+            spec.name,
+            spec.binary.display(),
+            match (spec.rt_priority, spec.core) {
+                (Some(p), _) => format!(
+                    " — rt_priority = {p} needs SCHED_FIFO rights (CAP_SYS_NICE or an rtprio limit)"
+                ),
+                (None, Some(c)) => format!(" — core = {c} may be outside this process's CPU set"),
+                _ => String::new(),
+            }
+        )
+    })?;
     let pid = child.id() as i32;
     p.generation += 1;
     let generation = p.generation;
@@ -566,7 +586,20 @@ fn stop_all(
 }
 
 /// SIGINT, SIGTERM and SIGHUP as channel messages, so the main loop waits on one select.
-fn signal_channel() -> Result<Receiver<i32>> {
+///
+/// Installed once per process and shared: `grasp bench pipeline` runs the supervisor
+/// several times, and a second installation would leave the first one's (dropped)
+/// handler swallowing the signals.
+pub fn signal_channel() -> Result<Receiver<i32>> {
+    static CHANNEL: std::sync::OnceLock<Receiver<i32>> = std::sync::OnceLock::new();
+    if let Some(rx) = CHANNEL.get() {
+        return Ok(rx.clone());
+    }
+    let rx = install_signal_channel()?;
+    Ok(CHANNEL.get_or_init(|| rx).clone())
+}
+
+fn install_signal_channel() -> Result<Receiver<i32>> {
     let (tx, rx) = crossbeam_channel::bounded(8);
     let mut signals =
         signal_hook::iterator::Signals::new([libc::SIGINT, libc::SIGTERM, libc::SIGHUP])

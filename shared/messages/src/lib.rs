@@ -232,6 +232,8 @@ pub struct EllipseTrack {
     pub axis_p1: [f64; 2],
     pub axis_p2: [f64; 2],
     pub head_joint_count: u32,
+    /// Explicit, so the struct has no implicit padding: recordings copy its bytes.
+    pub _pad: u32,
     /// Copied from the frame so the reconstructor needs nothing else.
     pub head_joints: [f64; MAX_HEAD_JOINTS],
 }
@@ -452,6 +454,37 @@ mod tests {
         ] {
             assert_eq!(a, 8);
         }
+    }
+
+    // Recordings and replays copy messages as bytes (services/grasp/src/mcapfmt.rs):
+    // implicit padding would be uninitialised memory in every file.
+    #[test]
+    fn messages_have_no_implicit_padding() {
+        use std::mem::offset_of;
+        assert_eq!(
+            offset_of!(EllipseTrack, _pad),
+            offset_of!(EllipseTrack, head_joint_count) + 4
+        );
+        assert_eq!(
+            offset_of!(EllipseTrack, head_joints),
+            offset_of!(EllipseTrack, _pad) + 4
+        );
+        assert_eq!(offset_of!(FrameHeader, head_joints), 48);
+        assert_eq!(
+            offset_of!(Pose3d, residual_px),
+            offset_of!(Pose3d, _pad) + 4
+        );
+        assert_eq!(
+            offset_of!(ArmState, last_command_stamp),
+            offset_of!(ArmState, _pad) + 4
+        );
+        assert_eq!(offset_of!(ServoStatus, _pad) + 4, size_of::<ServoStatus>());
+        assert_eq!(offset_of!(HeadState, joints), 24);
+        assert_eq!(offset_of!(HeadCommand, joints), 24);
+        assert_eq!(
+            offset_of!(GripperCommand, _pad) + 4,
+            size_of::<GripperCommand>()
+        );
     }
 
     #[test]

@@ -14,6 +14,10 @@ pub enum Paired {
 /// Most frames waiting for their other side; older ones are reported missing.
 const MAX_PENDING: usize = 32;
 
+/// A sequence number this far below the newest one reported is not a late side but a
+/// source that started numbering again (a restarted camera, a second replay).
+pub const RESTART_GAP: u64 = 300;
+
 #[derive(Default)]
 pub struct Pairer {
     pending: BTreeMap<u64, (Option<EllipseTrack>, Option<EllipseTrack>, u64)>,
@@ -28,6 +32,14 @@ impl Pairer {
     /// frames arrive in order per side, so their other side will not come any more.
     pub fn push(&mut self, t: EllipseTrack, left: bool, now_ns: u64, out: &mut Vec<Paired>) {
         let seq = t.stamp.seq;
+        if self.done_upto.is_some_and(|d| seq + RESTART_GAP < d) {
+            // What waits belongs to the old numbering: report it, then start over.
+            let old: Vec<u64> = self.pending.keys().copied().collect();
+            for k in old {
+                self.report(k, out);
+            }
+            self.done_upto = None;
+        }
         if self.done_upto.is_some_and(|d| seq <= d) && !self.pending.contains_key(&seq) {
             return;
         }
@@ -120,5 +132,29 @@ mod tests {
         p.push(t(3), true, 210, &mut out);
         p.expire(1_000, 100, &mut out);
         assert!(out.is_empty(), "{out:?}");
+    }
+
+    #[test]
+    fn a_source_that_numbers_again_from_zero_is_paired_again() {
+        let mut p = Pairer::default();
+        let mut out = Vec::new();
+        for seq in 4990..5000 {
+            p.push(t(seq), true, 0, &mut out);
+            p.push(t(seq), false, 0, &mut out);
+        }
+        out.clear();
+        // The camera restarted: its numbering begins again.
+        p.push(t(0), true, 0, &mut out);
+        p.push(t(0), false, 0, &mut out);
+        assert!(
+            matches!(out.as_slice(), [Paired::Both(l, _)] if l.stamp.seq == 0),
+            "{out:?}"
+        );
+        // A merely late side (within the gap) is still dropped.
+        out.clear();
+        p.push(t(1), true, 0, &mut out);
+        p.push(t(1), false, 0, &mut out);
+        p.push(t(1), true, 0, &mut out);
+        assert_eq!(out.len(), 1);
     }
 }
