@@ -381,7 +381,10 @@ fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -> Result<Me
     let pace = if rate > 0.0 {
         format!("\"--rate\", \"{rate}\"")
     } else {
-        "\"--as-fast-as-consumers\", \"--wait-for\", \"servo/status\"".to_string()
+        // The previous pair is done when both its poses are out and the servo has
+        // stepped on it.
+        "\"--as-fast-as-consumers\", \"--wait-for\", \"pose/object,pose/hand,servo/status\""
+            .to_string()
     };
     match a.source.as_str() {
         "replay" => add(
@@ -847,8 +850,15 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                 ..Tally::default()
             };
             let (mut target, mut hand): (Option<Pose3d>, Option<Pose3d>) = (None, None);
+            let mut newest_pose = [None::<u64>; 2];
             while let Ok((k, p)) = pose_rx.recv() {
                 tally.pose(k, &p, warmup);
+                newest_pose[k] = Some(newest_pose[k].map_or(p.stamp.seq, |v| v.max(p.stamp.seq)));
+                // `max`: a pair is done when both its poses are in and the servo stepped.
+                let both = match newest_pose {
+                    [Some(a), Some(b)] => Some(a.min(b)),
+                    _ => None,
+                };
                 if k == 0 {
                     target = Some(p)
                 } else {
@@ -883,14 +893,18 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                     }
                     // The service sends a pose target, not a velocity command, here.
                     servo::ServoCommand::PoseTarget(_) => {
-                        let _ = done_tx.send(c.stamp.seq);
+                        if let Some(d) = both {
+                            let _ = done_tx.send(d);
+                        }
                         continue;
                     }
                     _ => {}
                 }
                 c.stages.set(Stage::Servo, bus::monotonic_ns());
                 tally.command(&c, warmup);
-                let _ = done_tx.send(c.stamp.seq);
+                if let Some(d) = both {
+                    let _ = done_tx.send(d);
+                }
             }
             Ok((tally, thread_cpu_s()))
         },
