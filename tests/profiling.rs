@@ -4,8 +4,17 @@
 
 use stereograsp_tests::*;
 
+/// Both tests run a whole pipeline and measure it: on a 2-core machine they must not
+/// run at the same time, or each measures the other's load.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn exclusive() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 #[test]
 fn profile_and_trace_see_every_stage_of_a_replayed_run() {
+    let _one = exclusive();
     let d = Domain::new("prof");
     let rec = d.record_sim(2);
     let cfg = d.repo_run_config("replay.toml", |t| t);
@@ -125,6 +134,7 @@ fn profile_and_trace_see_every_stage_of_a_replayed_run() {
 
 #[test]
 fn bench_pipeline_measures_processes_against_one_process() {
+    let _one = exclusive();
     let d = Domain::new("bench");
     let rec = d.record_sim(2);
     let json = d.dir.join("pipeline.json");
