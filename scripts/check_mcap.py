@@ -103,6 +103,13 @@ def main(path):
             problems.append("no /tf transforms (poses)")
         if "--cameras" in sys.argv and camera_tf == 0:
             problems.append("no world -> camera_left transform on /tf (recorded with --head-config?)")
+        if "--cameras" in sys.argv:
+            for side in ("left", "right"):
+                c = by_topic.get(f"/camera/{side}/calibration")
+                if c is None or schemas[c.schema_id].name != "foxglove.CameraCalibration":
+                    problems.append(f"no foxglove.CameraCalibration on /camera/{side}/calibration")
+                elif counts.get(c.topic, 0) == 0:
+                    problems.append(f"/camera/{side}/calibration has no messages")
     print(f"check_mcap: {path}: {summary.statistics.message_count} messages, "
           f"{len(channels)} channels, {len(headers)} frames, {tf} transform messages "
           f"({camera_tf} with the cameras)")

@@ -267,6 +267,30 @@ pub fn camera_transforms(head: &geometry::HeadModel, raw: &[u8]) -> Option<Frame
     Some(FrameTransforms { transforms: out })
 }
 
+/// Pinhole calibration of one camera (no distortion: the simulator has none), so
+/// Foxglove can project the 3D scene into the image and draw the camera's frustum.
+pub fn calibration(
+    head: &geometry::HeadModel,
+    cam: geometry::CameraId,
+    frame_id: &str,
+    ns: u64,
+) -> foxglove::messages::CameraCalibration {
+    let i = head.intrinsics(cam);
+    foxglove::messages::CameraCalibration {
+        timestamp: Some(stamp(ns)),
+        frame_id: frame_id.into(),
+        width: i.width,
+        height: i.height,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: vec![i.fx, 0.0, i.cx, 0.0, i.fy, i.cy, 0.0, 0.0, 1.0],
+        r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: vec![
+            i.fx, 0.0, i.cx, 0.0, 0.0, i.fy, i.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ],
+    }
+}
+
 /// The head model of a camera config's `[head]` table (config/camera.toml), for
 /// [`camera_transforms`].
 pub fn head_from_config(path: &std::path::Path) -> Result<geometry::HeadModel> {

@@ -50,6 +50,8 @@ pub struct Sink {
     images: HashMap<&'static str, u16>,
     tf: Option<u16>,
     head: Option<geometry::HeadModel>,
+    /// `/camera/{left,right}/calibration`, with a head model and the head state.
+    calibration: Option<[u16; 2]>,
     buf: Vec<u8>,
     pub counts: BTreeMap<&'static str, u64>,
     pub gaps: BTreeMap<&'static str, u64>,
@@ -121,7 +123,19 @@ impl Sink {
                 tf = Some(w.add_channel(sid, mcapfmt::TF_TOPIC, "protobuf", &BTreeMap::new())?);
             }
         }
+        let mut calibration = None;
+        if head.is_some() && topics.iter().any(|t| t.name == topics::HEAD_STATE) {
+            let s = foxglove::messages::CameraCalibration::get_schema()
+                .context("CameraCalibration schema")?;
+            let sid = w.add_schema(&s.name, &s.encoding, &s.data)?;
+            let none = BTreeMap::new();
+            calibration = Some([
+                w.add_channel(sid, "/camera/left/calibration", "protobuf", &none)?,
+                w.add_channel(sid, "/camera/right/calibration", "protobuf", &none)?,
+            ]);
+        }
         Ok(Sink {
+            calibration,
             w,
             raw,
             images,
@@ -169,6 +183,20 @@ impl Sink {
                 &Self::header(tf_id, m.seq(), now, m.time_ns()),
                 &self.buf,
             )?;
+        }
+        if let (Some(ids), Some(head), topics::HEAD_STATE) = (self.calibration, &self.head, topic) {
+            for (id, (cam, name)) in ids.into_iter().zip([
+                (geometry::CameraId::Left, "camera_left"),
+                (geometry::CameraId::Right, "camera_right"),
+            ]) {
+                let c = mcapfmt::calibration(head, cam, name, m.time_ns());
+                self.buf.clear();
+                c.encode(&mut self.buf)?;
+                self.w.write_to_known_channel(
+                    &Self::header(id, m.seq(), now, m.time_ns()),
+                    &self.buf,
+                )?;
+            }
         }
         self.count(topic, m.seq());
         Ok(())
