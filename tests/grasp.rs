@@ -62,7 +62,9 @@ fn the_closed_loop_converges_where_the_open_loop_misses() {
     assert_eq!(closed["outcome"], "converged", "{closed}");
     assert!(f(&closed, "/final_position_error_m") <= 0.01, "{closed}");
     assert!(f(&closed, "/final_angle_error_deg") <= 3.0, "{closed}");
-    assert!(f(&closed, "/target/position_error_m") <= 0.005, "{closed}");
+    // The last single-frame estimate: 3–5 mm run to run at 1.3 m (5.08 mm seen once);
+    // a broken reconstruction is centimetres off.
+    assert!(f(&closed, "/target/position_error_m") <= 0.008, "{closed}");
     assert!(f(&closed, "/target/axis_error_deg") <= 2.0, "{closed}");
     for k in ["left/object", "right/object", "left/hand", "right/hand"] {
         // A frame or two may be lost while the hand passes close to the target.
