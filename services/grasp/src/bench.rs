@@ -42,6 +42,11 @@ pub struct TransportArgs {
     /// Pin sender and receiver to these cores, e.g. 0,1.
     #[arg(long, value_delimiter = ',')]
     cores: Option<Vec<usize>>,
+    /// How the iceoryx2 receiver waits: `waitset` (as every service does) or `listener`
+    /// (blocking on the topic's listener alone), to tell the WaitSet's share of a
+    /// wake-up from the event's.
+    #[arg(long, default_value = "waitset")]
+    peer_wait: String,
 }
 
 #[derive(clap::Args, Debug)]
@@ -52,6 +57,8 @@ pub struct PeerArgs {
     size: usize,
     #[arg(long)]
     socket: Option<PathBuf>,
+    #[arg(long, default_value = "waitset")]
+    wait: String,
     #[command(flatten)]
     bus: bus::cli::BusArgs,
 }
@@ -266,6 +273,8 @@ fn run_iceoryx(a: &TransportArgs, size: usize) -> Result<Histogram<u64>> {
                 size.to_string(),
                 "--bus-prefix".into(),
                 prefix.clone(),
+                "--wait".into(),
+                a.peer_wait.clone(),
             ],
         )?;
         let result = (|| -> Result<Histogram<u64>> {
@@ -384,22 +393,39 @@ pub fn peer(a: &PeerArgs) -> Result<()> {
                 seq: u64::MAX,
                 capture_ns: 0,
             })?;
-            EventLoop::new()
-                .input(frames.listener(), None)
-                .run(|w| -> Result<Flow> {
-                    if let Wake::Input(_) = w {
-                        while let Some(sample) = frames.receive()? {
-                            let t1 = bus::monotonic_ns();
-                            let seq = sample.user_header().seq;
-                            drop(sample);
-                            acks.send(Stamp {
-                                seq,
-                                capture_ns: t1,
-                            })?;
-                        }
-                    }
-                    Ok(Flow::Continue)
-                })?;
+            let answer = || -> Result<()> {
+                while let Some(sample) = frames.receive()? {
+                    let t1 = bus::monotonic_ns();
+                    let seq = sample.user_header().seq;
+                    drop(sample);
+                    acks.send(Stamp {
+                        seq,
+                        capture_ns: t1,
+                    })?;
+                }
+                Ok(())
+            };
+            match a.wait.as_str() {
+                "waitset" => {
+                    EventLoop::new()
+                        .input(frames.listener(), None)
+                        .run(|w| -> Result<Flow> {
+                            if let Wake::Input(_) = w {
+                                answer()?;
+                            }
+                            Ok(Flow::Continue)
+                        })?;
+                }
+                // Measurement only: the receiver is killed when the bench ends.
+                "listener" => loop {
+                    frames
+                        .listener()
+                        .blocking_wait(|_| {})
+                        .map_err(|e| anyhow::anyhow!("listener wait: {e:?}"))?;
+                    answer()?;
+                },
+                w => bail!("--wait {w:?}: expected waitset or listener"),
+            }
             Ok(())
         }
         "unix-socket" => {
