@@ -8,28 +8,15 @@ use stereograsp_tests::*;
 fn run_with_summary(d: &Domain, name: &str) -> serde_json::Value {
     let summary = d.dir.join(format!("{name}.json"));
     let cfg = d.repo_run_config(name, |t| t);
-    let mut child = std::process::Command::new(bin("grasp"))
-        .arg("run")
-        .arg(&cfg)
-        .arg("--summary")
-        .arg(&summary)
-        .stdin(std::process::Stdio::null())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let end = std::time::Instant::now() + Duration::from_secs(150);
-    while child.try_wait().unwrap().is_none() {
-        assert!(std::time::Instant::now() < end, "{name} did not finish");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    let out = child.wait_with_output().unwrap();
-    let log = format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
+    let log = grasp_run_ok(
+        &[
+            cfg.to_str().unwrap(),
+            "--summary",
+            summary.to_str().unwrap(),
+        ],
+        name,
+        Duration::from_secs(150),
     );
-    assert!(out.status.success(), "{name} failed:\n{log}");
     let text = std::fs::read_to_string(&summary).unwrap_or_else(|_| panic!("no summary:\n{log}"));
     serde_json::from_str(&text).unwrap()
 }

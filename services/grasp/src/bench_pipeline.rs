@@ -481,16 +481,7 @@ fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -> Result<Me
     );
     let cfg_path = scratch.join(format!("pipeline-{k}.toml"));
     std::fs::write(&cfg_path, &text)?;
-    let exe_dir = std::env::current_exe()?
-        .parent()
-        .map(|p| p.to_path_buf())
-        .unwrap_or_default();
-    let dirs = [exe_dir];
-    let host = config::Host {
-        cpus: config::host_cpus(),
-        search_dirs: &dirs,
-    };
-    let cfg = config::load(&cfg_path, &host)?;
+    let cfg = config::load_for_this_host(&cfg_path)?;
     let probe = StallProbe::start(stall_limit(rate))?;
     let outcome = crate::supervisor::run(&cfg);
     let mut stalls = Measured::empty();

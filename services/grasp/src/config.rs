@@ -158,6 +158,20 @@ pub struct Host<'a> {
     pub search_dirs: &'a [PathBuf],
 }
 
+/// [`load`] on this machine, binaries looked up beside the running `grasp` first.
+pub fn load_for_this_host(path: &Path) -> Result<RunConfig> {
+    let exe_dir = std::env::current_exe()?
+        .parent()
+        .map(|p| p.to_path_buf())
+        .unwrap_or_default();
+    let dirs = [exe_dir];
+    let host = Host {
+        cpus: host_cpus(),
+        search_dirs: &dirs,
+    };
+    load(path, &host)
+}
+
 pub fn load(path: &Path, host: &Host<'_>) -> Result<RunConfig> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read run config {}", path.display()))?;

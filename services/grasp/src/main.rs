@@ -143,16 +143,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             vars,
             trace,
         } => {
-            let exe_dir = std::env::current_exe()?
-                .parent()
-                .map(|p| p.to_path_buf())
-                .unwrap_or_default();
-            let dirs = [exe_dir];
-            let host = config::Host {
-                cpus: config::host_cpus(),
-                search_dirs: &dirs,
-            };
-            let mut cfg = config::load(&config, &host)?;
+            let mut cfg = config::load_for_this_host(&config)?;
             if let Some(p) = bus_prefix {
                 bus::validate_prefix(&p)?;
                 cfg.prefix = p;
