@@ -77,12 +77,28 @@ fn a_recording_replays_identically_twice_without_camera_or_simulator() {
     let d = Domain::new("replay");
     let rec = d.record_sim(2);
     let recorded = raw_messages(&rec);
-    let pairs = recorded[topics::CAMERA_LEFT].len();
+    // The recording may stop between a pair's two images: replay sends whole pairs.
+    let (left, right) = (
+        recorded[topics::CAMERA_LEFT].len(),
+        recorded[topics::CAMERA_RIGHT].len(),
+    );
+    assert!(
+        left.abs_diff(right) <= 1,
+        "{left} left vs {right} right frames"
+    );
+    let seqs = |t: &str| -> std::collections::HashSet<u64> {
+        recorded[t]
+            .iter()
+            .map(|b| pod::<messages::FrameHeader>(b).seq)
+            .collect()
+    };
+    let pairs = seqs(topics::CAMERA_LEFT)
+        .intersection(&seqs(topics::CAMERA_RIGHT))
+        .count();
     assert!(
         pairs >= 30,
         "2 s at 30 Hz should give ~60 pairs, got {pairs}"
     );
-    assert_eq!(recorded[topics::CAMERA_RIGHT].len(), pairs);
     assert!(
         !recorded[topics::POSE_OBJECT].is_empty(),
         "poses are recorded too"

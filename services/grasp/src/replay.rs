@@ -86,6 +86,9 @@ pub struct Loaded {
     items: Vec<Item>,
     pub frames: usize,
     pub unpaired_images: usize,
+    /// Frames left out because their stereo partner is not in the file (a recording
+    /// that ended, or started, between the two images of a pair).
+    pub half_pairs: usize,
 }
 
 /// Reads `path` and keeps the raw messages of `want` (frames joined with their images).
@@ -160,11 +163,36 @@ fn load(path: &Path, want: &[&'static Topic]) -> Result<Loaded> {
             });
         }
     }
+    // With both cameras selected, only whole pairs are replayed: a lone image would
+    // leave the other camera's consumers waiting for a frame that never comes.
+    let mut half_pairs = 0;
+    let both = [topics::CAMERA_LEFT, topics::CAMERA_RIGHT];
+    if both.iter().all(|c| want.iter().any(|t| t.name == *c)) {
+        let seqs = |cam: &str| -> std::collections::HashSet<u64> {
+            items
+                .iter()
+                .filter(|i| i.topic.name == cam)
+                .filter_map(|i| match &i.payload {
+                    Payload::Frame { header, .. } => Some(header.seq),
+                    _ => None,
+                })
+                .collect()
+        };
+        let (l, r) = (seqs(topics::CAMERA_LEFT), seqs(topics::CAMERA_RIGHT));
+        let before = items.len();
+        items.retain(|i| match &i.payload {
+            Payload::Frame { header, .. } => l.contains(&header.seq) && r.contains(&header.seq),
+            _ => true,
+        });
+        half_pairs = before - items.len();
+        frames -= half_pairs;
+    }
     items.sort_by_key(|i| i.log_ns);
     Ok(Loaded {
         items,
         frames,
         unpaired_images: unpaired + pending.len(),
+        half_pairs,
     })
 }
 
@@ -467,7 +495,7 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
     }
     tracing::info!(
         file = %a.input.display(), frames = loaded.frames, messages = loaded.items.len(),
-        unpaired_images = loaded.unpaired_images, rate = ?rate, consumers = a.as_fast_as_consumers,
+        unpaired_images = loaded.unpaired_images, half_pairs = loaded.half_pairs, rate = ?rate, consumers = a.as_fast_as_consumers,
         "replaying"
     );
     let t0 = loaded.items[0].log_ns;
