@@ -90,7 +90,8 @@ fn profile_and_trace_see_every_stage_of_a_replayed_run() {
             )
         })
         .collect();
-    let count = |process: &str, span: &str| {
+    // The complete ("X") events of one span name in one process's track.
+    let spans = |process: &str, span: &str| -> Vec<&serde_json::Value> {
         events
             .iter()
             .filter(|e| e["ph"] == "X" && e["name"] == span)
@@ -99,8 +100,9 @@ fn profile_and_trace_see_every_stage_of_a_replayed_run() {
                     .get(&e["pid"].as_i64().unwrap())
                     .is_some_and(|n| n == process)
             })
-            .count()
+            .collect()
     };
+    let count = |process: &str, span: &str| spans(process, span).len();
     for tracker in [
         "tracker-left-object",
         "tracker-right-object",
@@ -118,14 +120,8 @@ fn profile_and_trace_see_every_stage_of_a_replayed_run() {
     assert!(count("replay", "replay_publish") >= 40);
     // One clock: a tracker's span for a frame starts after the replay published it.
     let first = |process: &str, span: &str| {
-        events
+        spans(process, span)
             .iter()
-            .filter(|e| e["ph"] == "X" && e["name"] == span)
-            .filter(|e| {
-                names
-                    .get(&e["pid"].as_i64().unwrap())
-                    .is_some_and(|n| n == process)
-            })
             .map(|e| e["ts"].as_f64().unwrap())
             .fold(f64::INFINITY, f64::min)
     };

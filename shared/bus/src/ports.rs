@@ -174,29 +174,23 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> QuietSubscriber<T> {
     }
 }
 
-/// Subscriber of a fixed-size message type `T` with its wake-up listener.
+/// Subscriber of a fixed-size message type `T` with its wake-up listener: a
+/// [`QuietSubscriber`] plus the listener its publishers notify.
 pub struct Subscriber<T: ZeroCopySend + Debug + Copy + 'static> {
-    subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>,
+    inner: QuietSubscriber<T>,
     listener: Listener<ipc::Service>,
-    topic: String,
 }
 
 impl<T: ZeroCopySend + Debug + Copy + 'static> Subscriber<T> {
     pub(crate) fn create(node: &Node<ipc::Service>, topic: &str) -> Result<Self> {
-        let svc = message_service::<T>(node, topic)?;
-        let subscriber = svc
-            .subscriber_builder()
-            .create()
-            .map_err(|e| port_err(topic, "subscriber", e))?;
         Ok(Subscriber {
-            subscriber,
+            inner: QuietSubscriber::create(node, topic)?,
             listener: listener(node, topic)?,
-            topic: topic.to_string(),
         })
     }
 
     pub fn topic(&self) -> &str {
-        &self.topic
+        &self.inner.topic
     }
 
     pub fn listener(&self) -> &Listener<ipc::Service> {
@@ -205,11 +199,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Subscriber<T> {
 
     /// The next message, if any, copied out of shared memory.
     pub fn receive(&self) -> Result<Option<T>> {
-        Ok(self
-            .subscriber
-            .receive()
-            .map_err(|e| io_err(&self.topic, "receive", e))?
-            .map(|s| *s.payload()))
+        self.inner.receive()
     }
 
     /// Every pending message, oldest first.
