@@ -929,8 +929,15 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
         if let Ok(sig) = signals.try_recv() {
             bail!("interrupted by signal {sig}");
         }
-        // Recorded frames go into their buffers before the pair's time, as the replay
-        // process does with its shared-memory loans.
+        let due = (rate > 0.0).then(|| start + Duration::from_secs_f64(n as f64 / rate));
+        // Recorded frames go into their buffers shortly before the pair's time, as the
+        // replay process does with its shared-memory loans.
+        if let Some(d) = due
+            .and_then(|d| d.checked_sub(crate::replay::STAGE_LEAD))
+            .and_then(|at| at.checked_duration_since(Instant::now()))
+        {
+            std::thread::sleep(d);
+        }
         let staged = match &*source {
             BaseSource::Pairs(p) => {
                 let pair = &p[n as usize % p.len()];
@@ -951,8 +958,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
             }
             BaseSource::Sim(_) => None,
         };
-        if rate > 0.0 {
-            let due = start + Duration::from_secs_f64(n as f64 / rate);
+        if let Some(due) = due {
             if let Some(d) = due.checked_duration_since(Instant::now()) {
                 std::thread::sleep(d);
             }

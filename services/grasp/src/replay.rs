@@ -19,6 +19,10 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+/// How long before a pair's time its images are copied into their buffers (the
+/// one-process baseline of `grasp bench pipeline` stages its copies the same way).
+pub const STAGE_LEAD: Duration = Duration::from_millis(2);
+
 #[derive(clap::Args, Debug)]
 pub struct ReplayArgs {
     /// Recording made by `grasp record`.
@@ -555,8 +559,24 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
             if new_pair && a.max_pairs.is_some_and(|m| pairs >= m) {
                 break 'outer;
             }
+            let deadline = match rate {
+                Some(r) if new_pair => start + Duration::from_secs_f64(pairs as f64 / r),
+                Some(_) => Instant::now(),
+                // As fast as the consumers allow: no clock, only their answers.
+                None if a.as_fast_as_consumers => Instant::now(),
+                None => start + Duration::from_nanos(it.log_ns - t0 + time_off),
+            };
             // Like a camera driver, the images are in the buffers before the frame is
-            // announced: copy now, stamp and send at the pair's time.
+            // announced: copy shortly before the pair's time, stamp and send at it. Not
+            // right after the previous pair: the copy holds a core for a few hundred
+            // µs, which the consumers of that pair may still need.
+            if let Some(stage_at) = deadline.checked_sub(STAGE_LEAD)
+                && stage_at > Instant::now()
+                && !wait(&control, &mut answers, stage_at, None, &mut unanswered)?
+            {
+                stopped = true;
+                break 'outer;
+            }
             let mut loans = Vec::with_capacity(end - idx);
             for item in &items[idx..end] {
                 if let Payload::Frame { header: h, pixels } = &item.payload {
@@ -566,13 +586,6 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
                     loans.push((loan, *h));
                 }
             }
-            let deadline = match rate {
-                Some(r) if new_pair => start + Duration::from_secs_f64(pairs as f64 / r),
-                Some(_) => Instant::now(),
-                // As fast as the consumers allow: no clock, only their answers.
-                None if a.as_fast_as_consumers => Instant::now(),
-                None => start + Duration::from_nanos(it.log_ns - t0 + time_off),
-            };
             let answer = match (new_pair && a.as_fast_as_consumers, current) {
                 (true, Some(prev)) => Some((
                     prev,
