@@ -47,6 +47,11 @@ pub struct TransportArgs {
     /// wake-up from the event's.
     #[arg(long, default_value = "waitset")]
     peer_wait: String,
+    /// Hold a CPU wake-up latency request (µs) while measuring, both transports alike
+    /// (0 = idle cores poll instead of halting). Needs write access to
+    /// /dev/cpu_dma_latency (root).
+    #[arg(long, value_name = "US", value_parser = clap::value_parser!(u32).range(0..=2_000_000))]
+    cpu_dma_latency: Option<u32>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -79,6 +84,7 @@ struct Report {
     rate_hz: f64,
     count: u64,
     warmup: u64,
+    cpu_dma_latency_us: Option<u32>,
     method: &'static str,
     rows: Vec<Row>,
 }
@@ -102,6 +108,10 @@ pub fn transport(a: &TransportArgs) -> Result<()> {
         }
         pin_self(c[0])?;
     }
+    let _latency = match a.cpu_dma_latency {
+        Some(us) => Some(crate::pmqos::hold(us).context("--cpu-dma-latency")?),
+        None => None,
+    };
     let mut rows = Vec::new();
     for &size in &a.sizes {
         for t in ["iceoryx2", "unix-socket"] {
@@ -132,6 +142,7 @@ pub fn transport(a: &TransportArgs) -> Result<()> {
             rate_hz: a.rate_hz,
             count: a.count,
             warmup: a.warmup,
+            cpu_dma_latency_us: a.cpu_dma_latency,
             method: "one-way CLOCK_MONOTONIC latency, sender stamps before send, receiver stamps when the frame is usable; acknowledged before the next send",
             rows,
         };
@@ -144,8 +155,12 @@ pub fn transport(a: &TransportArgs) -> Result<()> {
 
 fn print_table(a: &TransportArgs, rows: &[Row]) {
     println!(
-        "transport latency, one way, {} messages per row at {} Hz (after {} warm-up)",
-        a.count, a.rate_hz, a.warmup
+        "transport latency, one way, {} messages per row at {} Hz (after {} warm-up){}",
+        a.count,
+        a.rate_hz,
+        a.warmup,
+        a.cpu_dma_latency
+            .map_or(String::new(), |us| format!(", cpu_dma_latency {us} µs"))
     );
     println!(
         "{:>10} | {:>10} {:>10} {:>10} | {:>10} {:>10} {:>10} | {:>7} {:>7}",

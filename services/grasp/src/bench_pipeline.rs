@@ -64,6 +64,11 @@ pub struct PipelineArgs {
     /// SCHED_FIFO at this priority (1..=99; needs CAP_SYS_NICE).
     #[arg(long)]
     pub rt_priority: Option<i32>,
+    /// Hold a CPU wake-up latency request (µs) for the whole bench, both sides: no
+    /// core enters an idle state slower to leave (0 = idle cores poll). Needs write
+    /// access to /dev/cpu_dma_latency (root).
+    #[arg(long, value_name = "US", value_parser = clap::value_parser!(u32).range(0..=2_000_000))]
+    pub cpu_dma_latency: Option<u32>,
     /// Folder of the stage configs (trackers.toml, reconstructor.toml, …).
     #[arg(long, default_value = "config")]
     pub config_dir: PathBuf,
@@ -842,6 +847,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
             };
             let (mut target, mut hand): (Option<Pose3d>, Option<Pose3d>) = (None, None);
             let mut newest_pose = [None::<u64>; 2];
+            let mut sync = stages::servo_sync::PoseSync::new();
             while let Ok((k, p)) = pose_rx.recv() {
                 tally.pose(k, &p, warmup);
                 newest_pose[k] = Some(newest_pose[k].map_or(p.stamp.seq, |v| v.max(p.stamp.seq)));
@@ -854,6 +860,10 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                     target = Some(p)
                 } else {
                     hand = Some(p)
+                }
+                // As the service: one step per frame, on both of its poses.
+                if !sync.arrived(k, p.stamp.seq) {
+                    continue;
                 }
                 let input = servo::ServoInput {
                     now_ns: bus::monotonic_ns(),
@@ -1085,6 +1095,25 @@ fn row(label: &str, rate: f64, m: &Measured) {
     );
 }
 
+/// The host tuning a run was made under, for the table's title.
+fn tuning(a: &PipelineArgs) -> String {
+    let mut t = vec![if a.no_pin { "unpinned" } else { "pinned" }.to_string()];
+    if let Some(p) = a.rt_priority {
+        t.push(format!("SCHED_FIFO {p}"));
+    }
+    if let Some(us) = a.cpu_dma_latency {
+        t.push(format!("cpu_dma_latency {us} µs"));
+    }
+    // Another holder (a tuning daemon, a second bench) changes the figures too.
+    if let Ok(limit) = crate::pmqos::current()
+        && limit < crate::pmqos::NO_LIMIT_US
+        && a.cpu_dma_latency.is_none_or(|us| limit < us)
+    {
+        t.push(format!("kernel's wake-up limit {limit} µs"));
+    }
+    format!("; {}", t.join(", "))
+}
+
 pub fn run(a: &PipelineArgs) -> Result<()> {
     if !matches!(a.source.as_str(), "replay" | "sim") {
         bail!("--source {:?}: expected replay or sim", a.source);
@@ -1116,6 +1145,11 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
             a.recording.display()
         );
     }
+    // Held until the bench returns, so the processes and the baseline run under it alike.
+    let _latency = match a.cpu_dma_latency {
+        Some(us) => Some(crate::pmqos::hold(us).context("--cpu-dma-latency")?),
+        None => None,
+    };
     let scratch = std::env::temp_dir().join(format!("stereograsp-bench-{}", std::process::id()));
     std::fs::create_dir_all(&scratch)?;
     let mut base_source = if a.no_baseline {
@@ -1167,8 +1201,11 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
     }
     let _ = std::fs::remove_dir_all(&scratch);
     println!(
-        "== bench pipeline: source {}, {} pairs per run after {} warm-up (ms; cpu % of one core, all processes)",
-        a.source, a.frames, a.warmup
+        "== bench pipeline: source {}, {} pairs per run after {} warm-up (ms; cpu % of one core, all processes){}",
+        a.source,
+        a.frames,
+        a.warmup,
+        tuning(a)
     );
     println!(
         "{:<13} {:>6} {:>8} {:>6} {:>7} {:>8} {:>8} {:>8} {:>8} {:>7} {:>7} {:>8}",
@@ -1236,6 +1273,10 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
             "source": a.source,
             "frames": a.frames,
             "warmup": a.warmup,
+            "pinned": !a.no_pin,
+            "rt_priority": a.rt_priority,
+            "cpu_dma_latency_us": a.cpu_dma_latency,
+            "kernel_wake_latency_limit_us": crate::pmqos::current().ok(),
             "runs": results,
             "max_zero_drop_rate_hz": { "multi_process": max_multi, "one_process": max_one },
         });

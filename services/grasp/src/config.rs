@@ -33,6 +33,7 @@ struct RawSupervisor {
     stop_timeout_ms: Option<u64>,
     term_timeout_ms: Option<u64>,
     run_for_s: Option<f64>,
+    cpu_dma_latency_us: Option<i64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -88,6 +89,9 @@ pub struct RunConfig {
     /// Time after SIGTERM before SIGKILL.
     pub term_timeout: Duration,
     pub run_for: Option<Duration>,
+    /// Held for the run: no CPU enters an idle state slower to leave than this (µs).
+    /// See `pmqos` for why and what it costs.
+    pub cpu_dma_latency_us: Option<u32>,
     pub processes: Vec<ProcessSpec>,
     /// Defaults of the `{name}` placeholders in process args.
     pub vars: std::collections::BTreeMap<String, String>,
@@ -209,6 +213,14 @@ pub fn parse(text: &str, path: &Path, host: &Host<'_>) -> Result<RunConfig> {
         ),
     };
 
+    let cpu_dma_latency_us = match raw.supervisor.cpu_dma_latency_us {
+        None => None,
+        Some(v) if (0..=MAX_CPU_LATENCY_US).contains(&v) => Some(v as u32),
+        Some(v) => bail!(
+            "{file}: supervisor.cpu_dma_latency_us = {v}: must be 0..={MAX_CPU_LATENCY_US} µs (0 = cores never sleep deeper than polling)"
+        ),
+    };
+
     if raw.process.is_empty() {
         bail!("{file}: no [[process]] entries: nothing to run");
     }
@@ -308,11 +320,16 @@ pub fn parse(text: &str, path: &Path, host: &Host<'_>) -> Result<RunConfig> {
         stop_timeout: ms(raw.supervisor.stop_timeout_ms, 2000),
         term_timeout: ms(raw.supervisor.term_timeout_ms, 2000),
         run_for,
+        cpu_dma_latency_us,
         processes,
         vars: raw.vars,
         trace_dir: None,
     })
 }
+
+/// The kernel's own ceiling for a PM QoS CPU latency request is 2000 s; a request over
+/// a few seconds is surely a unit mistake.
+const MAX_CPU_LATENCY_US: i64 = 2_000_000;
 
 fn resolve_relative(base: &Path, p: &str) -> PathBuf {
     let p = Path::new(p);
@@ -472,5 +489,16 @@ core = 1
         assert!(err("").contains("no [[process]]"));
         let dup = format!("{OK}{OK}");
         assert!(err(&dup).contains("another process has this name"));
+    }
+
+    #[test]
+    fn cpu_latency_request_is_range_checked() {
+        let c = check(&format!("[supervisor]\ncpu_dma_latency_us = 0\n{OK}")).unwrap();
+        assert_eq!(c.cpu_dma_latency_us, Some(0));
+        assert_eq!(check(OK).unwrap().cpu_dma_latency_us, None);
+        let e = err(&format!("[supervisor]\ncpu_dma_latency_us = -5\n{OK}"));
+        assert!(e.contains("supervisor.cpu_dma_latency_us = -5"), "{e}");
+        let e = err(&format!("[supervisor]\ncpu_dma_latency_us = 5000000\n{OK}"));
+        assert!(e.contains("cpu_dma_latency_us = 5000000"), "{e}");
     }
 }

@@ -6,6 +6,7 @@ mod bench_pipeline;
 mod config;
 mod eval;
 mod mcapfmt;
+mod pmqos;
 mod profile_cmd;
 mod record;
 mod replay;

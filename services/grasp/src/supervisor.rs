@@ -155,6 +155,23 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
     let icfg = bus::load_config(&opts)?;
     crate::tools::clean_domain(&icfg, true)?;
 
+    // Before anything starts: a refused request ends the run with nothing running.
+    let _latency = match cfg.cpu_dma_latency_us {
+        Some(us) => {
+            let r = crate::pmqos::hold(us).with_context(|| {
+                format!(
+                    "{}: supervisor.cpu_dma_latency_us = {us}",
+                    cfg.file.display()
+                )
+            })?;
+            log(format!(
+                "holding CPU wake-up latency at {} µs for the run",
+                r.us
+            ));
+            Some(r)
+        }
+        None => None,
+    };
     let signals = signal_channel()?;
     let (tx, rx) = crossbeam_channel::unbounded::<Event>();
     let supervisor_bus = bus::Bus::with_config_no_signals(&icfg, "grasp-supervisor")

@@ -47,6 +47,7 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
     let (mut target, mut hand, mut arm): (Option<Pose3d>, Option<Pose3d>, Option<ArmState>) =
         (None, None, None);
     let mut seq = 0u64;
+    let mut sync = stages::servo_sync::PoseSync::new();
     let mut last_pose_target: Option<Isometry3<f64>> = None;
     let mut initial: Option<(f64, [f64; 3])> = None;
     let mut announced = None;
@@ -62,8 +63,17 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
         .tick(Duration::from_secs_f64(1.0 / a.watchdog_hz.clamp(1.0, 1000.0)))
         .run(|w| -> Result<Flow> {
             match w {
-                Wake::Input(0) => target = obj_sub.latest()?.or(target),
-                Wake::Input(1) => hand = hand_sub.latest()?.or(hand),
+                // One step per frame, on both of its poses (see `servo_sync`).
+                Wake::Input(k @ (0 | 1)) => {
+                    let Some(p) = (if k == 0 { &obj_sub } else { &hand_sub }).latest()? else {
+                        return Ok(Flow::Continue);
+                    };
+                    let seq = p.stamp.seq;
+                    *(if k == 0 { &mut target } else { &mut hand }) = Some(p);
+                    if !sync.arrived(k, seq) {
+                        return Ok(Flow::Continue);
+                    }
+                }
                 Wake::Input(_) => {
                     arm = arm_sub.latest()?.or(arm);
                     if arm.is_some_and(|s| s.motion == messages::ArmMotion::MovingToTarget.code()) {
@@ -72,7 +82,7 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                     // Arm state alone does not warrant a step: it comes at 200 Hz.
                     return Ok(Flow::Continue);
                 }
-                Wake::Missed(_) | Wake::Tick => {}
+                Wake::Missed(_) | Wake::Tick => sync.stepped(),
             }
             let now = bus::monotonic_ns();
             let _span = tracing::trace_span!("servo_step").entered();
@@ -188,6 +198,11 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
             seq += 1;
             Ok(Flow::Continue)
         })?;
-    tracing::info!(?exit, steps = seq, "servo stopped");
+    tracing::info!(
+        ?exit,
+        steps = seq,
+        unpaired_steps = sync.unpaired_steps(),
+        "servo stopped"
+    );
     Ok(())
 }

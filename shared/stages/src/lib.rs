@@ -1,7 +1,7 @@
 //! The pipeline's stages as pure steps on bus messages: a frame to an
 //! [`messages::EllipseTrack`] (the tracker), left/right tracks to a [`messages::Pose3d`]
-//! (the reconstructor), poses to the servo's input (the servo), and the validated
-//! configs of those stages.
+//! (the reconstructor), poses to the servo's input and the rule for when it steps (the
+//! servo), and the validated configs of those stages.
 //!
 //! Why a crate of its own: the services (`sg-tracker`, `sg-reconstructor`, `sg-servo`)
 //! and `grasp bench pipeline`'s one-process baseline must run the same code per stage,
@@ -12,6 +12,7 @@
 pub mod reconstruct;
 pub mod servo_config;
 pub mod servo_io;
+pub mod servo_sync;
 pub mod track;
 pub mod tracker_config;
 
