@@ -1,6 +1,12 @@
 //! The one way a service waits: a WaitSet over its inputs' listeners, the supervisor's
 //! control channel, optional per-input deadlines and an optional periodic tick. It
 //! blocks in the kernel between events, so an idle service costs no CPU.
+//!
+//! A send or receive that fails at run time ([`BusError::is_transient`]) is logged and
+//! the loop goes on: one lost message costs a frame, while ending the service costs its
+//! state (a tracker's window, the servo's phase) and a restart. Only a run of
+//! [`DEFAULT_IO_ERROR_BUDGET`] such failures in a row ends the loop, so a bus that is
+//! truly gone still surfaces as an exit the supervisor acts on.
 
 use crate::{BusError, ports::drain};
 use iceoryx2::port::listener::Listener;
@@ -38,16 +44,38 @@ pub enum Exit {
     Finished,
 }
 
-#[derive(Default)]
+/// Transient bus failures in a row (callbacks that failed with one, no success in
+/// between) after which the loop gives up and returns the last of them.
+pub const DEFAULT_IO_ERROR_BUDGET: u32 = 20;
+
 pub struct EventLoop<'a> {
     control: Option<&'a Listener<ipc::Service>>,
     inputs: Vec<(&'a Listener<ipc::Service>, Option<Duration>)>,
     tick: Option<Duration>,
+    io_error_budget: u32,
+}
+
+impl Default for EventLoop<'_> {
+    fn default() -> Self {
+        Self {
+            control: None,
+            inputs: Vec::new(),
+            tick: None,
+            io_error_budget: DEFAULT_IO_ERROR_BUDGET,
+        }
+    }
 }
 
 impl<'a> EventLoop<'a> {
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// Ends the loop at the `n`-th transient bus failure in a row (1 = at the first;
+    /// 0 counts as 1).
+    pub fn io_error_budget(mut self, n: u32) -> Self {
+        self.io_error_budget = n.max(1);
+        self
     }
 
     /// Ends the loop with [`Exit::StopRequested`] when the supervisor broadcasts stop.
@@ -71,11 +99,14 @@ impl<'a> EventLoop<'a> {
         self
     }
 
-    /// Runs until a signal, a stop request, the callback's `Stop`, or its first error.
-    pub fn run<E: From<BusError>>(
-        self,
-        mut f: impl FnMut(Wake) -> Result<Flow, E>,
-    ) -> Result<Exit, E> {
+    /// Runs until a signal, a stop request, the callback's `Stop`, an error that is not
+    /// a transient bus failure, or the budget of those in a row is spent.
+    pub fn run<E>(self, mut f: impl FnMut(Wake) -> Result<Flow, E>) -> Result<Exit, E>
+    where
+        E: From<BusError>
+            + AsRef<dyn std::error::Error + Send + Sync + 'static>
+            + std::fmt::Display,
+    {
         let ws_err = |e: &dyn std::fmt::Debug| BusError::WaitSet(format!("{e:?}"));
         let waitset = WaitSetBuilder::new()
             .create::<ipc::Service>()
@@ -99,6 +130,8 @@ impl<'a> EventLoop<'a> {
         };
 
         let mut failure: Option<E> = None;
+        let mut in_a_row = 0u32;
+        let budget = self.io_error_budget;
         let mut stop_requested = false;
         let mut finished = false;
         let result = waitset.wait_and_process(|id| {
@@ -136,13 +169,28 @@ impl<'a> EventLoop<'a> {
             let Some(wake) = wake else {
                 return CallbackProgression::Continue;
             };
-            match f(wake) {
+            let r = f(wake);
+            if r.is_ok() {
+                in_a_row = 0;
+            }
+            match r {
                 Ok(Flow::Continue) => CallbackProgression::Continue,
                 Ok(Flow::Stop) => {
                     finished = true;
                     CallbackProgression::Stop
                 }
+                Err(e) if crate::is_transient(e.as_ref()) && in_a_row + 1 < budget => {
+                    in_a_row += 1;
+                    // The first of a run, then sparsely: a flood would bury the rest.
+                    if in_a_row.is_power_of_two() {
+                        tracing::warn!(error = %e, in_a_row, "bus I/O failed; going on");
+                    }
+                    CallbackProgression::Continue
+                }
                 Err(e) => {
+                    if in_a_row > 0 {
+                        tracing::error!(failures_in_a_row = in_a_row + 1, "giving up on the bus");
+                    }
                     failure = Some(e);
                     CallbackProgression::Stop
                 }
@@ -159,5 +207,68 @@ impl<'a> EventLoop<'a> {
             // cannot happen, but treat it as finished rather than looping forever.
             _ => Ok(Exit::Finished),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A tick-only loop whose callback plays `script` (true = fail with `err()`), then
+    /// stops.
+    fn play(
+        budget: u32,
+        script: &[bool],
+        err: fn() -> BusError,
+    ) -> Result<(Exit, usize), anyhow::Error> {
+        let mut calls = 0usize;
+        let exit = EventLoop::new()
+            .tick(Duration::from_millis(1))
+            .io_error_budget(budget)
+            .run(|_| -> anyhow::Result<Flow> {
+                calls += 1;
+                match script.get(calls - 1) {
+                    None => Ok(Flow::Stop),
+                    // Wrapped in context, as the services' errors are.
+                    Some(true) => Err(anyhow::Error::from(err()).context("publish pose")),
+                    Some(false) => Ok(Flow::Continue),
+                }
+            })?;
+        Ok((exit, calls))
+    }
+
+    fn io() -> BusError {
+        BusError::Io {
+            service: "stereograsp/pose/object".into(),
+            op: "send",
+            reason: "ExceedsMaxLoans".into(),
+        }
+    }
+
+    #[test]
+    fn failures_short_of_the_budget_are_survived() {
+        let (exit, calls) = play(3, &[true, true, false, true, true, false], io).unwrap();
+        assert_eq!(exit, Exit::Finished);
+        assert_eq!(calls, 7, "every wake-up after a failure was served");
+    }
+
+    #[test]
+    fn the_budget_in_a_row_ends_the_loop_with_the_error() {
+        let e = play(3, &[true, true, true, false], io).unwrap_err();
+        let msg = format!("{e:#}");
+        assert!(
+            msg.contains("publish pose") && msg.contains("ExceedsMaxLoans"),
+            "{msg}"
+        );
+        assert!(
+            play(1, &[true], io).is_err(),
+            "budget 1: the first failure ends it"
+        );
+    }
+
+    #[test]
+    fn other_errors_end_the_loop_at_once() {
+        let e = play(20, &[true], || BusError::WaitSet("gone".into())).unwrap_err();
+        assert!(format!("{e:#}").contains("gone"));
     }
 }

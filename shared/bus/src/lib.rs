@@ -24,7 +24,7 @@ pub mod trace;
 
 pub use cleanup::{CleanupReport, NodeInfo, cleanup_dead_nodes, list_nodes, remove_all_resources};
 pub use clock::monotonic_ns;
-pub use event_loop::{EventLoop, Exit, Flow, Wake};
+pub use event_loop::{DEFAULT_IO_ERROR_BUDGET, EventLoop, Exit, Flow, Wake};
 pub use introspect::{TopicPorts, service_names};
 pub use ports::{
     DeferredWake, FrameLoan, FramePublisher, FrameSample, FrameSubscriber, Publisher,
@@ -65,6 +65,28 @@ pub enum BusError {
     WaitSet(String),
     #[error("frame on {service:?}: {reason}")]
     Frame { service: String, reason: String },
+}
+
+impl BusError {
+    /// A send, receive, loan or wake-up that failed while running: the next one may
+    /// succeed (a subscriber holding every sample, a peer being cleaned up). Opening
+    /// ports, configs and names fail the same way every time and are not transient.
+    pub fn is_transient(&self) -> bool {
+        matches!(self, BusError::Io { .. })
+    }
+}
+
+/// Whether `e`, or an error it wraps (context added on the way up), is a transient
+/// [`BusError`].
+pub fn is_transient(e: &(dyn std::error::Error + 'static)) -> bool {
+    let mut cur = Some(e);
+    while let Some(c) = cur {
+        if let Some(b) = c.downcast_ref::<BusError>() {
+            return b.is_transient();
+        }
+        cur = c.source();
+    }
+    false
 }
 
 pub type Result<T, E = BusError> = std::result::Result<T, E>;
