@@ -86,22 +86,15 @@ pub fn read<T: Recordable>(bytes: &[u8], topic: &str) -> Result<T> {
 
 /// The type name and size a raw channel's schema declares for a topic's kind.
 pub fn raw_type(kind: Kind) -> (&'static str, usize) {
-    use std::mem::size_of as s;
-    match kind {
-        Kind::Frame => ("stereograsp::FrameHeader", s::<FrameHeader>()),
-        Kind::EllipseTrack => ("stereograsp::EllipseTrack", s::<EllipseTrack>()),
-        Kind::Pose3d => ("stereograsp::Pose3d", s::<Pose3d>()),
-        Kind::ArmVelocityCommand => ("stereograsp::ArmVelocityCommand", s::<ArmVelocityCommand>()),
-        Kind::ArmPoseTarget => ("stereograsp::ArmPoseTarget", s::<ArmPoseTarget>()),
-        Kind::GripperCommand => ("stereograsp::GripperCommand", s::<GripperCommand>()),
-        Kind::ArmState => ("stereograsp::ArmState", s::<ArmState>()),
-        Kind::HeadCommand => ("stereograsp::HeadCommand", s::<HeadCommand>()),
-        Kind::HeadState => ("stereograsp::HeadState", s::<HeadState>()),
-        Kind::GroundTruth => ("stereograsp::GroundTruth", s::<GroundTruth>()),
-        Kind::SimToolPose => ("stereograsp::SimToolPose", s::<SimToolPose>()),
-        Kind::ServoStatus => ("stereograsp::ServoStatus", s::<ServoStatus>()),
-        Kind::Stamp => ("stereograsp::Stamp", s::<Stamp>()),
+    fn of<T: iceoryx2::prelude::ZeroCopySend>() -> (&'static str, usize) {
+        // SAFETY: only reads the name the type declares with `#[type_name]`; the layout
+        // promise is the messages crate's.
+        (
+            unsafe { <T as iceoryx2::prelude::ZeroCopySend>::type_name() },
+            std::mem::size_of::<T>(),
+        )
     }
+    messages::with_kind_type!(kind, frame => of::<FrameHeader>(), T => of::<T>())
 }
 
 /// Schema text of a raw channel: what a reader needs to check it decodes the same layout.

@@ -272,33 +272,16 @@ impl Tap for FrameTap {
 }
 
 fn tap(bus: &Bus, t: &'static Topic) -> Result<Box<dyn Tap>> {
-    macro_rules! typed {
-        ($ty:ty) => {
-            Box::new(TypedTap::<$ty> {
-                sub: bus.subscriber::<$ty>(t.name)?,
-                topic: t.name,
-            })
-        };
-    }
-    use messages as m;
-    Ok(match t.kind {
-        Kind::Frame => Box::new(FrameTap {
+    Ok(messages::with_kind_type!(t.kind,
+        frame => Box::new(FrameTap {
             sub: bus.frame_subscriber(t.name)?,
             topic: t.name,
-        }),
-        Kind::EllipseTrack => typed!(m::EllipseTrack),
-        Kind::Pose3d => typed!(m::Pose3d),
-        Kind::ArmVelocityCommand => typed!(m::ArmVelocityCommand),
-        Kind::ArmPoseTarget => typed!(m::ArmPoseTarget),
-        Kind::GripperCommand => typed!(m::GripperCommand),
-        Kind::ArmState => typed!(m::ArmState),
-        Kind::HeadCommand => typed!(m::HeadCommand),
-        Kind::HeadState => typed!(m::HeadState),
-        Kind::GroundTruth => typed!(m::GroundTruth),
-        Kind::SimToolPose => typed!(m::SimToolPose),
-        Kind::ServoStatus => typed!(m::ServoStatus),
-        Kind::Stamp => typed!(m::Stamp),
-    })
+        }) as Box<dyn Tap>,
+        T => Box::new(TypedTap::<T> {
+            sub: bus.subscriber::<T>(t.name)?,
+            topic: t.name,
+        })
+    ))
 }
 
 pub fn resolve_topics(names: &[String]) -> Result<Vec<&'static Topic>> {

@@ -209,53 +209,63 @@ trait RawPub {
 struct TypedPub<T: mcapfmt::Recordable + iceoryx2::prelude::ZeroCopySend> {
     p: bus::Publisher<T>,
     topic: &'static str,
-    restamp: fn(&mut T, u64, u64),
 }
 
-impl<T: mcapfmt::Recordable + iceoryx2::prelude::ZeroCopySend> RawPub for TypedPub<T> {
+impl<T: mcapfmt::Recordable + iceoryx2::prelude::ZeroCopySend + Restamp> RawPub for TypedPub<T> {
     fn send(&self, raw: &[u8], now: u64, seq_offset: u64) -> Result<()> {
         let mut v: T = mcapfmt::read(raw, self.topic)?;
-        (self.restamp)(&mut v, now, seq_offset);
+        v.restamp(now, seq_offset);
         self.p.send(v)?;
         Ok(())
     }
 }
 
-fn keep<T>(_: &mut T, _: u64, _: u64) {}
+/// What replay changes in a recorded message before publishing it again.
+trait Restamp {
+    /// `now`: the replay's clock; `seq_offset`: added to sequence numbers that count
+    /// frames (repeats). Most messages go out as recorded.
+    fn restamp(&mut self, _now: u64, _seq_offset: u64) {}
+}
+
+macro_rules! as_recorded {
+    ($($t:ty),*) => { $(impl Restamp for $t {})* };
+}
+as_recorded!(
+    messages::EllipseTrack,
+    messages::Pose3d,
+    messages::ArmVelocityCommand,
+    messages::ArmPoseTarget,
+    messages::GripperCommand,
+    messages::ArmState,
+    messages::HeadCommand,
+    messages::SimToolPose,
+    messages::ServoStatus,
+    messages::Stamp
+);
+
+// Numbered like the frames, stamped when the camera publishes.
+impl Restamp for HeadState {
+    fn restamp(&mut self, now: u64, off: u64) {
+        self.seq += off;
+        self.time_ns = now;
+    }
+}
+
+impl Restamp for GroundTruth {
+    fn restamp(&mut self, now: u64, off: u64) {
+        self.seq += off;
+        self.time_ns = now;
+    }
+}
 
 fn typed_pub(bus: &Bus, t: &'static Topic) -> Result<Box<dyn RawPub>> {
-    macro_rules! p {
-        ($ty:ty, $re:expr) => {
-            Box::new(TypedPub::<$ty> {
-                p: bus.publisher::<$ty>(t.name)?,
-                topic: t.name,
-                restamp: $re,
-            })
-        };
-    }
-    use messages as m;
-    Ok(match t.kind {
-        Kind::Frame => bail!("frames have their own publisher"),
-        Kind::EllipseTrack => p!(m::EllipseTrack, keep),
-        Kind::Pose3d => p!(m::Pose3d, keep),
-        Kind::ArmVelocityCommand => p!(m::ArmVelocityCommand, keep),
-        Kind::ArmPoseTarget => p!(m::ArmPoseTarget, keep),
-        Kind::GripperCommand => p!(m::GripperCommand, keep),
-        Kind::ArmState => p!(m::ArmState, keep),
-        Kind::HeadCommand => p!(m::HeadCommand, keep),
-        // Numbered like the frames, stamped when the camera publishes.
-        Kind::HeadState => p!(HeadState, |h: &mut HeadState, now, off| {
-            h.seq += off;
-            h.time_ns = now;
-        }),
-        Kind::GroundTruth => p!(GroundTruth, |g: &mut GroundTruth, now, off| {
-            g.seq += off;
-            g.time_ns = now;
-        }),
-        Kind::SimToolPose => p!(m::SimToolPose, keep),
-        Kind::ServoStatus => p!(m::ServoStatus, keep),
-        Kind::Stamp => p!(m::Stamp, keep),
-    })
+    Ok(messages::with_kind_type!(t.kind,
+        frame => bail!("frames have their own publisher"),
+        T => Box::new(TypedPub::<T> {
+            p: bus.publisher::<T>(t.name)?,
+            topic: t.name,
+        })
+    ))
 }
 
 /// One `--wait-for` topic: a subscriber whose messages name the frame they answer.

@@ -3,7 +3,7 @@
 use anyhow::{Context, Result, bail};
 use bus::{Bus, EventLoop, Exit, Flow, Wake};
 use iceoryx2::prelude::Config;
-use messages::topics::{self, Kind};
+use messages::topics;
 use std::time::{Duration, Instant};
 
 /// Removes what dead processes left in the domain and, when no node of it is alive,
@@ -134,30 +134,13 @@ fn subscribe_lines(
             })
         }};
     }
-    macro_rules! typed {
-        ($t:ty) => {
-            run_loop!(bus.subscriber::<$t>(topic.name)?, |m: &$t| format!("{m:?}"))
-        };
-    }
-    use messages as m;
-    match topic.kind {
-        Kind::Frame => run_loop!(
+    messages::with_kind_type!(topic.kind,
+        frame => run_loop!(
             bus.frame_subscriber(topic.name)?,
             |s: &bus::FrameSample| format!("{:?} payload={}B", s.user_header(), s.payload().len())
         ),
-        Kind::EllipseTrack => typed!(m::EllipseTrack),
-        Kind::Pose3d => typed!(m::Pose3d),
-        Kind::ArmVelocityCommand => typed!(m::ArmVelocityCommand),
-        Kind::ArmPoseTarget => typed!(m::ArmPoseTarget),
-        Kind::GripperCommand => typed!(m::GripperCommand),
-        Kind::ArmState => typed!(m::ArmState),
-        Kind::HeadCommand => typed!(m::HeadCommand),
-        Kind::HeadState => typed!(m::HeadState),
-        Kind::GroundTruth => typed!(m::GroundTruth),
-        Kind::SimToolPose => typed!(m::SimToolPose),
-        Kind::ServoStatus => typed!(m::ServoStatus),
-        Kind::Stamp => typed!(m::Stamp),
-    }
+        T => run_loop!(bus.subscriber::<T>(topic.name)?, |m: &T| format!("{m:?}"))
+    )
 }
 
 pub fn echo_cmd(bus: &Bus, topic: &str, count: Option<u64>) -> Result<()> {

@@ -22,6 +22,74 @@ pub enum Kind {
     Stamp,
 }
 
+/// The one place a [`Kind`] becomes a Rust type: evaluates `$body` with the type alias
+/// `$T` naming the message type of a fixed-size kind, or `$frame` for [`Kind::Frame`]
+/// (a `[u8]` payload under a [`crate::FrameHeader`]). The tools that print, record and
+/// replay any topic dispatch through it, so a new kind is added here once.
+///
+/// ```
+/// use messages::{topics::Kind, with_kind_type};
+/// let size = |k: Kind| with_kind_type!(k, frame => 0, T => std::mem::size_of::<T>());
+/// assert_eq!(size(Kind::Pose3d), std::mem::size_of::<messages::Pose3d>());
+/// ```
+#[macro_export]
+macro_rules! with_kind_type {
+    ($kind:expr, frame => $frame:expr, $T:ident => $body:expr) => {{
+        use $crate::topics::Kind as __K;
+        match $kind {
+            __K::Frame => $frame,
+            __K::EllipseTrack => {
+                type $T = $crate::EllipseTrack;
+                $body
+            }
+            __K::Pose3d => {
+                type $T = $crate::Pose3d;
+                $body
+            }
+            __K::ArmVelocityCommand => {
+                type $T = $crate::ArmVelocityCommand;
+                $body
+            }
+            __K::ArmPoseTarget => {
+                type $T = $crate::ArmPoseTarget;
+                $body
+            }
+            __K::GripperCommand => {
+                type $T = $crate::GripperCommand;
+                $body
+            }
+            __K::ArmState => {
+                type $T = $crate::ArmState;
+                $body
+            }
+            __K::HeadCommand => {
+                type $T = $crate::HeadCommand;
+                $body
+            }
+            __K::HeadState => {
+                type $T = $crate::HeadState;
+                $body
+            }
+            __K::GroundTruth => {
+                type $T = $crate::GroundTruth;
+                $body
+            }
+            __K::SimToolPose => {
+                type $T = $crate::SimToolPose;
+                $body
+            }
+            __K::ServoStatus => {
+                type $T = $crate::ServoStatus;
+                $body
+            }
+            __K::Stamp => {
+                type $T = $crate::Stamp;
+                $body
+            }
+        }
+    }};
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Topic {
     pub name: &'static str,
