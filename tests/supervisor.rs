@@ -211,3 +211,37 @@ fn bad_configs_are_refused_before_anything_starts() {
     );
     refused(&d, &ok, "stop_timeout = 3", &["stop_timeout"]);
 }
+
+#[test]
+fn a_cpu_latency_request_is_held_while_the_children_run_or_refused_before_they_start() {
+    let d = Domain::new("ql");
+    let seen = d.dir.join("latency.txt");
+    // The child reads the limit the kernel applies while it runs.
+    let procs = format!(
+        "[[process]]\nname = \"probe\"\nbinary = \"/bin/sh\"\nargs = [\"-c\", \"od -An -td4 /dev/cpu_dma_latency > {}\"]\nrestart = \"never\"\nends_run = true\n",
+        seen.display()
+    );
+    let cfg = d.run_config("run.toml", "cpu_dma_latency_us = 3", &procs);
+    let mut run = Run::start(&cfg);
+    let status = run.wait(LONG);
+    let out = run.output();
+    let writable = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")
+        .is_ok();
+    if writable {
+        assert!(status.success(), "{out}");
+        let v: i64 = std::fs::read_to_string(&seen)
+            .unwrap()
+            .trim()
+            .parse()
+            .unwrap();
+        assert!(v <= 3, "limit while running: {v} µs\n{out}");
+        assert!(out.contains("holding CPU wake-up latency at 3 µs"), "{out}");
+    } else {
+        // Without the rights: refused by name, and nothing ran.
+        assert!(!status.success(), "{out}");
+        assert!(out.contains("supervisor.cpu_dma_latency_us = 3"), "{out}");
+        assert!(!seen.exists(), "the child ran:\n{out}");
+    }
+}

@@ -56,8 +56,9 @@ pub struct PipelineArgs {
     /// Skip the one-process baseline.
     #[arg(long)]
     pub no_baseline: bool,
-    /// Leave the processes unpinned (default: pinned alternately to cores 0 and 1, as
-    /// in config/grasp.toml). The baseline's threads are never pinned.
+    /// Leave the processes unpinned (default: pinned as in config/grasp.toml — source
+    /// and right trackers on core 0; left trackers, reconstructor, servo on core 1). The
+    /// baseline's threads are never pinned.
     #[arg(long)]
     pub no_pin: bool,
     /// Run every pipeline process (and, in the baseline, every stage thread) under
@@ -449,7 +450,8 @@ fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -> Result<Me
                 "\"--config\", {:?}, \"--camera\", \"{cam}\", \"--target\", \"{target}\", {quiet}",
                 c("trackers.toml")
             ),
-            Some((i % 2) as u8),
+            // As config/grasp.toml: left trackers on core 1, away from the source.
+            Some(((i + 1) % 2) as u8),
             "",
         );
     }
@@ -464,7 +466,7 @@ fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -> Result<Me
         "servo",
         "sg-servo",
         format!("\"--config\", {:?}, {quiet}", c("servo.toml")),
-        Some(0),
+        Some(1),
         "",
     );
     add(
