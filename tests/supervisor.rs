@@ -245,3 +245,37 @@ fn a_cpu_latency_request_is_held_while_the_children_run_or_refused_before_they_s
         assert!(!seen.exists(), "the child ran:\n{out}");
     }
 }
+
+#[test]
+fn a_tool_watching_before_the_run_starts_is_not_another_run() {
+    let d = Domain::new("tw");
+    // `grasp echo` first, as in a second terminal, then the run on the same domain.
+    let echo = std::process::Command::new(bin("grasp"))
+        .args(["echo", "demo/frames", "--count", "3"])
+        .args(d.bus_args())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(1));
+    let cfg = d.run_config(
+        "run.toml",
+        "",
+        &demo_pair(&d, r#""--rate-hz", "30""#, "", ""),
+    );
+    let run = Run::start(&cfg);
+    run.started_pid("demo-pub", 0);
+    let out = echo.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "echo: {}\nrun:\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        run.output()
+    );
+    assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 3);
+    assert!(
+        !run.output().contains("another run is active"),
+        "{}",
+        run.output()
+    );
+}

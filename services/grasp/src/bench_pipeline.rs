@@ -928,6 +928,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
     const POOL: usize = 8;
     let mut pool: [Vec<Arc<Vec<u8>>>; 2] = [Vec::new(), Vec::new()];
     let mut newest_done: Option<u64> = None;
+    let mut last_copy = Duration::ZERO;
     let send = |cam: usize, f: Frame| {
         let f = Arc::new(f);
         for (i, tx) in frame_txs.iter().enumerate() {
@@ -945,11 +946,12 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
         // Recorded frames go into their buffers shortly before the pair's time, as the
         // replay process does with its shared-memory loans.
         if let Some(d) = due
-            .and_then(|d| d.checked_sub(crate::replay::STAGE_LEAD))
+            .and_then(|d| d.checked_sub(crate::replay::stage_lead(last_copy)))
             .and_then(|at| at.checked_duration_since(Instant::now()))
         {
             std::thread::sleep(d);
         }
+        let copy_start = Instant::now();
         let staged = match &*source {
             BaseSource::Pairs(p) => {
                 let pair = &p[n as usize % p.len()];
@@ -970,6 +972,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
             }
             BaseSource::Sim(_) => None,
         };
+        last_copy = copy_start.elapsed();
         if let Some(due) = due {
             if let Some(d) = due.checked_duration_since(Instant::now()) {
                 std::thread::sleep(d);

@@ -186,7 +186,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Cmd::Profile(p) => {
             let d = secs(p.duration, "duration")?;
-            tools::with_tool_bus(&p.bus.options(), "grasp-profile", |b| {
+            tools::with_tool_bus(&p.bus.options(), tools::PROFILE_NODE, |b| {
                 profile_cmd::run(b, &p, d)
             })?;
             Ok(ExitCode::SUCCESS)
@@ -202,11 +202,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Topics(b) => {
-            tools::with_tool_bus(&b.options(), "grasp-topics", tools::topics_cmd)?;
+            tools::with_tool_bus(&b.options(), tools::TOPICS_NODE, tools::topics_cmd)?;
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Echo { topic, count, bus } => {
-            tools::with_tool_bus(&bus.options(), "grasp-echo", |b| {
+            tools::with_tool_bus(&bus.options(), tools::ECHO_NODE, |b| {
                 tools::echo_cmd(b, &topic, count)
             })?;
             Ok(ExitCode::SUCCESS)
@@ -219,7 +219,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         } => {
             let window = secs(window, "window")?;
             let duration = duration.map(|d| secs(d, "duration")).transpose()?;
-            tools::with_tool_bus(&bus.options(), "grasp-hz", |b| {
+            tools::with_tool_bus(&bus.options(), tools::HZ_NODE, |b| {
                 tools::hz_cmd(b, &topic, window, duration)
             })?;
             Ok(ExitCode::SUCCESS)

@@ -19,9 +19,15 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-/// How long before a pair's time its images are copied into their buffers (the
-/// one-process baseline of `grasp bench pipeline` stages its copies the same way).
+/// How long before a pair's time its images are copied into their buffers, at least
+/// (the one-process baseline of `grasp bench pipeline` stages its copies the same way).
 pub const STAGE_LEAD: Duration = Duration::from_millis(2);
+
+/// The lead for the next pair: [`STAGE_LEAD`], or twice the last copy if that took
+/// longer (large images, a slow host), so a pair is not sent late for its copy.
+pub fn stage_lead(last_copy: Duration) -> Duration {
+    STAGE_LEAD.max(last_copy * 2)
+}
 
 #[derive(clap::Args, Debug)]
 pub struct ReplayArgs {
@@ -523,6 +529,7 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
     let (mut pairs, mut unanswered, mut sent) = (0u64, 0u64, 0u64);
     let mut stopped = false;
     let mut current: Option<u64> = None;
+    let mut last_copy = Duration::ZERO;
     'outer: for rep in 0..a.repeat as u64 {
         let seq_off = rep * (max_seq + 1);
         let time_off = rep * (span + pair_gap);
@@ -579,14 +586,17 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
             // Like a camera driver, the images are in the buffers before the frame is
             // announced: copy shortly before the pair's time, stamp and send at it. Not
             // right after the previous pair: the copy holds a core for a few hundred
-            // µs, which the consumers of that pair may still need.
-            if let Some(stage_at) = deadline.checked_sub(STAGE_LEAD)
+            // µs, which the consumers of that pair may still need. (Paced by the
+            // consumers, the next pair is copied while they finish the last one, as a
+            // camera exposes its next frame: that keeps the pipeline full.)
+            if let Some(stage_at) = deadline.checked_sub(stage_lead(last_copy))
                 && stage_at > Instant::now()
                 && !wait(&control, &mut answers, stage_at, None, &mut unanswered)?
             {
                 stopped = true;
                 break 'outer;
             }
+            let copy_start = Instant::now();
             let mut loans = Vec::with_capacity(end - idx);
             for item in &items[idx..end] {
                 if let Payload::Frame { header: h, pixels } = &item.payload {
@@ -596,6 +606,7 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
                     loans.push((loan, *h));
                 }
             }
+            last_copy = copy_start.elapsed();
             let answer = match (new_pair && a.as_fast_as_consumers, current) {
                 (true, Some(prev)) => Some((
                     prev,

@@ -152,9 +152,6 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
         config_file: cfg.iceoryx_config.clone(),
         prefix: Some(cfg.prefix.clone()),
     };
-    let icfg = bus::load_config(&opts)?;
-    crate::tools::clean_domain(&icfg, true)?;
-
     // Before anything starts: a refused request ends the run with nothing running.
     let _latency = match cfg.cpu_dma_latency_us {
         Some(us) => {
@@ -172,6 +169,9 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
         }
         None => None,
     };
+    let icfg = bus::load_config(&opts)?;
+    crate::tools::clean_domain(&icfg, true)?;
+
     let signals = signal_channel()?;
     let (tx, rx) = crossbeam_channel::unbounded::<Event>();
     let supervisor_bus = bus::Bus::with_config_no_signals(&icfg, "grasp-supervisor")

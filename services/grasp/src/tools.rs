@@ -6,10 +6,25 @@ use iceoryx2::prelude::Config;
 use messages::topics;
 use std::time::{Duration, Instant};
 
+/// Node names of the read-only tools. A tool may watch a domain before a run starts
+/// on it (`grasp echo camera/left` in one terminal, then `grasp run`), so its node is
+/// not "another run".
+pub const ECHO_NODE: &str = "grasp-echo";
+pub const HZ_NODE: &str = "grasp-hz";
+pub const TOPICS_NODE: &str = "grasp-topics";
+pub const PROFILE_NODE: &str = "grasp-profile";
+const TOOL_NODES: [&str; 4] = [ECHO_NODE, HZ_NODE, TOPICS_NODE, PROFILE_NODE];
+
+/// A tool's node is named after it, with the tool's pid appended.
+fn is_node_of(tool: &str, node: &str) -> bool {
+    node.strip_prefix(tool)
+        .is_some_and(|rest| rest.is_empty() || rest.starts_with('-'))
+}
+
 /// Removes what dead processes left in the domain and, when no node of it is alive,
 /// the last files iceoryx2 keeps, so nothing of a finished or killed run remains.
-/// With `refuse_if_alive`, a live node means another run owns the domain: refuse
-/// rather than have two supervisors fight over it.
+/// With `refuse_if_alive`, a live node other than a tool's means another run owns the
+/// domain: refuse rather than have two supervisors fight over it.
 pub fn clean_domain(cfg: &Config, refuse_if_alive: bool) -> Result<()> {
     let report = bus::cleanup_dead_nodes(cfg)?;
     if report.removed > 0 {
@@ -21,9 +36,13 @@ pub fn clean_domain(cfg: &Config, refuse_if_alive: bool) -> Result<()> {
     if refuse_if_alive && report.alive > 0 {
         let alive: Vec<String> = bus::list_nodes(cfg)?
             .into_iter()
-            .filter(|n| n.alive)
+            .filter(|n| n.alive && !TOOL_NODES.iter().any(|t| is_node_of(t, &n.name)))
             .map(|n| format!("{} (pid {})", n.name, n.pid.unwrap_or(-1)))
             .collect();
+        if alive.is_empty() {
+            // Only tools are watching; their files are theirs, nothing to remove.
+            return Ok(());
+        }
         bail!(
             "another run is active on iceoryx2 prefix {:?}: {}; stop it or use another prefix",
             cfg.global.prefix.to_string(),
@@ -64,7 +83,7 @@ pub fn topics_cmd(bus: &Bus) -> Result<()> {
         "nodes on prefix {:?}:",
         bus.config().global.prefix.to_string()
     );
-    for n in nodes.iter().filter(|n| !n.name.starts_with("grasp-topics")) {
+    for n in nodes.iter().filter(|n| !is_node_of(TOPICS_NODE, &n.name)) {
         println!(
             "  {:<28} pid {:<8} {}",
             n.name,

@@ -55,12 +55,18 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
     // "reached" is about that target and not the previous state.
     let mut seen_moving = false;
     tracing::info!(lambda = cfg.servo.gains.lambda, goal_offset = ?cfg.goal_offset.as_slice(), "servo ready");
+    let watchdog = Duration::from_secs_f64(1.0 / a.watchdog_hz.clamp(1.0, 1000.0));
+    let watchdog_ns = watchdog.as_nanos() as u64;
+    let mut last_step_ns = 0u64;
+    // A gripper command is sent once by the servo machine: one lost to a transient bus
+    // failure is sent again on every step until it goes out.
+    let mut gripper_pending = false;
     let exit = EventLoop::new()
         .control(&control)
         .input(obj_sub.listener(), None)
         .input(hand_sub.listener(), None)
         .input(arm_sub.listener(), None)
-        .tick(Duration::from_secs_f64(1.0 / a.watchdog_hz.clamp(1.0, 1000.0)))
+        .tick(watchdog)
         .run(|w| -> Result<Flow> {
             match w {
                 // One step per frame, on both of its poses (see `servo_sync`).
@@ -70,7 +76,9 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                     };
                     let seq = p.stamp.seq;
                     *(if k == 0 { &mut target } else { &mut hand }) = Some(p);
-                    if !sync.arrived(k, seq) {
+                    // Open loop never looks at the hand, so it does not wait for it.
+                    let step = if a.open_loop_only { k == 0 } else { sync.arrived(k, seq) };
+                    if !step {
                         return Ok(Flow::Continue);
                     }
                 }
@@ -82,9 +90,16 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                     // Arm state alone does not warrant a step: it comes at 200 Hz.
                     return Ok(Flow::Continue);
                 }
-                Wake::Missed(_) | Wake::Tick => sync.stepped(),
+                // A watchdog, not a second clock: it steps only when poses have stopped
+                // driving the steps (stale poses then give a zero command).
+                Wake::Missed(_) | Wake::Tick => {
+                    if bus::monotonic_ns().saturating_sub(last_step_ns) < watchdog_ns {
+                        return Ok(Flow::Continue);
+                    }
+                }
             }
             let now = bus::monotonic_ns();
+            last_step_ns = now;
             let _span = tracing::trace_span!("servo_step").entered();
             let input = ServoInput {
                 now_ns: now,
@@ -159,9 +174,9 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                     vel_pub.send(ArmVelocityCommand { stamp, stages: stamped(), seq, valid_for_ns: cfg.command_valid_ns, ..Default::default() })?;
                 }
                 ServoCommand::CloseGripper => {
-                    vel_pub.send(ArmVelocityCommand { stamp, stages: stamped(), seq, valid_for_ns: cfg.command_valid_ns, ..Default::default() })?;
-                    grip_pub.send(GripperCommand { seq, time_ns: now, close: 1, _pad: 0 })?;
+                    gripper_pending = true;
                     tracing::info!("converged: closing the gripper");
+                    vel_pub.send(ArmVelocityCommand { stamp, stages: stamped(), seq, valid_for_ns: cfg.command_valid_ns, ..Default::default() })?;
                 }
                 ServoCommand::Done(o) => {
                     outcome = match o {
@@ -169,6 +184,12 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                         Outcome::Timeout { .. } => ServoOutcome::Timeout,
                     };
                     vel_pub.send(ArmVelocityCommand { stamp, stages: stamped(), seq, valid_for_ns: cfg.command_valid_ns, ..Default::default() })?;
+                }
+            }
+            if gripper_pending {
+                match grip_pub.send(GripperCommand { seq, time_ns: now, close: 1, _pad: 0 }) {
+                    Ok(_) => gripper_pending = false,
+                    Err(e) => tracing::warn!(error = %e, "gripper command not sent; again at the next step"),
                 }
             }
             if let Some(l) = &out.law

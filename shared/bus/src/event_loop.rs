@@ -4,9 +4,11 @@
 //!
 //! A send or receive that fails at run time ([`BusError::is_transient`]) is logged and
 //! the loop goes on: one lost message costs a frame, while ending the service costs its
-//! state (a tracker's window, the servo's phase) and a restart. Only a run of
-//! [`DEFAULT_IO_ERROR_BUDGET`] such failures in a row ends the loop, so a bus that is
-//! truly gone still surfaces as an exit the supervisor acts on.
+//! state (a tracker's window, the servo's phase) and a restart. Only
+//! [`DEFAULT_IO_ERROR_BUDGET`] such failures with no failure-free
+//! [`IO_ERROR_WINDOW`] between them end the loop (successes in between do not reset
+//! the count: a service whose every publish fails still has wake-ups that succeed), so
+//! a bus that is truly gone still surfaces as an exit the supervisor acts on.
 
 use crate::{BusError, ports::drain};
 use iceoryx2::port::listener::Listener;
@@ -44,15 +46,18 @@ pub enum Exit {
     Finished,
 }
 
-/// Transient bus failures in a row (callbacks that failed with one, no success in
-/// between) after which the loop gives up and returns the last of them.
+/// Transient bus failures, each within [`IO_ERROR_WINDOW`] of the one before, after
+/// which the loop gives up and returns the last of them.
 pub const DEFAULT_IO_ERROR_BUDGET: u32 = 20;
+/// A failure-free time this long starts the count of [`DEFAULT_IO_ERROR_BUDGET`] again.
+pub const IO_ERROR_WINDOW: Duration = Duration::from_secs(1);
 
 pub struct EventLoop<'a> {
     control: Option<&'a Listener<ipc::Service>>,
     inputs: Vec<(&'a Listener<ipc::Service>, Option<Duration>)>,
     tick: Option<Duration>,
     io_error_budget: u32,
+    io_error_window: Duration,
 }
 
 impl Default for EventLoop<'_> {
@@ -62,6 +67,7 @@ impl Default for EventLoop<'_> {
             inputs: Vec::new(),
             tick: None,
             io_error_budget: DEFAULT_IO_ERROR_BUDGET,
+            io_error_window: IO_ERROR_WINDOW,
         }
     }
 }
@@ -71,10 +77,11 @@ impl<'a> EventLoop<'a> {
         Self::default()
     }
 
-    /// Ends the loop at the `n`-th transient bus failure in a row (1 = at the first;
-    /// 0 counts as 1).
-    pub fn io_error_budget(mut self, n: u32) -> Self {
+    /// Ends the loop at the `n`-th transient bus failure that follows the one before
+    /// within `window` (1 = at the first; 0 counts as 1).
+    pub fn io_error_budget(mut self, n: u32, window: Duration) -> Self {
         self.io_error_budget = n.max(1);
+        self.io_error_window = window;
         self
     }
 
@@ -130,8 +137,9 @@ impl<'a> EventLoop<'a> {
         };
 
         let mut failure: Option<E> = None;
-        let mut in_a_row = 0u32;
-        let budget = self.io_error_budget;
+        let mut failures = 0u32;
+        let mut last_failure: Option<std::time::Instant> = None;
+        let (budget, window) = (self.io_error_budget, self.io_error_window);
         let mut stop_requested = false;
         let mut finished = false;
         let result = waitset.wait_and_process(|id| {
@@ -170,8 +178,15 @@ impl<'a> EventLoop<'a> {
                 return CallbackProgression::Continue;
             };
             let r = f(wake);
-            if r.is_ok() {
-                in_a_row = 0;
+            if let Err(e) = &r
+                && crate::is_transient(e.as_ref())
+            {
+                let now = std::time::Instant::now();
+                if last_failure.is_none_or(|t| now.duration_since(t) > window) {
+                    failures = 0;
+                }
+                failures += 1;
+                last_failure = Some(now);
             }
             match r {
                 Ok(Flow::Continue) => CallbackProgression::Continue,
@@ -179,17 +194,16 @@ impl<'a> EventLoop<'a> {
                     finished = true;
                     CallbackProgression::Stop
                 }
-                Err(e) if crate::is_transient(e.as_ref()) && in_a_row + 1 < budget => {
-                    in_a_row += 1;
+                Err(e) if crate::is_transient(e.as_ref()) && failures < budget => {
                     // The first of a run, then sparsely: a flood would bury the rest.
-                    if in_a_row.is_power_of_two() {
-                        tracing::warn!(error = %e, in_a_row, "bus I/O failed; going on");
+                    if failures.is_power_of_two() {
+                        tracing::warn!(error = %e, failures, "bus I/O failed; going on");
                     }
                     CallbackProgression::Continue
                 }
                 Err(e) => {
-                    if in_a_row > 0 {
-                        tracing::error!(failures_in_a_row = in_a_row + 1, "giving up on the bus");
+                    if failures > 1 {
+                        tracing::error!(failures, "giving up on the bus");
                     }
                     failure = Some(e);
                     CallbackProgression::Stop
@@ -214,27 +228,42 @@ impl<'a> EventLoop<'a> {
 mod tests {
     use super::*;
 
-    /// A tick-only loop whose callback plays `script` (true = fail with `err()`), then
-    /// stops.
+    #[derive(Clone, Copy)]
+    enum Step {
+        Ok,
+        Fail,
+        /// Succeeds after a pause longer than the test's window.
+        Pause,
+    }
+    use Step::*;
+
+    // Far above this VM's longest stalls (~0.1 s), so a stall cannot pass for a quiet window.
+    const WINDOW: Duration = Duration::from_millis(400);
+
+    /// A tick-only loop whose callback plays `script`, then stops.
     fn play(
         budget: u32,
-        script: &[bool],
+        script: &[Step],
         err: fn() -> BusError,
     ) -> Result<(Exit, usize), anyhow::Error> {
         let mut calls = 0usize;
         let exit = EventLoop::new()
             .tick(Duration::from_millis(1))
-            .io_error_budget(budget)
+            .io_error_budget(budget, WINDOW)
             .run(|_| -> anyhow::Result<Flow> {
                 calls += 1;
                 match script.get(calls - 1) {
-                    None => Ok(Flow::Stop),
+                    None => Result::Ok(Flow::Stop),
                     // Wrapped in context, as the services' errors are.
-                    Some(true) => Err(anyhow::Error::from(err()).context("publish pose")),
-                    Some(false) => Ok(Flow::Continue),
+                    Some(Fail) => Err(anyhow::Error::from(err()).context("publish pose")),
+                    Some(Ok) => Result::Ok(Flow::Continue),
+                    Some(Pause) => {
+                        std::thread::sleep(WINDOW * 2);
+                        Result::Ok(Flow::Continue)
+                    }
                 }
             })?;
-        Ok((exit, calls))
+        Result::Ok((exit, calls))
     }
 
     fn io() -> BusError {
@@ -247,28 +276,29 @@ mod tests {
 
     #[test]
     fn failures_short_of_the_budget_are_survived() {
-        let (exit, calls) = play(3, &[true, true, false, true, true, false], io).unwrap();
+        let (exit, calls) = play(3, &[Fail, Ok, Fail, Pause, Fail, Fail, Ok], io).unwrap();
         assert_eq!(exit, Exit::Finished);
-        assert_eq!(calls, 7, "every wake-up after a failure was served");
+        assert_eq!(calls, 8, "every wake-up after a failure was served");
     }
 
     #[test]
-    fn the_budget_in_a_row_ends_the_loop_with_the_error() {
-        let e = play(3, &[true, true, true, false], io).unwrap_err();
+    fn the_budget_within_the_window_ends_the_loop_with_the_error() {
+        // Successes in between do not reset the count: only a quiet window does.
+        let e = play(3, &[Fail, Ok, Fail, Ok, Fail, Ok], io).unwrap_err();
         let msg = format!("{e:#}");
         assert!(
             msg.contains("publish pose") && msg.contains("ExceedsMaxLoans"),
             "{msg}"
         );
         assert!(
-            play(1, &[true], io).is_err(),
+            play(1, &[Fail], io).is_err(),
             "budget 1: the first failure ends it"
         );
     }
 
     #[test]
     fn other_errors_end_the_loop_at_once() {
-        let e = play(20, &[true], || BusError::WaitSet("gone".into())).unwrap_err();
+        let e = play(20, &[Fail], || BusError::WaitSet("gone".into())).unwrap_err();
         assert!(format!("{e:#}").contains("gone"));
     }
 }

@@ -24,7 +24,7 @@ pub mod trace;
 
 pub use cleanup::{CleanupReport, NodeInfo, cleanup_dead_nodes, list_nodes, remove_all_resources};
 pub use clock::monotonic_ns;
-pub use event_loop::{DEFAULT_IO_ERROR_BUDGET, EventLoop, Exit, Flow, Wake};
+pub use event_loop::{DEFAULT_IO_ERROR_BUDGET, EventLoop, Exit, Flow, IO_ERROR_WINDOW, Wake};
 pub use introspect::{TopicPorts, service_names};
 pub use ports::{
     DeferredWake, FrameLoan, FramePublisher, FrameSample, FrameSubscriber, Publisher,

@@ -5,9 +5,9 @@
 //! two tracks are paired. Stepping on each arrival would compute eq. 1–2 once from the
 //! new pose of one target and the previous frame's pose of the other (a frame of hand
 //! motion, 33 ms at 30 Hz, inside the error) and send two commands per frame. A pose
-//! whose partner does not come is not held forever: it is stepped on when the next
-//! frame's pose of the same target supersedes it, at once when the other target has
-//! never reported, and by the servo's watchdog tick in any case.
+//! whose partner does not come is not held for long: when one target is two or more
+//! frames ahead of the other, the other has missed a frame, and the servo steps on
+//! what it has. The servo's watchdog steps when no pose arrives at all.
 
 use crate::reconstruct::pairing::RESTART_GAP;
 
@@ -17,8 +17,6 @@ pub type Target = usize;
 #[derive(Debug, Default, Clone)]
 pub struct PoseSync {
     newest: [Option<u64>; 2],
-    /// A pose waiting for its partner: (target, frame).
-    waiting: Option<(Target, u64)>,
     unpaired_steps: u64,
 }
 
@@ -29,37 +27,31 @@ impl PoseSync {
 
     /// A pose of `target` for frame `seq` arrived; true = step now.
     pub fn arrived(&mut self, target: Target, seq: u64) -> bool {
-        let other = self.newest[1 - target];
+        // This target's own numbering went far back: its source started again, so
+        // what the other target last reported belongs to the old numbering.
+        if self.newest[target].is_some_and(|p| seq + RESTART_GAP < p) {
+            self.newest = [None, None];
+        }
         self.newest[target] = Some(seq);
-        let Some(o) = other else {
-            // The other target has never reported: nothing to wait for.
+        let Some(o) = self.newest[1 - target] else {
+            // The other target has not reported (yet, or since a restart).
             return true;
         };
         if o == seq {
-            self.waiting = None;
             return true;
         }
-        if o > seq && o - seq < RESTART_GAP {
-            // A late pose of a frame the other target has passed: its partner is not
-            // coming after it, and the other side waits for its own partner.
+        if o > seq {
+            // A late pose of a frame the other target has passed (or the other's
+            // source restarted first: its own next pose resets the numbering).
             return false;
         }
-        // This target is ahead (or the source numbered again from zero): wait for the
-        // other one's pose of this frame, unless a pose already waited a whole frame
-        // in vain.
-        let superseded = matches!(self.waiting, Some((t, s)) if t == target && s != seq);
-        self.waiting = Some((target, seq));
-        if superseded {
-            self.unpaired_steps += 1;
+        if seq - o == 1 {
+            // The usual case: the other pose of this frame is on its way.
+            return false;
         }
-        superseded
-    }
-
-    /// The caller stepped for another reason (the watchdog tick): nothing waits now.
-    pub fn stepped(&mut self) {
-        if self.waiting.take().is_some() {
-            self.unpaired_steps += 1;
-        }
+        // The other target missed at least one whole frame: step on what is there.
+        self.unpaired_steps += 1;
+        true
     }
 
     /// Steps taken on a pose whose partner had not come.
@@ -94,16 +86,12 @@ mod tests {
         assert!(s.arrived(HAND, 1));
         // The hand's pose of frame 2 never comes.
         assert!(!s.arrived(OBJ, 2));
-        assert!(
-            s.arrived(OBJ, 3),
-            "frame 2 superseded: step on what is there"
-        );
+        assert!(s.arrived(OBJ, 3), "the hand is a whole frame behind: step");
         assert_eq!(s.unpaired_steps(), 1);
         assert!(s.arrived(HAND, 3), "frame 3 pairs again");
         // Hand poses stop altogether: the object's still drive a step per frame.
         for f in 4..10 {
-            let stepped = s.arrived(OBJ, f);
-            assert_eq!(stepped, f > 4, "frame {f}");
+            assert_eq!(s.arrived(OBJ, f), f > 4, "frame {f}");
         }
     }
 
@@ -112,23 +100,14 @@ mod tests {
         let mut s = PoseSync::new();
         assert!(s.arrived(OBJ, 1));
         assert!(s.arrived(HAND, 1));
-        assert!(!s.arrived(OBJ, 3));
+        assert!(!s.arrived(OBJ, 2));
+        assert!(!s.arrived(HAND, 1), "a repeat of frame 1");
+        assert!(s.arrived(HAND, 2));
+        assert!(!s.arrived(HAND, 3));
         assert!(
-            !s.arrived(HAND, 2),
-            "late: frame 3's hand pose is still awaited"
+            !s.arrived(OBJ, 2),
+            "late: frame 3's object pose is still awaited"
         );
-        assert!(s.arrived(HAND, 3));
-    }
-
-    #[test]
-    fn the_watchdog_step_clears_the_wait() {
-        let mut s = PoseSync::new();
-        assert!(s.arrived(OBJ, 1));
-        assert!(s.arrived(HAND, 1));
-        assert!(!s.arrived(HAND, 2));
-        s.stepped();
-        assert_eq!(s.unpaired_steps(), 1);
-        assert!(!s.arrived(HAND, 3), "a fresh wait, not a superseded one");
         assert!(s.arrived(OBJ, 3));
     }
 
@@ -138,9 +117,21 @@ mod tests {
         assert!(s.arrived(OBJ, 5000));
         assert!(s.arrived(HAND, 5000));
         // The camera restarted: numbers begin again from 0.
-        assert!(!s.arrived(OBJ, 0));
+        assert!(s.arrived(OBJ, 0), "the hand's old numbering is forgotten");
         assert!(s.arrived(HAND, 0));
         assert!(!s.arrived(HAND, 1));
         assert!(s.arrived(OBJ, 1));
+    }
+
+    #[test]
+    fn a_restart_with_the_hand_gone_keeps_stepping() {
+        let mut s = PoseSync::new();
+        assert!(s.arrived(OBJ, 4999));
+        assert!(s.arrived(HAND, 4999));
+        assert!(s.arrived(OBJ, 5001), "hand a frame behind and more");
+        assert!(s.arrived(OBJ, 0));
+        for f in 1..5 {
+            assert!(s.arrived(OBJ, f), "frame {f}: no hand since the restart");
+        }
     }
 }
