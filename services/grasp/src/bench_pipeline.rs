@@ -330,6 +330,11 @@ pub fn observe(a: &ObserveArgs) -> Result<()> {
                 // Only the source counts as activity: the servo's watchdog keeps
                 // publishing commands after the last pair.
                 last_activity = Instant::now();
+                // Also here, not only on commands: while the hand is unseen the servo
+                // sends pose targets, no commands, and at `max` pacing the quiet
+                // subscribers' buffers would overflow before the 100 ms tick (lost
+                // tracks that the pipeline did publish, counted as its drops).
+                drain_quiet(&mut tally)?;
             }
             Wake::Input(_) => {
                 // Tracks and poses of a pair are out before its command.
