@@ -2,10 +2,7 @@ use crate::config::{CameraConfig, Initial, Source};
 use anyhow::{Context, Result, bail};
 use bus::{Bus, EventLoop, Flow, FramePublisher, Wake};
 use geometry::CameraId as GeoCam;
-use messages::{
-    CameraId, FrameHeader, GroundTruth, HeadState, MAX_HEAD_JOINTS, PixelFormat, SimToolPose,
-    topics,
-};
+use messages::{CameraId, FrameHeader, GroundTruth, HeadState, SimToolPose, topics};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -281,20 +278,16 @@ pub fn run(a: &Args, mut cfg: CameraConfig) -> Result<()> {
                             }
                             _ => bail!("no frame source"),
                         }
-                        let mut hj = [0.0; MAX_HEAD_JOINTS];
-                        hj[..4].copy_from_slice(&joints);
-                        *loan.header_mut() = FrameHeader {
+                        *loan.header_mut() = FrameHeader::rgb8(
+                            *mcam,
                             seq,
                             capture_ns,
-                            publish_ns: bus::monotonic_ns(),
-                            width: w,
-                            height: h,
+                            bus::monotonic_ns(),
+                            w,
+                            h,
                             stride,
-                            pixel_format: PixelFormat::Rgb8.code(),
-                            camera: mcam.code(),
-                            head_joint_count: 4,
-                            head_joints: hj,
-                        };
+                            &joints,
+                        );
                         loan.send()?;
                     }
                     let mut hs = HeadState {

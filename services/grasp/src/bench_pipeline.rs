@@ -24,8 +24,8 @@ use anyhow::{Context, Result, bail};
 use bus::{Bus, EventLoop, Flow, Wake};
 use crossbeam_channel::{RecvTimeoutError, Sender, unbounded};
 use messages::{
-    ArmVelocityCommand, CameraId, EllipseTrack, FrameHeader, HeadState, MAX_HEAD_JOINTS,
-    PixelFormat, Pose3d, PoseStatus, Stage, TargetId, topics,
+    ArmVelocityCommand, CameraId, EllipseTrack, FrameHeader, HeadState, Pose3d, PoseStatus, Stage,
+    TargetId, topics,
 };
 use profile::{LatencyProfile, LatencyReport, Span};
 use serde::{Deserialize, Serialize};
@@ -680,23 +680,19 @@ impl SimSource {
                 buf,
                 stride as usize,
             )?;
-            let mut hj = [0.0; MAX_HEAD_JOINTS];
-            hj[..4].copy_from_slice(&self.joints);
             send(
                 k,
                 Frame {
-                    header: FrameHeader {
+                    header: FrameHeader::rgb8(
+                        mcam,
                         seq,
                         capture_ns,
-                        publish_ns: bus::monotonic_ns(),
-                        width: w,
-                        height: h,
+                        bus::monotonic_ns(),
+                        w,
+                        h,
                         stride,
-                        pixel_format: PixelFormat::Rgb8.code(),
-                        camera: mcam.code(),
-                        head_joint_count: 4,
-                        head_joints: hj,
-                    },
+                        &self.joints,
+                    ),
                     pixels: ring[slot].clone(),
                 },
             );

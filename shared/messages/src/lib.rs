@@ -176,6 +176,37 @@ pub struct FrameHeader {
 }
 
 impl FrameHeader {
+    /// The header of an RGB8 image from `camera`, sent at `publish_ns`, with the head
+    /// joints at capture (at most [`MAX_HEAD_JOINTS`]; more are cut). The camera and
+    /// the bench's one-process baseline build their headers here, so they agree.
+    #[allow(clippy::too_many_arguments)]
+    pub fn rgb8(
+        camera: CameraId,
+        seq: u64,
+        capture_ns: u64,
+        publish_ns: u64,
+        width: u32,
+        height: u32,
+        stride: u32,
+        joints: &[f64],
+    ) -> FrameHeader {
+        let n = joints.len().min(MAX_HEAD_JOINTS);
+        let mut head_joints = [0.0; MAX_HEAD_JOINTS];
+        head_joints[..n].copy_from_slice(&joints[..n]);
+        FrameHeader {
+            seq,
+            capture_ns,
+            publish_ns,
+            width,
+            height,
+            stride,
+            pixel_format: PixelFormat::Rgb8.code(),
+            camera: camera.code(),
+            head_joint_count: n as u32,
+            head_joints,
+        }
+    }
+
     pub fn stamp(&self) -> Stamp {
         Stamp {
             seq: self.seq,
@@ -458,6 +489,21 @@ mod tests {
 
     // Recordings and replays copy messages as bytes (services/grasp/src/mcapfmt.rs):
     // implicit padding would be uninitialised memory in every file.
+    #[test]
+    fn an_rgb8_header_carries_its_joints_and_cuts_extra_ones() {
+        let h = FrameHeader::rgb8(CameraId::Right, 7, 10, 12, 640, 480, 1920, &[0.1, -0.2]);
+        assert_eq!(
+            (h.seq, h.capture_ns, h.publish_ns, h.stride),
+            (7, 10, 12, 1920)
+        );
+        assert_eq!(h.camera_id(), Ok(CameraId::Right));
+        assert_eq!(h.format(), Ok(PixelFormat::Rgb8));
+        assert_eq!(h.joints(), &[0.1, -0.2]);
+        let many = [1.0; MAX_HEAD_JOINTS + 2];
+        let h = FrameHeader::rgb8(CameraId::Left, 0, 0, 0, 1, 1, 3, &many);
+        assert_eq!(h.head_joint_count as usize, MAX_HEAD_JOINTS);
+    }
+
     #[test]
     fn messages_have_no_implicit_padding() {
         use std::mem::offset_of;
