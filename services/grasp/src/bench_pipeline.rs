@@ -277,9 +277,13 @@ pub struct ObserveArgs {
 /// The bench's eyes inside the multi-process run: every stage's output, by pair.
 pub fn observe(a: &ObserveArgs) -> Result<()> {
     let bus = Bus::open(&a.bus.options(), "bench-observer")?;
-    let head = bus.subscriber::<HeadState>(topics::HEAD_STATE)?;
-    // Tracks and poses are read when a command (or the head state) wakes the observer:
-    // it must not add a wake-up to every hop of the pipeline it measures.
+    // Only the servo's status wakes the observer: it is the last message of every
+    // servo step, so the observer runs after the pair's command is out, never between
+    // the stages it measures (a wake-up there, on this VM a switch of address space on
+    // a pipeline core, would be counted as the pipeline's cost). Everything else is
+    // read quietly then, and on a 20 ms tick while the servo is not stepping (the
+    // queues hold 8 messages: 20 ms of pairs up to 400 Hz).
+    let head = bus.quiet_subscriber::<HeadState>(topics::HEAD_STATE)?;
     let tracks = [
         bus.quiet_subscriber::<EllipseTrack>(topics::TRACK_LEFT_OBJECT)?,
         bus.quiet_subscriber::<EllipseTrack>(topics::TRACK_RIGHT_OBJECT)?,
@@ -290,20 +294,27 @@ pub fn observe(a: &ObserveArgs) -> Result<()> {
         bus.quiet_subscriber::<Pose3d>(topics::POSE_OBJECT)?,
         bus.quiet_subscriber::<Pose3d>(topics::POSE_HAND)?,
     ];
-    let cmds = bus.subscriber::<ArmVelocityCommand>(topics::ARM_VELOCITY)?;
-    let status = bus.quiet_subscriber::<messages::ServoStatus>(topics::SERVO_STATUS)?;
+    let cmds = bus.quiet_subscriber::<ArmVelocityCommand>(topics::ARM_VELOCITY)?;
+    let status = bus.subscriber::<messages::ServoStatus>(topics::SERVO_STATUS)?;
     let control = bus.control_listener()?;
     let mut tally = Tally::default();
-    let (mut seen, mut last_seq) = (0u64, 0u64);
-    let mut last_activity = Instant::now();
+    // Pairs seen (head states), the newest, and when the source last sent one.
+    let mut src = (0u64, 0u64, Instant::now());
     let idle = Duration::from_millis(a.idle_ms);
     let start = Instant::now();
     let lp = EventLoop::new()
         .control(&control)
-        .input(head.listener(), None)
-        .input(cmds.listener(), None)
-        .tick(Duration::from_millis(100));
-    let drain_quiet = |tally: &mut Tally| -> Result<()> {
+        .input(status.listener(), None)
+        .tick(Duration::from_millis(20));
+    let drain = |tally: &mut Tally, src: &mut (u64, u64, Instant)| -> Result<()> {
+        // The pair first (its capture time), then what answered it, oldest stage first.
+        while let Some(h) = head.receive()? {
+            // The pair's own time, not when it was read (up to a tick later).
+            tally.pair(h.seq, h.time_ns, a.warmup);
+            // Only the source counts as activity: the servo's watchdog keeps
+            // publishing commands after the last pair.
+            *src = (src.0 + 1, h.seq, Instant::now());
+        }
         for (i, t) in tracks.iter().enumerate() {
             while let Some(m) = t.receive()? {
                 tally.track(i, &m, a.warmup);
@@ -314,37 +325,17 @@ pub fn observe(a: &ObserveArgs) -> Result<()> {
                 tally.pose(k, &m, a.warmup);
             }
         }
+        while let Some(c) = cmds.receive()? {
+            tally.command(&c, a.warmup);
+        }
         while let Some(m) = status.receive()? {
             tally.servo_step(m.stamp.seq, a.warmup);
         }
         Ok(())
     };
-    lp.run(|w| -> Result<Flow> {
-        match w {
-            Wake::Input(0) => {
-                while let Some(h) = head.receive()? {
-                    seen += 1;
-                    last_seq = h.seq;
-                    tally.pair(h.seq, bus::monotonic_ns(), a.warmup);
-                }
-                // Only the source counts as activity: the servo's watchdog keeps
-                // publishing commands after the last pair.
-                last_activity = Instant::now();
-                // Also here, not only on commands: while the hand is unseen the servo
-                // sends pose targets, no commands, and at `max` pacing the quiet
-                // subscribers' buffers would overflow before the 100 ms tick (lost
-                // tracks that the pipeline did publish, counted as its drops).
-                drain_quiet(&mut tally)?;
-            }
-            Wake::Input(_) => {
-                // Tracks and poses of a pair are out before its command.
-                drain_quiet(&mut tally)?;
-                while let Some(c) = cmds.receive()? {
-                    tally.command(&c, a.warmup);
-                }
-            }
-            Wake::Missed(_) | Wake::Tick => drain_quiet(&mut tally)?,
-        }
+    lp.run(|_| -> Result<Flow> {
+        drain(&mut tally, &mut src)?;
+        let (seen, last_seq, last_activity) = src;
         let all_in = seen >= a.pairs
             && (tally.stepped.contains(&last_seq)
                 || last_activity.elapsed() > Duration::from_millis(500));
@@ -356,7 +347,7 @@ pub fn observe(a: &ObserveArgs) -> Result<()> {
             Flow::Continue
         })
     })?;
-    drain_quiet(&mut tally)?;
+    drain(&mut tally, &mut src)?;
     let m = tally.measured();
     std::fs::write(&a.out, serde_json::to_string(&m)?)
         .with_context(|| format!("cannot write {}", a.out.display()))?;
@@ -794,19 +785,18 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                     stages::reconstruct::Target::new(TargetId::Hand),
                 ];
                 let mut paired = Vec::new();
+                let mut solved = Vec::new();
                 let tick = Duration::from_nanos(timeout_ns / 2);
                 loop {
                     let msg = track_rx.recv_timeout(tick);
                     let now = bus::monotonic_ns();
                     let done = matches!(msg, Err(RecvTimeoutError::Disconnected));
-                    match msg {
-                        Ok((i, t)) => {
-                            if let Ok(mut s) = seen_in_thread.lock() {
-                                s[i].insert(t.stamp.seq);
-                            }
-                            ts[i / 2].pairer.push(t, i % 2 == 0, now, &mut paired)
+                    // As the service: every track that is in, before solving.
+                    for (i, t) in msg.into_iter().chain(track_rx.try_iter()) {
+                        if let Ok(mut s) = seen_in_thread.lock() {
+                            s[i].insert(t.stamp.seq);
                         }
-                        Err(_) => {}
+                        ts[i / 2].pairer.push(t, i % 2 == 0, now, &mut paired)
                     }
                     // Overdue sides are reported on every pass, as the service's tick
                     // does, not only when the tracks pause; on shutdown all of them.
@@ -826,7 +816,11 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                         };
                         let mut pose = ts[k].solve(&rec_cfg, p);
                         pose.stages.set(Stage::Reconstructor, bus::monotonic_ns());
-                        if pose_tx.send((k, pose)).is_err() {
+                        solved.push((k, pose));
+                    }
+                    // Announced once all are solved, as the service does.
+                    for kp in solved.drain(..) {
+                        if pose_tx.send(kp).is_err() {
                             return Ok(thread_cpu_s());
                         }
                     }
@@ -851,21 +845,29 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
             let (mut target, mut hand): (Option<Pose3d>, Option<Pose3d>) = (None, None);
             let mut newest_pose = [None::<u64>; 2];
             let mut sync = stages::servo_sync::PoseSync::new();
-            while let Ok((k, p)) = pose_rx.recv() {
-                tally.pose(k, &p, warmup);
-                newest_pose[k] = Some(newest_pose[k].map_or(p.stamp.seq, |v| v.max(p.stamp.seq)));
+            while let Ok(first) = pose_rx.recv() {
+                // As the service: every pose that is in is read on one wake-up, and one
+                // step per frame, on both of its poses.
+                let mut step = false;
+                let mut p = first.1;
+                for (k, q) in std::iter::once(first).chain(pose_rx.try_iter()) {
+                    tally.pose(k, &q, warmup);
+                    newest_pose[k] =
+                        Some(newest_pose[k].map_or(q.stamp.seq, |v| v.max(q.stamp.seq)));
+                    if k == 0 {
+                        target = Some(q)
+                    } else {
+                        hand = Some(q)
+                    }
+                    step |= sync.arrived(k, q.stamp.seq);
+                    p = q;
+                }
                 // `max`: a pair is done when both its poses are in and the servo stepped.
                 let both = match newest_pose {
                     [Some(a), Some(b)] => Some(a.min(b)),
                     _ => None,
                 };
-                if k == 0 {
-                    target = Some(p)
-                } else {
-                    hand = Some(p)
-                }
-                // As the service: one step per frame, on both of its poses.
-                if !sync.arrived(k, p.stamp.seq) {
+                if !step {
                     continue;
                 }
                 let input = servo::ServoInput {

@@ -11,7 +11,7 @@
 
 use crate::mcapfmt;
 use anyhow::{Context, Result, bail};
-use bus::{Bus, EventLoop, Exit, Flow};
+use bus::Bus;
 use foxglove::Decode;
 use messages::topics::{self, Kind, Topic};
 use messages::{EllipseTrack, FrameHeader, GroundTruth, HeadState, Pose3d};
@@ -304,9 +304,15 @@ impl<T: mcapfmt::Recordable + iceoryx2::prelude::ZeroCopySend> AnswerTap for Tap
     }
 }
 
-/// Answers to the pairs sent, per `--wait-for` topic: the newest frame sequence seen.
+/// Answers to the pairs sent, per `--wait-for` topic: the taps, and the newest frame
+/// sequence each has seen (apart, so a [`bus::Waiter`] can hold the taps' listeners
+/// for the whole run while the answers seen change).
 struct Answers {
     taps: Vec<Box<dyn AnswerTap>>,
+    seen: Seen,
+}
+
+struct Seen {
     newest: Vec<Option<u64>>,
     sink: Option<crate::record::Sink>,
 }
@@ -352,13 +358,18 @@ impl Answers {
             None => None,
         };
         Ok(Answers {
-            newest: vec![None; taps.len()],
+            seen: Seen {
+                newest: vec![None; taps.len()],
+                sink,
+            },
             taps,
-            sink,
         })
     }
-    fn drain(&mut self) -> Result<()> {
-        for (i, t) in self.taps.iter().enumerate() {
+}
+
+impl Seen {
+    fn drain(&mut self, taps: &[Box<dyn AnswerTap>]) -> Result<()> {
+        for (i, t) in taps.iter().enumerate() {
             if let Some(s) = t.drain(self.sink.as_mut())? {
                 self.newest[i] = Some(self.newest[i].map_or(s, |v| v.max(s)));
             }
@@ -368,27 +379,23 @@ impl Answers {
     fn answered(&self, seq: u64) -> bool {
         self.newest.iter().all(|n| n.is_some_and(|v| v >= seq))
     }
-    fn listeners(
-        &self,
-    ) -> Vec<&iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>> {
-        self.taps.iter().map(|t| t.listener()).collect()
-    }
 }
 
 /// Blocks (in a WaitSet, not spinning) until `deadline` has passed and, with
 /// `answer`, every answer topic has reached that sequence or `give_up` passed.
 /// Returns false when the run is being stopped.
 fn wait(
-    control: &iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>,
-    answers: &mut Answers,
+    waiter: &bus::Waiter,
+    taps: &[Box<dyn AnswerTap>],
+    seen: &mut Seen,
     deadline: Instant,
     answer: Option<(u64, Instant)>,
     unanswered: &mut u64,
 ) -> Result<bool> {
     loop {
-        answers.drain()?;
+        seen.drain(taps)?;
         let now = Instant::now();
-        let answered = answer.is_none_or(|(s, _)| answers.answered(s));
+        let answered = answer.is_none_or(|(s, _)| seen.answered(s));
         let gave_up = answer.is_some_and(|(_, g)| now >= g);
         if now >= deadline && (answered || gave_up) {
             if !answered {
@@ -403,13 +410,7 @@ fn wait(
         let nap = until
             .saturating_duration_since(now)
             .max(Duration::from_micros(50));
-        let ls = answers.listeners();
-        let mut lp = EventLoop::new().control(control).tick(nap);
-        for l in ls {
-            lp = lp.input(l, None);
-        }
-        let exit = lp.run(|_| -> Result<Flow> { Ok(Flow::Stop) })?;
-        if exit != Exit::Finished {
+        if let bus::Waited::Stop(_) = waiter.wait(nap)? {
             return Ok(false);
         }
     }
@@ -490,6 +491,10 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
         &[]
     };
     let mut answers = Answers::open(&bus, wait_for, a.answers.as_deref())?;
+    // One WaitSet for every wait of the run (see `bus::Waits`).
+    let waits = bus::Waits::new()?;
+    let answer_listeners: Vec<_> = answers.taps.iter().map(|t| t.listener()).collect();
+    let waiter = waits.attach(Some(&control), &answer_listeners)?;
     // Consumers start at their own pace under the supervisor: wait for them, so the
     // first pairs are not published to nobody.
     let t_sub = Instant::now();
@@ -504,8 +509,9 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
             );
         }
         if !wait(
-            &control,
-            &mut answers,
+            &waiter,
+            &answers.taps,
+            &mut answers.seen,
             Instant::now() + Duration::from_millis(20),
             None,
             &mut 0,
@@ -547,7 +553,14 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
                     _ => Instant::now(),
                 };
                 if deadline > Instant::now()
-                    && !wait(&control, &mut answers, deadline, None, &mut unanswered)?
+                    && !wait(
+                        &waiter,
+                        &answers.taps,
+                        &mut answers.seen,
+                        deadline,
+                        None,
+                        &mut unanswered,
+                    )?
                 {
                     stopped = true;
                     break 'outer;
@@ -591,7 +604,14 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
             // camera exposes its next frame: that keeps the pipeline full.)
             if let Some(stage_at) = deadline.checked_sub(stage_lead(last_copy))
                 && stage_at > Instant::now()
-                && !wait(&control, &mut answers, stage_at, None, &mut unanswered)?
+                && !wait(
+                    &waiter,
+                    &answers.taps,
+                    &mut answers.seen,
+                    stage_at,
+                    None,
+                    &mut unanswered,
+                )?
             {
                 stopped = true;
                 break 'outer;
@@ -615,7 +635,14 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
                 _ => None,
             };
             if (deadline > Instant::now() || answer.is_some())
-                && !wait(&control, &mut answers, deadline, answer, &mut unanswered)?
+                && !wait(
+                    &waiter,
+                    &answers.taps,
+                    &mut answers.seen,
+                    deadline,
+                    answer,
+                    &mut unanswered,
+                )?
             {
                 stopped = true;
                 break 'outer;
@@ -652,8 +679,9 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
     {
         let give_up = Instant::now() + Duration::from_secs_f64(a.consumer_timeout);
         wait(
-            &control,
-            &mut answers,
+            &waiter,
+            &answers.taps,
+            &mut answers.seen,
             Instant::now(),
             Some((last, give_up)),
             &mut unanswered,
@@ -662,8 +690,9 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
     let elapsed = start.elapsed().as_secs_f64();
     if !stopped {
         wait(
-            &control,
-            &mut answers,
+            &waiter,
+            &answers.taps,
+            &mut answers.seen,
             Instant::now() + Duration::from_millis(a.linger_ms),
             None,
             &mut 0,
@@ -680,7 +709,7 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
     if unanswered > 0 {
         tracing::warn!(unanswered, "pairs not answered within --consumer-timeout");
     }
-    if let (Some(sink), Some(p)) = (answers.sink.take(), &a.answers) {
+    if let (Some(sink), Some(p)) = (answers.seen.sink.take(), &a.answers) {
         sink.finish()
             .with_context(|| format!("cannot finish {}", p.display()))?;
     }

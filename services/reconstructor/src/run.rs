@@ -31,7 +31,7 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
     ];
     let control = bus.control_listener()?;
     let mut targets = [Target::new(TargetId::Object), Target::new(TargetId::Hand)];
-    let mut out = Vec::new();
+    let mut out: [Vec<Paired>; 2] = [Vec::new(), Vec::new()];
     let mut counts = [0u64; 2];
     let mut lp = EventLoop::new().control(&control);
     for s in &subs {
@@ -46,35 +46,52 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
         .run(|w| -> Result<Flow> {
             let now = bus::monotonic_ns();
             let _span = tracing::trace_span!("reconstruct").entered();
-            let handle = |k: usize,
-                          out: &mut Vec<Paired>,
-                          targets: &mut [Target; 2],
-                          counts: &mut [u64; 2]|
-             -> Result<()> {
-                for p in out.drain(..) {
-                    let mut pose = targets[k].solve(&cfg, p);
-                    pose.stages.set(Stage::Reconstructor, bus::monotonic_ns());
-                    pubs[k].send(pose).context("publish pose")?;
-                    counts[k] += 1;
-                }
-                Ok(())
-            };
             match w {
-                Wake::Input(i) => {
-                    let k = i / 2;
-                    while let Some(t) = subs[i].receive()? {
-                        targets[k].pairer.push(t, i % 2 == 0, now, &mut out);
+                // Whichever track woke it, every track that is in is read: the four of
+                // a frame usually arrive together, and solving both targets before
+                // announcing either lets the servo find both poses of the frame on
+                // its first wake-up.
+                Wake::Input(_) => {
+                    for (i, sub) in subs.iter().enumerate() {
+                        while let Some(t) = sub.receive()? {
+                            targets[i / 2]
+                                .pairer
+                                .push(t, i % 2 == 0, now, &mut out[i / 2]);
+                        }
                     }
-                    handle(k, &mut out, &mut targets, &mut counts)?;
                 }
                 Wake::Tick => {
-                    for k in 0..2 {
-                        targets[k].pairer.expire(now, cfg.timeout_ns, &mut out);
-                        handle(k, &mut out, &mut targets, &mut counts)?;
+                    for (k, t) in targets.iter_mut().enumerate() {
+                        t.pairer.expire(now, cfg.timeout_ns, &mut out[k]);
                     }
                 }
                 Wake::Missed(_) => {}
             }
+            // One wake-up per topic, after both targets' poses are out. A failed send
+            // still lets the poses sent before it be announced.
+            let mut wakes = [None, None];
+            let mut sent = Ok(());
+            for k in 0..2 {
+                for p in out[k].drain(..) {
+                    let mut pose = targets[k].solve(&cfg, p);
+                    pose.stages.set(Stage::Reconstructor, bus::monotonic_ns());
+                    match pubs[k].send_deferred(pose) {
+                        Ok((_, w)) => {
+                            wakes[k] = Some(w);
+                            counts[k] += 1;
+                        }
+                        Err(e) => sent = Err(e),
+                    }
+                }
+            }
+            let mut woken = Ok(());
+            for w in wakes.into_iter().flatten() {
+                if let Err(e) = w.wake() {
+                    woken = Err(e);
+                }
+            }
+            sent.context("publish pose")?;
+            woken.context("announce pose")?;
             Ok(Flow::Continue)
         })?;
     tracing::info!(

@@ -69,15 +69,18 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
         .tick(watchdog)
         .run(|w| -> Result<Flow> {
             match w {
-                // One step per frame, on both of its poses (see `servo_sync`).
-                Wake::Input(k @ (0 | 1)) => {
-                    let Some(p) = (if k == 0 { &obj_sub } else { &hand_sub }).latest()? else {
-                        return Ok(Flow::Continue);
-                    };
-                    let seq = p.stamp.seq;
-                    *(if k == 0 { &mut target } else { &mut hand }) = Some(p);
-                    // Open loop never looks at the hand, so it does not wait for it.
-                    let step = if a.open_loop_only { k == 0 } else { sync.arrived(k, seq) };
+                // One step per frame, on both of its poses (see `servo_sync`). Either
+                // pose's wake-up reads both topics: the reconstructor sends a frame's
+                // two poses before announcing them, so one wake-up finds both.
+                Wake::Input(0 | 1) => {
+                    let mut step = false;
+                    for (k, sub) in [&obj_sub, &hand_sub].into_iter().enumerate() {
+                        let Some(p) = sub.latest()? else { continue };
+                        let seq = p.stamp.seq;
+                        *(if k == 0 { &mut target } else { &mut hand }) = Some(p);
+                        // Open loop never looks at the hand, so it does not wait for it.
+                        step |= if a.open_loop_only { k == 0 } else { sync.arrived(k, seq) };
+                    }
                     if !step {
                         return Ok(Flow::Continue);
                     }

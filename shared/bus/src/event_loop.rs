@@ -13,7 +13,7 @@
 use crate::{BusError, ports::drain};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
+use iceoryx2::waitset::{WaitSet, WaitSetGuard, WaitSetRunResult};
 use std::time::Duration;
 
 /// Why the callback is being called.
@@ -114,7 +114,6 @@ impl<'a> EventLoop<'a> {
             + AsRef<dyn std::error::Error + Send + Sync + 'static>
             + std::fmt::Display,
     {
-        let ws_err = |e: &dyn std::fmt::Debug| BusError::WaitSet(format!("{e:?}"));
         let waitset = WaitSetBuilder::new()
             .create::<ipc::Service>()
             .map_err(|e| ws_err(&e))?;
@@ -221,6 +220,126 @@ impl<'a> EventLoop<'a> {
             // cannot happen, but treat it as finished rather than looping forever.
             _ => Ok(Exit::Finished),
         }
+    }
+}
+
+/// A WaitSet kept across waits, for a loop that is not driven by its inputs (the
+/// replay's pacing: wait until a time, or until answers arrive). An [`EventLoop`] per
+/// wait would create and tear down a WaitSet each time, a dozen syscalls on the
+/// sender's core right after it announced a frame, which the frame's readers on that
+/// core wait behind. Attach once with [`Waits::attach`], then call [`Waiter::wait`].
+pub struct Waits {
+    waitset: WaitSet<ipc::Service>,
+}
+
+/// What one [`Waiter::wait`] saw.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Waited {
+    /// An input was notified (its pending wake-ups are drained).
+    Woken,
+    /// The timeout passed with no input.
+    TimedOut,
+    /// A signal or the supervisor's stop: end the loop.
+    Stop(Exit),
+}
+
+/// The attachments of a [`Waits`]: the control channel and the inputs.
+pub struct Waiter<'w, 'l> {
+    waitset: &'w WaitSet<ipc::Service>,
+    control: Option<(
+        WaitSetGuard<'w, 'l, ipc::Service>,
+        &'l Listener<ipc::Service>,
+    )>,
+    inputs: Vec<(
+        WaitSetGuard<'w, 'l, ipc::Service>,
+        &'l Listener<ipc::Service>,
+    )>,
+}
+
+fn ws_err(e: &dyn std::fmt::Debug) -> BusError {
+    BusError::WaitSet(format!("{e:?}"))
+}
+
+impl Waits {
+    pub fn new() -> Result<Self, BusError> {
+        Ok(Waits {
+            waitset: WaitSetBuilder::new()
+                .create::<ipc::Service>()
+                .map_err(|e| ws_err(&e))?,
+        })
+    }
+
+    /// Attaches the supervisor's control listener (if any) and the inputs, for as long
+    /// as the returned [`Waiter`] lives.
+    pub fn attach<'w, 'l>(
+        &'w self,
+        control: Option<&'l Listener<ipc::Service>>,
+        inputs: &[&'l Listener<ipc::Service>],
+    ) -> Result<Waiter<'w, 'l>, BusError> {
+        let control = match control {
+            Some(l) => Some((
+                self.waitset
+                    .attach_notification(l)
+                    .map_err(|e| ws_err(&e))?,
+                l,
+            )),
+            None => None,
+        };
+        let mut attached = Vec::with_capacity(inputs.len());
+        for l in inputs {
+            attached.push((
+                self.waitset
+                    .attach_notification(*l)
+                    .map_err(|e| ws_err(&e))?,
+                *l,
+            ));
+        }
+        Ok(Waiter {
+            waitset: &self.waitset,
+            control,
+            inputs: attached,
+        })
+    }
+}
+
+impl Waiter<'_, '_> {
+    /// Blocks until an input or the control channel is notified, a signal arrives or
+    /// `timeout` passes.
+    pub fn wait(&self, timeout: Duration) -> Result<Waited, BusError> {
+        let mut woken = false;
+        let mut stop = false;
+        let r = self
+            .waitset
+            .wait_and_process_once_with_timeout(
+                |id| {
+                    if let Some((g, l)) = &self.control
+                        && id.has_event_from(g)
+                    {
+                        let _ = l.try_wait(|a| {
+                            if a.id == EventId::new(messages::CONTROL_EVENT_STOP) {
+                                stop = true;
+                            }
+                        });
+                    }
+                    for (g, l) in &self.inputs {
+                        if id.has_event_from(g) {
+                            drain(l);
+                            woken = true;
+                        }
+                    }
+                    CallbackProgression::Continue
+                },
+                timeout,
+            )
+            .map_err(|e| ws_err(&e))?;
+        Ok(match r {
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => {
+                Waited::Stop(Exit::Signal)
+            }
+            _ if stop => Waited::Stop(Exit::StopRequested),
+            _ if woken => Waited::Woken,
+            _ => Waited::TimedOut,
+        })
     }
 }
 

@@ -24,7 +24,9 @@ pub mod trace;
 
 pub use cleanup::{CleanupReport, NodeInfo, cleanup_dead_nodes, list_nodes, remove_all_resources};
 pub use clock::monotonic_ns;
-pub use event_loop::{DEFAULT_IO_ERROR_BUDGET, EventLoop, Exit, Flow, IO_ERROR_WINDOW, Wake};
+pub use event_loop::{
+    DEFAULT_IO_ERROR_BUDGET, EventLoop, Exit, Flow, IO_ERROR_WINDOW, Waited, Waiter, Waits, Wake,
+};
 pub use introspect::{TopicPorts, service_names};
 pub use ports::{
     DeferredWake, FrameLoan, FramePublisher, FrameSample, FrameSubscriber, Publisher,
@@ -291,6 +293,7 @@ impl Bus {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::time::Duration;
 
     #[test]
     fn prefix_alphabet_is_enforced() {
@@ -336,6 +339,79 @@ mod tests {
         drop((sub, publ, bus));
         let cfg = load_config(&opts).unwrap();
         remove_all_resources(&cfg).unwrap();
+    }
+
+    fn unit_bus(tag: &str) -> (Bus, BusOptions) {
+        let opts = BusOptions {
+            config_file: None,
+            prefix: Some(format!("sgut{}{tag}_", std::process::id())),
+        };
+        (Bus::open(&opts, "unit").unwrap(), opts)
+    }
+
+    fn pending(l: &iceoryx2::port::listener::Listener<ipc::Service>) -> usize {
+        let mut n = 0;
+        l.try_wait(|_| n += 1).unwrap();
+        n
+    }
+
+    /// A deferred send puts the message in the queue but wakes nobody until `wake`.
+    #[test]
+    fn deferred_send_wakes_only_when_told() {
+        let (bus, opts) = unit_bus("d");
+        let a = bus.publisher::<u64>("stereograsp/unit/a").unwrap();
+        let b = bus.publisher::<u64>("stereograsp/unit/b").unwrap();
+        let sa = bus.subscriber::<u64>("stereograsp/unit/a").unwrap();
+        let sb = bus.subscriber::<u64>("stereograsp/unit/b").unwrap();
+        let (_, wa) = a.send_deferred(1).unwrap();
+        let (_, wb) = b.send_deferred(2).unwrap();
+        assert_eq!((pending(sa.listener()), pending(sb.listener())), (0, 0));
+        // Both messages are readable before either wake-up: a consumer woken by the
+        // first finds the second too.
+        wa.wake().unwrap();
+        assert_eq!(pending(sa.listener()), 1);
+        assert_eq!(
+            (sa.receive().unwrap(), sb.receive().unwrap()),
+            (Some(1), Some(2))
+        );
+        wb.wake().unwrap();
+        assert_eq!(pending(sb.listener()), 1);
+        drop((sa, sb, a, b, bus));
+        remove_all_resources(&load_config(&opts).unwrap()).unwrap();
+    }
+
+    /// One WaitSet serves many waits: a timeout, an input, the supervisor's stop.
+    #[test]
+    fn a_waiter_reports_timeouts_inputs_and_stop() {
+        let (bus, opts) = unit_bus("w");
+        let p = bus.publisher::<u64>("stereograsp/unit/w").unwrap();
+        let s = bus.subscriber::<u64>("stereograsp/unit/w").unwrap();
+        let control = bus.control_listener().unwrap();
+        let stop = bus.control_notifier().unwrap();
+        let waits = Waits::new().unwrap();
+        let w = waits.attach(Some(&control), &[s.listener()]).unwrap();
+        let t = std::time::Instant::now();
+        assert_eq!(w.wait(Duration::from_millis(20)).unwrap(), Waited::TimedOut);
+        assert!(
+            t.elapsed() >= Duration::from_millis(15),
+            "{:?}",
+            t.elapsed()
+        );
+        for v in 0..3 {
+            p.send(v).unwrap();
+            assert_eq!(w.wait(Duration::from_secs(5)).unwrap(), Waited::Woken);
+            assert_eq!(s.receive().unwrap(), Some(v));
+            // The wake-up was drained: the next wait does not fire again for it.
+            assert_eq!(w.wait(Duration::from_millis(5)).unwrap(), Waited::TimedOut);
+        }
+        stop.notify().unwrap();
+        assert_eq!(
+            w.wait(Duration::from_secs(5)).unwrap(),
+            Waited::Stop(Exit::StopRequested)
+        );
+        drop(w);
+        drop((waits, stop, control, s, p, bus));
+        remove_all_resources(&load_config(&opts).unwrap()).unwrap();
     }
 
     #[test]

@@ -141,6 +141,25 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Publisher<T> {
             .map_err(|e| io_err(&self.topic, "notify", e))?;
         Ok(n)
     }
+
+    /// Sends a copy of `value` but wakes nobody yet, for a producer that publishes
+    /// several topics from one input (the reconstructor's two poses of a frame): a
+    /// consumer woken by the first would otherwise find the second missing, sleep, and
+    /// be woken again, preempting the producer on a shared core twice. Call
+    /// [`DeferredWake::wake`] once everything is out.
+    pub fn send_deferred(&self, value: T) -> Result<(usize, DeferredWake<'_>)> {
+        let n = self
+            .publisher
+            .send_copy(value)
+            .map_err(|e| io_err(&self.topic, "send", e))?;
+        Ok((
+            n,
+            DeferredWake {
+                notifier: &self.notifier,
+                topic: &self.topic,
+            },
+        ))
+    }
 }
 
 /// Subscriber without a wake-up listener, for an observer that reads a topic whenever
@@ -329,22 +348,29 @@ impl<'a> FrameLoan<'a> {
         let n = sample
             .send()
             .map_err(|e| io_err(&self.owner.topic, "send", e))?;
-        Ok((n, DeferredWake { owner: self.owner }))
+        Ok((
+            n,
+            DeferredWake {
+                notifier: &self.owner.notifier,
+                topic: &self.owner.topic,
+            },
+        ))
     }
 }
 
-/// The wake-up of a frame sent with [`FrameLoan::send_deferred`].
+/// The wake-up of a message sent with [`Publisher::send_deferred`] or
+/// [`FrameLoan::send_deferred`].
 #[must_use = "subscribers sleep until woken"]
 pub struct DeferredWake<'a> {
-    owner: &'a FramePublisher,
+    notifier: &'a Notifier<ipc::Service>,
+    topic: &'a str,
 }
 
 impl DeferredWake<'_> {
     pub fn wake(self) -> Result<()> {
-        self.owner
-            .notifier
+        self.notifier
             .notify()
-            .map_err(|e| io_err(&self.owner.topic, "notify", e))?;
+            .map_err(|e| io_err(self.topic, "notify", e))?;
         Ok(())
     }
 }
