@@ -144,6 +144,8 @@ fn bench_pipeline_measures_processes_against_one_process() {
             "5",
             "--rates",
             "30,max",
+            "--rounds",
+            "2",
             "--recording",
         ])
         .arg(&rec)
@@ -181,7 +183,16 @@ fn bench_pipeline_measures_processes_against_one_process() {
             assert!(e2e["count"].as_u64().unwrap() >= pairs / 2, "{side}: {e2e}");
             assert!(e2e["p50_ms"].as_f64().unwrap() > 0.0);
         }
-        assert!(r["ratio_p50"].as_f64().unwrap() > 0.0);
+        // The ratio is that of the medians over the rounds (two: their means).
+        let rounds = r["rounds"].as_array().unwrap();
+        assert_eq!(rounds.len(), 2, "{r}");
+        let mean = |k: &str| rounds.iter().map(|x| x[k].as_f64().unwrap()).sum::<f64>() / 2.0;
+        let want = mean("processes_p50_ms") / mean("one_process_p50_ms");
+        let got = r["ratio_p50"].as_f64().unwrap();
+        assert!(
+            got > 0.0 && (got - want).abs() < 1e-9 * want,
+            "{got} vs {want}: {r}"
+        );
     }
     // Paced by its consumers, the pipeline goes faster than the 30 Hz camera and, one
     // pair in flight at a time, cannot skip a frame.

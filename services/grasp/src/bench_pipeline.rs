@@ -21,7 +21,7 @@
 use crate::config;
 use crate::replay;
 use anyhow::{Context, Result, bail};
-use bus::{Bus, EventLoop, Flow, Wake};
+use bus::{Bus, EventLoop, Flow};
 use crossbeam_channel::{RecvTimeoutError, Sender, unbounded};
 use messages::{
     ArmVelocityCommand, CameraId, EllipseTrack, FrameHeader, HeadState, Pose3d, PoseStatus, Stage,
@@ -53,6 +53,11 @@ pub struct PipelineArgs {
     /// Pairs at the start left out of the figures (acquisition, page faults).
     #[arg(long, default_value_t = 10)]
     pub warmup: u64,
+    /// Measure each rate this many times, processes and baseline in turn, and report
+    /// the ratio of their median p50s: on a shared host one run of either side can be
+    /// off by a third, and alternating spreads slow drifts of the host's load over both.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=20))]
+    pub rounds: u32,
     /// Skip the one-process baseline.
     #[arg(long)]
     pub no_baseline: bool,
@@ -1059,11 +1064,36 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
 #[derive(Serialize)]
 struct RateResult {
     rate_hz: f64,
+    /// The round whose processes' p50 is the median of the rounds (the only one with
+    /// `--rounds 1`), with the baseline measured right after it.
     multi_process: Measured,
     one_process: Option<Measured>,
-    /// multi / one, capture → command.
+    /// multi / one, capture → command: the ratio of the medians over the rounds.
     ratio_p50: Option<f64>,
     ratio_p99: Option<f64>,
+    /// Every round's capture → command p50 and p99 (ms): processes, then the baseline.
+    rounds: Vec<RoundFigures>,
+    /// No drops in any round (processes, baseline).
+    zero_drops_every_round: (bool, Option<bool>),
+}
+
+#[derive(Debug, Serialize)]
+struct RoundFigures {
+    processes_p50_ms: f64,
+    processes_p99_ms: f64,
+    one_process_p50_ms: Option<f64>,
+    one_process_p99_ms: Option<f64>,
+    processes_drops: u64,
+    one_process_drops: Option<u64>,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => (v[n / 2 - 1] + v[n / 2]) / 2.0,
+    }
 }
 
 fn p(m: &Measured, s: Span) -> (f64, f64) {
@@ -1178,33 +1208,79 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
     };
     let mut results = Vec::new();
     for (k, &rate) in rates.iter().enumerate() {
-        crate::supervisor::log(format!(
-            "bench pipeline: {} at {}, {} pairs, multi-process",
-            a.source,
-            label(rate),
-            a.frames
-        ));
-        let multi = run_multi(a, rate, k, &scratch)?;
-        let one = match &mut base_source {
-            Some(s) => {
-                crate::supervisor::log(format!(
-                    "bench pipeline: {} at {rate} Hz, one process",
-                    a.source
-                ));
-                Some(run_baseline(a, rate, s)?)
-            }
-            None => None,
+        let mut runs = Vec::new();
+        for round in 0..a.rounds {
+            crate::supervisor::log(format!(
+                "bench pipeline: {} at {}, {} pairs, multi-process (round {} of {})",
+                a.source,
+                label(rate),
+                a.frames,
+                round + 1,
+                a.rounds
+            ));
+            let multi = run_multi(a, rate, k * a.rounds as usize + round as usize, &scratch)?;
+            let one = match &mut base_source {
+                Some(s) => {
+                    crate::supervisor::log(format!(
+                        "bench pipeline: {} at {}, one process (round {} of {})",
+                        a.source,
+                        label(rate),
+                        round + 1,
+                        a.rounds
+                    ));
+                    Some(run_baseline(a, rate, s)?)
+                }
+                None => None,
+            };
+            runs.push((multi, one));
+        }
+        let figures: Vec<RoundFigures> = runs
+            .iter()
+            .map(|(m, o)| {
+                let (m50, m99) = p(m, Span::CaptureToCommand);
+                let op = o.as_ref().map(|o| p(o, Span::CaptureToCommand));
+                RoundFigures {
+                    processes_p50_ms: m50,
+                    processes_p99_ms: m99,
+                    one_process_p50_ms: op.map(|x| x.0),
+                    one_process_p99_ms: op.map(|x| x.1),
+                    processes_drops: m.drops.total(),
+                    one_process_drops: o.as_ref().map(|o| o.drops.total()),
+                }
+            })
+            .collect();
+        let med = |f: fn(&RoundFigures) -> Option<f64>| -> Option<f64> {
+            let v: Option<Vec<f64>> = figures.iter().map(f).collect();
+            v.map(median)
         };
-        let ratio = |q: fn((f64, f64)) -> f64| {
-            one.as_ref()
-                .map(|o| q(p(&multi, Span::CaptureToCommand)) / q(p(o, Span::CaptureToCommand)))
+        let ratio = |mq: fn(&RoundFigures) -> Option<f64>, oq: fn(&RoundFigures) -> Option<f64>| {
+            Some(med(mq)? / med(oq)?)
         };
+        let ratio_p50 = ratio(|f| Some(f.processes_p50_ms), |f| f.one_process_p50_ms);
+        let ratio_p99 = ratio(|f| Some(f.processes_p99_ms), |f| f.one_process_p99_ms);
+        let zero_drops_every_round = (
+            runs.iter().all(|r| r.0.zero_drops),
+            runs.iter()
+                .map(|r| r.1.as_ref().map(|o| o.zero_drops))
+                .collect::<Option<Vec<bool>>>()
+                .map(|v| v.iter().all(|&z| z)),
+        );
+        // The representative round: the processes' median p50.
+        let mut order: Vec<usize> = (0..runs.len()).collect();
+        order.sort_by(|&i, &j| {
+            figures[i]
+                .processes_p50_ms
+                .total_cmp(&figures[j].processes_p50_ms)
+        });
+        let (multi, one) = runs.swap_remove(order[order.len() / 2]);
         results.push(RateResult {
             rate_hz: rate,
-            ratio_p50: ratio(|x| x.0),
-            ratio_p99: ratio(|x| x.1),
+            ratio_p50,
+            ratio_p99,
             multi_process: multi,
             one_process: one,
+            rounds: figures,
+            zero_drops_every_round,
         });
     }
     let _ = std::fs::remove_dir_all(&scratch);
@@ -1235,11 +1311,32 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
         if let Some(o) = &r.one_process {
             row("one process", r.rate_hz, o);
             println!(
-                "{:<13} {:>6.0} ratio capture->command p50 {:.2}x, p99 {:.2}x",
+                "{:<13} {:>6.0} ratio capture->command p50 {:.2}x, p99 {:.2}x{}",
                 "",
                 r.rate_hz,
                 r.ratio_p50.unwrap_or(f64::NAN),
-                r.ratio_p99.unwrap_or(f64::NAN)
+                r.ratio_p99.unwrap_or(f64::NAN),
+                if r.rounds.len() > 1 {
+                    " (medians of the rounds)"
+                } else {
+                    ""
+                }
+            );
+        }
+        if r.rounds.len() > 1 {
+            let list = |f: &dyn Fn(&RoundFigures) -> Option<f64>| {
+                r.rounds
+                    .iter()
+                    .map(|x| f(x).map_or("-".into(), |v| format!("{v:.3}")))
+                    .collect::<Vec<String>>()
+                    .join(" ")
+            };
+            println!(
+                "{:<13} {:>6.0} rounds e2e p50: processes {}; one process {}",
+                "",
+                r.rate_hz,
+                list(&|x| Some(x.processes_p50_ms)),
+                list(&|x| x.one_process_p50_ms)
             );
         }
     }
@@ -1260,14 +1357,28 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
                 Some(acc.map_or(v, |a| a.max(v)))
             })
     };
-    let max_multi = best(|r| Some(&r.multi_process));
-    let max_one = best(|r| r.one_process.as_ref());
+    let max_multi = best(|r| Some(&r.multi_process).filter(|_| r.zero_drops_every_round.0));
+    let max_one = best(|r| {
+        r.one_process
+            .as_ref()
+            .filter(|_| r.zero_drops_every_round.1 == Some(true))
+    });
     println!(
         "highest rate with zero drops: processes {}, one process {}",
         max_multi.map_or("none".into(), |v| format!("{v} Hz")),
         max_one.map_or("none".into(), |v| format!("{v} Hz"))
     );
     for r in &results {
+        if r.rounds.len() > 1 && !r.zero_drops_every_round.0 {
+            println!(
+                "drops at {} Hz (processes) per round: {:?}",
+                r.rate_hz,
+                r.rounds
+                    .iter()
+                    .map(|x| x.processes_drops)
+                    .collect::<Vec<_>>()
+            );
+        }
         let d = &r.multi_process.drops;
         if d.total() > 0 {
             println!(
@@ -1282,6 +1393,7 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
             "frames": a.frames,
             "warmup": a.warmup,
             "pinned": !a.no_pin,
+            "rounds": a.rounds,
             "rt_priority": a.rt_priority,
             "cpu_dma_latency_us": a.cpu_dma_latency,
             "kernel_wake_latency_limit_us": crate::pmqos::current().ok(),
