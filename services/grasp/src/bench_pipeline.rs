@@ -1085,6 +1085,9 @@ struct RoundFigures {
     one_process_p99_ms: Option<f64>,
     processes_drops: u64,
     one_process_drops: Option<u64>,
+    /// The probe's late wake-ups (the host's stalls) during each side's run.
+    processes_host_stalls: u64,
+    one_process_host_stalls: Option<u64>,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -1246,6 +1249,8 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
                     one_process_p99_ms: op.map(|x| x.1),
                     processes_drops: m.drops.total(),
                     one_process_drops: o.as_ref().map(|o| o.drops.total()),
+                    processes_host_stalls: m.host_stalls,
+                    one_process_host_stalls: o.as_ref().map(|o| o.host_stalls),
                 }
             })
             .collect();
