@@ -284,8 +284,9 @@ pub fn observe(a: &ObserveArgs) -> Result<()> {
     let bus = Bus::open(&a.bus.options(), "bench-observer")?;
     // Only the servo's status wakes the observer: it is the last message of every
     // servo step, so the observer runs after the pair's command is out, never between
-    // the stages it measures (a wake-up there, on this VM a switch of address space on
-    // a pipeline core, would be counted as the pipeline's cost). Everything else is
+    // the stages it measures (a wake-up there takes a pipeline core, and waking it
+    // across cores costs the waker tens of µs on this VM: counted as the pipeline's
+    // cost). Everything else is
     // read quietly then, and on a 20 ms tick while the servo is not stepping (the
     // queues hold 8 messages: 20 ms of pairs up to 400 Hz).
     let head = bus.quiet_subscriber::<HeadState>(topics::HEAD_STATE)?;
@@ -855,7 +856,11 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                 // step per frame, on both of its poses.
                 let mut step = false;
                 let mut p = first.1;
-                for (k, q) in std::iter::once(first).chain(pose_rx.try_iter()) {
+                let mut read: Vec<(usize, Pose3d)> =
+                    std::iter::once(first).chain(pose_rx.try_iter()).collect();
+                // Oldest frame first, as the service.
+                read.sort_by_key(|(_, q)| q.stamp.seq);
+                for (k, q) in read {
                     tally.pose(k, &q, warmup);
                     newest_pose[k] =
                         Some(newest_pose[k].map_or(q.stamp.seq, |v| v.max(q.stamp.seq)));
@@ -1064,8 +1069,9 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
 #[derive(Serialize)]
 struct RateResult {
     rate_hz: f64,
-    /// The round whose processes' p50 is the median of the rounds (the only one with
-    /// `--rounds 1`), with the baseline measured right after it.
+    /// The round whose processes' p50 is the median of the rounds (the upper of the two
+    /// middle ones for an even count; the only one with `--rounds 1`), with the
+    /// baseline measured right after it.
     multi_process: Measured,
     one_process: Option<Measured>,
     /// multi / one, capture → command: the ratio of the medians over the rounds.
@@ -1075,6 +1081,8 @@ struct RateResult {
     rounds: Vec<RoundFigures>,
     /// No drops in any round (processes, baseline).
     zero_drops_every_round: (bool, Option<bool>),
+    /// Every round reached 97 % of the rate (always true for `max`).
+    kept_up_every_round: (bool, Option<bool>),
 }
 
 #[derive(Debug, Serialize)]
@@ -1270,6 +1278,14 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
                 .collect::<Option<Vec<bool>>>()
                 .map(|v| v.iter().all(|&z| z)),
         );
+        let kept_up = |m: &Measured| rate == 0.0 || m.sustained_hz >= 0.97 * rate;
+        let kept_up_every_round = (
+            runs.iter().all(|r| kept_up(&r.0)),
+            runs.iter()
+                .map(|r| r.1.as_ref().map(&kept_up))
+                .collect::<Option<Vec<bool>>>()
+                .map(|v| v.iter().all(|&z| z)),
+        );
         // The representative round: the processes' median p50.
         let mut order: Vec<usize> = (0..runs.len()).collect();
         order.sort_by(|&i, &j| {
@@ -1286,6 +1302,7 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
             one_process: one,
             rounds: figures,
             zero_drops_every_round,
+            kept_up_every_round,
         });
     }
     let _ = std::fs::remove_dir_all(&scratch);
@@ -1343,16 +1360,24 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
                 list(&|x| Some(x.processes_p50_ms)),
                 list(&|x| x.one_process_p50_ms)
             );
+            println!(
+                "{:<13} {:>6.0} rounds e2e p99: processes {}; one process {}",
+                "",
+                r.rate_hz,
+                list(&|x| Some(x.processes_p99_ms)),
+                list(&|x| x.one_process_p99_ms)
+            );
         }
     }
     let best = |f: fn(&RateResult) -> Option<&Measured>| {
         results
             .iter()
             .filter_map(|r| {
+                // `f` answers only for a side with no drops and the rate kept in every
+                // round; `max` runs reach whatever rate the consumers allow: the median
+                // round's rate counts.
                 let m = f(r)?;
-                let kept_up = r.rate_hz == 0.0 || m.sustained_hz >= 0.97 * r.rate_hz;
-                // `max` runs reach whatever rate the consumers allow: that rate counts.
-                (m.zero_drops && kept_up).then_some(if r.rate_hz > 0.0 {
+                Some(if r.rate_hz > 0.0 {
                     r.rate_hz
                 } else {
                     m.sustained_hz
@@ -1362,11 +1387,13 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
                 Some(acc.map_or(v, |a| a.max(v)))
             })
     };
-    let max_multi = best(|r| Some(&r.multi_process).filter(|_| r.zero_drops_every_round.0));
+    let max_multi = best(|r| {
+        Some(&r.multi_process).filter(|_| r.zero_drops_every_round.0 && r.kept_up_every_round.0)
+    });
     let max_one = best(|r| {
-        r.one_process
-            .as_ref()
-            .filter(|_| r.zero_drops_every_round.1 == Some(true))
+        r.one_process.as_ref().filter(|_| {
+            r.zero_drops_every_round.1 == Some(true) && r.kept_up_every_round.1 == Some(true)
+        })
     });
     println!(
         "highest rate with zero drops: processes {}, one process {}",

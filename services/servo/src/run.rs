@@ -73,9 +73,13 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                 // pose's wake-up reads both topics: the reconstructor sends a frame's
                 // two poses before announcing them, so one wake-up finds both.
                 Wake::Input(0 | 1) => {
+                    let mut read = [(0, obj_sub.latest()?), (1, hand_sub.latest()?)];
+                    // Oldest frame first: an object pose of frame N+1 read together
+                    // with the hand's of N must not count N's hand as late.
+                    read.sort_by_key(|(_, p)| p.map(|p| p.stamp.seq));
                     let mut step = false;
-                    for (k, sub) in [&obj_sub, &hand_sub].into_iter().enumerate() {
-                        let Some(p) = sub.latest()? else { continue };
+                    for (k, p) in read {
+                        let Some(p) = p else { continue };
                         let seq = p.stamp.seq;
                         *(if k == 0 { &mut target } else { &mut hand }) = Some(p);
                         // Open loop never looks at the hand, so it does not wait for it.

@@ -145,8 +145,9 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Publisher<T> {
     /// Sends a copy of `value` but wakes nobody yet, for a producer that publishes
     /// several topics from one input (the reconstructor's two poses of a frame): a
     /// consumer woken by the first would otherwise find the second missing, sleep, and
-    /// be woken again, preempting the producer on a shared core twice. Call
-    /// [`DeferredWake::wake`] once everything is out.
+    /// be woken again for it before it could act. Call [`DeferredWake::wake`] once
+    /// everything is out; the consumer is still notified once per topic, but it acts on
+    /// the first and finds nothing new on the rest.
     pub fn send_deferred(&self, value: T) -> Result<(usize, DeferredWake<'_>)> {
         let n = self
             .publisher

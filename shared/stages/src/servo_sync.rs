@@ -1,10 +1,12 @@
 //! When the servo steps: once per frame, when the object's and the hand's poses of that
 //! frame are both in.
 //!
-//! The reconstructor publishes the two poses of a frame separately, each as soon as its
-//! two tracks are paired. Stepping on each arrival would compute eq. 1–2 once from the
-//! new pose of one target and the previous frame's pose of the other (a frame of hand
-//! motion, 33 ms at 30 Hz, inside the error) and send two commands per frame. A pose
+//! The two poses of a frame are two messages on two topics, and they need not come
+//! together: the reconstructor announces what it could solve on each wake-up, and a
+//! target whose tracks came later follows on the next. Stepping on each arrival would
+//! compute eq. 1–2 once from the new pose of one target and the previous frame's pose
+//! of the other (a frame of hand motion, 33 ms at 30 Hz, inside the error) and send two
+//! commands per frame. Poses read together go in oldest frame first. A pose
 //! whose partner does not come is not held for long: when one target is two or more
 //! frames ahead of the other, the other has missed a frame, and the servo steps on
 //! what it has. The servo's watchdog steps when no pose arrives at all.
