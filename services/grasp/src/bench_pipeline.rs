@@ -1353,20 +1353,28 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
                     .collect::<Vec<String>>()
                     .join(" ")
             };
-            println!(
-                "{:<13} {:>6.0} rounds e2e p50: processes {}; one process {}",
-                "",
-                r.rate_hz,
-                list(&|x| Some(x.processes_p50_ms)),
-                list(&|x| x.one_process_p50_ms)
-            );
-            println!(
-                "{:<13} {:>6.0} rounds e2e p99: processes {}; one process {}",
-                "",
-                r.rate_hz,
-                list(&|x| Some(x.processes_p99_ms)),
-                list(&|x| x.one_process_p99_ms)
-            );
+            type Pick = fn(&RoundFigures) -> Option<f64>;
+            let quantiles: [(&str, Pick, Pick); 2] = [
+                (
+                    "p50",
+                    |x| Some(x.processes_p50_ms),
+                    |x| x.one_process_p50_ms,
+                ),
+                (
+                    "p99",
+                    |x| Some(x.processes_p99_ms),
+                    |x| x.one_process_p99_ms,
+                ),
+            ];
+            for (q, multi, one) in quantiles {
+                println!(
+                    "{:<13} {:>6.0} rounds e2e {q}: processes {}; one process {}",
+                    "",
+                    r.rate_hz,
+                    list(&multi),
+                    list(&one)
+                );
+            }
         }
     }
     let best = |f: fn(&RateResult) -> Option<&Measured>| {
