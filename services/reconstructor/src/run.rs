@@ -43,29 +43,28 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
     );
     let exit = lp
         .tick(Duration::from_nanos(cfg.timeout_ns / 2))
-        .run(|w| -> Result<Flow> {
+        // Once per wake-up, with every track topic that woke it: the four tracks of a
+        // frame often arrive together, and solving both targets before announcing
+        // either lets the servo find both poses of the frame on its first wake-up.
+        .run_passes(|wakes| -> Result<Flow> {
             let now = bus::monotonic_ns();
             let _span = tracing::trace_span!("reconstruct").entered();
-            match w {
-                // Whichever track woke it, every track that is in is read: the four of
-                // a frame usually arrive together, and solving both targets before
-                // announcing either lets the servo find both poses of the frame on
-                // its first wake-up.
-                Wake::Input(_) => {
-                    for (i, sub) in subs.iter().enumerate() {
-                        while let Some(t) = sub.receive()? {
+            for &w in wakes {
+                match w {
+                    Wake::Input(i) => {
+                        while let Some(t) = subs[i].receive()? {
                             targets[i / 2]
                                 .pairer
                                 .push(t, i % 2 == 0, now, &mut out[i / 2]);
                         }
                     }
-                }
-                Wake::Tick => {
-                    for (k, t) in targets.iter_mut().enumerate() {
-                        t.pairer.expire(now, cfg.timeout_ns, &mut out[k]);
+                    Wake::Tick => {
+                        for (k, t) in targets.iter_mut().enumerate() {
+                            t.pairer.expire(now, cfg.timeout_ns, &mut out[k]);
+                        }
                     }
+                    Wake::Missed(_) => {}
                 }
-                Wake::Missed(_) => {}
             }
             // One wake-up per topic, after both targets' poses are out. A failed send
             // still lets the poses sent before it be announced.

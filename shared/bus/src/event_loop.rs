@@ -16,8 +16,9 @@ use iceoryx2::prelude::*;
 use iceoryx2::waitset::{WaitSet, WaitSetGuard, WaitSetRunResult};
 use std::time::Duration;
 
-/// Why the callback is being called.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Why the callback is being called (ordered as [`EventLoop::run_passes`] reports them:
+/// inputs by index, then missed deadlines, then the tick).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Wake {
     /// Input `i` (in the order added) was notified; its pending wake-ups are drained,
     /// its samples are waiting in the subscriber.
@@ -107,8 +108,41 @@ impl<'a> EventLoop<'a> {
     }
 
     /// Runs until a signal, a stop request, the callback's `Stop`, an error that is not
-    /// a transient bus failure, or the budget of those in a row is spent.
+    /// a transient bus failure, or the budget of those in a row is spent. The callback
+    /// is called once per wake-up reason; see [`EventLoop::run_passes`] for once per
+    /// wake-up.
     pub fn run<E>(self, mut f: impl FnMut(Wake) -> Result<Flow, E>) -> Result<Exit, E>
+    where
+        E: From<BusError>
+            + AsRef<dyn std::error::Error + Send + Sync + 'static>
+            + std::fmt::Display,
+    {
+        self.run_passes(|wakes| {
+            // Every reason is served even after one failed (its wake-up is already
+            // drained: skipping it would leave its messages waiting for the next one);
+            // the pass then reports its first error.
+            let mut first_err = None;
+            for &w in wakes {
+                match f(w) {
+                    Ok(Flow::Stop) => return Ok(Flow::Stop),
+                    Ok(Flow::Continue) => {}
+                    Err(e) => {
+                        if first_err.is_none() {
+                            first_err = Some(e);
+                        }
+                    }
+                }
+            }
+            first_err.map_or(Ok(Flow::Continue), Err)
+        })
+    }
+
+    /// As [`EventLoop::run`], but the callback is called once per wake-up with every
+    /// reason of that wake-up (inputs drained, in the order added; deadlines; the
+    /// tick), for a stage that must see all its inputs of a moment before it acts: the
+    /// reconstructor woken by four tracks at once solves and announces once, not four
+    /// times. A failed pass counts once against the I/O error budget.
+    pub fn run_passes<E>(self, mut f: impl FnMut(&[Wake]) -> Result<Flow, E>) -> Result<Exit, E>
     where
         E: From<BusError>
             + AsRef<dyn std::error::Error + Send + Sync + 'static>
@@ -135,48 +169,59 @@ impl<'a> EventLoop<'a> {
             None => None,
         };
 
-        let mut failure: Option<E> = None;
         let mut failures = 0u32;
         let mut last_failure: Option<std::time::Instant> = None;
         let (budget, window) = (self.io_error_budget, self.io_error_window);
-        let mut stop_requested = false;
-        let mut finished = false;
-        let result = waitset.wait_and_process(|id| {
-            if let (Some(g), Some(l)) = (&control_guard, self.control)
-                && id.has_event_from(g)
-            {
-                let mut stop = false;
-                let _ = l.try_wait(|a| {
-                    if a.id == EventId::new(messages::CONTROL_EVENT_STOP) {
-                        stop = true;
-                    }
-                });
-                if stop {
-                    stop_requested = true;
-                    return CallbackProgression::Stop;
+        let mut wakes: Vec<Wake> = Vec::with_capacity(self.inputs.len() + 2);
+        loop {
+            wakes.clear();
+            let mut stop_requested = false;
+            let result = waitset.wait_and_process_once(|id| {
+                if let (Some(g), Some(l)) = (&control_guard, self.control)
+                    && id.has_event_from(g)
+                {
+                    let _ = l.try_wait(|a| {
+                        if a.id == EventId::new(messages::CONTROL_EVENT_STOP) {
+                            stop_requested = true;
+                        }
+                    });
+                    return if stop_requested {
+                        CallbackProgression::Stop
+                    } else {
+                        CallbackProgression::Continue
+                    };
                 }
-                return CallbackProgression::Continue;
-            }
-            let wake = if let Some(g) = &tick_guard
-                && id.has_event_from(g)
-            {
-                Some(Wake::Tick)
-            } else {
-                guards.iter().enumerate().find_map(|(i, g)| {
+                if let Some(g) = &tick_guard
+                    && id.has_event_from(g)
+                {
+                    wakes.push(Wake::Tick);
+                    return CallbackProgression::Continue;
+                }
+                for (i, g) in guards.iter().enumerate() {
                     if id.has_event_from(g) {
                         drain(self.inputs[i].0);
-                        Some(Wake::Input(i))
+                        wakes.push(Wake::Input(i));
+                        break;
                     } else if id.has_missed_deadline(g) {
-                        Some(Wake::Missed(i))
-                    } else {
-                        None
+                        wakes.push(Wake::Missed(i));
+                        break;
                     }
-                })
-            };
-            let Some(wake) = wake else {
-                return CallbackProgression::Continue;
-            };
-            let r = f(wake);
+                }
+                CallbackProgression::Continue
+            });
+            match result.map_err(|e| ws_err(&e))? {
+                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => {
+                    return Ok(Exit::Signal);
+                }
+                _ if stop_requested => return Ok(Exit::StopRequested),
+                _ => {}
+            }
+            if wakes.is_empty() {
+                continue;
+            }
+            // The WaitSet reports in the kernel's order; the stages get a fixed one.
+            wakes.sort_unstable();
+            let r = f(&wakes);
             if let Err(e) = &r
                 && crate::is_transient(e.as_ref())
             {
@@ -188,37 +233,21 @@ impl<'a> EventLoop<'a> {
                 last_failure = Some(now);
             }
             match r {
-                Ok(Flow::Continue) => CallbackProgression::Continue,
-                Ok(Flow::Stop) => {
-                    finished = true;
-                    CallbackProgression::Stop
-                }
+                Ok(Flow::Continue) => {}
+                Ok(Flow::Stop) => return Ok(Exit::Finished),
                 Err(e) if crate::is_transient(e.as_ref()) && failures < budget => {
                     // The first of a run, then sparsely: a flood would bury the rest.
                     if failures.is_power_of_two() {
                         tracing::warn!(error = %e, failures, "bus I/O failed; going on");
                     }
-                    CallbackProgression::Continue
                 }
                 Err(e) => {
                     if failures > 1 {
                         tracing::error!(failures, "giving up on the bus");
                     }
-                    failure = Some(e);
-                    CallbackProgression::Stop
+                    return Err(e);
                 }
             }
-        });
-        if let Some(e) = failure {
-            return Err(e);
-        }
-        match result.map_err(|e| ws_err(&e))? {
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => Ok(Exit::Signal),
-            _ if stop_requested => Ok(Exit::StopRequested),
-            _ if finished => Ok(Exit::Finished),
-            // AllEventsHandled does not end wait_and_process; StopRequest without a flag
-            // cannot happen, but treat it as finished rather than looping forever.
-            _ => Ok(Exit::Finished),
         }
     }
 }

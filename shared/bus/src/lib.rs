@@ -414,6 +414,36 @@ mod tests {
         remove_all_resources(&load_config(&opts).unwrap()).unwrap();
     }
 
+    /// Two inputs notified before the loop waits come in one pass, in input order.
+    #[test]
+    fn a_pass_brings_every_input_of_the_wake_up() {
+        let (bus, opts) = unit_bus("p");
+        let pubs = ["stereograsp/unit/p0", "stereograsp/unit/p1"]
+            .map(|t| bus.publisher::<u64>(t).unwrap());
+        let subs = ["stereograsp/unit/p0", "stereograsp/unit/p1"]
+            .map(|t| bus.subscriber::<u64>(t).unwrap());
+        pubs[1].send(11).unwrap();
+        pubs[0].send(10).unwrap();
+        let mut passes = Vec::new();
+        let exit = EventLoop::new()
+            .input(subs[0].listener(), None)
+            .input(subs[1].listener(), None)
+            .tick(Duration::from_secs(5))
+            .run_passes(|w| -> anyhow::Result<Flow> {
+                passes.push(w.to_vec());
+                Ok(Flow::Stop)
+            })
+            .unwrap();
+        assert_eq!(exit, Exit::Finished);
+        assert_eq!(passes, vec![vec![Wake::Input(0), Wake::Input(1)]]);
+        assert_eq!(
+            (subs[0].receive().unwrap(), subs[1].receive().unwrap()),
+            (Some(10), Some(11))
+        );
+        drop((subs, pubs, bus));
+        remove_all_resources(&load_config(&opts).unwrap()).unwrap();
+    }
+
     #[test]
     fn options_round_trip_to_args() {
         let o = BusOptions {
