@@ -204,6 +204,8 @@ fn bench_pipeline_measures_processes_against_one_process() {
         .iter()
         .map(|x| x.as_u64().unwrap())
         .sum();
-    assert_eq!(skipped, 0, "{max}");
-    assert_eq!(max["drops"]["without_servo_step"], 0, "{max}");
+    // The bench's log names what the processes saw (a consumer that timed out, a
+    // restart): the figures alone do not say why a pair went missing.
+    assert_eq!(skipped, 0, "{max}\n{log}");
+    assert_eq!(max["drops"]["without_servo_step"], 0, "{max}\n{log}");
 }

@@ -289,7 +289,6 @@ pub fn observe(a: &ObserveArgs) -> Result<()> {
     // cost). Everything else is
     // read quietly then, and on a 20 ms tick while the servo is not stepping (the
     // queues hold 8 messages: 20 ms of pairs up to 400 Hz).
-    let head = bus.quiet_subscriber::<HeadState>(topics::HEAD_STATE)?;
     let tracks = [
         bus.quiet_subscriber::<EllipseTrack>(topics::TRACK_LEFT_OBJECT)?,
         bus.quiet_subscriber::<EllipseTrack>(topics::TRACK_RIGHT_OBJECT)?,
@@ -302,6 +301,11 @@ pub fn observe(a: &ObserveArgs) -> Result<()> {
     ];
     let cmds = bus.quiet_subscriber::<ArmVelocityCommand>(topics::ARM_VELOCITY)?;
     let status = bus.subscriber::<messages::ServoStatus>(topics::SERVO_STATUS)?;
+    // The pairs' topic last: a pair is counted from its head state, so everything that
+    // answers it must be subscribed before the first pair is seen (at `max` pacing a
+    // few pairs go by while the other subscribers connect, and their answers would be
+    // counted as the pipeline's drops).
+    let head = bus.quiet_subscriber::<HeadState>(topics::HEAD_STATE)?;
     let control = bus.control_listener()?;
     let mut tally = Tally::default();
     // Pairs seen (head states), the newest, and when the source last sent one.
