@@ -180,11 +180,7 @@ impl<'a> EventLoop<'a> {
                 if let (Some(g), Some(l)) = (&control_guard, self.control)
                     && id.has_event_from(g)
                 {
-                    let _ = l.try_wait(|a| {
-                        if a.id == EventId::new(messages::CONTROL_EVENT_STOP) {
-                            stop_requested = true;
-                        }
-                    });
+                    stop_requested = read_stop(l);
                     return if stop_requested {
                         CallbackProgression::Stop
                     } else {
@@ -285,6 +281,14 @@ pub struct Waiter<'w, 'l> {
     )>,
 }
 
+/// Drains the supervisor's control channel; true if it asked for a stop. A failed read
+/// only means no event was read: the next notification wakes the loop again.
+fn read_stop(control: &Listener<ipc::Service>) -> bool {
+    let mut stop = false;
+    let _ = control.try_wait(|a| stop |= a.id == EventId::new(messages::CONTROL_EVENT_STOP));
+    stop
+}
+
 fn ws_err(e: &dyn std::fmt::Debug) -> BusError {
     BusError::WaitSet(format!("{e:?}"))
 }
@@ -344,11 +348,7 @@ impl Waiter<'_, '_> {
                     if let Some((g, l)) = &self.control
                         && id.has_event_from(g)
                     {
-                        let _ = l.try_wait(|a| {
-                            if a.id == EventId::new(messages::CONTROL_EVENT_STOP) {
-                                stop = true;
-                            }
-                        });
+                        stop |= read_stop(l);
                     }
                     for (g, l) in &self.inputs {
                         if id.has_event_from(g) {
