@@ -139,6 +139,41 @@ fn after_kill9_of_everything_the_next_grasp_command_leaves_nothing() {
     next_command_leaves_nothing(&d);
 }
 
+/// Ctrl-Z and `fg`, a debugger or `strace -p` attaching: a stop and continue makes a
+/// blocked wait fail with EINTR, which once ended every service as if it was told to
+/// stop (found by attaching strace to a tracker).
+#[test]
+fn a_stopped_and_continued_child_goes_on_where_it_was() {
+    let (d, mut run, p, s) = streaming_pair("sc");
+    let report = d.dir.join("report.json");
+    for pid in [s, p] {
+        // SAFETY: kill(2) on children of this test's supervisor.
+        unsafe { libc::kill(pid, libc::SIGSTOP) };
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    for pid in [p, s] {
+        // SAFETY: as above.
+        unsafe { libc::kill(pid, libc::SIGCONT) };
+    }
+    let before = wait_report(&report, LONG, |v| v["received"].as_u64() > Some(0))["received"]
+        .as_u64()
+        .unwrap();
+    let r = wait_report(&report, LONG, |v| {
+        v["received"].as_u64() >= Some(before + 20)
+    });
+    assert_eq!(
+        r["epochs"], 1,
+        "the subscriber saw a restart of the publisher: {r}"
+    );
+    assert_eq!(r["corrupt"], 0, "{r}");
+    for pid in [p, s] {
+        assert!(alive(pid), "{pid} ended after SIGCONT:\n{}", run.output());
+    }
+    assert!(!run.output().contains("exited"), "{}", run.output());
+    run.signal(libc::SIGINT);
+    assert!(run.wait(LONG).success(), "{}", run.output());
+}
+
 #[test]
 fn children_stop_when_the_supervisor_is_killed() {
     let (d, mut run, p, s) = streaming_pair("ps");

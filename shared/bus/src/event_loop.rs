@@ -206,9 +206,13 @@ impl<'a> EventLoop<'a> {
                 CallbackProgression::Continue
             });
             match result.map_err(|e| ws_err(&e))? {
-                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => {
-                    return Ok(Exit::Signal);
-                }
+                WaitSetRunResult::TerminationRequest => return Ok(Exit::Signal),
+                // EINTR: a signal that asks for no stop interrupted the wait (job
+                // control's SIGSTOP/SIGCONT, a debugger or strace attaching, a
+                // profiler's SIGPROF); no callback ran. SIGINT/SIGTERM interrupt it
+                // too, but iceoryx2's handler records them, so the next wait returns
+                // TerminationRequest before it blocks.
+                WaitSetRunResult::Interrupt => continue,
                 _ if stop_requested => return Ok(Exit::StopRequested),
                 _ => {}
             }
@@ -339,36 +343,48 @@ impl Waiter<'_, '_> {
     /// Blocks until an input or the control channel is notified, a signal arrives or
     /// `timeout` passes.
     pub fn wait(&self, timeout: Duration) -> Result<Waited, BusError> {
-        let mut woken = false;
-        let mut stop = false;
-        let r = self
-            .waitset
-            .wait_and_process_once_with_timeout(
-                |id| {
-                    if let Some((g, l)) = &self.control
-                        && id.has_event_from(g)
-                    {
-                        stop |= read_stop(l);
-                    }
-                    for (g, l) in &self.inputs {
-                        if id.has_event_from(g) {
-                            drain(l);
-                            woken = true;
+        let until = std::time::Instant::now() + timeout;
+        let mut left = timeout;
+        loop {
+            let mut woken = false;
+            let mut stop = false;
+            let r = self
+                .waitset
+                .wait_and_process_once_with_timeout(
+                    |id| {
+                        if let Some((g, l)) = &self.control
+                            && id.has_event_from(g)
+                        {
+                            stop |= read_stop(l);
                         }
+                        for (g, l) in &self.inputs {
+                            if id.has_event_from(g) {
+                                drain(l);
+                                woken = true;
+                            }
+                        }
+                        CallbackProgression::Continue
+                    },
+                    left,
+                )
+                .map_err(|e| ws_err(&e))?;
+            return Ok(match r {
+                WaitSetRunResult::TerminationRequest => Waited::Stop(Exit::Signal),
+                // EINTR, not a stop (see `EventLoop::run_passes`): wait out what is
+                // left of the timeout.
+                WaitSetRunResult::Interrupt => {
+                    left = until.saturating_duration_since(std::time::Instant::now());
+                    if left.is_zero() {
+                        Waited::TimedOut
+                    } else {
+                        continue;
                     }
-                    CallbackProgression::Continue
-                },
-                timeout,
-            )
-            .map_err(|e| ws_err(&e))?;
-        Ok(match r {
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => {
-                Waited::Stop(Exit::Signal)
-            }
-            _ if stop => Waited::Stop(Exit::StopRequested),
-            _ if woken => Waited::Woken,
-            _ => Waited::TimedOut,
-        })
+                }
+                _ if stop => Waited::Stop(Exit::StopRequested),
+                _ if woken => Waited::Woken,
+                _ => Waited::TimedOut,
+            });
+        }
     }
 }
 

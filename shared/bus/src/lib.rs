@@ -414,6 +414,109 @@ mod tests {
         remove_all_resources(&load_config(&opts).unwrap()).unwrap();
     }
 
+    /// A handler for SIGUSR1 without SA_RESTART, so the signal makes a blocked
+    /// epoll_wait fail with EINTR, as a stop and continue does.
+    fn interrupting_handler() {
+        extern "C" fn nothing(_: libc::c_int) {}
+        // SAFETY: a zeroed sigaction with an async-signal-safe handler that does nothing.
+        unsafe {
+            let mut sa: libc::sigaction = std::mem::zeroed();
+            sa.sa_sigaction = nothing as *const () as usize;
+            libc::sigemptyset(&mut sa.sa_mask);
+            assert_eq!(libc::sigaction(libc::SIGUSR1, &sa, std::ptr::null_mut()), 0);
+        }
+    }
+
+    /// Sends SIGUSR1 to the calling thread after `after`, then, `after` later, runs
+    /// `then` on that other thread.
+    fn interrupt_me(
+        after: Duration,
+        then: impl FnOnce() + Send + 'static,
+    ) -> std::thread::JoinHandle<()> {
+        interrupting_handler();
+        // SAFETY: pthread_self has no preconditions.
+        let me = unsafe { libc::pthread_self() } as usize;
+        std::thread::spawn(move || {
+            std::thread::sleep(after);
+            // SAFETY: the test thread outlives the wait this interrupts (it joins us).
+            unsafe { libc::pthread_kill(me as libc::pthread_t, libc::SIGUSR1) };
+            std::thread::sleep(after);
+            then();
+        })
+    }
+
+    /// Sends `v` on `topic` from a node of its own (ports stay on their thread), and
+    /// keeps the publisher until `done`: a subscriber loses what a gone publisher sent.
+    fn send_from_elsewhere(
+        opts: &BusOptions,
+        topic: &'static str,
+        v: u64,
+        done: std::sync::mpsc::Receiver<()>,
+    ) -> impl FnOnce() + Send + 'static {
+        let opts = opts.clone();
+        move || {
+            let bus = Bus::open(&opts, "unit-sender").unwrap();
+            let p = bus.publisher::<u64>(topic).unwrap();
+            p.send(v).unwrap();
+            let _ = done.recv_timeout(Duration::from_secs(10));
+            drop((p, bus));
+        }
+    }
+
+    /// A signal that asks for no stop interrupts a wait; the wait goes on.
+    #[test]
+    fn an_interrupted_wait_is_not_a_stop() {
+        const TOPIC: &str = "stereograsp/unit/i";
+        let (bus, opts) = unit_bus("i");
+        let s = bus.subscriber::<u64>(TOPIC).unwrap();
+        let waits = Waits::new().unwrap();
+        let w = waits.attach(None, &[s.listener()]).unwrap();
+        let t = std::time::Instant::now();
+        let quiet = interrupt_me(Duration::from_millis(50), || {});
+        // Interrupted after ~50 ms; the wait still lasts its whole timeout.
+        assert_eq!(
+            w.wait(Duration::from_millis(300)).unwrap(),
+            Waited::TimedOut
+        );
+        assert!(
+            t.elapsed() >= Duration::from_millis(280),
+            "{:?}",
+            t.elapsed()
+        );
+        quiet.join().unwrap();
+
+        let (done, rx) = std::sync::mpsc::channel();
+        let sender = interrupt_me(
+            Duration::from_millis(50),
+            send_from_elsewhere(&opts, TOPIC, 7, rx),
+        );
+        assert_eq!(w.wait(Duration::from_secs(5)).unwrap(), Waited::Woken);
+        assert_eq!(s.receive().unwrap(), Some(7));
+        drop(done);
+        sender.join().unwrap();
+        drop(w);
+
+        // The event loop too: interrupted, then woken by the input.
+        let (done, rx) = std::sync::mpsc::channel();
+        let sender = interrupt_me(
+            Duration::from_millis(50),
+            send_from_elsewhere(&opts, TOPIC, 8, rx),
+        );
+        let mut got = None;
+        let exit = EventLoop::new()
+            .input(s.listener(), None)
+            .run(|_| -> anyhow::Result<Flow> {
+                got = s.receive()?;
+                Ok(Flow::Stop)
+            })
+            .unwrap();
+        assert_eq!((exit, got), (Exit::Finished, Some(8)));
+        drop(done);
+        sender.join().unwrap();
+        drop((waits, s, bus));
+        remove_all_resources(&load_config(&opts).unwrap()).unwrap();
+    }
+
     /// Two inputs notified before the loop waits come in one pass, in input order.
     #[test]
     fn a_pass_brings_every_input_of_the_wake_up() {
