@@ -71,19 +71,33 @@ fn the_closed_loop_converges_where_the_open_loop_misses() {
     );
 }
 
-/// Fault fixture: a tracker killed with SIGKILL in the middle of grasp preparation.
-/// The supervisor restarts it, the reconstructor reports the missing side meanwhile,
-/// the servo's watchdog holds the arm, and the grasp still converges.
-#[test]
-fn a_tracker_killed_mid_grasp_is_restarted_and_the_grasp_still_converges() {
-    let d = Domain::new("kt");
+/// The default grasp run, once the servo is in grasp preparation (hand and target seen).
+fn grasp_in_preparation(tag: &str) -> (Domain, Run) {
+    let d = Domain::new(tag);
     let cfg = d.repo_run_config("grasp.toml", |t| t);
-    let mut run = Run::start(&cfg);
+    let run = Run::start(&cfg);
     run.wait_line(
         "servo phase phase=GraspPreparation",
         0,
         Duration::from_secs(60),
     );
+    (d, run)
+}
+
+fn assert_converged(out: &str) {
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("outcome"))
+        .unwrap_or_else(|| panic!("{out}"));
+    assert!(line.contains("converged"), "{line}\n{out}");
+}
+
+/// Fault fixture: a tracker killed with SIGKILL in the middle of grasp preparation.
+/// The supervisor restarts it, the reconstructor reports the missing side meanwhile,
+/// the servo's watchdog holds the arm, and the grasp still converges.
+#[test]
+fn a_tracker_killed_mid_grasp_is_restarted_and_the_grasp_still_converges() {
+    let (_d, mut run) = grasp_in_preparation("kt");
     let victim = run.started_pid("tracker-left-hand", 0);
     kill9(victim);
     run.wait_line(
@@ -95,11 +109,7 @@ fn a_tracker_killed_mid_grasp_is_restarted_and_the_grasp_still_converges() {
     let status = run.wait(Duration::from_secs(150));
     let out = run.output();
     assert!(status.success(), "{out}");
-    let line = out
-        .lines()
-        .find(|l| l.starts_with("outcome"))
-        .unwrap_or_else(|| panic!("{out}"));
-    assert!(line.contains("converged"), "{line}\n{out}");
+    assert_converged(&out);
     let err = out
         .lines()
         .find(|l| l.starts_with("final error"))
@@ -110,4 +120,40 @@ fn a_tracker_killed_mid_grasp_is_restarted_and_the_grasp_still_converges() {
         .and_then(|v| v.parse().ok())
         .unwrap_or_else(|| panic!("{err}"));
     assert!(mm <= 10.0, "{err}");
+}
+
+/// Fault fixture: the reconstructor paused (SIGSTOP) for a second in the middle of grasp
+/// preparation, as a hung process or a debugger would hold it. The servo's watchdog
+/// holds the arm and says so; continued, the reconstructor goes on where it was (no
+/// restart) and the grasp still converges.
+#[test]
+fn a_reconstructor_paused_mid_grasp_holds_the_arm_and_the_grasp_still_converges() {
+    let (_d, mut run) = grasp_in_preparation("pr");
+    let victim = run.started_pid("reconstructor", 0);
+    // A hold of its own before the pause (a pose lost for a frame) must not count.
+    let earlier = |needle: &str| run.output().lines().filter(|l| l.contains(needle)).count();
+    let (held, freed) = (earlier("holding the arm"), earlier("poses fresh again"));
+    // SAFETY: kill(2) on a child of this test's supervisor.
+    unsafe { libc::kill(victim, libc::SIGSTOP) };
+    if held == freed {
+        // (Otherwise a hold was under way already and the pause extends it.)
+        run.wait_line("holding the arm", held, Duration::from_secs(10));
+    }
+    std::thread::sleep(Duration::from_millis(700));
+    // SAFETY: as above.
+    unsafe { libc::kill(victim, libc::SIGCONT) };
+    run.wait_line("poses fresh again", freed, Duration::from_secs(10));
+    let status = run.wait(Duration::from_secs(150));
+    let out = run.output();
+    assert!(status.success(), "{out}");
+    assert!(
+        !out.contains("reconstructor exited"),
+        "the reconstructor ended instead of going on:\n{out}"
+    );
+    assert_converged(&out);
+    let stopped = out
+        .lines()
+        .find(|l| l.contains("servo stopped"))
+        .unwrap_or_else(|| panic!("{out}"));
+    assert!(!stopped.contains("holds=0"), "{stopped}");
 }

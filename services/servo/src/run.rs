@@ -7,6 +7,7 @@ use messages::{
 };
 use nalgebra::{Isometry3, Vector3};
 use servo::{Outcome, Phase, Servo, ServoCommand, ServoInput};
+use stages::servo_hold::{HoldEvent, Holds};
 use stages::servo_io::{arm_pose, phase_code, tracked};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -61,6 +62,7 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
     // A gripper command is sent once by the servo machine: one lost to a transient bus
     // failure is sent again on every step until it goes out.
     let mut gripper_pending = false;
+    let mut holds = Holds::new();
     let exit = EventLoop::new()
         .control(&control)
         .input(obj_sub.listener(), None)
@@ -117,6 +119,18 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                 arm_ee: arm.as_ref().map(arm_pose),
             };
             let out = servo.step(&input);
+            match holds.observe(&out.command, now) {
+                Some(HoldEvent::Began { reason, after_motion: true }) => {
+                    tracing::warn!(?reason, "holding the arm: zero velocity until the poses are fresh");
+                }
+                Some(HoldEvent::Began { reason, after_motion: false }) => {
+                    tracing::debug!(?reason, "waiting for poses before moving");
+                }
+                Some(HoldEvent::Ended { reason, after_motion: true, held_ns, steps }) => {
+                    tracing::info!(?reason, held_ms = held_ns / 1_000_000, steps, "poses fresh again: driving the arm");
+                }
+                _ => {}
+            }
             if announced != Some(out.phase) {
                 tracing::info!(phase = ?out.phase, "servo phase");
                 announced = Some(out.phase);
@@ -230,6 +244,8 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
         ?exit,
         steps = seq,
         unpaired_steps = sync.unpaired_steps(),
+        holds = holds.faults(),
+        held_ms = holds.held_ns() / 1_000_000,
         "servo stopped"
     );
     Ok(())

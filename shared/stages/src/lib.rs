@@ -11,6 +11,7 @@
 
 pub mod reconstruct;
 pub mod servo_config;
+pub mod servo_hold;
 pub mod servo_io;
 pub mod servo_sync;
 pub mod track;
