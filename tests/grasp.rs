@@ -151,9 +151,11 @@ fn a_reconstructor_paused_mid_grasp_holds_the_arm_and_the_grasp_still_converges(
         "the reconstructor ended instead of going on:\n{out}"
     );
     assert_converged(&out);
-    let stopped = out
+    // The run's summary counts the hold.
+    let holds: u64 = out
         .lines()
-        .find(|l| l.contains("servo stopped"))
+        .find(|l| l.starts_with("watchdog holds"))
+        .and_then(|l| l.split_whitespace().nth(2)?.parse().ok())
         .unwrap_or_else(|| panic!("{out}"));
-    assert!(!stopped.contains("holds=0"), "{stopped}");
+    assert!(holds >= 1, "{out}");
 }

@@ -208,7 +208,7 @@ fn new_hist() -> Result<Histogram<u64>> {
     Histogram::new_with_bounds(1, 60_000_000_000, 3).context("histogram")
 }
 
-fn pin_self(core: usize) -> Result<()> {
+pub(crate) fn pin_self(core: usize) -> Result<()> {
     // SAFETY: sched_setaffinity on the calling thread with a zeroed, then filled set.
     unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();

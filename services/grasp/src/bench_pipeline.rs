@@ -63,9 +63,14 @@ pub struct PipelineArgs {
     pub no_baseline: bool,
     /// Leave the processes unpinned (default: pinned as in config/grasp.toml — source
     /// and right trackers on core 0; left trackers, reconstructor, servo on core 1). The
-    /// baseline's threads are never pinned.
+    /// baseline's threads are unpinned unless `--pin-baseline`.
     #[arg(long)]
     pub no_pin: bool,
+    /// Pin the baseline's threads as the processes are pinned (source and right
+    /// trackers on core 0; left trackers, reconstructor, servo on core 1), so that the
+    /// two sides differ in the process boundary alone.
+    #[arg(long, conflicts_with = "no_pin")]
+    pub pin_baseline: bool,
     /// Run every pipeline process (and, in the baseline, every stage thread) under
     /// SCHED_FIFO at this priority (1..=99; needs CAP_SYS_NICE).
     #[arg(long)]
@@ -568,6 +573,37 @@ fn set_thread_fifo(prio: Option<i32>) -> Result<()> {
     Ok(())
 }
 
+/// The calling thread's cores, put back when dropped.
+struct Affinity(libc::cpu_set_t);
+
+impl Affinity {
+    /// Pins the calling thread to `core` (None: leaves it as it is).
+    fn pin(core: Option<usize>) -> Result<Affinity> {
+        // SAFETY: a zeroed cpu_set_t is an empty set for sched_getaffinity to fill;
+        // pid 0 is the calling thread.
+        let was = unsafe {
+            let mut was: libc::cpu_set_t = std::mem::zeroed();
+            if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut was) != 0 {
+                bail!("sched_getaffinity: {}", std::io::Error::last_os_error());
+            }
+            was
+        };
+        if let Some(c) = core {
+            crate::bench::pin_self(c).context("a baseline thread")?;
+        }
+        Ok(Affinity(was))
+    }
+}
+
+impl Drop for Affinity {
+    fn drop(&mut self) {
+        // SAFETY: as in `pin`; failing to widen the set again only leaves it pinned.
+        unsafe {
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &self.0);
+        }
+    }
+}
+
 fn thread_cpu_s() -> f64 {
     // SAFETY: getrusage writes the struct; RUSAGE_THREAD is Linux's per-thread usage.
     let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
@@ -724,6 +760,8 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
     let arm_ee = matches!(source, BaseSource::Sim(_)).then(|| believed.fk(&home));
 
     let rt = a.rt_priority;
+    // Where each thread goes with --pin-baseline: the processes' cores.
+    let core = |c: usize| a.pin_baseline.then_some(c);
     let (track_tx, track_rx) = unbounded::<(usize, EllipseTrack)>();
     let (pose_tx, pose_rx) = unbounded::<(usize, Pose3d)>();
     let mut frame_txs: Vec<Sender<Arc<Frame>>> = Vec::new();
@@ -746,6 +784,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                 Ok((img.into_raw(), w, h))
             })?;
         let out = track_tx.clone();
+        let tracker_core = core(if i % 2 == 0 { 1 } else { 0 });
         handles.push((
             format!(
                 "tracker-{}-{tname}",
@@ -754,6 +793,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
             std::thread::Builder::new()
                 .name(format!("tracker{i}"))
                 .spawn(move || -> Result<f64> {
+                    let _pinned = Affinity::pin(tracker_core)?;
                     set_thread_fifo(rt)?;
                     let mut tracker = vision::Tracker::new(loaded.model, loaded.tracker)?;
                     while let Ok(mut f) = rx.recv() {
@@ -784,11 +824,13 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
     // Which pairs each tracker reported (the observer's view of the track topics).
     let seen_tracks: Arc<std::sync::Mutex<[HashSet<u64>; 4]>> = Arc::default();
     let seen_in_thread = seen_tracks.clone();
+    let rec_core = core(1);
     handles.push((
         "reconstructor".into(),
         std::thread::Builder::new()
             .name("reconstructor".into())
             .spawn(move || -> Result<f64> {
+                let _pinned = Affinity::pin(rec_core)?;
                 set_thread_fifo(rt)?;
                 let mut ts = [
                     stages::reconstruct::Target::new(TargetId::Object),
@@ -843,8 +885,10 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
     let warmup = a.warmup;
     // `max`: the servo tells the source which pair its last command came from.
     let (done_tx, done_rx) = unbounded::<u64>();
+    let servo_core = core(1);
     let servo_thread = std::thread::Builder::new().name("servo".into()).spawn(
         move || -> Result<(Tally, f64)> {
+            let _pinned = Affinity::pin(servo_core)?;
             set_thread_fifo(rt)?;
             let mut servo = servo::Servo::new(servo_cfg.servo)?;
             // The source numbers pairs from 0; the warm-up counts from there.
@@ -936,6 +980,8 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
     let mut pair_log: Vec<(u64, u64)> = Vec::with_capacity(total as usize);
     // The probe first: it must not inherit the stages' SCHED_FIFO.
     let probe = StallProbe::start(stall_limit(rate))?;
+    // The source on the processes' source core, for this run only.
+    let _pinned = Affinity::pin(core(0))?;
     if rt.is_some() {
         set_thread_fifo(rt)?;
     }
@@ -1150,7 +1196,14 @@ fn row(label: &str, rate: f64, m: &Measured) {
 
 /// The host tuning a run was made under, for the table's title.
 fn tuning(a: &PipelineArgs) -> String {
-    let mut t = vec![if a.no_pin { "unpinned" } else { "pinned" }.to_string()];
+    let mut t = vec![
+        match (a.no_pin, a.pin_baseline) {
+            (true, _) => "unpinned",
+            (false, false) => "pinned (baseline unpinned)",
+            (false, true) => "pinned, baseline too",
+        }
+        .to_string(),
+    ];
     if let Some(p) = a.rt_priority {
         t.push(format!("SCHED_FIFO {p}"));
     }
@@ -1437,6 +1490,7 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
             "frames": a.frames,
             "warmup": a.warmup,
             "pinned": !a.no_pin,
+            "baseline_pinned": a.pin_baseline,
             "rounds": a.rounds,
             "rt_priority": a.rt_priority,
             "cpu_dma_latency_us": a.cpu_dma_latency,
@@ -1475,4 +1529,37 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
         .with_context(|| format!("cannot write {}", path.display()))?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod affinity_tests {
+    use super::Affinity;
+
+    fn cores() -> usize {
+        // SAFETY: as in `Affinity::pin`.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            assert_eq!(
+                libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set),
+                0
+            );
+            libc::CPU_COUNT(&set) as usize
+        }
+    }
+
+    /// A pinned baseline thread runs on its core; the source's thread gets its cores
+    /// back after its run.
+    #[test]
+    fn a_pin_holds_until_dropped() {
+        let before = cores();
+        {
+            let _p = Affinity::pin(Some(0)).unwrap();
+            assert_eq!(cores(), 1);
+            // SAFETY: sched_getcpu has no preconditions.
+            assert_eq!(unsafe { libc::sched_getcpu() }, 0);
+        }
+        assert_eq!(cores(), before);
+        let _q = Affinity::pin(None).unwrap();
+        assert_eq!(cores(), before, "None leaves the thread as it is");
+    }
 }

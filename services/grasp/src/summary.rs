@@ -54,6 +54,10 @@ pub fn report(path: &Path, temporary: bool) -> Result<bool> {
         f("/initial_theta_deg")
     );
     println!(
+        "watchdog holds     {} (zero velocity on lost or stale poses after the arm moved)",
+        v["watchdog_holds"]
+    );
+    println!(
         "capture -> command p50 {:.2} ms, p99 {:.2} ms",
         f("/latency/capture_to_arm_command/p50_ms"),
         f("/latency/capture_to_arm_command/p99_ms")

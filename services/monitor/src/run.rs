@@ -201,6 +201,7 @@ pub fn run(a: &Args) -> Result<()> {
         },
         "initial_theta_deg": status.map(|s| s.initial_theta_deg),
         "initial_u": status.map(|s| s.initial_u),
+        "watchdog_holds": status.map(|s| s.holds),
         "final_servo_estimate": last_law.map(|s| json!({ "position_error_m": s.position_error_m, "theta_deg": s.theta_deg })),
         "frames": {
             "camera_pairs": camera_flow.json(),

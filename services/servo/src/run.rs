@@ -235,7 +235,7 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                 initial_u: initial.map_or([f64::NAN; 3], |i| i.1),
                 goal_offset: cfg.goal_offset.into(),
                 dwell: out.dwell,
-                _pad: 0,
+                holds: u32::try_from(holds.faults()).unwrap_or(u32::MAX),
             })?;
             seq += 1;
             Ok(Flow::Continue)

@@ -448,7 +448,9 @@ pub struct ServoStatus {
     /// The hand's goal relative to the target's centre (world frame, m).
     pub goal_offset: [f64; 3],
     pub dwell: u32,
-    pub _pad: u32,
+    /// Watchdog holds so far that began after the arm had been driven: zero velocity
+    /// on lost or stale poses (a paused or restarting stage, the target out of view).
+    pub holds: u32,
 }
 
 /// Cooperative stop request broadcast by the supervisor on [`topics::CONTROL`].
@@ -524,7 +526,7 @@ mod tests {
             offset_of!(ArmState, last_command_stamp),
             offset_of!(ArmState, _pad) + 4
         );
-        assert_eq!(offset_of!(ServoStatus, _pad) + 4, size_of::<ServoStatus>());
+        assert_eq!(offset_of!(ServoStatus, holds) + 4, size_of::<ServoStatus>());
         assert_eq!(offset_of!(HeadState, joints), 24);
         assert_eq!(offset_of!(HeadCommand, joints), 24);
         assert_eq!(
