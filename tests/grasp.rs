@@ -157,5 +157,6 @@ fn a_reconstructor_paused_mid_grasp_holds_the_arm_and_the_grasp_still_converges(
         .find(|l| l.starts_with("watchdog holds"))
         .and_then(|l| l.split_whitespace().nth(2)?.parse().ok())
         .unwrap_or_else(|| panic!("{out}"));
-    assert!(holds >= 1, "{out}");
+    // One more than before the pause, unless the pause only extended a hold under way.
+    assert!(holds as usize >= held + usize::from(held == freed), "{out}");
 }

@@ -980,6 +980,8 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
     let mut pair_log: Vec<(u64, u64)> = Vec::with_capacity(total as usize);
     // The probe first: it must not inherit the stages' SCHED_FIFO.
     let probe = StallProbe::start(stall_limit(rate))?;
+    // Before the pin: the first call starts the signal thread, which must not inherit it.
+    let signals = crate::supervisor::signal_channel()?;
     // The source on the processes' source core, for this run only.
     let _pinned = Affinity::pin(core(0))?;
     if rt.is_some() {
@@ -1000,7 +1002,6 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
             }
         }
     };
-    let signals = crate::supervisor::signal_channel()?;
     for n in 0..total {
         if let Ok(sig) = signals.try_recv() {
             bail!("interrupted by signal {sig}");
@@ -1552,11 +1553,20 @@ mod affinity_tests {
     #[test]
     fn a_pin_holds_until_dropped() {
         let before = cores();
+        // The first core this thread may use (a cpuset or taskset may leave out 0).
+        // SAFETY: as in `Affinity::pin`.
+        let first = unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set);
+            (0..libc::CPU_SETSIZE as usize)
+                .find(|&c| libc::CPU_ISSET(c, &set))
+                .unwrap()
+        };
         {
-            let _p = Affinity::pin(Some(0)).unwrap();
+            let _p = Affinity::pin(Some(first)).unwrap();
             assert_eq!(cores(), 1);
             // SAFETY: sched_getcpu has no preconditions.
-            assert_eq!(unsafe { libc::sched_getcpu() }, 0);
+            assert_eq!(unsafe { libc::sched_getcpu() }, first as i32);
         }
         assert_eq!(cores(), before);
         let _q = Affinity::pin(None).unwrap();

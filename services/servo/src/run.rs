@@ -127,7 +127,12 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                     tracing::debug!(?reason, "waiting for poses before moving");
                 }
                 Some(HoldEvent::Ended { reason, after_motion: true, held_ns, steps }) => {
-                    tracing::info!(?reason, held_ms = held_ns / 1_000_000, steps, "poses fresh again: driving the arm");
+                    let held_ms = held_ns / 1_000_000;
+                    if matches!(out.command, ServoCommand::Velocity(_) | ServoCommand::PoseTarget(_)) {
+                        tracing::info!(?reason, held_ms, steps, "poses fresh again: driving the arm");
+                    } else {
+                        tracing::info!(?reason, held_ms, steps, command = ?out.command, "hold ended");
+                    }
                 }
                 _ => {}
             }

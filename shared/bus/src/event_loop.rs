@@ -174,6 +174,10 @@ impl<'a> EventLoop<'a> {
         let (budget, window) = (self.io_error_budget, self.io_error_window);
         let mut wakes: Vec<Wake> = Vec::with_capacity(self.inputs.len() + 2);
         loop {
+            // Our flag, not only iceoryx2's slot: a later signal can overwrite that.
+            if crate::signals::termination_requested() {
+                return Ok(Exit::Signal);
+            }
             wakes.clear();
             let mut stop_requested = false;
             let result = waitset.wait_and_process_once(|id| {
@@ -207,11 +211,9 @@ impl<'a> EventLoop<'a> {
             });
             match result.map_err(|e| ws_err(&e))? {
                 WaitSetRunResult::TerminationRequest => return Ok(Exit::Signal),
-                // EINTR: a signal that asks for no stop interrupted the wait (job
-                // control's SIGSTOP/SIGCONT, a debugger or strace attaching, a
-                // profiler's SIGPROF); no callback ran. SIGINT/SIGTERM interrupt it
-                // too, but iceoryx2's handler records them, so the next wait returns
-                // TerminationRequest before it blocks.
+                // EINTR, no callback ran. SIGINT/SIGTERM set our flag (checked at the
+                // top); any other signal asks for no stop (job control's SIGSTOP and
+                // SIGCONT, a debugger or strace attaching, a profiler's SIGPROF).
                 WaitSetRunResult::Interrupt => continue,
                 _ if stop_requested => return Ok(Exit::StopRequested),
                 _ => {}
@@ -343,9 +345,13 @@ impl Waiter<'_, '_> {
     /// Blocks until an input or the control channel is notified, a signal arrives or
     /// `timeout` passes.
     pub fn wait(&self, timeout: Duration) -> Result<Waited, BusError> {
-        let until = std::time::Instant::now() + timeout;
+        // None: a timeout too long to add up (iceoryx2 takes Duration::MAX as "block").
+        let until = std::time::Instant::now().checked_add(timeout);
         let mut left = timeout;
         loop {
+            if crate::signals::termination_requested() {
+                return Ok(Waited::Stop(Exit::Signal));
+            }
             let mut woken = false;
             let mut stop = false;
             let r = self
@@ -370,10 +376,12 @@ impl Waiter<'_, '_> {
                 .map_err(|e| ws_err(&e))?;
             return Ok(match r {
                 WaitSetRunResult::TerminationRequest => Waited::Stop(Exit::Signal),
-                // EINTR, not a stop (see `EventLoop::run_passes`): wait out what is
-                // left of the timeout.
+                // EINTR (see `EventLoop::run_passes`): a stop if SIGINT/SIGTERM (at
+                // the top), else wait out what is left of the timeout.
                 WaitSetRunResult::Interrupt => {
-                    left = until.saturating_duration_since(std::time::Instant::now());
+                    if let Some(u) = until {
+                        left = u.saturating_duration_since(std::time::Instant::now());
+                    }
                     if left.is_zero() {
                         Waited::TimedOut
                     } else {

@@ -19,6 +19,7 @@ mod clock;
 mod event_loop;
 mod introspect;
 mod ports;
+mod signals;
 #[cfg(feature = "cli")]
 pub mod trace;
 
@@ -32,6 +33,7 @@ pub use ports::{
     DeferredWake, FrameLoan, FramePublisher, FrameSample, FrameSubscriber, Publisher,
     QuietSubscriber, Subscriber,
 };
+pub use signals::termination_requested;
 
 use iceoryx2::prelude::*;
 use std::path::{Path, PathBuf};
@@ -200,14 +202,17 @@ impl Bus {
         Self::create(cfg, name, SignalHandlingMode::Disabled)
     }
 
-    fn create(cfg: &Config, name: &str, signals: SignalHandlingMode) -> Result<Bus> {
+    fn create(cfg: &Config, name: &str, mode: SignalHandlingMode) -> Result<Bus> {
+        if mode == SignalHandlingMode::HandleTerminationRequests {
+            signals::install();
+        }
         let node_name = NodeName::new(name).map_err(|e| BusError::Name {
             name: name.to_string(),
             reason: format!("{e:?}"),
         })?;
         let node = NodeBuilder::new()
             .name(&node_name)
-            .signal_handling_mode(signals)
+            .signal_handling_mode(mode)
             .config(cfg)
             .create::<ipc::Service>()
             .map_err(|e| BusError::Node {
@@ -427,20 +432,23 @@ mod tests {
         }
     }
 
-    /// Sends SIGUSR1 to the calling thread after `after`, then, `after` later, runs
-    /// `then` on that other thread.
+    /// From another thread, interrupts the calling thread with SIGUSR1 every 10 ms for
+    /// `for_` (so some land while it is blocked, however slow the machine), then runs
+    /// `then` there.
     fn interrupt_me(
-        after: Duration,
+        for_: Duration,
         then: impl FnOnce() + Send + 'static,
     ) -> std::thread::JoinHandle<()> {
         interrupting_handler();
         // SAFETY: pthread_self has no preconditions.
         let me = unsafe { libc::pthread_self() } as usize;
         std::thread::spawn(move || {
-            std::thread::sleep(after);
-            // SAFETY: the test thread outlives the wait this interrupts (it joins us).
-            unsafe { libc::pthread_kill(me as libc::pthread_t, libc::SIGUSR1) };
-            std::thread::sleep(after);
+            let end = std::time::Instant::now() + for_;
+            while std::time::Instant::now() < end {
+                std::thread::sleep(Duration::from_millis(10));
+                // SAFETY: the test thread outlives the wait this interrupts (it joins us).
+                unsafe { libc::pthread_kill(me as libc::pthread_t, libc::SIGUSR1) };
+            }
             then();
         })
     }
@@ -472,8 +480,8 @@ mod tests {
         let waits = Waits::new().unwrap();
         let w = waits.attach(None, &[s.listener()]).unwrap();
         let t = std::time::Instant::now();
-        let quiet = interrupt_me(Duration::from_millis(50), || {});
-        // Interrupted after ~50 ms; the wait still lasts its whole timeout.
+        let quiet = interrupt_me(Duration::from_millis(200), || {});
+        // Interrupted every 10 ms; the wait still lasts its whole timeout.
         assert_eq!(
             w.wait(Duration::from_millis(300)).unwrap(),
             Waited::TimedOut
@@ -487,7 +495,7 @@ mod tests {
 
         let (done, rx) = std::sync::mpsc::channel();
         let sender = interrupt_me(
-            Duration::from_millis(50),
+            Duration::from_millis(200),
             send_from_elsewhere(&opts, TOPIC, 7, rx),
         );
         assert_eq!(w.wait(Duration::from_secs(5)).unwrap(), Waited::Woken);
@@ -499,15 +507,23 @@ mod tests {
         // The event loop too: interrupted, then woken by the input.
         let (done, rx) = std::sync::mpsc::channel();
         let sender = interrupt_me(
-            Duration::from_millis(50),
+            Duration::from_millis(200),
             send_from_elsewhere(&opts, TOPIC, 8, rx),
         );
         let mut got = None;
+        let t = std::time::Instant::now();
         let exit = EventLoop::new()
             .input(s.listener(), None)
-            .run(|_| -> anyhow::Result<Flow> {
+            // Gives up rather than hang if the sender never sends.
+            .tick(Duration::from_millis(500))
+            .run(|w| -> anyhow::Result<Flow> {
                 got = s.receive()?;
-                Ok(Flow::Stop)
+                let give_up = w == Wake::Tick && t.elapsed() > Duration::from_secs(10);
+                Ok(if got.is_some() || give_up {
+                    Flow::Stop
+                } else {
+                    Flow::Continue
+                })
             })
             .unwrap();
         assert_eq!((exit, got), (Exit::Finished, Some(8)));

@@ -448,8 +448,9 @@ pub struct ServoStatus {
     /// The hand's goal relative to the target's centre (world frame, m).
     pub goal_offset: [f64; 3],
     pub dwell: u32,
-    /// Watchdog holds so far that began after the arm had been driven: zero velocity
-    /// on lost or stale poses (a paused or restarting stage, the target out of view).
+    /// Watchdog holds since this servo process started that began after the arm had
+    /// been driven: zero velocity on lost or stale poses (a paused or restarting stage,
+    /// the target out of view). A restarted servo counts from 0 again.
     pub holds: u32,
 }
 
