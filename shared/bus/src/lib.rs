@@ -197,7 +197,9 @@ impl Bus {
     }
 
     /// A node that leaves SIGINT/SIGTERM alone, for a process that handles signals
-    /// itself (the supervisor runs its own stop ladder).
+    /// itself (the supervisor runs its own stop ladder). Such a process must not run an
+    /// `EventLoop` or a `Waiter`: their WaitSets handle termination requests whatever
+    /// the node's mode, and iceoryx2 would install its handler over the process's own.
     pub fn with_config_no_signals(cfg: &Config, name: &str) -> Result<Bus> {
         Self::create(cfg, name, SignalHandlingMode::Disabled)
     }
