@@ -209,3 +209,45 @@ fn bench_pipeline_measures_processes_against_one_process() {
     assert_eq!(skipped, 0, "{max}\n{log}");
     assert_eq!(max["drops"]["without_servo_step"], 0, "{max}\n{log}");
 }
+
+/// Ctrl-C during the processes' run ends the whole bench with an error: it used to end
+/// that run only, after which the bench measured the baseline and reported the cut-short
+/// run's figures as a result.
+#[test]
+fn an_interrupted_bench_stops_and_reports_no_figures() {
+    let _one = exclusive();
+    let d = Domain::new("bint");
+    let rec = d.record_sim(2);
+    let json = d.dir.join("pipeline.json");
+    let cfg_dir = repo_root().join("config");
+    let mut run = Run::grasp([
+        std::ffi::OsStr::new("bench"),
+        "pipeline".as_ref(),
+        "--frames".as_ref(),
+        "600".as_ref(),
+        "--rates".as_ref(),
+        "30".as_ref(),
+        "--recording".as_ref(),
+        rec.as_os_str(),
+        "--config-dir".as_ref(),
+        cfg_dir.as_os_str(),
+        "--json".as_ref(),
+        json.as_os_str(),
+    ]);
+    run.wait_line(
+        "started observer pid",
+        0,
+        std::time::Duration::from_secs(60),
+    );
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    run.signal(libc::SIGINT);
+    let status = run.wait(std::time::Duration::from_secs(30));
+    let out = run.output();
+    assert!(!status.success(), "{out}");
+    assert!(out.contains("interrupted by signal 2"), "{out}");
+    assert!(
+        !out.contains("one process (round"),
+        "went on to the baseline:\n{out}"
+    );
+    assert!(!json.exists(), "figures written for a cut-short bench");
+}

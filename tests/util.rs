@@ -132,9 +132,13 @@ pub struct Run {
 
 impl Run {
     pub fn start(config: &Path) -> Run {
+        Run::grasp([std::ffi::OsStr::new("run"), config.as_os_str()])
+    }
+
+    /// Any `grasp` command, its output collected line by line as it comes.
+    pub fn grasp<I: IntoIterator<Item = S>, S: AsRef<std::ffi::OsStr>>(args: I) -> Run {
         let mut child = Command::new(bin("grasp"))
-            .arg("run")
-            .arg(config)
+            .args(args)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())

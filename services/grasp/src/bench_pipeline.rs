@@ -505,6 +505,11 @@ fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -> Result<Me
     let mut stalls = Measured::empty();
     probe.finish(&mut stalls);
     let outcome = outcome?;
+    // Ctrl-C ends the bench, not only this run: the supervisor took the signal, so the
+    // baseline would not see it, and a cut-short run's figures are not a measurement.
+    if let crate::supervisor::Ending::Signal(sig) = outcome.ending {
+        bail!("interrupted by signal {sig}: the bench stops here, no figures for this run");
+    }
     // Figures from a run that failed or restarted a stage would describe something else.
     if !outcome.ending.success() {
         bail!(
