@@ -163,7 +163,20 @@ fn replay_refuses_bad_input_naming_it() {
     std::fs::write(&junk, b"not an mcap file at all").unwrap();
     let (st, _, err) = d.grasp(&["replay", junk.to_str().unwrap()]);
     assert!(!st.success());
-    assert!(err.contains("junk.mcap") && err.contains("MCAP"), "{err}");
+    assert!(
+        err.contains("junk.mcap") && err.contains("not an MCAP file"),
+        "{err}"
+    );
+    // A recording cut short (a disk that filled, a copy stopped half-way).
+    let cut = d.dir.join("cut.mcap");
+    std::fs::write(
+        &cut,
+        b"\x89MCAP0\r\n\x01\x40\x00\x00\x00\x00\x00\x00\x00ros",
+    )
+    .unwrap();
+    let (st, _, err) = d.grasp(&["replay", cut.to_str().unwrap()]);
+    assert!(!st.success());
+    assert!(err.contains("cut.mcap") && err.contains("damaged"), "{err}");
     let (st, _, err) = d.grasp(&["replay", junk.to_str().unwrap(), "--rate=-3"]);
     assert!(!st.success());
     assert!(err.contains("--rate"), "{err}");

@@ -104,6 +104,13 @@ pub struct Loaded {
 /// Reads `path` and keeps the raw messages of `want` (frames joined with their images).
 fn load(path: &Path, want: &[&'static Topic]) -> Result<Loaded> {
     let buf = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    // The reader would call any other file a damaged recording.
+    if !buf.starts_with(b"\x89MCAP0\r\n") {
+        bail!(
+            "{} is not an MCAP file (it does not start with MCAP's magic bytes)",
+            path.display()
+        );
+    }
     let stream = mcap::MessageStream::new(&buf)
         .with_context(|| format!("{} is not an MCAP file", path.display()))?;
     let mut items = Vec::new();
