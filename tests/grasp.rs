@@ -133,13 +133,16 @@ fn a_reconstructor_paused_mid_grasp_holds_the_arm_and_the_grasp_still_converges(
     // A hold of its own before the pause (a pose lost for a frame) must not count.
     let earlier = |needle: &str| run.output().lines().filter(|l| l.contains(needle)).count();
     let (held, freed) = (earlier("holding the arm"), earlier("poses fresh again"));
+    let warned = earlier("arm held");
     // SAFETY: kill(2) on a child of this test's supervisor.
     unsafe { libc::kill(victim, libc::SIGSTOP) };
     if held == freed {
         // (Otherwise a hold was under way already and the pause extends it.)
         run.wait_line("holding the arm", held, Duration::from_secs(10));
     }
-    std::thread::sleep(Duration::from_millis(700));
+    // A hold as long as the pose deadline (200 ms) is a warning.
+    run.wait_line("arm held", warned, Duration::from_secs(10));
+    std::thread::sleep(Duration::from_millis(300));
     // SAFETY: as above.
     unsafe { libc::kill(victim, libc::SIGCONT) };
     run.wait_line("poses fresh again", freed, Duration::from_secs(10));

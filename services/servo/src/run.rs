@@ -62,7 +62,9 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
     // A gripper command is sent once by the servo machine: one lost to a transient bus
     // failure is sent again on every step until it goes out.
     let mut gripper_pending = false;
-    let mut holds = Holds::new();
+    // A hold as long as the pose deadline is a stall, not a frame or two of a target
+    // lost from view: only that is a warning.
+    let mut holds = Holds::new(cfg.servo.pose_deadline_ns);
     let exit = EventLoop::new()
         .control(&control)
         .input(obj_sub.listener(), None)
@@ -121,7 +123,10 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
             let out = servo.step(&input);
             match holds.observe(&out.command, now) {
                 Some(HoldEvent::Began { reason, after_motion: true }) => {
-                    tracing::warn!(?reason, "holding the arm: zero velocity until the poses are fresh");
+                    tracing::info!(?reason, "holding the arm: zero velocity until the poses are fresh");
+                }
+                Some(HoldEvent::Prolonged { reason, held_ns }) => {
+                    tracing::warn!(?reason, held_ms = held_ns / 1_000_000, "arm held: no fresh poses (a stage stalled or the target is out of view)");
                 }
                 Some(HoldEvent::Began { reason, after_motion: false }) => {
                     tracing::debug!(?reason, "waiting for poses before moving");

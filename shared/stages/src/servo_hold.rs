@@ -19,6 +19,8 @@ pub struct Hold {
     pub since_ns: u64,
     /// Zero commands sent in it so far.
     pub steps: u64,
+    /// Reported as [`HoldEvent::Prolonged`] already.
+    pub prolonged: bool,
 }
 
 /// A change worth a log line.
@@ -31,6 +33,9 @@ pub enum HoldEvent {
         reason: ZeroReason,
         after_motion: bool,
     },
+    /// A hold after motion has lasted `warn_after` (once per hold): more than a frame
+    /// or two of a target lost from view, a stage has stalled.
+    Prolonged { reason: ZeroReason, held_ns: u64 },
     /// Driven again (or the servo finished) after a hold; `after_motion` as it began.
     Ended {
         reason: ZeroReason,
@@ -40,8 +45,9 @@ pub enum HoldEvent {
     },
 }
 
-#[derive(Debug, Default, Clone)]
+#[derive(Debug, Clone)]
 pub struct Holds {
+    warn_after_ns: u64,
     current: Option<Hold>,
     moved: bool,
     /// Holds that began after the arm had moved.
@@ -50,8 +56,16 @@ pub struct Holds {
 }
 
 impl Holds {
-    pub fn new() -> Self {
-        Self::default()
+    /// `warn_after_ns`: how long a hold after motion lasts before it is
+    /// [`HoldEvent::Prolonged`].
+    pub fn new(warn_after_ns: u64) -> Self {
+        Holds {
+            warn_after_ns,
+            current: None,
+            moved: false,
+            faults: 0,
+            held_ns: 0,
+        }
     }
 
     /// The command of the step at `now_ns`; returns what changed, if anything.
@@ -59,6 +73,14 @@ impl Holds {
         match (command, &mut self.current) {
             (ServoCommand::Zero { .. }, Some(h)) => {
                 h.steps += 1;
+                let held_ns = now_ns.saturating_sub(h.since_ns);
+                if h.after_motion && !h.prolonged && held_ns >= self.warn_after_ns {
+                    h.prolonged = true;
+                    return Some(HoldEvent::Prolonged {
+                        reason: h.reason,
+                        held_ns,
+                    });
+                }
                 None
             }
             (ServoCommand::Zero { reason }, None) => {
@@ -67,6 +89,7 @@ impl Holds {
                     after_motion: self.moved,
                     since_ns: now_ns,
                     steps: 1,
+                    prolonged: false,
                 });
                 if self.moved {
                     self.faults += 1;
@@ -130,8 +153,8 @@ mod tests {
 
     #[test]
     fn a_hold_is_one_episode_from_its_first_zero_to_the_next_drive() {
-        let mut h = Holds::new();
-        // Waiting for the first poses: a hold, but not a fault.
+        let mut h = Holds::new(200 * MS);
+        // Waiting for the first poses: a hold, but not a fault, however long.
         assert_eq!(
             h.observe(&zero(ZeroReason::NoTarget), 0),
             Some(HoldEvent::Began {
@@ -140,13 +163,14 @@ mod tests {
             })
         );
         assert_eq!(h.observe(&zero(ZeroReason::TargetLost), 50 * MS), None);
+        assert_eq!(h.observe(&zero(ZeroReason::TargetLost), 99 * MS), None);
         assert_eq!(
             h.observe(&drive(), 100 * MS),
             Some(HoldEvent::Ended {
                 reason: ZeroReason::NoTarget,
                 after_motion: false,
                 held_ns: 100 * MS,
-                steps: 2
+                steps: 3
             })
         );
         assert_eq!(h.faults(), 0);
@@ -162,7 +186,19 @@ mod tests {
             })
         );
         for k in 1..20 {
-            assert_eq!(h.observe(&zero(stale), (400 + 50 * k) * MS), None);
+            let e = h.observe(&zero(stale), (400 + 50 * k) * MS);
+            if k == 4 {
+                // 200 ms into the hold: said once.
+                assert_eq!(
+                    e,
+                    Some(HoldEvent::Prolonged {
+                        reason: stale,
+                        held_ns: 200 * MS
+                    })
+                );
+            } else {
+                assert_eq!(e, None, "step {k}");
+            }
         }
         assert_eq!(h.current().map(|c| c.steps), Some(20));
         assert_eq!(
