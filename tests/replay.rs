@@ -82,16 +82,23 @@ fn a_recording_replays_identically_twice_without_camera_or_simulator() {
         recorded[topics::CAMERA_LEFT].len(),
         recorded[topics::CAMERA_RIGHT].len(),
     );
-    assert!(
-        left.abs_diff(right) <= 1,
-        "{left} left vs {right} right frames"
-    );
-    let seqs = |t: &str| -> std::collections::HashSet<u64> {
+    let seqs = |t: &str| -> std::collections::BTreeSet<u64> {
         recorded[t]
             .iter()
             .map(|b| pod::<messages::FrameHeader>(b).seq)
             .collect()
     };
+    // Where the two streams differ (start, end or a gap) says what went wrong.
+    let ends = |t: &str| {
+        let s = seqs(t);
+        (s.first().copied(), s.last().copied(), s.len())
+    };
+    assert!(
+        left.abs_diff(right) <= 1,
+        "{left} left vs {right} right frames; (first, last, distinct seqs) left {:?}, right {:?}",
+        ends(topics::CAMERA_LEFT),
+        ends(topics::CAMERA_RIGHT)
+    );
     let pairs = seqs(topics::CAMERA_LEFT)
         .intersection(&seqs(topics::CAMERA_RIGHT))
         .count();

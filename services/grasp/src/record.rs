@@ -235,6 +235,8 @@ impl Sink {
 trait Tap {
     fn listener(&self) -> &Listener<ipc::Service>;
     fn drain(&self, sink: &mut Sink) -> Result<()>;
+    /// Drops what is pending.
+    fn skip(&self) -> Result<()>;
 }
 
 struct TypedTap<T: Recordable + iceoryx2::prelude::ZeroCopySend> {
@@ -252,6 +254,10 @@ impl<T: Recordable + iceoryx2::prelude::ZeroCopySend> Tap for TypedTap<T> {
         }
         Ok(())
     }
+    fn skip(&self) -> Result<()> {
+        while self.sub.receive()?.is_some() {}
+        Ok(())
+    }
 }
 
 struct FrameTap {
@@ -267,6 +273,10 @@ impl Tap for FrameTap {
         while let Some(s) = self.sub.receive()? {
             sink.write_frame(self.topic, s.user_header(), s.payload())?;
         }
+        Ok(())
+    }
+    fn skip(&self) -> Result<()> {
+        while self.sub.receive()?.is_some() {}
         Ok(())
     }
 }
@@ -338,6 +348,12 @@ pub fn run(a: &RecordArgs) -> Result<()> {
     }
     let bus = Bus::open(&a.bus.options(), &format!("record-{}", std::process::id()))?;
     let taps: Vec<Box<dyn Tap>> = topics.iter().map(|t| tap(&bus, t)).collect::<Result<_>>()?;
+    // The recording starts once every topic is subscribed: what came while the others
+    // were still connecting (the left image of a pair whose right one the recorder
+    // joined too late) would be a stream that starts earlier than the rest.
+    for t in &taps {
+        t.skip()?;
+    }
     let mut sink = Sink::create(&part, &topics, &a.compression, head)?;
     let control = bus.control_listener()?;
     let start = Instant::now();
