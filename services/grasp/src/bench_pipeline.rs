@@ -582,17 +582,22 @@ fn set_thread_fifo(prio: Option<i32>) -> Result<()> {
 struct Affinity(libc::cpu_set_t);
 
 impl Affinity {
-    /// Pins the calling thread to `core` (None: leaves it as it is).
-    fn pin(core: Option<usize>) -> Result<Affinity> {
+    /// The cores the calling thread may run on.
+    fn allowed() -> Result<libc::cpu_set_t> {
         // SAFETY: a zeroed cpu_set_t is an empty set for sched_getaffinity to fill;
         // pid 0 is the calling thread.
-        let was = unsafe {
-            let mut was: libc::cpu_set_t = std::mem::zeroed();
-            if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut was) != 0 {
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
                 bail!("sched_getaffinity: {}", std::io::Error::last_os_error());
             }
-            was
-        };
+            Ok(set)
+        }
+    }
+
+    /// Pins the calling thread to `core` (None: leaves it as it is).
+    fn pin(core: Option<usize>) -> Result<Affinity> {
+        let was = Affinity::allowed()?;
         if let Some(c) = core {
             crate::bench::pin_self(c).context("a baseline thread")?;
         }
@@ -1542,15 +1547,8 @@ mod affinity_tests {
     use super::Affinity;
 
     fn cores() -> usize {
-        // SAFETY: as in `Affinity::pin`.
-        unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            assert_eq!(
-                libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set),
-                0
-            );
-            libc::CPU_COUNT(&set) as usize
-        }
+        // SAFETY: CPU_COUNT reads the set it is given.
+        unsafe { libc::CPU_COUNT(&Affinity::allowed().unwrap()) as usize }
     }
 
     /// A pinned baseline thread runs on its core; the source's thread gets its cores
@@ -1559,14 +1557,11 @@ mod affinity_tests {
     fn a_pin_holds_until_dropped() {
         let before = cores();
         // The first core this thread may use (a cpuset or taskset may leave out 0).
-        // SAFETY: as in `Affinity::pin`.
-        let first = unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set);
-            (0..libc::CPU_SETSIZE as usize)
-                .find(|&c| libc::CPU_ISSET(c, &set))
-                .unwrap()
-        };
+        let set = Affinity::allowed().unwrap();
+        // SAFETY: CPU_ISSET reads the set it is given, at indices below its size.
+        let first = (0..libc::CPU_SETSIZE as usize)
+            .find(|&c| unsafe { libc::CPU_ISSET(c, &set) })
+            .unwrap();
         {
             let _p = Affinity::pin(Some(first)).unwrap();
             assert_eq!(cores(), 1);

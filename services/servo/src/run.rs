@@ -131,9 +131,9 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                 Some(HoldEvent::Began { reason, after_motion: false }) => {
                     tracing::debug!(?reason, "waiting for poses before moving");
                 }
-                Some(HoldEvent::Ended { reason, after_motion: true, held_ns, steps }) => {
+                Some(HoldEvent::Ended { reason, after_motion: true, driven, held_ns, steps }) => {
                     let held_ms = held_ns / 1_000_000;
-                    if matches!(out.command, ServoCommand::Velocity(_) | ServoCommand::PoseTarget(_)) {
+                    if driven {
                         tracing::info!(?reason, held_ms, steps, "poses fresh again: driving the arm");
                     } else {
                         tracing::info!(?reason, held_ms, steps, command = ?out.command, "hold ended");

@@ -1,5 +1,5 @@
-//! What an operator hears of the servo's watchdog: when a hold begins and when it ends,
-//! not every zero command in between.
+//! What an operator hears of the servo's watchdog: when a hold begins, when it has
+//! lasted long enough to be a stall, and when it ends — not every zero command between.
 //!
 //! The servo commands zero velocity on every step whose poses are lost or stale (a
 //! paused or dead tracker or reconstructor, the target out of view). At 20–30 steps a
@@ -36,10 +36,12 @@ pub enum HoldEvent {
     /// A hold after motion has lasted `warn_after` (once per hold): more than a frame
     /// or two of a target lost from view, a stage has stalled.
     Prolonged { reason: ZeroReason, held_ns: u64 },
-    /// Driven again (or the servo finished) after a hold; `after_motion` as it began.
+    /// The hold is over; `after_motion` as it began; `driven`: by a command that moves
+    /// the arm again (else the servo finished or closes the gripper).
     Ended {
         reason: ZeroReason,
         after_motion: bool,
+        driven: bool,
         held_ns: u64,
         steps: u64,
     },
@@ -100,12 +102,11 @@ impl Holds {
                 })
             }
             (_, current) => {
-                if matches!(
+                let driven = matches!(
                     command,
                     ServoCommand::Velocity(_) | ServoCommand::PoseTarget(_)
-                ) {
-                    self.moved = true;
-                }
+                );
+                self.moved |= driven;
                 let h = current.take()?;
                 let held_ns = now_ns.saturating_sub(h.since_ns);
                 if h.after_motion {
@@ -114,6 +115,7 @@ impl Holds {
                 Some(HoldEvent::Ended {
                     reason: h.reason,
                     after_motion: h.after_motion,
+                    driven,
                     held_ns,
                     steps: h.steps,
                 })
@@ -169,6 +171,7 @@ mod tests {
             Some(HoldEvent::Ended {
                 reason: ZeroReason::NoTarget,
                 after_motion: false,
+                driven: true,
                 held_ns: 100 * MS,
                 steps: 3
             })
@@ -206,6 +209,7 @@ mod tests {
             Some(HoldEvent::Ended {
                 reason: stale,
                 after_motion: true,
+                driven: false,
                 held_ns: 1100 * MS,
                 steps: 20
             })
