@@ -122,6 +122,37 @@ fn a_tracker_killed_mid_grasp_is_restarted_and_the_grasp_still_converges() {
     assert!(mm <= 10.0, "{err}");
 }
 
+/// Fault fixture: a tracker that hangs for good in the middle of grasp preparation
+/// (SIGSTOP, never continued: alive to the kernel, its loop no longer turns). Its
+/// heartbeat stops; after `liveness_timeout_ms` (3 s by default) the supervisor kills
+/// and restarts it, and the grasp still converges. Before heartbeats the servo held the
+/// arm for ever.
+#[test]
+fn a_tracker_hung_mid_grasp_is_killed_and_restarted_and_the_grasp_still_converges() {
+    let (_d, mut run) = grasp_in_preparation("ht");
+    let victim = run.started_pid("tracker-left-object", 0);
+    // SAFETY: kill(2) on a child of this test's supervisor.
+    unsafe { libc::kill(victim, libc::SIGSTOP) };
+    let hung = run.wait_line(
+        &format!("tracker-left-object (pid {victim}) is hung"),
+        0,
+        Duration::from_secs(30),
+    );
+    assert!(hung.contains("liveness_timeout_ms = 3000"), "{hung}");
+    run.wait_line(
+        "tracker-left-object exited (killed by signal 9, killed as hung)",
+        0,
+        Duration::from_secs(30),
+    );
+    assert_ne!(run.started_pid("tracker-left-object", 1), victim);
+    let status = run.wait(Duration::from_secs(150));
+    let out = run.output();
+    assert!(status.success(), "{out}");
+    assert_converged(&out);
+    // Only the stopped one was taken for hung.
+    assert_eq!(out.matches(") is hung").count(), 1, "{out}");
+}
+
 /// Fault fixture: the reconstructor paused (SIGSTOP) for a second in the middle of grasp
 /// preparation, as a hung process or a debugger would hold it. The servo's watchdog
 /// holds the arm and says so; continued, the reconstructor goes on where it was (no

@@ -46,6 +46,7 @@ fn cameras_publish_at_the_configured_rate_and_the_arm_follows_velocity_commands(
         &bus::BusOptions {
             config_file: Some(d.iceoryx_config()),
             prefix: Some(d.prefix.clone()),
+            ..Default::default()
         },
         "test-servo",
     )

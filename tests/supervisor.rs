@@ -174,6 +174,77 @@ fn a_stopped_and_continued_child_goes_on_where_it_was() {
     assert!(run.wait(LONG).success(), "{}", run.output());
 }
 
+/// A child that hangs (SIGSTOP, never continued) sends no heartbeat; after
+/// `liveness_timeout_ms` the supervisor kills it and restarts it, and the stream
+/// resumes. The publisher, beating all along, is left alone.
+#[test]
+fn a_hung_child_is_killed_and_restarted() {
+    let d = Domain::new("hg");
+    let cfg = d.run_config(
+        "run.toml",
+        "liveness_timeout_ms = 1000",
+        &demo_pair(&d, r#""--rate-hz", "50""#, "", ""),
+    );
+    let report = d.dir.join("report.json");
+    let mut run = Run::start(&cfg);
+    let publisher = run.started_pid("demo-pub", 0);
+    let sub1 = run.started_pid("demo-sub", 0);
+    wait_report(&report, LONG, |v| v["received"].as_u64() >= Some(10));
+    // SAFETY: kill(2) on a child of this test's supervisor.
+    unsafe { libc::kill(sub1, libc::SIGSTOP) };
+    let line = run.wait_line(&format!("demo-sub (pid {sub1}) is hung"), 0, LONG);
+    assert!(line.contains("run.toml"), "names the config: {line}");
+    run.wait_line(
+        "demo-sub exited (killed by signal 9, killed as hung)",
+        0,
+        LONG,
+    );
+    let sub2 = run.started_pid("demo-sub", 1);
+    assert_ne!(sub1, sub2);
+    let _ = std::fs::remove_file(&report);
+    let r = wait_report(&report, LONG, |v| v["received"].as_u64() >= Some(20));
+    assert_eq!(r["corrupt"], 0, "{r}");
+    assert!(alive(publisher), "{}", run.output());
+    assert!(
+        !run.output().contains("demo-pub exited"),
+        "{}",
+        run.output()
+    );
+    run.signal(libc::SIGINT);
+    assert!(run.wait(LONG).success(), "{}", run.output());
+    assert!(d.shm_files().is_empty(), "left behind: {:?}", d.shm_files());
+}
+
+/// With `liveness_timeout_ms = 0` (a debugger holding a process at a breakpoint) a
+/// stopped child is left stopped, however long.
+#[test]
+fn with_liveness_off_a_stopped_child_is_left_alone() {
+    let d = Domain::new("lo");
+    let cfg = d.run_config(
+        "run.toml",
+        "liveness_timeout_ms = 0",
+        &demo_pair(&d, r#""--rate-hz", "50""#, "", ""),
+    );
+    let report = d.dir.join("report.json");
+    let mut run = Run::start(&cfg);
+    let sub = run.started_pid("demo-sub", 0);
+    wait_report(&report, LONG, |v| v["received"].as_u64() >= Some(10));
+    // SAFETY: kill(2) on a child of this test's supervisor.
+    unsafe { libc::kill(sub, libc::SIGSTOP) };
+    // Past the shortest timeout a config may set, with room to spare.
+    std::thread::sleep(Duration::from_millis(2500));
+    // SAFETY: as above.
+    unsafe { libc::kill(sub, libc::SIGCONT) };
+    let _ = std::fs::remove_file(&report);
+    wait_report(&report, LONG, |v| v["received"].as_u64() >= Some(10));
+    let out = run.output();
+    assert!(!out.contains("is hung"), "{out}");
+    assert!(!out.contains("demo-sub exited"), "{out}");
+    assert!(alive(sub), "{out}");
+    run.signal(libc::SIGINT);
+    assert!(run.wait(LONG).success(), "{}", run.output());
+}
+
 #[test]
 fn children_stop_when_the_supervisor_is_killed() {
     let (d, mut run, p, s) = streaming_pair("ps");

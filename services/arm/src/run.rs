@@ -51,7 +51,7 @@ pub fn run(a: &Args, mut sim: ArmSim) -> Result<()> {
     let grip = bus.subscriber::<messages::GripperCommand>(topics::ARM_GRIPPER)?;
     let state_pub = bus.publisher::<ArmState>(topics::ARM_STATE)?;
     let truth_pub = bus.publisher::<SimToolPose>(topics::SIM_TOOL_POSE)?;
-    let control = bus.control_listener()?;
+    let control = bus.control()?;
     let dt = 1.0 / a.rate_hz;
     // The simulation runs on its own clock (seconds since start), advanced in fixed
     // steps of dt that are kept in step with CLOCK_MONOTONIC.

@@ -174,7 +174,7 @@ pub fn run(a: &Args, mut cfg: CameraConfig) -> Result<()> {
     let tool = bus.subscriber::<SimToolPose>(topics::SIM_TOOL_POSE)?;
     let head_pub = bus.publisher::<HeadState>(topics::HEAD_STATE)?;
     let truth_pub = bus.publisher::<GroundTruth>(topics::GROUND_TRUTH)?;
-    let control = bus.control_listener()?;
+    let control = bus.control()?;
 
     let mut joints = match (&cfg.initial, &cfg.source) {
         (Initial::Joints(j), _) => *j,

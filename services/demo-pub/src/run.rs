@@ -54,7 +54,7 @@ pub fn run(a: &Args) -> Result<()> {
     let stride = a.width * 3;
     let len = stride as usize * a.height as usize;
     let frames = bus.frame_publisher(&a.topic, len)?;
-    let control = bus.control_listener()?;
+    let control = bus.control()?;
     let mut seq = 0u64;
     tracing::info!(topic = %a.topic, len, rate_hz = a.rate_hz, "publishing");
     let exit = EventLoop::new()

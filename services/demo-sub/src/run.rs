@@ -90,7 +90,7 @@ fn write_report(path: &Option<PathBuf>, r: &Report) -> Result<()> {
 pub fn run(a: &Args) -> Result<()> {
     let bus = Bus::open(&a.bus.options(), "demo-sub")?;
     let frames = bus.frame_subscriber(&a.topic)?;
-    let control = bus.control_listener()?;
+    let control = bus.control()?;
     let mut r = Report::default();
     write_report(&a.report, &r)?;
     let exit = EventLoop::new()

@@ -72,7 +72,7 @@ pub fn run(a: &Args, head: HeadModel) -> Result<()> {
     let hand = bus.subscriber::<Pose3d>(topics::POSE_HAND)?;
     let state = bus.subscriber::<HeadState>(topics::HEAD_STATE)?;
     let cmd = bus.publisher::<HeadCommand>(topics::HEAD_COMMAND)?;
-    let control = bus.control_listener()?;
+    let control = bus.control()?;
     let (mut o, mut h, mut s): (Option<Pose3d>, Option<Pose3d>, Option<HeadState>) =
         (None, None, None);
     let mut last_cmd_ns = 0u64;

@@ -272,6 +272,7 @@ fn run_iceoryx(a: &TransportArgs, size: usize) -> Result<Histogram<u64>> {
     let opts = BusOptions {
         config_file: None,
         prefix: Some(prefix.clone()),
+        ..Default::default()
     };
     let cfg = bus::load_config(&opts)?;
     crate::tools::clean_domain(&cfg, false)?;
@@ -338,7 +339,8 @@ fn wait_ack(acks: &bus::Subscriber<Stamp>, seq: u64) -> Result<u64> {
             }
         }
         let left = deadline.saturating_duration_since(Instant::now());
-        if left.is_zero() {
+        // Under a microsecond too: the socket's timeout would round to 0, "block".
+        if left.as_micros() == 0 {
             bail!("no acknowledgement for message {seq} within {ACK_TIMEOUT:?}");
         }
         let _ = acks.listener().timed_wait(|_| {}, left);

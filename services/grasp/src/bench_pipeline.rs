@@ -311,7 +311,7 @@ pub fn observe(a: &ObserveArgs) -> Result<()> {
     // few pairs go by while the other subscribers connect, and their answers would be
     // counted as the pipeline's drops).
     let head = bus.quiet_subscriber::<HeadState>(topics::HEAD_STATE)?;
-    let control = bus.control_listener()?;
+    let control = bus.control()?;
     let mut tally = Tally::default();
     // Pairs seen (head states), the newest, and when the source last sent one.
     let mut src = (0u64, 0u64, Instant::now());

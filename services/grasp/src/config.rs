@@ -34,6 +34,7 @@ struct RawSupervisor {
     term_timeout_ms: Option<u64>,
     run_for_s: Option<f64>,
     cpu_dma_latency_us: Option<i64>,
+    liveness_timeout_ms: Option<i64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -92,6 +93,10 @@ pub struct RunConfig {
     /// Held for the run: no CPU enters an idle state slower to leave than this (µs).
     /// See `pmqos` for why and what it costs.
     pub cpu_dma_latency_us: Option<u32>,
+    /// A child whose loop sent no heartbeat for this long is taken for hung: killed and
+    /// restarted like a crash (`bus::health`). None: never (`liveness_timeout_ms = 0`,
+    /// for a debugger that stops processes at breakpoints).
+    pub liveness_timeout: Option<Duration>,
     pub processes: Vec<ProcessSpec>,
     /// Defaults of the `{name}` placeholders in process args.
     pub vars: std::collections::BTreeMap<String, String>,
@@ -221,8 +226,28 @@ pub fn parse(text: &str, path: &Path, host: &Host<'_>) -> Result<RunConfig> {
         ),
     };
 
+    let min_liveness = 4 * bus::health::HEARTBEAT_EVERY.as_millis() as i64;
+    let liveness_timeout = match raw.supervisor.liveness_timeout_ms {
+        None => Some(Duration::from_millis(DEFAULT_LIVENESS_MS)),
+        Some(0) => None,
+        Some(v) if (min_liveness..=MAX_LIVENESS_MS).contains(&v) => {
+            Some(Duration::from_millis(v as u64))
+        }
+        Some(v) => bail!(
+            "{file}: supervisor.liveness_timeout_ms = {v}: must be 0 (off) or {min_liveness}..={MAX_LIVENESS_MS} ms (at least four heartbeats of {} ms)",
+            bus::health::HEARTBEAT_EVERY.as_millis()
+        ),
+    };
+
     if raw.process.is_empty() {
         bail!("{file}: no [[process]] entries: nothing to run");
+    }
+    if liveness_timeout.is_some() && raw.process.len() > bus::health::MAX_SLOTS {
+        bail!(
+            "{file}: {} [[process]] entries: the health channel has {} slots (set supervisor.liveness_timeout_ms = 0 to run more without liveness checks)",
+            raw.process.len(),
+            bus::health::MAX_SLOTS
+        );
     }
     let mut processes = Vec::with_capacity(raw.process.len());
     for (i, p) in raw.process.into_iter().enumerate() {
@@ -321,11 +346,17 @@ pub fn parse(text: &str, path: &Path, host: &Host<'_>) -> Result<RunConfig> {
         term_timeout: ms(raw.supervisor.term_timeout_ms, 2000),
         run_for,
         cpu_dma_latency_us,
+        liveness_timeout,
         processes,
         vars: raw.vars,
         trace_dir: None,
     })
 }
+
+/// Twelve missed heartbeats: well above this VM's longest stalls (~0.1 s) and a debug
+/// build's slowest step, short enough that a hung stage is back within seconds.
+const DEFAULT_LIVENESS_MS: u64 = 3000;
+const MAX_LIVENESS_MS: i64 = 3_600_000;
 
 /// The kernel's own ceiling for a PM QoS CPU latency request is 2000 s; a request over
 /// a few seconds is surely a unit mistake.
@@ -500,5 +531,24 @@ core = 1
         assert!(e.contains("supervisor.cpu_dma_latency_us = -5"), "{e}");
         let e = err(&format!("[supervisor]\ncpu_dma_latency_us = 5000000\n{OK}"));
         assert!(e.contains("cpu_dma_latency_us = 5000000"), "{e}");
+    }
+
+    #[test]
+    fn liveness_timeout_is_on_by_default_off_at_zero_and_range_checked() {
+        assert_eq!(
+            check(OK).unwrap().liveness_timeout,
+            Some(Duration::from_millis(DEFAULT_LIVENESS_MS))
+        );
+        let c = check(&format!("[supervisor]\nliveness_timeout_ms = 0\n{OK}")).unwrap();
+        assert_eq!(c.liveness_timeout, None);
+        let c = check(&format!("[supervisor]\nliveness_timeout_ms = 1500\n{OK}")).unwrap();
+        assert_eq!(c.liveness_timeout, Some(Duration::from_millis(1500)));
+        for bad in ["300", "-1", "99999999"] {
+            let e = err(&format!("[supervisor]\nliveness_timeout_ms = {bad}\n{OK}"));
+            assert!(
+                e.contains(&format!("supervisor.liveness_timeout_ms = {bad}")),
+                "{e}"
+            );
+        }
     }
 }

@@ -355,7 +355,7 @@ pub fn run(a: &RecordArgs) -> Result<()> {
         t.skip()?;
     }
     let mut sink = Sink::create(&part, &topics, &a.compression, head)?;
-    let control = bus.control_listener()?;
+    let control = bus.control()?;
     let start = Instant::now();
     let limit = a.duration.map(Duration::from_secs_f64);
     let mut lp = EventLoop::new()

@@ -462,7 +462,7 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
         );
     }
     let bus = Bus::open(&a.bus.options(), &format!("replay-{}", std::process::id()))?;
-    let control = bus.control_listener()?;
+    let control = bus.control()?;
     let mut frame_pubs: HashMap<&'static str, bus::FramePublisher> = HashMap::new();
     let mut typed: HashMap<&'static str, Box<dyn RawPub>> = HashMap::new();
     let mut max_seq = 0u64;

@@ -7,6 +7,10 @@
 //! 2. SIGTERM to each remaining process group (`supervisor.term_timeout_ms`, 2 s);
 //! 3. SIGKILL to whatever is left.
 //!
+//! A child that hangs (alive, but its loop no longer turns) is found by its heartbeat
+//! (`bus::health`): silent for `supervisor.liveness_timeout_ms` (default 3 s), it is
+//! killed with SIGKILL and restarted like a crash.
+//!
 //! Every child is reaped (a zombie still looks alive to iceoryx2) before the dead
 //! nodes' resources are removed. Children get SIGTERM from the kernel if the supervisor
 //! itself dies (PR_SET_PDEATHSIG), and the next `grasp` command cleans what was left.
@@ -27,6 +31,8 @@ enum Event {
         /// User + system CPU seconds of the whole process (wait4's rusage).
         cpu_s: f64,
     },
+    /// The child in slot `idx` beat (its loop turned) since the last read.
+    Beat { idx: usize },
 }
 
 #[derive(Debug)]
@@ -51,6 +57,19 @@ struct Proc {
     usage: profile::cpu::CpuUsage,
     /// Exits with a failure status while the run went on (not during the stop).
     failed_exits: u32,
+    /// The running instance's last heartbeat; None until its loop first beats (start-up,
+    /// model loading and a child that does not beat are not watched).
+    last_beat: Option<Instant>,
+    /// The running instance was killed for silence; its exit says so.
+    killed_hung: bool,
+}
+
+/// How long a child has been silent, if that is longer than `limit`: it is taken for
+/// hung. A child that never beat is not judged (it may still be starting, or not be a
+/// bus service at all).
+fn hung_for(last_beat: Option<Instant>, now: Instant, limit: Duration) -> Option<Duration> {
+    let silent = now.saturating_duration_since(last_beat?);
+    (silent > limit).then_some(silent)
 }
 
 /// CPU time of one configured process over the run (all its restarts), and the cores
@@ -151,6 +170,7 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
     let opts = bus::BusOptions {
         config_file: cfg.iceoryx_config.clone(),
         prefix: Some(cfg.prefix.clone()),
+        ..Default::default()
     };
     // Before anything starts: a refused request ends the run with nothing running.
     let _latency = match cfg.cpu_dma_latency_us {
@@ -190,8 +210,14 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
             generation: 0,
             usage: Default::default(),
             failed_exits: 0,
+            last_beat: None,
+            killed_hung: false,
         })
         .collect();
+    let health = match cfg.liveness_timeout {
+        Some(_) => Some(watch_health(&icfg, tx.clone())?),
+        None => None,
+    };
     let bus_args = opts.to_args();
     let started = Instant::now();
     let mut ending: Option<Ending> = None;
@@ -219,6 +245,7 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
                     &mut procs[idx],
                     idx,
                     &bus_args,
+                    health.is_some(),
                     cfg.trace_dir.as_deref(),
                     &tx,
                 ) {
@@ -231,10 +258,20 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
                 }
             }
         }
+        if let Some(limit) = cfg.liveness_timeout {
+            kill_hung(&mut procs, limit, cfg);
+        }
         let mut next = cfg.run_for.map(|d| started + d);
         for p in &procs {
-            if let State::Waiting { until } = p.state {
-                next = Some(next.map_or(until, |n: Instant| n.min(until)));
+            let due = match p.state {
+                State::Waiting { until } => Some(until),
+                State::Running { .. } if !p.killed_hung => {
+                    cfg.liveness_timeout.zip(p.last_beat).map(|(l, t)| t + l)
+                }
+                _ => None,
+            };
+            if let Some(due) = due {
+                next = Some(next.map_or(due, |n: Instant| n.min(due)));
             }
         }
         let next = Some(next.map_or(next_sample, |n: Instant| n.min(next_sample)));
@@ -247,11 +284,19 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
                 log(format!("received signal {sig}: stopping"));
                 ending = Some(Ending::Signal(sig));
             }
-            recv(rx) -> ev => {
-                if let Ok(Event::Exited { idx, generation, status, cpu_s }) = ev {
+            recv(rx) -> ev => match ev {
+                Ok(Event::Exited { idx, generation, status, cpu_s }) => {
                     ending = on_exit(&mut procs[idx], generation, status, cpu_s);
                 }
-            }
+                Ok(Event::Beat { idx }) => {
+                    if let Some(p) = procs.get_mut(idx)
+                        && let State::Running { .. } = p.state
+                    {
+                        p.last_beat = Some(Instant::now());
+                    }
+                }
+                Err(_) => {}
+            },
             default(timeout) => {
                 if let Some(d) = cfg.run_for && started.elapsed() >= d {
                     log(format!("run_for_s = {:.1} reached: stopping", d.as_secs_f64()));
@@ -263,6 +308,7 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
 
     sample_cores(&mut procs);
     stop_all(cfg, &mut procs, &control, &rx);
+    drop(health);
     drop(control);
     drop(supervisor_bus);
     crate::tools::clean_domain(&icfg, false)?;
@@ -298,7 +344,13 @@ fn on_exit(p: &mut Proc, generation: u64, status: ExitStatus, cpu_s: f64) -> Opt
     if !success {
         p.failed_exits += 1;
     }
-    log(format!("{} exited ({})", p.spec.name, describe(status)));
+    let hung = std::mem::take(&mut p.killed_hung);
+    log(format!(
+        "{} exited ({}{})",
+        p.spec.name,
+        describe(status),
+        if hung { ", killed as hung" } else { "" }
+    ));
     if p.spec.ends_run && (success || p.spec.restart == Restart::Never) {
         p.state = State::Exited;
         return Some(Ending::Finished {
@@ -364,16 +416,123 @@ fn describe(status: ExitStatus) -> String {
     }
 }
 
+/// SIGKILLs every running child that has been silent longer than `limit`; its exit
+/// then goes the way of a crash (restart with backoff, or the run's end).
+fn kill_hung(procs: &mut [Proc], limit: Duration, cfg: &RunConfig) {
+    let now = Instant::now();
+    for p in procs.iter_mut() {
+        let State::Running { pid, .. } = p.state else {
+            continue;
+        };
+        if p.killed_hung {
+            continue;
+        }
+        if let Some(silent) = hung_for(p.last_beat, now, limit) {
+            log(format!(
+                "{} (pid {pid}) is hung: no heartbeat for {} ms ({}: supervisor.liveness_timeout_ms = {}; 0 turns the check off): killing it",
+                p.spec.name,
+                silent.as_millis(),
+                cfg.file.display(),
+                limit.as_millis()
+            ));
+            // SAFETY: kill(2) on the child's own process group (process_group(0)).
+            unsafe {
+                libc::kill(-pid, libc::SIGKILL);
+            }
+            p.killed_hung = true;
+        }
+    }
+}
+
+/// The heartbeats of the children, read by a thread of their own into the main loop's
+/// channel; the thread ends when this is dropped.
+struct HealthWatch {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Drop for HealthWatch {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// How long the health thread lets beats gather before it reads them: a read covers
+/// every slot that beat meanwhile, so the supervisor wakes at most ~10 times a second
+/// however many children beat, and at once when the run ends.
+const HEALTH_BATCH: Duration = Duration::from_millis(100);
+
+fn watch_health(icfg: &bus::iceoryx2::config::Config, tx: Sender<Event>) -> Result<HealthWatch> {
+    let (ready_tx, ready_rx) = crossbeam_channel::bounded::<Result<(), bus::BusError>>(1);
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let stopped = stop.clone();
+    let icfg = icfg.clone();
+    let thread = std::thread::Builder::new()
+        .name("health".into())
+        .spawn(move || {
+            // The node lives on this thread: iceoryx2's ipc ports stay where they
+            // were made.
+            let opened = bus::Bus::with_config_no_signals(&icfg, "grasp-health").and_then(|b| {
+                let l = bus::health::HealthListener::create(b.node())?;
+                Ok((b, l))
+            });
+            let (_bus, listener) = match opened {
+                Ok(x) => {
+                    let _ = ready_tx.send(Ok(()));
+                    x
+                }
+                Err(e) => {
+                    let _ = ready_tx.send(Err(e));
+                    return;
+                }
+            };
+            let mut failures = 0u32;
+            while !stopped.load(std::sync::atomic::Ordering::Relaxed) {
+                let r = listener.wait(HEALTH_BATCH, |idx| {
+                    let _ = tx.send(Event::Beat { idx });
+                });
+                if let Err(e) = r {
+                    failures += 1;
+                    if failures.is_power_of_two() {
+                        log(format!("reading heartbeats failed ({failures} times): {e}"));
+                    }
+                }
+                std::thread::sleep(HEALTH_BATCH);
+            }
+        })
+        .context("cannot start the heartbeat reader")?;
+    let watch = HealthWatch {
+        stop,
+        thread: Some(thread),
+    };
+    match ready_rx.recv() {
+        Ok(Ok(())) => Ok(watch),
+        Ok(Err(e)) => Err(anyhow::Error::new(e).context("cannot listen for heartbeats")),
+        Err(_) => Err(anyhow::anyhow!(
+            "the heartbeat reader ended before it listened"
+        )),
+    }
+}
+
 fn spawn(
     p: &mut Proc,
     idx: usize,
     bus_args: &[String],
+    heartbeat: bool,
     trace_dir: Option<&std::path::Path>,
     tx: &Sender<Event>,
 ) -> Result<()> {
+    p.last_beat = None;
+    p.killed_hung = false;
     let spec = &p.spec;
     let mut cmd = Command::new(&spec.binary);
     cmd.args(&spec.args).args(bus_args);
+    if heartbeat {
+        cmd.arg("--heartbeat-slot").arg(idx.to_string());
+    }
     if let Some(dir) = trace_dir {
         // One file per instance: a restarted process must not truncate its
         // predecessor's trace.
@@ -544,6 +703,7 @@ fn await_exits(procs: &mut [Proc], rx: &Receiver<Event>, deadline: Instant) {
                     procs[idx].state = State::Exited;
                 }
             }
+            Ok(Event::Beat { .. }) => {}
             Err(_) => return,
         }
     }
@@ -653,5 +813,22 @@ mod tests {
         };
         let ms: Vec<u128> = (0..6).map(|r| backoff(&spec, r).as_millis()).collect();
         assert_eq!(ms, vec![100, 200, 400, 800, 1000, 1000]);
+    }
+
+    #[test]
+    fn a_child_is_hung_only_once_it_was_silent_longer_than_the_limit() {
+        let t0 = Instant::now();
+        let limit = Duration::from_secs(3);
+        let at = |ms| t0 + Duration::from_millis(ms);
+        // Never beat: starting, or not a bus service; not judged.
+        assert_eq!(hung_for(None, at(60_000), limit), None);
+        assert_eq!(hung_for(Some(t0), at(2_999), limit), None);
+        assert_eq!(hung_for(Some(t0), at(3_000), limit), None);
+        assert_eq!(
+            hung_for(Some(t0), at(3_001), limit),
+            Some(Duration::from_millis(3_001))
+        );
+        // A beat read late (the clock went past it): not silent at all.
+        assert_eq!(hung_for(Some(at(10)), t0, limit), None);
     }
 }

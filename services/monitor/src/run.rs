@@ -84,7 +84,7 @@ pub fn run(a: &Args) -> Result<()> {
     ];
     // The camera publishes one head state per stereo pair, numbered like the frames.
     let head_sub = bus.subscriber::<HeadState>(topics::HEAD_STATE)?;
-    let control = bus.control_listener()?;
+    let control = bus.control()?;
     let start = bus::monotonic_ns();
 
     let mut truth: Option<GroundTruth> = None;

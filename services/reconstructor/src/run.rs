@@ -29,7 +29,7 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
         bus.publisher::<Pose3d>(topics::POSE_OBJECT)?,
         bus.publisher::<Pose3d>(topics::POSE_HAND)?,
     ];
-    let control = bus.control_listener()?;
+    let control = bus.control()?;
     let mut targets = [Target::new(TargetId::Object), Target::new(TargetId::Hand)];
     let mut out: [Vec<Paired>; 2] = [Vec::new(), Vec::new()];
     let mut counts = [0u64; 2];

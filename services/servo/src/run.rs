@@ -39,7 +39,7 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
     let pose_pub = bus.publisher::<ArmPoseTarget>(topics::ARM_POSE_TARGET)?;
     let grip_pub = bus.publisher::<GripperCommand>(topics::ARM_GRIPPER)?;
     let status_pub = bus.publisher::<ServoStatus>(topics::SERVO_STATUS)?;
-    let control = bus.control_listener()?;
+    let control = bus.control()?;
     let mut servo_cfg = cfg.servo;
     if a.open_loop_only {
         servo_cfg.safe_offset.distance = 0.0;

@@ -44,7 +44,7 @@ pub fn run(a: &Args, cfg: Loaded) -> Result<()> {
     let bus = Bus::open(&a.bus.options(), &name)?;
     let frames = bus.frame_subscriber(topics::camera(camera))?;
     let out = bus.publisher::<EllipseTrack>(topics::track(camera, target))?;
-    let control = bus.control_listener()?;
+    let control = bus.control()?;
     let mut tracker = Tracker::new(cfg.model, cfg.tracker)?;
     let (mut tracked, mut lost, mut skipped, mut was_lost) = (0u64, 0u64, 0u64, true);
     tracing::info!(camera = %a.camera, target = %a.target, "tracker ready");

@@ -17,6 +17,10 @@ pub struct BusArgs {
     /// `grasp run --trace` gives each child one and merges them.
     #[arg(long, value_name = "FILE")]
     pub trace: Option<PathBuf>,
+    /// Slot on the supervisor's health channel: `grasp run` gives each child one, and
+    /// the service's loop beats on it so a hung process is found (see `bus::health`).
+    #[arg(long, value_name = "N")]
+    pub heartbeat_slot: Option<usize>,
 }
 
 impl BusArgs {
@@ -24,6 +28,7 @@ impl BusArgs {
         BusOptions {
             config_file: self.iceoryx_config.clone(),
             prefix: self.bus_prefix.clone(),
+            heartbeat_slot: self.heartbeat_slot,
         }
     }
 }

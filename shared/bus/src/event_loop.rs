@@ -10,7 +10,7 @@
 //! the count: a service whose every publish fails still has wake-ups that succeed), so
 //! a bus that is truly gone still surfaces as an exit the supervisor acts on.
 
-use crate::{BusError, ports::drain};
+use crate::{BusError, Control, health::HEARTBEAT_EVERY, ports::drain};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::{WaitSet, WaitSetGuard, WaitSetRunResult};
@@ -54,7 +54,7 @@ pub const DEFAULT_IO_ERROR_BUDGET: u32 = 20;
 pub const IO_ERROR_WINDOW: Duration = Duration::from_secs(1);
 
 pub struct EventLoop<'a> {
-    control: Option<&'a Listener<ipc::Service>>,
+    control: Option<&'a Control>,
     inputs: Vec<(&'a Listener<ipc::Service>, Option<Duration>)>,
     tick: Option<Duration>,
     io_error_budget: u32,
@@ -86,9 +86,10 @@ impl<'a> EventLoop<'a> {
         self
     }
 
-    /// Ends the loop with [`Exit::StopRequested`] when the supervisor broadcasts stop.
-    pub fn control(mut self, listener: &'a Listener<ipc::Service>) -> Self {
-        self.control = Some(listener);
+    /// Ends the loop with [`Exit::StopRequested`] when the supervisor broadcasts stop,
+    /// and beats on the control's heartbeat (if it has one) while the loop turns.
+    pub fn control(mut self, control: &'a Control) -> Self {
+        self.control = Some(control);
         self
     }
 
@@ -152,7 +153,21 @@ impl<'a> EventLoop<'a> {
             .create::<ipc::Service>()
             .map_err(|e| ws_err(&e))?;
         let control_guard = match self.control {
-            Some(l) => Some(waitset.attach_notification(l).map_err(|e| ws_err(&e))?),
+            Some(c) => Some(
+                waitset
+                    .attach_notification(&c.listener)
+                    .map_err(|e| ws_err(&e))?,
+            ),
+            None => None,
+        };
+        let heartbeat = self.control.and_then(|c| c.heartbeat.as_ref());
+        // Wakes an idle loop often enough to beat; not reported to the callback.
+        let _beat_guard = match heartbeat {
+            Some(_) => Some(
+                waitset
+                    .attach_interval(HEARTBEAT_EVERY)
+                    .map_err(|e| ws_err(&e))?,
+            ),
             None => None,
         };
         let mut guards = Vec::with_capacity(self.inputs.len());
@@ -178,13 +193,16 @@ impl<'a> EventLoop<'a> {
             if crate::signals::termination_requested() {
                 return Ok(Exit::Signal);
             }
+            if let Some(hb) = heartbeat {
+                hb.beat_if_due(std::time::Instant::now());
+            }
             wakes.clear();
             let mut stop_requested = false;
             let result = waitset.wait_and_process_once(|id| {
-                if let (Some(g), Some(l)) = (&control_guard, self.control)
+                if let (Some(g), Some(c)) = (&control_guard, self.control)
                     && id.has_event_from(g)
                 {
-                    stop_requested = read_stop(l);
+                    stop_requested = read_stop(&c.listener);
                     return if stop_requested {
                         CallbackProgression::Stop
                     } else {
@@ -274,13 +292,12 @@ pub enum Waited {
     Stop(Exit),
 }
 
-/// The attachments of a [`Waits`]: the control channel and the inputs.
+/// The attachments of a [`Waits`]: the control channel, its heartbeat and the inputs.
 pub struct Waiter<'w, 'l> {
     waitset: &'w WaitSet<ipc::Service>,
-    control: Option<(
-        WaitSetGuard<'w, 'l, ipc::Service>,
-        &'l Listener<ipc::Service>,
-    )>,
+    control: Option<(WaitSetGuard<'w, 'l, ipc::Service>, &'l Control)>,
+    /// Wakes a long wait often enough to beat.
+    _beat: Option<WaitSetGuard<'w, 'static, ipc::Service>>,
     inputs: Vec<(
         WaitSetGuard<'w, 'l, ipc::Service>,
         &'l Listener<ipc::Service>,
@@ -312,16 +329,24 @@ impl Waits {
     /// as the returned [`Waiter`] lives.
     pub fn attach<'w, 'l>(
         &'w self,
-        control: Option<&'l Listener<ipc::Service>>,
+        control: Option<&'l Control>,
         inputs: &[&'l Listener<ipc::Service>],
     ) -> Result<Waiter<'w, 'l>, BusError> {
         let control = match control {
-            Some(l) => Some((
+            Some(c) => Some((
                 self.waitset
-                    .attach_notification(l)
+                    .attach_notification(&c.listener)
                     .map_err(|e| ws_err(&e))?,
-                l,
+                c,
             )),
+            None => None,
+        };
+        let beat = match control.as_ref().and_then(|(_, c)| c.heartbeat.as_ref()) {
+            Some(_) => Some(
+                self.waitset
+                    .attach_interval(HEARTBEAT_EVERY)
+                    .map_err(|e| ws_err(&e))?,
+            ),
             None => None,
         };
         let mut attached = Vec::with_capacity(inputs.len());
@@ -336,6 +361,7 @@ impl Waits {
         Ok(Waiter {
             waitset: &self.waitset,
             control,
+            _beat: beat,
             inputs: attached,
         })
     }
@@ -343,14 +369,22 @@ impl Waits {
 
 impl Waiter<'_, '_> {
     /// Blocks until an input or the control channel is notified, a signal arrives or
-    /// `timeout` passes.
+    /// `timeout` passes. Beats on the control's heartbeat on the way in and at least
+    /// every [`HEARTBEAT_EVERY`] while it waits.
     pub fn wait(&self, timeout: Duration) -> Result<Waited, BusError> {
         // None: a timeout too long to add up (iceoryx2 takes Duration::MAX as "block").
         let until = std::time::Instant::now().checked_add(timeout);
+        let heartbeat = self
+            .control
+            .as_ref()
+            .and_then(|(_, c)| c.heartbeat.as_ref());
         let mut left = timeout;
         loop {
             if crate::signals::termination_requested() {
                 return Ok(Waited::Stop(Exit::Signal));
+            }
+            if let Some(hb) = heartbeat {
+                hb.beat_if_due(std::time::Instant::now());
             }
             let mut woken = false;
             let mut stop = false;
@@ -358,10 +392,10 @@ impl Waiter<'_, '_> {
                 .waitset
                 .wait_and_process_once_with_timeout(
                     |id| {
-                        if let Some((g, l)) = &self.control
+                        if let Some((g, c)) = &self.control
                             && id.has_event_from(g)
                         {
-                            stop |= read_stop(l);
+                            stop |= read_stop(&c.listener);
                         }
                         for (g, l) in &self.inputs {
                             if id.has_event_from(g) {
@@ -374,24 +408,20 @@ impl Waiter<'_, '_> {
                     left,
                 )
                 .map_err(|e| ws_err(&e))?;
-            return Ok(match r {
-                WaitSetRunResult::TerminationRequest => Waited::Stop(Exit::Signal),
-                // EINTR (see `EventLoop::run_passes`): a stop if SIGINT/SIGTERM (at
-                // the top), else wait out what is left of the timeout.
-                WaitSetRunResult::Interrupt => {
-                    if let Some(u) = until {
-                        left = u.saturating_duration_since(std::time::Instant::now());
-                    }
-                    if left.is_zero() {
-                        Waited::TimedOut
-                    } else {
-                        continue;
-                    }
-                }
-                _ if stop => Waited::Stop(Exit::StopRequested),
-                _ if woken => Waited::Woken,
-                _ => Waited::TimedOut,
-            });
+            match r {
+                WaitSetRunResult::TerminationRequest => return Ok(Waited::Stop(Exit::Signal)),
+                _ if stop => return Ok(Waited::Stop(Exit::StopRequested)),
+                _ if woken => return Ok(Waited::Woken),
+                // EINTR (see `EventLoop::run_passes`; SIGINT/SIGTERM are caught at the
+                // top), the heartbeat's interval or the timeout: wait out what is left.
+                _ => {}
+            }
+            if let Some(u) = until {
+                left = u.saturating_duration_since(std::time::Instant::now());
+            }
+            if left.is_zero() {
+                return Ok(Waited::TimedOut);
+            }
         }
     }
 }

@@ -17,6 +17,7 @@ mod cleanup;
 pub mod cli;
 mod clock;
 mod event_loop;
+pub mod health;
 mod introspect;
 mod ports;
 mod signals;
@@ -101,6 +102,8 @@ pub type Result<T, E = BusError> = std::result::Result<T, E>;
 pub struct BusOptions {
     pub config_file: Option<PathBuf>,
     pub prefix: Option<String>,
+    /// Under `grasp run`: this process's slot on the health channel (see [`health`]).
+    pub heartbeat_slot: Option<usize>,
 }
 
 impl BusOptions {
@@ -115,6 +118,10 @@ impl BusOptions {
         if let Some(p) = &self.prefix {
             v.push("--bus-prefix".to_string());
             v.push(p.clone());
+        }
+        if let Some(n) = self.heartbeat_slot {
+            v.push("--heartbeat-slot".to_string());
+            v.push(n.to_string());
         }
         v
     }
@@ -175,6 +182,7 @@ pub fn validate_prefix(prefix: &str) -> Result<()> {
 pub struct Bus {
     node: Node<ipc::Service>,
     name: String,
+    heartbeat_slot: Option<usize>,
 }
 
 impl std::fmt::Debug for Bus {
@@ -189,7 +197,9 @@ impl Bus {
     /// its ports blocking ours.
     pub fn open(opts: &BusOptions, name: &str) -> Result<Bus> {
         let cfg = load_config(opts)?;
-        Self::with_config(&cfg, name)
+        let mut bus = Self::with_config(&cfg, name)?;
+        bus.heartbeat_slot = opts.heartbeat_slot;
+        Ok(bus)
     }
 
     pub fn with_config(cfg: &Config, name: &str) -> Result<Bus> {
@@ -224,6 +234,7 @@ impl Bus {
         Ok(Bus {
             node,
             name: name.to_string(),
+            heartbeat_slot: None,
         })
     }
 
@@ -272,13 +283,25 @@ impl Bus {
         ports::FrameSubscriber::create(&self.node, topic)
     }
 
-    /// Listener on the supervisor's control channel (cooperative stop).
-    pub fn control_listener(&self) -> Result<iceoryx2::port::listener::Listener<ipc::Service>> {
+    /// This service's side of the supervisor's channels: the cooperative stop it
+    /// listens for and, under `grasp run`, the heartbeat its loop sends.
+    pub fn control(&self) -> Result<Control> {
         let svc = ports::open_event(&self.node, messages::topics::CONTROL)?;
-        svc.listener_builder().create().map_err(|e| BusError::Port {
-            service: messages::topics::CONTROL.into(),
-            port: "listener",
-            reason: format!("{e:?}"),
+        let listener = svc
+            .listener_builder()
+            .create()
+            .map_err(|e| BusError::Port {
+                service: messages::topics::CONTROL.into(),
+                port: "listener",
+                reason: format!("{e:?}"),
+            })?;
+        let heartbeat = match self.heartbeat_slot {
+            Some(slot) => Some(health::Heartbeat::create(&self.node, slot)?),
+            None => None,
+        };
+        Ok(Control {
+            listener,
+            heartbeat,
         })
     }
 
@@ -295,6 +318,15 @@ impl Bus {
                 reason: format!("{e:?}"),
             })
     }
+}
+
+/// A service's link to the supervisor, handed to [`EventLoop::control`] or
+/// [`Waits::attach`]: a stop request on it ends the loop, and the loop's waits beat on
+/// it (when the service runs under `grasp run`).
+#[derive(Debug)]
+pub struct Control {
+    pub(crate) listener: iceoryx2::port::listener::Listener<ipc::Service>,
+    pub(crate) heartbeat: Option<health::Heartbeat>,
 }
 
 #[cfg(test)]
@@ -315,6 +347,7 @@ mod tests {
         let opts = BusOptions {
             config_file: Some("/nonexistent/iceoryx2.toml".into()),
             prefix: None,
+            ..Default::default()
         };
         let e = load_config(&opts).unwrap_err().to_string();
         assert!(e.contains("/nonexistent/iceoryx2.toml"), "{e}");
@@ -327,6 +360,7 @@ mod tests {
         let opts = BusOptions {
             config_file: None,
             prefix: Some(format!("sgut{}_", std::process::id())),
+            ..Default::default()
         };
         let bus = Bus::open(&opts, "unit").unwrap();
         let publ = bus.frame_publisher("stereograsp/unit/frames", 64).unwrap();
@@ -352,6 +386,7 @@ mod tests {
         let opts = BusOptions {
             config_file: None,
             prefix: Some(format!("sgut{}{tag}_", std::process::id())),
+            ..Default::default()
         };
         (Bus::open(&opts, "unit").unwrap(), opts)
     }
@@ -393,7 +428,7 @@ mod tests {
         let (bus, opts) = unit_bus("w");
         let p = bus.publisher::<u64>("stereograsp/unit/w").unwrap();
         let s = bus.subscriber::<u64>("stereograsp/unit/w").unwrap();
-        let control = bus.control_listener().unwrap();
+        let control = bus.control().unwrap();
         let stop = bus.control_notifier().unwrap();
         let waits = Waits::new().unwrap();
         let w = waits.attach(Some(&control), &[s.listener()]).unwrap();
@@ -419,6 +454,78 @@ mod tests {
         drop(w);
         drop((waits, stop, control, s, p, bus));
         remove_all_resources(&load_config(&opts).unwrap()).unwrap();
+    }
+
+    /// A supervised loop beats on its slot while it idles (no input at all), and a
+    /// Waiter's long wait still lasts its whole timeout though the heartbeat's interval
+    /// wakes it on the way. Without a slot nothing beats.
+    #[test]
+    fn idle_loops_and_waits_beat_on_their_slot() {
+        let opts = BusOptions {
+            config_file: None,
+            prefix: Some(format!("sgut{}hb_", std::process::id())),
+            heartbeat_slot: Some(5),
+        };
+        let bus = Bus::open(&opts, "unit").unwrap();
+        let health = health::HealthListener::create(bus.node()).unwrap();
+        let control = bus.control().unwrap();
+        let mut slots = Vec::new();
+        let mut ticks = 0;
+        // Ticks are read-outs only: every 100 ms, what beat since the last one.
+        let exit = EventLoop::new()
+            .control(&control)
+            .tick(Duration::from_millis(100))
+            .run(|_| {
+                health.wait(Duration::ZERO, |s| slots.push(s))?;
+                ticks += 1;
+                Ok::<_, anyhow::Error>(if ticks == 12 {
+                    Flow::Stop
+                } else {
+                    Flow::Continue
+                })
+            })
+            .unwrap();
+        assert_eq!(exit, Exit::Finished);
+        // 1.2 s of idling at one beat per 250 ms: 4 or 5, each seen at one read-out.
+        assert!(slots.len() >= 3, "{slots:?}");
+        assert!(slots.iter().all(|&s| s == 5), "{slots:?}");
+
+        let waits = Waits::new().unwrap();
+        let w = waits.attach(Some(&control), &[]).unwrap();
+        health.wait(Duration::ZERO, |_| {}).unwrap();
+        let t = std::time::Instant::now();
+        assert_eq!(
+            w.wait(Duration::from_millis(700)).unwrap(),
+            Waited::TimedOut
+        );
+        assert!(
+            t.elapsed() >= Duration::from_millis(690),
+            "{:?}",
+            t.elapsed()
+        );
+        let mut seen = Vec::new();
+        health.wait(Duration::ZERO, |s| seen.push(s)).unwrap();
+        assert_eq!(seen, vec![5]);
+        drop(w);
+        drop((waits, control));
+
+        let (quiet, quiet_opts) = unit_bus("hq");
+        let health_q = health::HealthListener::create(quiet.node()).unwrap();
+        let control_q = quiet.control().unwrap();
+        let waits = Waits::new().unwrap();
+        let w = waits.attach(Some(&control_q), &[]).unwrap();
+        assert_eq!(
+            w.wait(Duration::from_millis(300)).unwrap(),
+            Waited::TimedOut
+        );
+        let mut none = Vec::new();
+        health_q.wait(Duration::ZERO, |s| none.push(s)).unwrap();
+        assert!(none.is_empty(), "{none:?}");
+        drop(w);
+        drop((waits, control_q, health_q, quiet));
+        drop((health, bus));
+        remove_all_resources(&load_config(&opts).unwrap()).unwrap();
+        remove_all_resources(&load_config(&quiet_opts).unwrap()).unwrap();
     }
 
     /// A handler for SIGUSR1 without SA_RESTART, so the signal makes a blocked
@@ -570,6 +677,7 @@ mod tests {
         let o = BusOptions {
             config_file: Some("config/iceoryx2.toml".into()),
             prefix: Some("sgx".into()),
+            ..Default::default()
         };
         assert_eq!(
             o.to_args(),

@@ -34,14 +34,14 @@ pub(crate) fn service_name(topic: &str) -> Result<ServiceName> {
     })
 }
 
-fn svc_err(topic: &str, e: impl Debug) -> BusError {
+pub(crate) fn svc_err(topic: &str, e: impl Debug) -> BusError {
     BusError::Service {
         service: topic.to_string(),
         reason: format!("{e:?}"),
     }
 }
 
-fn port_err(topic: &str, port: &'static str, e: impl Debug) -> BusError {
+pub(crate) fn port_err(topic: &str, port: &'static str, e: impl Debug) -> BusError {
     BusError::Port {
         service: topic.to_string(),
         port,

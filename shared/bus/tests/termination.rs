@@ -11,6 +11,7 @@ fn a_sigterm_then_sigcont_still_stops_the_loop() {
     let opts = BusOptions {
         config_file: None,
         prefix: Some(format!("sgut{}t_", std::process::id())),
+        ..Default::default()
     };
     let bus = Bus::open(&opts, "unit").unwrap();
     let s = bus.subscriber::<u64>("stereograsp/unit/t").unwrap();

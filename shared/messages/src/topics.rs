@@ -119,6 +119,10 @@ pub const SIM_TOOL_POSE: &str = "stereograsp/sim/tool_pose";
 pub const DEMO_FRAMES: &str = "stereograsp/demo/frames";
 /// Event-only service on which the supervisor asks every service to stop.
 pub const CONTROL: &str = "stereograsp/control";
+/// Event-only service on which every supervised service sends its heartbeat (event id =
+/// the slot `grasp run` gave it), so the supervisor can tell a hung process from a
+/// quiet one.
+pub const HEALTH: &str = "stereograsp/health";
 /// `grasp bench transport`: frames out, acknowledgements back.
 pub const BENCH_FRAMES: &str = "stereograsp/bench/frames";
 pub const BENCH_ACK: &str = "stereograsp/bench/ack";
