@@ -215,6 +215,37 @@ fn a_hung_child_is_killed_and_restarted() {
     assert!(d.shm_files().is_empty(), "left behind: {:?}", d.shm_files());
 }
 
+/// Ctrl-Z on `grasp run` stops the supervisor alone (each child has its own process
+/// group); its children go on beating. Continued, it must not take the beats it has not
+/// read yet for silence and kill every child.
+#[test]
+fn a_supervisor_stopped_longer_than_the_liveness_timeout_kills_no_child() {
+    let d = Domain::new("ss");
+    let cfg = d.run_config(
+        "run.toml",
+        "liveness_timeout_ms = 1000",
+        &demo_pair(&d, r#""--rate-hz", "50""#, "", ""),
+    );
+    let report = d.dir.join("report.json");
+    let mut run = Run::start(&cfg);
+    let (p, s) = (
+        run.started_pid("demo-pub", 0),
+        run.started_pid("demo-sub", 0),
+    );
+    wait_report(&report, LONG, |v| v["received"].as_u64() >= Some(10));
+    run.signal(libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(2500));
+    run.signal(libc::SIGCONT);
+    // Time for a read of the beats and a judgement after it, with room to spare.
+    std::thread::sleep(Duration::from_millis(1500));
+    let out = run.output();
+    assert!(!out.contains("is hung"), "{out}");
+    assert!(!out.contains("exited"), "{out}");
+    assert!(alive(p) && alive(s), "{out}");
+    run.signal(libc::SIGINT);
+    assert!(run.wait(LONG).success(), "{}", run.output());
+}
+
 /// With `liveness_timeout_ms = 0` (a debugger holding a process at a breakpoint) a
 /// stopped child is left stopped, however long.
 #[test]

@@ -80,6 +80,10 @@ pub struct PipelineArgs {
     /// access to /dev/cpu_dma_latency (root).
     #[arg(long, value_name = "US", value_parser = clap::value_parser!(u32).range(0..=2_000_000))]
     pub cpu_dma_latency: Option<u32>,
+    /// The supervisor's `liveness_timeout_ms` for the processes' run (its default when
+    /// absent); 0 turns heartbeats off, to measure what they cost.
+    #[arg(long, value_name = "MS")]
+    pub liveness_timeout_ms: Option<u64>,
     /// Folder of the stage configs (trackers.toml, reconstructor.toml, …).
     #[arg(long, default_value = "config")]
     pub config_dir: PathBuf,
@@ -491,8 +495,12 @@ fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -> Result<Me
         None,
         "ends_run = true\nrestart = \"never\"\n",
     );
+    let liveness = a
+        .liveness_timeout_ms
+        .map(|ms| format!("liveness_timeout_ms = {ms}\n"))
+        .unwrap_or_default();
     let text = format!(
-        "[bus]\niceoryx_config = {:?}\nprefix = \"sgbench{}x{k}_\"\n\n[supervisor]\nrun_for_s = {}\n\n{procs}",
+        "[bus]\niceoryx_config = {:?}\nprefix = \"sgbench{}x{k}_\"\n\n[supervisor]\nrun_for_s = {}\n{liveness}\n{procs}",
         c("iceoryx2.toml"),
         std::process::id(),
         (total as f64 / if rate > 0.0 { rate } else { 30.0 } + 90.0).ceil()
@@ -1221,6 +1229,11 @@ fn tuning(a: &PipelineArgs) -> String {
     if let Some(us) = a.cpu_dma_latency {
         t.push(format!("cpu_dma_latency {us} µs"));
     }
+    match a.liveness_timeout_ms {
+        Some(0) => t.push("no heartbeats".to_string()),
+        Some(ms) => t.push(format!("liveness timeout {ms} ms")),
+        None => {}
+    }
     // Another holder (a tuning daemon, a second bench) changes the figures too.
     if let Ok(limit) = crate::pmqos::current()
         && limit < crate::pmqos::NO_LIMIT_US
@@ -1505,6 +1518,7 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
             "rounds": a.rounds,
             "rt_priority": a.rt_priority,
             "cpu_dma_latency_us": a.cpu_dma_latency,
+            "liveness_timeout_ms": a.liveness_timeout_ms,
             "kernel_wake_latency_limit_us": crate::pmqos::current().ok(),
             "runs": results,
             "max_zero_drop_rate_hz": { "multi_process": max_multi, "one_process": max_one },

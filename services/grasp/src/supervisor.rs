@@ -33,6 +33,9 @@ enum Event {
     },
     /// The child in slot `idx` beat (its loop turned) since the last read.
     Beat { idx: usize },
+    /// The health reader has read every beat sent before `at` (sent after that read's
+    /// beats).
+    HealthRead { at: Instant },
 }
 
 #[derive(Debug)]
@@ -64,11 +67,13 @@ struct Proc {
     killed_hung: bool,
 }
 
-/// How long a child has been silent, if that is longer than `limit`: it is taken for
-/// hung. A child that never beat is not judged (it may still be starting, or not be a
-/// bus service at all).
-fn hung_for(last_beat: Option<Instant>, now: Instant, limit: Duration) -> Option<Duration> {
-    let silent = now.saturating_duration_since(last_beat?);
+/// How long a child had been silent at the health reader's last read (`read_at`), if
+/// that is longer than `limit`: it is taken for hung. Silence is counted up to the last
+/// read, not up to now, so a supervisor that was itself stopped (Ctrl-Z on `grasp
+/// run`) or starved does not take the beats it has not read yet for silence. A child
+/// that never beat is not judged (it may still be starting, or not be a bus service).
+fn hung_for(last_beat: Option<Instant>, read_at: Instant, limit: Duration) -> Option<Duration> {
+    let silent = read_at.saturating_duration_since(last_beat?);
     (silent > limit).then_some(silent)
 }
 
@@ -222,6 +227,7 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
     let started = Instant::now();
     let mut ending: Option<Ending> = None;
     let mut next_sample = Instant::now() + SAMPLE_EVERY;
+    let mut last_health_read: Option<Instant> = None;
 
     while ending.is_none() {
         if Instant::now() >= next_sample {
@@ -258,20 +264,15 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
                 }
             }
         }
-        if let Some(limit) = cfg.liveness_timeout {
-            kill_hung(&mut procs, limit, cfg);
+        // Judged at each of the health reader's reads (about ten a second): its
+        // events wake this loop, so liveness needs no deadline of its own here.
+        if let (Some(limit), Some(read_at)) = (cfg.liveness_timeout, last_health_read) {
+            kill_hung(&mut procs, limit, read_at, cfg);
         }
         let mut next = cfg.run_for.map(|d| started + d);
         for p in &procs {
-            let due = match p.state {
-                State::Waiting { until } => Some(until),
-                State::Running { .. } if !p.killed_hung => {
-                    cfg.liveness_timeout.zip(p.last_beat).map(|(l, t)| t + l)
-                }
-                _ => None,
-            };
-            if let Some(due) = due {
-                next = Some(next.map_or(due, |n: Instant| n.min(due)));
+            if let State::Waiting { until } = p.state {
+                next = Some(next.map_or(until, |n: Instant| n.min(until)));
             }
         }
         let next = Some(next.map_or(next_sample, |n: Instant| n.min(next_sample)));
@@ -295,6 +296,7 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
                         p.last_beat = Some(Instant::now());
                     }
                 }
+                Ok(Event::HealthRead { at }) => last_health_read = Some(at),
                 Err(_) => {}
             },
             default(timeout) => {
@@ -418,8 +420,7 @@ fn describe(status: ExitStatus) -> String {
 
 /// SIGKILLs every running child that has been silent longer than `limit`; its exit
 /// then goes the way of a crash (restart with backoff, or the run's end).
-fn kill_hung(procs: &mut [Proc], limit: Duration, cfg: &RunConfig) {
-    let now = Instant::now();
+fn kill_hung(procs: &mut [Proc], limit: Duration, read_at: Instant, cfg: &RunConfig) {
     for p in procs.iter_mut() {
         let State::Running { pid, .. } = p.state else {
             continue;
@@ -427,7 +428,7 @@ fn kill_hung(procs: &mut [Proc], limit: Duration, cfg: &RunConfig) {
         if p.killed_hung {
             continue;
         }
-        if let Some(silent) = hung_for(p.last_beat, now, limit) {
+        if let Some(silent) = hung_for(p.last_beat, read_at, limit) {
             log(format!(
                 "{} (pid {pid}) is hung: no heartbeat for {} ms ({}: supervisor.liveness_timeout_ms = {}; 0 turns the check off): killing it",
                 p.spec.name,
@@ -491,9 +492,14 @@ fn watch_health(icfg: &bus::iceoryx2::config::Config, tx: Sender<Event>) -> Resu
             };
             let mut failures = 0u32;
             while !stopped.load(std::sync::atomic::Ordering::Relaxed) {
+                // Every beat sent before `covered` is pending now, so this read sees
+                // it. The time after the read would not do: stopped between the read
+                // and the clock, it would vouch for beats it never saw.
+                let covered = Instant::now();
                 let r = listener.wait(HEALTH_BATCH, |idx| {
                     let _ = tx.send(Event::Beat { idx });
                 });
+                let _ = tx.send(Event::HealthRead { at: covered });
                 if let Err(e) = r {
                     failures += 1;
                     if failures.is_power_of_two() {
@@ -703,7 +709,7 @@ fn await_exits(procs: &mut [Proc], rx: &Receiver<Event>, deadline: Instant) {
                     procs[idx].state = State::Exited;
                 }
             }
-            Ok(Event::Beat { .. }) => {}
+            Ok(Event::Beat { .. } | Event::HealthRead { .. }) => {}
             Err(_) => return,
         }
     }
@@ -828,7 +834,11 @@ mod tests {
             hung_for(Some(t0), at(3_001), limit),
             Some(Duration::from_millis(3_001))
         );
-        // A beat read late (the clock went past it): not silent at all.
+        // A beat newer than the read (counted as it came in): not silent at all.
         assert_eq!(hung_for(Some(at(10)), t0, limit), None);
+        // Silence counts up to the last read, not up to now: a supervisor that was
+        // stopped for a minute has not read the beats of that minute yet.
+        // (The caller passes the read's time, whatever the clock says now.)
+        assert_eq!(hung_for(Some(t0), at(500), limit), None);
     }
 }
