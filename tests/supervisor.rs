@@ -100,10 +100,15 @@ fn a_killed_child_is_restarted_and_the_stream_resumes() {
 
 /// A running demo pair that has delivered a few frames: (domain, run, pub pid, sub pid).
 fn streaming_pair(tag: &str) -> (Domain, Run, i32, i32) {
+    streaming_pair_with(tag, "")
+}
+
+/// As [`streaming_pair`], with these lines in the run config's `[supervisor]`.
+fn streaming_pair_with(tag: &str, supervisor: &str) -> (Domain, Run, i32, i32) {
     let d = Domain::new(tag);
     let cfg = d.run_config(
         "run.toml",
-        "",
+        supervisor,
         &demo_pair(&d, r#""--rate-hz", "50""#, "", ""),
     );
     let run = Run::start(&cfg);
@@ -179,17 +184,8 @@ fn a_stopped_and_continued_child_goes_on_where_it_was() {
 /// resumes. The publisher, beating all along, is left alone.
 #[test]
 fn a_hung_child_is_killed_and_restarted() {
-    let d = Domain::new("hg");
-    let cfg = d.run_config(
-        "run.toml",
-        "liveness_timeout_ms = 1000",
-        &demo_pair(&d, r#""--rate-hz", "50""#, "", ""),
-    );
+    let (d, mut run, publisher, sub1) = streaming_pair_with("hg", "liveness_timeout_ms = 1000");
     let report = d.dir.join("report.json");
-    let mut run = Run::start(&cfg);
-    let publisher = run.started_pid("demo-pub", 0);
-    let sub1 = run.started_pid("demo-sub", 0);
-    wait_report(&report, LONG, |v| v["received"].as_u64() >= Some(10));
     // SAFETY: kill(2) on a child of this test's supervisor.
     unsafe { libc::kill(sub1, libc::SIGSTOP) };
     let line = run.wait_line(&format!("demo-sub (pid {sub1}) is hung"), 0, LONG);
@@ -220,19 +216,7 @@ fn a_hung_child_is_killed_and_restarted() {
 /// read yet for silence and kill every child.
 #[test]
 fn a_supervisor_stopped_longer_than_the_liveness_timeout_kills_no_child() {
-    let d = Domain::new("ss");
-    let cfg = d.run_config(
-        "run.toml",
-        "liveness_timeout_ms = 1000",
-        &demo_pair(&d, r#""--rate-hz", "50""#, "", ""),
-    );
-    let report = d.dir.join("report.json");
-    let mut run = Run::start(&cfg);
-    let (p, s) = (
-        run.started_pid("demo-pub", 0),
-        run.started_pid("demo-sub", 0),
-    );
-    wait_report(&report, LONG, |v| v["received"].as_u64() >= Some(10));
+    let (_d, mut run, p, s) = streaming_pair_with("ss", "liveness_timeout_ms = 1000");
     run.signal(libc::SIGSTOP);
     std::thread::sleep(Duration::from_millis(2500));
     run.signal(libc::SIGCONT);
@@ -250,16 +234,8 @@ fn a_supervisor_stopped_longer_than_the_liveness_timeout_kills_no_child() {
 /// stopped child is left stopped, however long.
 #[test]
 fn with_liveness_off_a_stopped_child_is_left_alone() {
-    let d = Domain::new("lo");
-    let cfg = d.run_config(
-        "run.toml",
-        "liveness_timeout_ms = 0",
-        &demo_pair(&d, r#""--rate-hz", "50""#, "", ""),
-    );
+    let (d, mut run, _, sub) = streaming_pair_with("lo", "liveness_timeout_ms = 0");
     let report = d.dir.join("report.json");
-    let mut run = Run::start(&cfg);
-    let sub = run.started_pid("demo-sub", 0);
-    wait_report(&report, LONG, |v| v["received"].as_u64() >= Some(10));
     // SAFETY: kill(2) on a child of this test's supervisor.
     unsafe { libc::kill(sub, libc::SIGSTOP) };
     // Past the shortest timeout a config may set, with room to spare.
