@@ -99,6 +99,9 @@ pub struct Loaded {
     /// Frames left out because their stereo partner is not in the file (a recording
     /// that ended, or started, between the two images of a pair).
     pub half_pairs: usize,
+    /// Head states (and ground truths) left out because they come before the first
+    /// frame and belong to an earlier pair, whose images are not in the file.
+    pub orphans: usize,
 }
 
 /// Reads `path` and keeps the raw messages of `want` (frames joined with their images).
@@ -205,12 +208,57 @@ fn load(path: &Path, want: &[&'static Topic]) -> Result<Loaded> {
         frames -= half_pairs;
     }
     items.sort_by_key(|i| i.log_ns);
+    let orphans = drop_leading_orphans(&mut items)?;
     Ok(Loaded {
         items,
         frames,
         unpaired_images: unpaired + pending.len(),
         half_pairs,
+        orphans,
     })
+}
+
+/// The sequence number of a message numbered like the frames (the camera's head state
+/// and ground truth of a pair carry the pair's number).
+fn frame_seq(it: &Item) -> Result<Option<u64>> {
+    let Payload::Raw(raw) = &it.payload else {
+        return Ok(None);
+    };
+    Ok(match it.topic.kind {
+        Kind::HeadState => Some(mcapfmt::read::<messages::HeadState>(raw, it.topic.name)?.seq),
+        Kind::GroundTruth => Some(mcapfmt::read::<messages::GroundTruth>(raw, it.topic.name)?.seq),
+        _ => None,
+    })
+}
+
+/// Drops what comes before the first frame and is numbered below it. The camera sends a
+/// pair's images, then its head state: a recording that began between the two holds a
+/// head state whose images it does not have, and replayed, that head state announces a
+/// pair that never comes (a bench observer counted one pair too many, then missed its
+/// pose). Returns how many were dropped.
+fn drop_leading_orphans(items: &mut Vec<Item>) -> Result<usize> {
+    let Some((first, first_seq)) = items
+        .iter()
+        .enumerate()
+        .find_map(|(k, i)| match &i.payload {
+            Payload::Frame { header, .. } => Some((k, header.seq)),
+            Payload::Raw(_) => None,
+        })
+    else {
+        return Ok(0);
+    };
+    let mut orphan = vec![false; first];
+    for (k, it) in items[..first].iter().enumerate() {
+        orphan[k] = frame_seq(it)?.is_some_and(|s| s < first_seq);
+    }
+    let dropped = orphan.iter().filter(|o| **o).count();
+    let mut k = 0;
+    items.retain(|_| {
+        let keep = !orphan.get(k).copied().unwrap_or(false);
+        k += 1;
+        keep
+    });
+    Ok(dropped)
 }
 
 /// Publishes recorded bytes of one typed topic.
@@ -528,7 +576,7 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
     }
     tracing::info!(
         file = %a.input.display(), frames = loaded.frames, messages = loaded.items.len(),
-        unpaired_images = loaded.unpaired_images, half_pairs = loaded.half_pairs, rate = ?rate, consumers = a.as_fast_as_consumers,
+        unpaired_images = loaded.unpaired_images, half_pairs = loaded.half_pairs, orphans = loaded.orphans, rate = ?rate, consumers = a.as_fast_as_consumers,
         "replaying"
     );
     let t0 = loaded.items[0].log_ns;
@@ -753,4 +801,75 @@ pub fn load_pairs(path: &Path) -> Result<Vec<[(FrameHeader, Vec<u8>); 2]>> {
         .into_iter()
         .filter_map(|s| Some([left.remove(&s)?, right.remove(&s)?]))
         .collect())
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn head(seq: u64, log_ns: u64) -> Item {
+        let hs = HeadState {
+            seq,
+            ..HeadState::default()
+        };
+        Item {
+            topic: topics::find(topics::HEAD_STATE).unwrap(),
+            log_ns,
+            payload: Payload::Raw(mcapfmt::bytes_of(&hs).to_vec()),
+        }
+    }
+
+    fn frame(cam: &str, seq: u64, log_ns: u64) -> Item {
+        let header = FrameHeader {
+            seq,
+            ..FrameHeader::default()
+        };
+        Item {
+            topic: topics::find(cam).unwrap(),
+            log_ns,
+            payload: Payload::Frame {
+                header,
+                pixels: Vec::new(),
+            },
+        }
+    }
+
+    fn order(items: &[Item]) -> Vec<(&str, u64)> {
+        items
+            .iter()
+            .map(|i| match &i.payload {
+                Payload::Frame { header, .. } => (i.topic.name, header.seq),
+                Payload::Raw(_) => (i.topic.name, frame_seq(i).unwrap().unwrap()),
+            })
+            .collect()
+    }
+
+    /// A recording that began between pair 7's images and its head state: that head
+    /// state goes, pair 8's (after its images) and a later one numbered 7 stay.
+    #[test]
+    fn a_head_state_before_the_first_pair_and_numbered_below_it_is_dropped() {
+        let (l, r, h) = (
+            topics::CAMERA_LEFT,
+            topics::CAMERA_RIGHT,
+            topics::HEAD_STATE,
+        );
+        let mut items = vec![
+            head(7, 1),
+            frame(l, 8, 2),
+            frame(r, 8, 2),
+            head(8, 3),
+            head(7, 4),
+        ];
+        assert_eq!(drop_leading_orphans(&mut items).unwrap(), 1);
+        assert_eq!(order(&items), vec![(l, 8), (r, 8), (h, 8), (h, 7)]);
+        // A head state sent before its own pair's images is that pair's: kept.
+        let mut items = vec![head(8, 1), frame(l, 8, 2), frame(r, 8, 2)];
+        assert_eq!(drop_leading_orphans(&mut items).unwrap(), 0);
+        assert_eq!(items.len(), 3);
+        // No frames selected (a replay of head states alone): nothing to judge by.
+        let mut items = vec![head(3, 1), head(4, 2)];
+        assert_eq!(drop_leading_orphans(&mut items).unwrap(), 0);
+        assert_eq!(items.len(), 2);
+    }
 }
