@@ -149,8 +149,16 @@ fn a_tracker_hung_mid_grasp_is_killed_and_restarted_and_the_grasp_still_converge
     let out = run.output();
     assert!(status.success(), "{out}");
     assert_converged(&out);
-    // Only the stopped one was taken for hung.
+    // Only the stopped one was taken for hung, and the usage table counts it.
     assert_eq!(out.matches(") is hung").count(), 1, "{out}");
+    let row: Vec<&str> = out
+        .lines()
+        .find(|l| l.starts_with("tracker-left-object "))
+        .unwrap_or_else(|| panic!("{out}"))
+        .split_whitespace()
+        .collect();
+    // process, pinned, starts, hung, …
+    assert_eq!((row[2], row[3]), ("2", "1"), "{row:?}\n{out}");
 }
 
 /// Fault fixture: the reconstructor paused (SIGSTOP) for a second in the middle of grasp

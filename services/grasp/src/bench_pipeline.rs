@@ -531,10 +531,11 @@ fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -> Result<Me
         .find(|u| u.starts > 1 || u.failed_exits > 0)
     {
         bail!(
-            "{} failed during the run ({} starts, {} failed exits): see the log above",
+            "{} failed during the run ({} starts, {} failed exits, {} killed as hung): see the log above",
             u.name,
             u.starts,
-            u.failed_exits
+            u.failed_exits,
+            u.hung_kills
         );
     }
     let text = std::fs::read_to_string(&out).with_context(|| {
@@ -1086,7 +1087,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                 [mk()?, mk()?]
             }
             (BaseSource::Sim(s), None) => {
-                s.pair(n, |cam, f| send(cam, f))?;
+                s.pair(n, &send)?;
                 pair_log.push((n, bus::monotonic_ns()));
                 continue;
             }

@@ -212,7 +212,7 @@ pub fn parse(text: &str, path: &Path, host: &Host<'_>) -> Result<RunConfig> {
     let run_for = match raw.supervisor.run_for_s {
         None => None,
         Some(s) if s.is_finite() && s > 0.0 => Some(Duration::from_secs_f64(s)),
-        Some(s) if s == 0.0 => None,
+        Some(0.0) => None,
         Some(s) => bail!(
             "{file}: supervisor.run_for_s = {s}: must be a positive number of seconds (0 = until stopped)"
         ),

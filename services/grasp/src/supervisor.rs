@@ -65,6 +65,8 @@ struct Proc {
     last_beat: Option<Instant>,
     /// The running instance was killed for silence; its exit says so.
     killed_hung: bool,
+    /// Instances killed for silence over the run.
+    hung_kills: u32,
 }
 
 /// How long a child had been silent at the health reader's last read (`read_at`), if
@@ -88,8 +90,10 @@ pub struct ProcessUsage {
     pub wall_s: f64,
     pub cpu_percent: f64,
     pub cores_seen: std::collections::BTreeMap<String, u64>,
-    /// Exits with a failure status during the run (crashes, errors).
+    /// Exits with a failure status during the run (crashes, errors; hung kills too).
     pub failed_exits: u32,
+    /// Instances killed because their heartbeat stopped (`liveness_timeout_ms`).
+    pub hung_kills: u32,
 }
 
 /// What `run` leaves: how it ended and what each process used.
@@ -120,8 +124,8 @@ fn account(p: &mut Proc, since: Instant, cpu_s: f64) {
 
 pub fn usage_table(usage: &[ProcessUsage]) -> String {
     let mut out = format!(
-        "{:<22} {:>6} {:>6} {:>9} {:>7}  {}\n",
-        "process", "pinned", "starts", "cpu s", "cpu %", "cores seen (samples)"
+        "{:<22} {:>6} {:>6} {:>5} {:>9} {:>7}  {}\n",
+        "process", "pinned", "starts", "hung", "cpu s", "cpu %", "cores seen (samples)"
     );
     for u in usage {
         let cores: Vec<String> = u
@@ -130,12 +134,13 @@ pub fn usage_table(usage: &[ProcessUsage]) -> String {
             .map(|(c, n)| format!("{c}:{n}"))
             .collect();
         out.push_str(&format!(
-            "{:<22} {:>6} {:>6} {:>9.3} {:>7.1}  {}\n",
+            "{:<22} {:>6} {:>6} {:>5} {:>9.3} {:>7.1}  {}\n",
             u.name,
             u.pinned_core
                 .map(|c| c.to_string())
                 .unwrap_or_else(|| "-".into()),
             u.starts,
+            u.hung_kills,
             u.cpu_s,
             u.cpu_percent,
             cores.join(" ")
@@ -217,6 +222,7 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
             failed_exits: 0,
             last_beat: None,
             killed_hung: false,
+            hung_kills: 0,
         })
         .collect();
     let health = match cfg.liveness_timeout {
@@ -327,6 +333,7 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
             cpu_percent: p.usage.percent(),
             cores_seen: p.usage.cores_seen.clone(),
             failed_exits: p.failed_exits,
+            hung_kills: p.hung_kills,
         })
         .collect();
     Ok(Outcome { ending, usage })
@@ -441,6 +448,7 @@ fn kill_hung(procs: &mut [Proc], limit: Duration, read_at: Instant, cfg: &RunCon
                 libc::kill(-pid, libc::SIGKILL);
             }
             p.killed_hung = true;
+            p.hung_kills += 1;
         }
     }
 }
