@@ -242,11 +242,12 @@ pub fn parse(text: &str, path: &Path, host: &Host<'_>) -> Result<RunConfig> {
     if raw.process.is_empty() {
         bail!("{file}: no [[process]] entries: nothing to run");
     }
-    if liveness_timeout.is_some() && raw.process.len() > bus::health::MAX_SLOTS {
+    // Two heartbeat slots per process (see `bus::health::MAX_SLOTS`).
+    if liveness_timeout.is_some() && raw.process.len() > bus::health::MAX_SLOTS / 2 {
         bail!(
-            "{file}: {} [[process]] entries: the health channel has {} slots (set supervisor.liveness_timeout_ms = 0 to run more without liveness checks)",
+            "{file}: {} [[process]] entries: the health channel has slots for {} (set supervisor.liveness_timeout_ms = 0 to run more without liveness checks)",
             raw.process.len(),
-            bus::health::MAX_SLOTS
+            bus::health::MAX_SLOTS / 2
         );
     }
     let mut processes = Vec::with_capacity(raw.process.len());

@@ -231,30 +231,35 @@ fn frame_seq(it: &Item) -> Result<Option<u64>> {
     })
 }
 
-/// Drops what comes before the first frame and is numbered below it. The camera sends a
-/// pair's images, then its head state: a recording that began between the two holds a
-/// head state whose images it does not have, and replayed, that head state announces a
-/// pair that never comes (a bench observer counted one pair too many, then missed its
-/// pose). Returns how many were dropped.
+/// Drops the head states (and ground truths) of pairs before the first one the file
+/// holds images of. The camera sends a pair's images, then its head state: a recording
+/// that began between the two holds a head state whose images it does not have, and
+/// replayed, that head state announces a pair that never comes (a bench observer
+/// counted one pair too many, then missed its pose). Such messages are numbered below
+/// the first frame and come before the first message numbered from it on; they need
+/// not come before the first frame (frames sort by capture time, the rest by the
+/// recorder's receive time). Returns how many were dropped.
 fn drop_leading_orphans(items: &mut Vec<Item>) -> Result<usize> {
-    let Some((first, first_seq)) = items
-        .iter()
-        .enumerate()
-        .find_map(|(k, i)| match &i.payload {
-            Payload::Frame { header, .. } => Some((k, header.seq)),
-            Payload::Raw(_) => None,
-        })
-    else {
+    let Some(first_seq) = items.iter().find_map(|i| match &i.payload {
+        Payload::Frame { header, .. } => Some(header.seq),
+        Payload::Raw(_) => None,
+    }) else {
         return Ok(0);
     };
-    let mut orphan = vec![false; first];
-    for (k, it) in items[..first].iter().enumerate() {
-        orphan[k] = frame_seq(it)?.is_some_and(|s| s < first_seq);
+    let mut orphan = vec![false; items.len()];
+    for (k, it) in items.iter().enumerate() {
+        match frame_seq(it)? {
+            Some(s) if s < first_seq => orphan[k] = true,
+            // From here on the numbering is the frames' (a later lower number is a
+            // camera that started again, not an orphan).
+            Some(_) => break,
+            None => {}
+        }
     }
     let dropped = orphan.iter().filter(|o| **o).count();
     let mut k = 0;
     items.retain(|_| {
-        let keep = !orphan.get(k).copied().unwrap_or(false);
+        let keep = !orphan[k];
         k += 1;
         keep
     });
@@ -597,6 +602,9 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
         let items = &loaded.items;
         let mut idx = 0;
         while idx < items.len() {
+            // Behind its schedule the replay publishes without waiting, and its waits
+            // are where it beats: beat here too (cheap when not due).
+            waiter.beat();
             let it = &items[idx];
             let Payload::Frame { header, .. } = &it.payload else {
                 // Head state, ground truth, …: at their recorded time, or right after
@@ -846,7 +854,8 @@ mod tests {
     }
 
     /// A recording that began between pair 7's images and its head state: that head
-    /// state goes, pair 8's (after its images) and a later one numbered 7 stay.
+    /// state goes, wherever it sorts before pair 8's; pair 8's and a later one numbered
+    /// 7 (a camera that started again) stay.
     #[test]
     fn a_head_state_before_the_first_pair_and_numbered_below_it_is_dropped() {
         let (l, r, h) = (
@@ -863,6 +872,10 @@ mod tests {
         ];
         assert_eq!(drop_leading_orphans(&mut items).unwrap(), 1);
         assert_eq!(order(&items), vec![(l, 8), (r, 8), (h, 8), (h, 7)]);
+        // Sorted after pair 8's images (received late), still pair 7's.
+        let mut items = vec![frame(l, 8, 2), frame(r, 8, 2), head(7, 2), head(8, 3)];
+        assert_eq!(drop_leading_orphans(&mut items).unwrap(), 1);
+        assert_eq!(order(&items), vec![(l, 8), (r, 8), (h, 8)]);
         // A head state sent before its own pair's images is that pair's: kept.
         let mut items = vec![head(8, 1), frame(l, 8, 2), frame(r, 8, 2)];
         assert_eq!(drop_leading_orphans(&mut items).unwrap(), 0);

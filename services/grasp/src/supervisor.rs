@@ -31,11 +31,16 @@ enum Event {
         /// User + system CPU seconds of the whole process (wait4's rusage).
         cpu_s: f64,
     },
-    /// The child in slot `idx` beat (its loop turned) since the last read.
-    Beat { idx: usize },
-    /// The health reader has read every beat sent before `at` (sent after that read's
-    /// beats).
-    HealthRead { at: Instant },
+    /// One read of the health channel: the slots that beat since the read before, and
+    /// a time every beat sent before which this read has seen.
+    Health { covered: Instant, slots: Vec<usize> },
+}
+
+/// The heartbeat slot of process `idx`'s instance number `generation`: two per
+/// process, alternating, so a beat the previous instance sent just before it died, read
+/// only after the restart, is not credited to the new instance.
+fn heartbeat_slot(idx: usize, generation: u64) -> usize {
+    2 * idx + (generation % 2) as usize
 }
 
 #[derive(Debug)]
@@ -295,14 +300,18 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
                 Ok(Event::Exited { idx, generation, status, cpu_s }) => {
                     ending = on_exit(&mut procs[idx], generation, status, cpu_s);
                 }
-                Ok(Event::Beat { idx }) => {
-                    if let Some(p) = procs.get_mut(idx)
-                        && let State::Running { .. } = p.state
-                    {
-                        p.last_beat = Some(Instant::now());
+                Ok(Event::Health { covered, slots }) => {
+                    let now = Instant::now();
+                    for slot in slots {
+                        if let Some(p) = procs.get_mut(slot / 2)
+                            && let State::Running { generation, .. } = p.state
+                            && heartbeat_slot(slot / 2, generation) == slot
+                        {
+                            p.last_beat = Some(now);
+                        }
                     }
+                    last_health_read = Some(covered);
                 }
-                Ok(Event::HealthRead { at }) => last_health_read = Some(at),
                 Err(_) => {}
             },
             default(timeout) => {
@@ -470,8 +479,8 @@ impl Drop for HealthWatch {
 }
 
 /// How long the health thread lets beats gather before it reads them: a read covers
-/// every slot that beat meanwhile, so the supervisor wakes at most ~10 times a second
-/// however many children beat, and at once when the run ends.
+/// every slot that beat meanwhile and reaches the main loop as one event, so the
+/// supervisor wakes at most ~10 times a second however many children beat.
 const HEALTH_BATCH: Duration = Duration::from_millis(100);
 
 fn watch_health(icfg: &bus::iceoryx2::config::Config, tx: Sender<Event>) -> Result<HealthWatch> {
@@ -504,14 +513,24 @@ fn watch_health(icfg: &bus::iceoryx2::config::Config, tx: Sender<Event>) -> Resu
                 // it. The time after the read would not do: stopped between the read
                 // and the clock, it would vouch for beats it never saw.
                 let covered = Instant::now();
-                let r = listener.wait(HEALTH_BATCH, |idx| {
-                    let _ = tx.send(Event::Beat { idx });
-                });
-                let _ = tx.send(Event::HealthRead { at: covered });
-                if let Err(e) = r {
-                    failures += 1;
-                    if failures.is_power_of_two() {
-                        log(format!("reading heartbeats failed ({failures} times): {e}"));
+                let mut slots = Vec::new();
+                match listener.wait(HEALTH_BATCH, |slot| slots.push(slot)) {
+                    Ok(true) => {
+                        let _ = tx.send(Event::Health { covered, slots });
+                    }
+                    // Cut short by a signal before it read: it vouches for nothing,
+                    // so no child is judged on it.
+                    Ok(false) => {}
+                    // Nor on a failed read: children are judged only on reads that
+                    // happened, so a broken listener kills no one (it also finds
+                    // no hung child, which the log says).
+                    Err(e) => {
+                        failures += 1;
+                        if failures.is_power_of_two() {
+                            log(format!(
+                                "reading heartbeats failed ({failures} times), hung children go unnoticed meanwhile: {e}"
+                            ));
+                        }
                     }
                 }
                 std::thread::sleep(HEALTH_BATCH);
@@ -545,7 +564,9 @@ fn spawn(
     let mut cmd = Command::new(&spec.binary);
     cmd.args(&spec.args).args(bus_args);
     if heartbeat {
-        cmd.arg("--heartbeat-slot").arg(idx.to_string());
+        // The instance about to start is number generation + 1.
+        cmd.arg("--heartbeat-slot")
+            .arg(heartbeat_slot(idx, p.generation + 1).to_string());
     }
     if let Some(dir) = trace_dir {
         // One file per instance: a restarted process must not truncate its
@@ -717,7 +738,7 @@ fn await_exits(procs: &mut [Proc], rx: &Receiver<Event>, deadline: Instant) {
                     procs[idx].state = State::Exited;
                 }
             }
-            Ok(Event::Beat { .. } | Event::HealthRead { .. }) => {}
+            Ok(Event::Health { .. }) => {}
             Err(_) => return,
         }
     }
@@ -827,6 +848,17 @@ mod tests {
         };
         let ms: Vec<u128> = (0..6).map(|r| backoff(&spec, r).as_millis()).collect();
         assert_eq!(ms, vec![100, 200, 400, 800, 1000, 1000]);
+    }
+
+    #[test]
+    fn a_restarted_instance_beats_on_the_other_slot_of_its_process() {
+        assert_ne!(heartbeat_slot(3, 1), heartbeat_slot(3, 2));
+        assert_eq!(heartbeat_slot(3, 1), heartbeat_slot(3, 3));
+        let all: std::collections::HashSet<usize> = (0..32)
+            .flat_map(|i| [heartbeat_slot(i, 1), heartbeat_slot(i, 2)])
+            .collect();
+        assert_eq!(all.len(), 64);
+        assert!(all.iter().all(|&s| s < bus::health::MAX_SLOTS));
     }
 
     #[test]

@@ -368,24 +368,31 @@ impl Waits {
 }
 
 impl Waiter<'_, '_> {
+    /// Beats on the control's heartbeat if one is due, for a loop that can go on
+    /// without waiting (a replay at a rate above what it sustains publishes back to
+    /// back): its waits would be its only beats.
+    pub fn beat(&self) {
+        if let Some(hb) = self
+            .control
+            .as_ref()
+            .and_then(|(_, c)| c.heartbeat.as_ref())
+        {
+            hb.beat_if_due(std::time::Instant::now());
+        }
+    }
+
     /// Blocks until an input or the control channel is notified, a signal arrives or
-    /// `timeout` passes. Beats on the control's heartbeat on the way in and at least
+    /// `timeout` passes. Beats on the control's heartbeat on the way in and about
     /// every [`HEARTBEAT_EVERY`] while it waits.
     pub fn wait(&self, timeout: Duration) -> Result<Waited, BusError> {
         // None: a timeout too long to add up (iceoryx2 takes Duration::MAX as "block").
         let until = std::time::Instant::now().checked_add(timeout);
-        let heartbeat = self
-            .control
-            .as_ref()
-            .and_then(|(_, c)| c.heartbeat.as_ref());
         let mut left = timeout;
         loop {
             if crate::signals::termination_requested() {
                 return Ok(Waited::Stop(Exit::Signal));
             }
-            if let Some(hb) = heartbeat {
-                hb.beat_if_due(std::time::Instant::now());
-            }
+            self.beat();
             let mut woken = false;
             let mut stop = false;
             let r = self

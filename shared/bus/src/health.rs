@@ -5,9 +5,11 @@
 //! servo's watchdog holds the arm, and nothing brings the stage back. So every service
 //! started by the supervisor gets a slot (`--heartbeat-slot N`) and, while its
 //! [`crate::EventLoop`] or [`crate::Waiter`] runs, notifies the `stereograsp/health`
-//! event with that slot as event id at least every [`HEARTBEAT_EVERY`]. The
-//! supervisor's listener reads the slots that beat; one that stays silent longer than
-//! `supervisor.liveness_timeout_ms` is killed and restarted like a crash.
+//! event with that slot as event id about every [`HEARTBEAT_EVERY`] (an interval on
+//! its WaitSet wakes an idle loop for it; a busy loop beats on its own wake-ups, at
+//! most once per [`MIN_GAP`]). The supervisor's listener reads the slots that beat; one
+//! that stays silent longer than `supervisor.liveness_timeout_ms` is killed and
+//! restarted like a crash.
 //!
 //! The beat comes from the wait itself, not from a thread of its own: a thread would
 //! go on beating while the loop it vouches for is stuck.
@@ -23,7 +25,15 @@ use std::time::{Duration, Instant};
 /// idles (a tracker with no camera) still beats; the price is four wake-ups a second.
 pub const HEARTBEAT_EVERY: Duration = Duration::from_millis(250);
 
-/// Slots on the health channel: event ids `0..MAX_SLOTS`, one per configured process.
+/// The shortest gap between two beats. Less than [`HEARTBEAT_EVERY`]: the interval
+/// fires on a fixed grid while beats land a wake-up latency after it, so "a whole
+/// period since the last beat" would skip every other tick whenever one wake-up came
+/// a little earlier than the one before.
+pub const MIN_GAP: Duration = Duration::from_millis(HEARTBEAT_EVERY.as_millis() as u64 * 3 / 4);
+
+/// Slots on the health channel: event ids `0..MAX_SLOTS`. The supervisor gives each
+/// process two and alternates between them from one start to the next, so a beat of
+/// the instance before a restart, still unread, is not taken for the new one's.
 pub const MAX_SLOTS: usize = 64;
 
 fn open(
@@ -77,14 +87,14 @@ impl Heartbeat {
         })
     }
 
-    /// Beats if the last beat is [`HEARTBEAT_EVERY`] old (or there was none). A failed
+    /// Beats if the last beat is [`MIN_GAP`] old (or there was none). A failed
     /// notify is dropped: the supervisor is gone or restarting its listener, and the
     /// next beat tries again; missing beats is exactly what it watches for.
     pub(crate) fn beat_if_due(&self, now: Instant) {
         if self
             .last
             .get()
-            .is_some_and(|t| now.saturating_duration_since(t) < HEARTBEAT_EVERY)
+            .is_some_and(|t| now.saturating_duration_since(t) < MIN_GAP)
         {
             return;
         }
@@ -109,9 +119,10 @@ impl HealthListener {
     }
 
     /// Blocks up to `timeout` (zero: not at all) for beats, then calls `beat` once per
-    /// slot that beat.
-    /// A signal ending the wait early (EINTR) is not an error: it returns with no beats.
-    pub fn wait(&self, timeout: Duration, mut beat: impl FnMut(usize)) -> Result<()> {
+    /// slot that beat. Returns whether it read: false when a signal cut the wait short
+    /// (EINTR) before anything was read, which is not an error, but vouches for no
+    /// silence either.
+    pub fn wait(&self, timeout: Duration, mut beat: impl FnMut(usize)) -> Result<bool> {
         let cb = |a: EventActivation| beat(a.id.as_value());
         // A zero timeout must not reach the socket: SO_RCVTIMEO = 0 means "no
         // timeout", so timed_wait(0) (or anything under the timeval's microsecond)
@@ -122,8 +133,8 @@ impl HealthListener {
             self.listener.timed_wait(cb, timeout)
         };
         match r {
-            Ok(_) => Ok(()),
-            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(()),
+            Ok(_) => Ok(true),
+            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(false),
             Err(e) => Err(BusError::Io {
                 service: messages::topics::HEALTH.into(),
                 op: "wait",
