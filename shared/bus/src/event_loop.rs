@@ -160,16 +160,8 @@ impl<'a> EventLoop<'a> {
             ),
             None => None,
         };
-        let heartbeat = self.control.and_then(|c| c.heartbeat.as_ref());
-        // Wakes an idle loop often enough to beat; not reported to the callback.
-        let _beat_guard = match heartbeat {
-            Some(_) => Some(
-                waitset
-                    .attach_interval(HEARTBEAT_EVERY)
-                    .map_err(|e| ws_err(&e))?,
-            ),
-            None => None,
-        };
+        // Not reported to the callback.
+        let _beat_guard = attach_beat(&waitset, self.control)?;
         let mut guards = Vec::with_capacity(self.inputs.len());
         for (l, deadline) in &self.inputs {
             let g = match deadline {
@@ -193,8 +185,8 @@ impl<'a> EventLoop<'a> {
             if crate::signals::termination_requested() {
                 return Ok(Exit::Signal);
             }
-            if let Some(hb) = heartbeat {
-                hb.beat_if_due(std::time::Instant::now());
+            if let Some(c) = self.control {
+                c.beat();
             }
             wakes.clear();
             let mut stop_requested = false;
@@ -312,6 +304,22 @@ fn read_stop(control: &Listener<ipc::Service>) -> bool {
     stop
 }
 
+/// An interval that wakes an idle wait often enough to beat, if `control` has a
+/// heartbeat.
+fn attach_beat<'w>(
+    waitset: &'w WaitSet<ipc::Service>,
+    control: Option<&Control>,
+) -> Result<Option<WaitSetGuard<'w, 'static, ipc::Service>>, BusError> {
+    match control.and_then(|c| c.heartbeat.as_ref()) {
+        Some(_) => Ok(Some(
+            waitset
+                .attach_interval(HEARTBEAT_EVERY)
+                .map_err(|e| ws_err(&e))?,
+        )),
+        None => Ok(None),
+    }
+}
+
 fn ws_err(e: &dyn std::fmt::Debug) -> BusError {
     BusError::WaitSet(format!("{e:?}"))
 }
@@ -341,14 +349,7 @@ impl Waits {
             )),
             None => None,
         };
-        let beat = match control.as_ref().and_then(|(_, c)| c.heartbeat.as_ref()) {
-            Some(_) => Some(
-                self.waitset
-                    .attach_interval(HEARTBEAT_EVERY)
-                    .map_err(|e| ws_err(&e))?,
-            ),
-            None => None,
-        };
+        let beat = attach_beat(&self.waitset, control.as_ref().map(|(_, c)| *c))?;
         let mut attached = Vec::with_capacity(inputs.len());
         for l in inputs {
             attached.push((
@@ -372,12 +373,8 @@ impl Waiter<'_, '_> {
     /// without waiting (a replay at a rate above what it sustains publishes back to
     /// back): its waits would be its only beats.
     pub fn beat(&self) {
-        if let Some(hb) = self
-            .control
-            .as_ref()
-            .and_then(|(_, c)| c.heartbeat.as_ref())
-        {
-            hb.beat_if_due(std::time::Instant::now());
+        if let Some((_, c)) = &self.control {
+            c.beat();
         }
     }
 

@@ -329,6 +329,15 @@ pub struct Control {
     pub(crate) heartbeat: Option<health::Heartbeat>,
 }
 
+impl Control {
+    /// Beats if a beat is due (and the service runs under `grasp run`).
+    pub(crate) fn beat(&self) {
+        if let Some(hb) = &self.heartbeat {
+            hb.beat_if_due(std::time::Instant::now());
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
