@@ -3,8 +3,9 @@
 //! What it is: node creation from the project's iceoryx2 config (with a per-run prefix so
 //! tests and parallel runs are isolated domains), typed publishers/subscribers for the
 //! contracts in `messages`, each paired with an Event service of the same name so a
-//! subscriber blocks in a WaitSet instead of polling, the cooperative stop channel of the
-//! supervisor, the monotonic clock that stamps messages, and dead-node cleanup.
+//! subscriber blocks in a WaitSet instead of polling, the supervisor's channels (the
+//! cooperative stop, and the heartbeats that tell it a service's loop still turns),
+//! the monotonic clock that stamps messages, and dead-node cleanup.
 //!
 //! What it is not: no algorithms, no message definitions (those are in `messages`), no
 //! process management (that is the supervisor in `services/grasp`). Quality-of-service
