@@ -195,3 +195,48 @@ fn replay_refuses_bad_input_naming_it() {
     assert!(err.contains("--force"), "{err}");
     assert_eq!(std::fs::read(&keep).unwrap(), b"precious");
 }
+
+/// A replay asked for a rate above what it can keep publishes back to back and never
+/// waits; its waits were where it beat, so the supervisor took it for hung and killed
+/// it (found in review). Behind its schedule it must still beat.
+#[test]
+fn a_replay_behind_its_schedule_still_beats() {
+    let d = Domain::new("rb");
+    let rec = d.record_sim(2);
+    // ~60 pairs a pass, 1.8 MB copied per pair: at 100 kHz the replay is behind from
+    // the first pair, and 400 passes take several liveness timeouts. It starts first
+    // and waits for a consumer per camera: that wait is its first beat, after which
+    // the supervisor judges it.
+    let mut procs = format!(
+        "[[process]]\nname = \"replay\"\nbinary = \"grasp\"\nargs = [\"replay\", {:?}, \"--rate\", \"100000\", \"--repeat\", \"400\", \"--subscribers\", \"1\"]\nrestart = \"never\"\nends_run = true\n\n",
+        rec.display().to_string()
+    );
+    let trackers = repo_root()
+        .join("config/trackers.toml")
+        .display()
+        .to_string();
+    for cam in ["left", "right"] {
+        procs += &format!(
+            "[[process]]\nname = \"tracker-{cam}\"\nbinary = \"sg-tracker\"\nargs = [\"--config\", {trackers:?}, \"--camera\", \"{cam}\", \"--target\", \"object\"]\n\n"
+        );
+    }
+    let cfg = d.run_config("run.toml", "liveness_timeout_ms = 1000", &procs);
+    let mut run = Run::start(&cfg);
+    let status = run.wait(Duration::from_secs(300));
+    let out = run.output();
+    assert!(!out.contains("is hung"), "{out}");
+    assert!(status.success(), "{out}");
+    let done = out
+        .lines()
+        .find(|l| l.contains("replay finished"))
+        .unwrap_or_else(|| panic!("{out}"));
+    let field = |k: &str| -> f64 {
+        done.split_whitespace()
+            .find_map(|w| w.strip_prefix(k))
+            .and_then(|v| v.trim_matches('"').parse().ok())
+            .unwrap_or_else(|| panic!("no {k} in {done}"))
+    };
+    // Behind all along (far below the asked rate), for over two timeouts.
+    assert!(field("pair_rate_hz=") < 50_000.0, "{done}");
+    assert!(field("seconds=") > 2.5, "kept up, proves nothing: {done}");
+}

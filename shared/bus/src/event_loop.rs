@@ -359,12 +359,16 @@ impl Waits {
                 *l,
             ));
         }
-        Ok(Waiter {
+        let waiter = Waiter {
             waitset: &self.waitset,
             control,
             _beat: beat,
             inputs: attached,
-        })
+        };
+        // The loop starts here: from now on the supervisor may judge it, even if it
+        // goes on without ever waiting.
+        waiter.beat();
+        Ok(waiter)
     }
 }
 
