@@ -100,18 +100,23 @@ fn a_killed_child_is_restarted_and_the_stream_resumes() {
 
 /// A running demo pair that has delivered a few frames: (domain, run, pub pid, sub pid).
 fn streaming_pair(tag: &str) -> (Domain, Run, i32, i32) {
-    streaming_pair_with(tag, "")
+    streaming_pair_with(tag, "", &[])
 }
 
-/// As [`streaming_pair`], with these lines in the run config's `[supervisor]`.
-fn streaming_pair_with(tag: &str, supervisor: &str) -> (Domain, Run, i32, i32) {
+/// As [`streaming_pair`], with these lines in the run config's `[supervisor]` and these
+/// arguments after `grasp run CONFIG`.
+fn streaming_pair_with(tag: &str, supervisor: &str, args: &[&str]) -> (Domain, Run, i32, i32) {
     let d = Domain::new(tag);
     let cfg = d.run_config(
         "run.toml",
         supervisor,
         &demo_pair(&d, r#""--rate-hz", "50""#, "", ""),
     );
-    let run = Run::start(&cfg);
+    let run = Run::grasp(
+        [std::ffi::OsStr::new("run"), cfg.as_os_str()]
+            .into_iter()
+            .chain(args.iter().map(std::ffi::OsStr::new)),
+    );
     let p = run.started_pid("demo-pub", 0);
     let s = run.started_pid("demo-sub", 0);
     wait_report(&d.dir.join("report.json"), LONG, |v| {
@@ -184,7 +189,8 @@ fn a_stopped_and_continued_child_goes_on_where_it_was() {
 /// resumes. The publisher, beating all along, is left alone.
 #[test]
 fn a_hung_child_is_killed_and_restarted() {
-    let (d, mut run, publisher, sub1) = streaming_pair_with("hg", "liveness_timeout_ms = 1000");
+    let (d, mut run, publisher, sub1) =
+        streaming_pair_with("hg", "liveness_timeout_ms = 1000", &[]);
     let report = d.dir.join("report.json");
     // SAFETY: kill(2) on a child of this test's supervisor.
     unsafe { libc::kill(sub1, libc::SIGSTOP) };
@@ -216,7 +222,7 @@ fn a_hung_child_is_killed_and_restarted() {
 /// read yet for silence and kill every child.
 #[test]
 fn a_supervisor_stopped_longer_than_the_liveness_timeout_kills_no_child() {
-    let (_d, mut run, p, s) = streaming_pair_with("ss", "liveness_timeout_ms = 1000");
+    let (_d, mut run, p, s) = streaming_pair_with("ss", "liveness_timeout_ms = 1000", &[]);
     run.signal(libc::SIGSTOP);
     std::thread::sleep(Duration::from_millis(2500));
     run.signal(libc::SIGCONT);
@@ -230,11 +236,16 @@ fn a_supervisor_stopped_longer_than_the_liveness_timeout_kills_no_child() {
     assert!(run.wait(LONG).success(), "{}", run.output());
 }
 
-/// With `liveness_timeout_ms = 0` (a debugger holding a process at a breakpoint) a
-/// stopped child is left stopped, however long.
+/// With liveness off (a debugger holding a process at a breakpoint) a stopped child is
+/// left stopped, however long. Turned off by `grasp run --liveness-timeout-ms 0` over
+/// a config that has it on: no config to edit for a debugging session.
 #[test]
 fn with_liveness_off_a_stopped_child_is_left_alone() {
-    let (d, mut run, _, sub) = streaming_pair_with("lo", "liveness_timeout_ms = 0");
+    let (d, mut run, _, sub) = streaming_pair_with(
+        "lo",
+        "liveness_timeout_ms = 1000",
+        &["--liveness-timeout-ms", "0"],
+    );
     let report = d.dir.join("report.json");
     // SAFETY: kill(2) on a child of this test's supervisor.
     unsafe { libc::kill(sub, libc::SIGSTOP) };

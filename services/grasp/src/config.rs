@@ -105,6 +105,26 @@ pub struct RunConfig {
 }
 
 impl RunConfig {
+    /// `grasp run --liveness-timeout-ms`: the same rules as the config key (0 = off,
+    /// for a debugger that holds processes at breakpoints, without editing the config).
+    pub fn set_liveness_timeout_ms(&mut self, v: i64) -> Result<()> {
+        self.liveness_timeout = liveness(v, "--liveness-timeout-ms")?;
+        self.check_slots("--liveness-timeout-ms")
+    }
+
+    /// Two heartbeat slots per process (see `bus::health::MAX_SLOTS`).
+    fn check_slots(&self, what: &str) -> Result<()> {
+        if self.liveness_timeout.is_some() && self.processes.len() > bus::health::MAX_SLOTS / 2 {
+            bail!(
+                "{}: {} [[process]] entries, but the health channel has slots for {} ({what} = 0 runs them without liveness checks)",
+                self.file.display(),
+                self.processes.len(),
+                bus::health::MAX_SLOTS / 2
+            );
+        }
+        Ok(())
+    }
+
     /// Replaces `{name}` in every process argument: `summary` and the config's `[vars]`,
     /// the latter overridden by `overrides` ("name=value"). An override naming no
     /// declared variable, or a placeholder left unfilled, is an error naming it.
@@ -226,29 +246,13 @@ pub fn parse(text: &str, path: &Path, host: &Host<'_>) -> Result<RunConfig> {
         ),
     };
 
-    let min_liveness = 4 * bus::health::HEARTBEAT_EVERY.as_millis() as i64;
     let liveness_timeout = match raw.supervisor.liveness_timeout_ms {
         None => Some(Duration::from_millis(DEFAULT_LIVENESS_MS)),
-        Some(0) => None,
-        Some(v) if (min_liveness..=MAX_LIVENESS_MS).contains(&v) => {
-            Some(Duration::from_millis(v as u64))
-        }
-        Some(v) => bail!(
-            "{file}: supervisor.liveness_timeout_ms = {v}: must be 0 (off) or {min_liveness}..={MAX_LIVENESS_MS} ms (at least four heartbeats of {} ms)",
-            bus::health::HEARTBEAT_EVERY.as_millis()
-        ),
+        Some(v) => liveness(v, &format!("{file}: supervisor.liveness_timeout_ms"))?,
     };
 
     if raw.process.is_empty() {
         bail!("{file}: no [[process]] entries: nothing to run");
-    }
-    // Two heartbeat slots per process (see `bus::health::MAX_SLOTS`).
-    if liveness_timeout.is_some() && raw.process.len() > bus::health::MAX_SLOTS / 2 {
-        bail!(
-            "{file}: {} [[process]] entries: the health channel has slots for {} (set supervisor.liveness_timeout_ms = 0 to run more without liveness checks)",
-            raw.process.len(),
-            bus::health::MAX_SLOTS / 2
-        );
     }
     let mut processes = Vec::with_capacity(raw.process.len());
     for (i, p) in raw.process.into_iter().enumerate() {
@@ -339,7 +343,7 @@ pub fn parse(text: &str, path: &Path, host: &Host<'_>) -> Result<RunConfig> {
             ends_run: p.ends_run,
         });
     }
-    Ok(RunConfig {
+    let cfg = RunConfig {
         file: path.to_path_buf(),
         iceoryx_config,
         prefix,
@@ -351,7 +355,23 @@ pub fn parse(text: &str, path: &Path, host: &Host<'_>) -> Result<RunConfig> {
         processes,
         vars: raw.vars,
         trace_dir: None,
-    })
+    };
+    cfg.check_slots("supervisor.liveness_timeout_ms")?;
+    Ok(cfg)
+}
+
+/// A liveness timeout of `v` ms, as `what` (the key or flag that set it) gave it: 0 is
+/// off, else at least four heartbeats.
+fn liveness(v: i64, what: &str) -> Result<Option<Duration>> {
+    let min = 4 * bus::health::HEARTBEAT_EVERY.as_millis() as i64;
+    match v {
+        0 => Ok(None),
+        v if (min..=MAX_LIVENESS_MS).contains(&v) => Ok(Some(Duration::from_millis(v as u64))),
+        v => bail!(
+            "{what} = {v}: must be 0 (off) or {min}..={MAX_LIVENESS_MS} ms (at least four heartbeats of {} ms)",
+            bus::health::HEARTBEAT_EVERY.as_millis()
+        ),
+    }
 }
 
 /// Twelve missed heartbeats: well above this VM's longest stalls (~0.1 s) and a debug
@@ -544,6 +564,11 @@ core = 1
         assert_eq!(c.liveness_timeout, None);
         let c = check(&format!("[supervisor]\nliveness_timeout_ms = 1500\n{OK}")).unwrap();
         assert_eq!(c.liveness_timeout, Some(Duration::from_millis(1500)));
+        let mut c = check(OK).unwrap();
+        c.set_liveness_timeout_ms(0).unwrap();
+        assert_eq!(c.liveness_timeout, None);
+        let e = format!("{:#}", c.set_liveness_timeout_ms(300).unwrap_err());
+        assert!(e.contains("--liveness-timeout-ms = 300"), "{e}");
         for bad in ["300", "-1", "99999999"] {
             let e = err(&format!("[supervisor]\nliveness_timeout_ms = {bad}\n{OK}"));
             assert!(

@@ -56,6 +56,11 @@ enum Cmd {
         /// track per process on the shared monotonic clock.
         #[arg(long, value_name = "FILE")]
         trace: Option<PathBuf>,
+        /// Override the config's `supervisor.liveness_timeout_ms`: a child with no
+        /// heartbeat for this long is killed and restarted; 0 turns the check off (while
+        /// a debugger holds a process at a breakpoint).
+        #[arg(long, value_name = "MS", allow_negative_numbers = true)]
+        liveness_timeout_ms: Option<i64>,
     },
     /// List nodes and topics with their publishers and subscribers.
     Topics(#[command(flatten)] bus::cli::BusArgs),
@@ -143,8 +148,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
             summary,
             vars,
             trace,
+            liveness_timeout_ms,
         } => {
             let mut cfg = config::load_for_this_host(&config)?;
+            if let Some(ms) = liveness_timeout_ms {
+                cfg.set_liveness_timeout_ms(ms)?;
+            }
             if let Some(p) = bus_prefix {
                 bus::validate_prefix(&p)?;
                 cfg.prefix = p;
