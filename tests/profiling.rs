@@ -59,6 +59,35 @@ fn profile_and_trace_see_every_stage_of_a_replayed_run() {
     let e2e = &v["latency"]["capture_to_arm_command"];
     assert!(e2e["p50_ms"].as_f64().unwrap() > 0.0, "{e2e}");
     assert!(e2e["p99_ms"].as_f64().unwrap() >= e2e["p50_ms"].as_f64().unwrap());
+    // Every stage stamps when its input was in hand, so each hop splits into its
+    // hand-over and the next stage's work, and the two parts fit inside the hop.
+    for (hand_over, work, whole) in [
+        (
+            "camera_to_tracker_input",
+            "tracker_work",
+            "camera_to_tracker",
+        ),
+        (
+            "tracker_to_reconstructor_input",
+            "reconstructor_work",
+            "tracker_to_reconstructor",
+        ),
+        (
+            "reconstructor_to_servo_input",
+            "servo_work",
+            "reconstructor_to_servo",
+        ),
+    ] {
+        let l = &v["latency"];
+        let n = |s: &str| l[s]["count"].as_u64().unwrap_or(0);
+        assert!(n(hand_over) > 0 && n(work) > 0, "{hand_over} / {work}: {l}");
+        assert_eq!(n(hand_over), n(whole), "{hand_over}: {l}");
+        let p50 = |s: &str| l[s]["p50_ms"].as_f64().unwrap();
+        assert!(
+            p50(work) <= l[whole]["max_ms"].as_f64().unwrap() && p50(hand_over) > 0.0,
+            "{hand_over} / {work} / {whole}: {l}"
+        );
+    }
     let nodes: Vec<&str> = v["processes"]
         .as_array()
         .unwrap()

@@ -820,6 +820,8 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                         while let Ok(n) = rx.try_recv() {
                             f = n;
                         }
+                        // As the service: the frame is in hand, the work starts.
+                        let received_ns = bus::monotonic_ns();
                         let h = f.header;
                         let view = vision::RgbView::new(
                             &f.pixels,
@@ -829,6 +831,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                         )?;
                         let outcome = tracker.step(view);
                         let mut m = stages::track::message(&outcome, &h, camera, target);
+                        m.stages.set_received(Stage::Tracker, received_ns);
                         m.stages.set(Stage::Tracker, bus::monotonic_ns());
                         if out.send((i, m)).is_err() {
                             break;
@@ -875,6 +878,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                         t.pairer
                             .expire(if done { u64::MAX } else { now }, timeout_ns, &mut paired);
                     }
+                    let received_ns = bus::monotonic_ns();
                     for p in paired.drain(..) {
                         let k = match &p {
                             stages::reconstruct::pairing::Paired::Both(l, _)
@@ -886,6 +890,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                             }
                         };
                         let mut pose = ts[k].solve(&rec_cfg, p);
+                        pose.stages.set_received(Stage::Reconstructor, received_ns);
                         pose.stages.set(Stage::Reconstructor, bus::monotonic_ns());
                         solved.push((k, pose));
                     }
@@ -925,6 +930,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                 let mut p = first.1;
                 let mut read: Vec<(usize, Pose3d)> =
                     std::iter::once(first).chain(pose_rx.try_iter()).collect();
+                let received_ns = bus::monotonic_ns();
                 // Oldest frame first, as the service.
                 read.sort_by_key(|(_, q)| q.stamp.seq);
                 for (k, q) in read {
@@ -983,6 +989,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                     }
                     _ => {}
                 }
+                c.stages.set_received(Stage::Servo, received_ns);
                 c.stages.set(Stage::Servo, bus::monotonic_ns());
                 tally.command(&c, warmup);
                 if let Some(d) = both {
@@ -1181,6 +1188,20 @@ fn p(m: &Measured, s: Span) -> (f64, f64) {
     m.latency
         .get(s)
         .map_or((f64::NAN, f64::NAN), |x| (x.p50_ms, x.p99_ms))
+}
+
+/// Where a side's time goes, hop by hop: p50 of each hand-over and of each stage's
+/// work (see [`Span::SPLIT`]), on one line.
+fn split_row(label: &str, m: &Measured) {
+    let cells: Vec<String> = Span::SPLIT
+        .iter()
+        .map(|&s| {
+            m.latency
+                .get(s)
+                .map_or(format!("{:>9}", "-"), |x| format!("{:>9.3}", x.p50_ms))
+        })
+        .collect();
+    println!("{:<20} {}", label, cells.join(" "));
 }
 
 fn label(rate: f64) -> String {
@@ -1457,6 +1478,22 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
                     list(&one)
                 );
             }
+        }
+        // Transport against compute: each hop's hand-over (publish, wake-up, receive)
+        // and each stage's work, so a gap between the sides shows where it is.
+        println!(
+            "{:<13} {:>6.0} p50 by hop (ms), {}: hand-over to tracker | tracker work | to reconstructor | reconstructor work | to servo | servo work",
+            "",
+            r.rate_hz,
+            if r.rounds.len() > 1 {
+                "median round"
+            } else {
+                "this run"
+            }
+        );
+        split_row("  processes", &r.multi_process);
+        if let Some(o) = &r.one_process {
+            split_row("  one process", o);
         }
     }
     let best = |f: fn(&RateResult) -> Option<&Measured>| {

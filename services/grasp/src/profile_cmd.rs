@@ -51,9 +51,10 @@ fn clock_ticks() -> f64 {
     if t > 0 { t as f64 } else { 100.0 }
 }
 
-/// Writes an SVG of the spans' distributions.
+/// Writes an SVG of the spans' distributions (the hops whole: twelve curves would not
+/// read; the split is in the tables and the JSON).
 pub fn write_plot(path: &Path, title: &str, p: &LatencyProfile) -> Result<()> {
-    let series: Vec<(String, Vec<(f64, f64)>)> = Span::ALL
+    let series: Vec<(String, Vec<(f64, f64)>)> = Span::CHAIN
         .iter()
         .map(|s| (s.name().to_string(), p.curve(*s)))
         .collect();

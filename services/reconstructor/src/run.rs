@@ -66,6 +66,8 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                     Wake::Missed(_) => {}
                 }
             }
+            // Every track of this pass is in hand (or overdue): solving starts here.
+            let received_ns = bus::monotonic_ns();
             // One wake-up per topic, after both targets' poses are out. A failed send
             // still lets the poses sent before it be announced.
             let mut wakes = [None, None];
@@ -73,6 +75,7 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
             for k in 0..2 {
                 for p in out[k].drain(..) {
                     let mut pose = targets[k].solve(&cfg, p);
+                    pose.stages.set_received(Stage::Reconstructor, received_ns);
                     pose.stages.set(Stage::Reconstructor, bus::monotonic_ns());
                     match pubs[k].send_deferred(pose) {
                         Ok((_, w)) => {

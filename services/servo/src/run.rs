@@ -72,12 +72,15 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
         .input(arm_sub.listener(), None)
         .tick(watchdog)
         .run(|w| -> Result<Flow> {
+            // When this step's poses were in hand (none for a watchdog step).
+            let mut received_ns = None;
             match w {
                 // One step per frame, on both of its poses (see `servo_sync`). Either
                 // pose's wake-up reads both topics: the reconstructor sends a frame's
                 // two poses before announcing them, so one wake-up finds both.
                 Wake::Input(0 | 1) => {
                     let mut read = [(0, obj_sub.latest()?), (1, hand_sub.latest()?)];
+                    received_ns = Some(bus::monotonic_ns());
                     // Oldest frame first: an object pose of frame N+1 read together
                     // with the hand's of N must not count N's hand as late.
                     read.sort_by_key(|(_, p)| p.map(|p| p.stamp.seq));
@@ -153,6 +156,9 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
             // measured whatever the phase (the profile counts each frame once).
             let stamped = || {
                 let mut st = stages;
+                if let Some(t) = received_ns {
+                    st.set_received(Stage::Servo, t);
+                }
                 st.set(Stage::Servo, bus::monotonic_ns());
                 st
             };

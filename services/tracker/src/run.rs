@@ -62,6 +62,8 @@ pub fn run(a: &Args, cfg: Loaded) -> Result<()> {
                         return Ok(Flow::Continue);
                     };
                     skipped += n_skipped;
+                    // The frame is in hand: what follows is this stage's own work.
+                    let received_ns = bus::monotonic_ns();
                     let h = *sample.user_header();
                     let _span = tracing::trace_span!("track", seq = h.seq).entered();
                     let view = match RgbView::new(
@@ -95,6 +97,7 @@ pub fn run(a: &Args, cfg: Loaded) -> Result<()> {
                             was_lost = true;
                         }
                     }
+                    m.stages.set_received(Stage::Tracker, received_ns);
                     m.stages.set(Stage::Tracker, bus::monotonic_ns());
                     out.send(m)?;
                 }

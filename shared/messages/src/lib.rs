@@ -64,8 +64,14 @@ impl Stage {
     }
 }
 
-/// CLOCK_MONOTONIC publish time (ns) of each stage that touched a message; 0 = not
-/// passed. A stage copies its inputs' record and fills its own slot.
+/// CLOCK_MONOTONIC times (ns) of each stage that touched a message; 0 = not passed. A
+/// stage copies its inputs' record and fills its own slots.
+///
+/// Slots 0..5 hold each [`Stage`]'s publish time. Slots 5..8 hold when the tracker, the
+/// reconstructor and the servo had their input in hand (read off the bus, before their
+/// own work): with both, a span between two stages splits into the hand-over (publish,
+/// wake-up, receive) and the stage's work, which is what tells transport from compute
+/// when a latency profile is read.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[type_name("stereograsp::StageTimes")]
 #[repr(C)]
@@ -83,8 +89,32 @@ impl StageTimes {
             t => Some(t),
         }
     }
+    /// The slot of a stage's input time: only the stages between two hops have one
+    /// (the camera's input is the exposure, the arm's is outside the pipeline).
+    fn received_slot(stage: Stage) -> Option<usize> {
+        match stage {
+            Stage::Tracker => Some(5),
+            Stage::Reconstructor => Some(6),
+            Stage::Servo => Some(7),
+            Stage::Camera | Stage::Arm => None,
+        }
+    }
+    /// Records when `stage` had its input in hand; a no-op for the camera and the arm.
+    pub fn set_received(&mut self, stage: Stage, ns: u64) {
+        if let Some(i) = Self::received_slot(stage) {
+            self.publish_ns[i] = ns;
+        }
+    }
+    pub fn received(&self, stage: Stage) -> Option<u64> {
+        match self.publish_ns[Self::received_slot(stage)?] {
+            0 => None,
+            t => Some(t),
+        }
+    }
     /// Combines the records of two inputs (e.g. left and right tracks): the later
-    /// publish time of each stage, since the output waited for both.
+    /// time of each slot, since the output waited for both. (For a stage's work, the
+    /// later input time against the later publish time is never negative: the input
+    /// that came last was published after it.)
     pub fn merge_latest(&self, other: &StageTimes) -> StageTimes {
         let mut out = *self;
         for (o, b) in out.publish_ns.iter_mut().zip(other.publish_ns.iter()) {
@@ -558,6 +588,32 @@ mod tests {
         assert_eq!(m.get(Stage::Camera), Some(12));
         assert_eq!(m.get(Stage::Tracker), Some(20));
         assert_eq!(m.get(Stage::Servo), None);
+    }
+
+    #[test]
+    fn input_times_have_their_own_slots_and_merge_like_publish_times() {
+        let mut a = StageTimes::default();
+        for s in Stage::ALL {
+            a.set(s, 100 + s as u64);
+        }
+        a.set_received(Stage::Tracker, 7);
+        a.set_received(Stage::Servo, 9);
+        // The camera and the arm have no input slot: nothing is overwritten.
+        a.set_received(Stage::Camera, 1);
+        a.set_received(Stage::Arm, 1);
+        for s in Stage::ALL {
+            assert_eq!(a.get(s), Some(100 + s as u64), "{s:?}'s publish time");
+        }
+        assert_eq!(a.received(Stage::Tracker), Some(7));
+        assert_eq!(a.received(Stage::Reconstructor), None);
+        assert_eq!(a.received(Stage::Servo), Some(9));
+        assert_eq!(a.received(Stage::Camera), None);
+        let mut b = StageTimes::default();
+        b.set_received(Stage::Tracker, 8);
+        b.set_received(Stage::Reconstructor, 3);
+        let m = a.merge_latest(&b);
+        assert_eq!(m.received(Stage::Tracker), Some(8));
+        assert_eq!(m.received(Stage::Reconstructor), Some(3));
     }
 
     #[test]

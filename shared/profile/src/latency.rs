@@ -15,17 +15,52 @@ pub enum Span {
     CaptureToCommand,
     /// Camera publish to the arm command: the pipeline without the sensor.
     CameraToCommand,
+    // The three stage-to-stage spans above, each split in two at the moment the later
+    // stage had its input in hand: the hand-over (the sender's publish and wake-up, the
+    // receiver's scheduling and receive) and that stage's own work. Hand-overs are
+    // what running stages as processes changes; work is the same code either way.
+    /// Camera publish → the (later) tracker holds the frame.
+    CameraToTrackerInput,
+    /// Tracker holds the frame → its track is stamped (CAMSHIFT).
+    TrackerWork,
+    /// Tracker publish → the reconstructor holds the track that completes the pair.
+    TrackerToReconstructorInput,
+    /// Reconstructor holds the pair → its pose is stamped (triangulation, pose fit).
+    ReconstructorWork,
+    /// Reconstructor publish → the servo holds the poses it steps on.
+    ReconstructorToServoInput,
+    /// Servo holds the poses → its command is stamped (the control law).
+    ServoWork,
+}
+
+/// A point on a message's stamp chain.
+#[derive(Debug, Clone, Copy)]
+enum Mark {
+    Capture,
+    Published(Stage),
+    Received(Stage),
 }
 
 impl Span {
-    pub const ALL: [Span; 6] = [
+    pub const ALL: [Span; 12] = [
         Span::CaptureToCamera,
         Span::CameraToTracker,
         Span::TrackerToReconstructor,
         Span::ReconstructorToServo,
         Span::CaptureToCommand,
         Span::CameraToCommand,
+        Span::CameraToTrackerInput,
+        Span::TrackerWork,
+        Span::TrackerToReconstructorInput,
+        Span::ReconstructorWork,
+        Span::ReconstructorToServoInput,
+        Span::ServoWork,
     ];
+    /// The stage-to-stage and end-to-end spans, without their split (what a plot shows).
+    pub const CHAIN: &'static [Span] = Span::ALL.split_at(6).0;
+    /// The hand-over and work spans, in pipeline order (for a "where the time goes"
+    /// breakdown).
+    pub const SPLIT: &'static [Span] = Span::ALL.split_at(6).1;
     pub fn name(self) -> &'static str {
         match self {
             Span::CaptureToCamera => "capture_to_camera_publish",
@@ -34,17 +69,40 @@ impl Span {
             Span::ReconstructorToServo => "reconstructor_to_servo",
             Span::CaptureToCommand => "capture_to_arm_command",
             Span::CameraToCommand => "camera_publish_to_arm_command",
+            Span::CameraToTrackerInput => "camera_to_tracker_input",
+            Span::TrackerWork => "tracker_work",
+            Span::TrackerToReconstructorInput => "tracker_to_reconstructor_input",
+            Span::ReconstructorWork => "reconstructor_work",
+            Span::ReconstructorToServoInput => "reconstructor_to_servo_input",
+            Span::ServoWork => "servo_work",
         }
     }
-    /// (from, to) on the stamp chain; `None` stands for the capture time.
-    fn ends(self) -> (Option<Stage>, Stage) {
+    /// (from, to) on the stamp chain.
+    fn ends(self) -> (Mark, Mark) {
+        use Mark::{Capture, Published as P, Received as R};
         match self {
-            Span::CaptureToCamera => (None, Stage::Camera),
-            Span::CameraToTracker => (Some(Stage::Camera), Stage::Tracker),
-            Span::TrackerToReconstructor => (Some(Stage::Tracker), Stage::Reconstructor),
-            Span::ReconstructorToServo => (Some(Stage::Reconstructor), Stage::Servo),
-            Span::CaptureToCommand => (None, Stage::Servo),
-            Span::CameraToCommand => (Some(Stage::Camera), Stage::Servo),
+            Span::CaptureToCamera => (Capture, P(Stage::Camera)),
+            Span::CameraToTracker => (P(Stage::Camera), P(Stage::Tracker)),
+            Span::TrackerToReconstructor => (P(Stage::Tracker), P(Stage::Reconstructor)),
+            Span::ReconstructorToServo => (P(Stage::Reconstructor), P(Stage::Servo)),
+            Span::CaptureToCommand => (Capture, P(Stage::Servo)),
+            Span::CameraToCommand => (P(Stage::Camera), P(Stage::Servo)),
+            Span::CameraToTrackerInput => (P(Stage::Camera), R(Stage::Tracker)),
+            Span::TrackerWork => (R(Stage::Tracker), P(Stage::Tracker)),
+            Span::TrackerToReconstructorInput => (P(Stage::Tracker), R(Stage::Reconstructor)),
+            Span::ReconstructorWork => (R(Stage::Reconstructor), P(Stage::Reconstructor)),
+            Span::ReconstructorToServoInput => (P(Stage::Reconstructor), R(Stage::Servo)),
+            Span::ServoWork => (R(Stage::Servo), P(Stage::Servo)),
+        }
+    }
+}
+
+impl Mark {
+    fn at(self, stamp: &Stamp, stages: &StageTimes) -> Option<u64> {
+        match self {
+            Mark::Capture => Some(stamp.capture_ns),
+            Mark::Published(s) => stages.get(s),
+            Mark::Received(s) => stages.received(s),
         }
     }
 }
@@ -143,11 +201,7 @@ impl LatencyProfile {
         self.last_seq = Some(stamp.seq);
         for (h, span) in self.hists.iter_mut().zip(Span::ALL) {
             let (from, to) = span.ends();
-            let a = match from {
-                None => Some(stamp.capture_ns),
-                Some(s) => stages.get(s),
-            };
-            if let (Some(a), Some(b)) = (a, stages.get(to)) {
+            if let (Some(a), Some(b)) = (from.at(&stamp, stages), to.at(&stamp, stages)) {
                 // A clock read on another core can be a few ns behind: clamp, do not drop.
                 let _ = h.record(b.saturating_sub(a).clamp(1, MAX_NS));
             }
@@ -184,7 +238,7 @@ impl LatencyProfile {
                 })
                 .collect(),
             commands: self.commands,
-            frames: self.hists[4].len(),
+            frames: self.histogram(Span::CaptureToCommand).len(),
         }
     }
 
@@ -259,6 +313,59 @@ mod tests {
         let cam = r.get(Span::CaptureToCamera).unwrap();
         assert!((cam.max_ms - 3.0).abs() < 0.005);
         assert!(r.table().contains("capture_to_arm_command"));
+    }
+
+    #[test]
+    fn each_hop_splits_into_its_hand_over_and_the_next_stage_s_work() {
+        let mut p = LatencyProfile::new();
+        // Camera publish at +3 ms; each later stage holds its input 40 µs after the
+        // previous publish and works 25 µs.
+        let (s, mut st) = chain(1, 1_000, [3_000_000, 65_000, 65_000, 65_000]);
+        let cam = st.get(Stage::Camera).unwrap();
+        for (k, stage) in [Stage::Tracker, Stage::Reconstructor, Stage::Servo]
+            .into_iter()
+            .enumerate()
+        {
+            st.set_received(stage, cam + 65_000 * k as u64 + 40_000);
+        }
+        assert!(p.record_command(s, &st));
+        let r = p.report();
+        let p50 = |span| r.get(span).map(|x: &SpanStats| x.p50_ms);
+        for (hand_over, work, whole) in [
+            (
+                Span::CameraToTrackerInput,
+                Span::TrackerWork,
+                Span::CameraToTracker,
+            ),
+            (
+                Span::TrackerToReconstructorInput,
+                Span::ReconstructorWork,
+                Span::TrackerToReconstructor,
+            ),
+            (
+                Span::ReconstructorToServoInput,
+                Span::ServoWork,
+                Span::ReconstructorToServo,
+            ),
+        ] {
+            let (h, w, a) = (
+                p50(hand_over).unwrap(),
+                p50(work).unwrap(),
+                p50(whole).unwrap(),
+            );
+            assert!((h - 0.040).abs() < 1e-4, "{hand_over:?} {h}");
+            assert!((w - 0.025).abs() < 1e-4, "{work:?} {w}");
+            assert!((h + w - a).abs() < 1e-4, "{whole:?} {a}");
+        }
+        // A command without input times (a recording made before they existed) still
+        // counts on the whole spans and leaves the split ones empty.
+        let mut q = LatencyProfile::new();
+        let (s, st) = chain(1, 1_000, [1, 1, 1, 1]);
+        assert!(q.record_command(s, &st));
+        let r = q.report();
+        assert!(r.get(Span::CaptureToCommand).is_some());
+        assert!(Span::SPLIT.iter().all(|&x| r.get(x).is_none()));
+        assert_eq!(r.spans.len(), Span::ALL.len());
     }
 
     #[test]
