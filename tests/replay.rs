@@ -240,3 +240,101 @@ fn a_replay_behind_its_schedule_still_beats() {
     assert!(field("pair_rate_hz=") < 50_000.0, "{done}");
     assert!(field("seconds=") > 2.5, "kept up, proves nothing: {done}");
 }
+
+/// A recorder killed mid-recording (SIGKILL: the stop ladder's last step, a hung-process
+/// kill, the OOM killer) never finishes its file: it leaves `OUT.mcap.part` with no
+/// summary and a half-written last chunk. Replay refuses it naming the way out, and
+/// `grasp recover` saves every complete message into a whole recording that the replay
+/// and the MCAP readers open, without touching the `.part`.
+#[test]
+fn a_recorder_killed_mid_recording_leaves_a_part_that_recover_makes_whole() {
+    let d = Domain::new("recover");
+    let rec = d.dir.join("killed.mcap");
+    let part = d.dir.join("killed.mcap.part");
+    let cfg = d.repo_run_config("record-sim.toml", |t| t);
+    let out_var = format!("out={}", rec.display());
+    let mut run = Run::grasp([
+        "run",
+        cfg.to_str().unwrap(),
+        "--var",
+        &out_var,
+        "--var",
+        "seconds=60",
+    ]);
+    let recorder = run.started_pid("record", 0);
+    // Several chunks on disk (a pair is ~1.8 MB): then the kill.
+    let end = std::time::Instant::now() + Duration::from_secs(60);
+    while std::fs::metadata(&part).map_or(0, |m| m.len()) < 24 << 20 {
+        assert!(
+            std::time::Instant::now() < end,
+            "the recording did not grow; output:\n{}",
+            run.output()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    kill9(recorder);
+    // The recorder ends the run (ends_run), killed or not.
+    run.wait(Duration::from_secs(30));
+    assert!(
+        !rec.exists(),
+        "a killed recorder must not leave a file named as whole"
+    );
+    let kept = std::fs::read(&part).unwrap();
+    assert!(
+        mcap::Summary::read(&kept).is_err() || mcap::Summary::read(&kept).unwrap().is_none(),
+        "a killed recorder's file has no summary"
+    );
+
+    let (st, _, err) = d.grasp(&["replay", part.to_str().unwrap()]);
+    assert!(!st.success());
+    assert!(
+        err.contains("killed.mcap.part")
+            && err.contains("cut short")
+            && err.contains("grasp recover"),
+        "{err}"
+    );
+
+    let recover = |out: &Path| {
+        std::process::Command::new(bin("grasp"))
+            .args(["recover", part.to_str().unwrap(), out.to_str().unwrap()])
+            .output()
+            .unwrap()
+    };
+    let o = recover(&rec);
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    assert!(o.status.success(), "{stdout}\n{stderr}");
+    assert!(stdout.contains("cut short"), "{stdout}");
+    assert_eq!(
+        std::fs::read(&part).unwrap(),
+        kept,
+        "recover must not change IN"
+    );
+    // Whole: the summary reads, and every pair's images are there.
+    let whole = std::fs::read(&rec).unwrap();
+    assert!(mcap::Summary::read(&whole).unwrap().is_some());
+    let msgs = raw_messages(&rec);
+    let n = |t: &str| msgs.get(t).map_or(0, |v| v.len());
+    let (l, r) = (n(topics::CAMERA_LEFT), n(topics::CAMERA_RIGHT));
+    assert!(l >= 5 && l.abs_diff(r) <= 1, "left {l}, right {r}");
+    assert!(n(topics::TRACK_LEFT_OBJECT) > 0 && n(topics::POSE_OBJECT) > 0);
+    // The recovered file replays: its frames load (no consumers: --max-pairs 1 and no
+    // waiting for answers).
+    let (st, out, err) = d.grasp(&[
+        "replay",
+        rec.to_str().unwrap(),
+        "--max-pairs",
+        "1",
+        "--subscribers",
+        "0",
+    ]);
+    assert!(st.success(), "{out}\n{err}");
+
+    // A second recover never replaces the first one's file.
+    let o = recover(&rec);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("exists"));
+    assert_eq!(std::fs::read(&rec).unwrap(), whole);
+}

@@ -9,6 +9,7 @@ mod mcapfmt;
 mod pmqos;
 mod profile_cmd;
 mod record;
+mod recover;
 mod replay;
 mod summary;
 mod supervisor;
@@ -91,6 +92,9 @@ enum Cmd {
     Profile(profile_cmd::ProfileArgs),
     /// Record bus topics (frames included) to an MCAP file that Foxglove and Rerun open.
     Record(record::RecordArgs),
+    /// Save the complete messages of a recording cut short (a `.part` left by a
+    /// recorder that was killed) into a whole MCAP file; IN is never changed.
+    Recover(recover::RecoverArgs),
     /// Publish a recording back onto the bus (recorded timing, a fixed rate, or as fast
     /// as the consumers allow), so trackers and everything downstream run without a camera.
     Replay(replay::ReplayArgs),
@@ -203,6 +207,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Record(r) => {
             let _trace = bus::cli::init_service(&r.log, &r.bus);
             record::run(&r)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Recover(r) => {
+            recover::run(&r)?;
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Replay(r) => {

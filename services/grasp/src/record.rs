@@ -77,7 +77,7 @@ impl Sink {
             .open(path)
             .with_context(|| {
                 format!(
-                    "cannot create {} (left by an unfinished recording, or another recorder is writing it?)",
+                    "cannot create {} (left by an unfinished recording: `grasp recover` saves what it holds, `--force` discards it; or another recorder is writing it?)",
                     path.display()
                 )
             })?;

@@ -120,8 +120,20 @@ fn load(path: &Path, want: &[&'static Topic]) -> Result<Loaded> {
     let mut pending: HashMap<(&'static str, u32), FrameHeader> = HashMap::new();
     let mut checked: HashMap<u16, ()> = HashMap::new();
     let (mut frames, mut unpaired) = (0usize, 0usize);
+    let mut read = 0u64;
     for m in stream {
-        let m = m.with_context(|| format!("{}: damaged MCAP record", path.display()))?;
+        let m = match m {
+            Ok(m) => m,
+            // What a killed recorder leaves: every chunk but the last is whole. Replaying
+            // half a recording silently would pass for the whole run.
+            Err(e) if read > 0 => bail!(
+                "{}: cut short or damaged after {read} complete messages ({e}): a recording the recorder did not finish (killed, or out of disk?); `grasp recover {} OUT.mcap` saves the complete messages into a whole recording",
+                path.display(),
+                path.display()
+            ),
+            Err(e) => bail!("{}: damaged MCAP record ({e})", path.display()),
+        };
+        read += 1;
         let ch = &m.channel;
         if ch.message_encoding == mcapfmt::RAW_ENCODING {
             let Some(t) = want.iter().find(|t| t.name == ch.topic) else {
