@@ -217,6 +217,72 @@ fn a_hung_child_is_killed_and_restarted() {
     assert!(d.shm_files().is_empty(), "left behind: {:?}", d.shm_files());
 }
 
+/// A child stuck before its loop ever turns (a device that never opens, a deadlock in
+/// its set-up) never beats, so the liveness timeout cannot judge it. Its start-up
+/// timeout does: the supervisor kills it and starts it again, naming the key, and the
+/// children that did start are left alone. The fixture is a shell that sleeps (the bus
+/// arguments the supervisor appends become its unused positional parameters).
+#[test]
+fn a_child_stuck_in_its_start_up_is_killed_and_started_again() {
+    let d = Domain::new("su");
+    let stuck = r#"
+[[process]]
+name = "never-beats"
+binary = "/bin/sh"
+args = ["-c", "exec sleep 600", "sh"]
+restart = "on-failure"
+backoff_ms = 100
+startup_timeout_ms = 1000
+"#;
+    let cfg = d.run_config(
+        "run.toml",
+        "liveness_timeout_ms = 1000\nstartup_timeout_ms = 5000",
+        &format!("{}{stuck}", demo_pair(&d, r#""--rate-hz", "50""#, "", "")),
+    );
+    let mut run = Run::start(&cfg);
+    let first = run.started_pid("never-beats", 0);
+    let publisher = run.started_pid("demo-pub", 0);
+    let line = run.wait_line(
+        &format!("never-beats (pid {first}) is stuck starting"),
+        0,
+        LONG,
+    );
+    assert!(
+        line.contains("run.toml") && line.contains("process[2].startup_timeout_ms = 1000"),
+        "names the config and the key: {line}"
+    );
+    run.wait_line(
+        "never-beats exited (killed by signal 9, killed as hung)",
+        0,
+        LONG,
+    );
+    let second = run.started_pid("never-beats", 1);
+    assert_ne!(first, second);
+    assert!(!alive(first));
+    // Judged again on its own start, not on the first instance's.
+    run.wait_line(
+        &format!("never-beats (pid {second}) is stuck starting"),
+        0,
+        LONG,
+    );
+    let report = d.dir.join("report.json");
+    let _ = std::fs::remove_file(&report);
+    let r = wait_report(&report, LONG, |v| v["received"].as_u64() >= Some(20));
+    assert_eq!(r["corrupt"], 0, "{r}");
+    assert!(alive(publisher), "{}", run.output());
+    let out = run.output();
+    assert!(
+        !out.contains("demo-pub exited") && !out.contains("demo-sub exited"),
+        "{out}"
+    );
+    assert!(
+        !out.contains("demo-sub (pid") && !out.contains("demo-pub (pid"),
+        "{out}"
+    );
+    run.signal(libc::SIGINT);
+    run.wait(LONG);
+}
+
 /// Ctrl-Z on `grasp run` stops the supervisor alone (each child has its own process
 /// group); its children go on beating. Continued, it must not take the beats it has not
 /// read yet for silence and kill every child.

@@ -35,6 +35,7 @@ struct RawSupervisor {
     run_for_s: Option<f64>,
     cpu_dma_latency_us: Option<i64>,
     liveness_timeout_ms: Option<i64>,
+    startup_timeout_ms: Option<i64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -48,6 +49,7 @@ struct RawProcess {
     rt_priority: Option<i64>,
     restart: Option<String>,
     max_restarts: Option<u32>,
+    startup_timeout_ms: Option<i64>,
     backoff_ms: Option<u64>,
     backoff_max_ms: Option<u64>,
     #[serde(default)]
@@ -78,6 +80,12 @@ pub struct ProcessSpec {
     pub backoff_max: Duration,
     /// The run ends (everything is stopped) when this process exits on its own.
     pub ends_run: bool,
+    /// An instance that has sent no heartbeat this long after it was started is taken
+    /// for stuck in its start-up: killed and restarted like a crash. None: its start is
+    /// not judged. Only with heartbeats on (`liveness_timeout`).
+    pub startup_timeout: Option<Duration>,
+    /// The key that set `startup_timeout`, for the log line of a kill.
+    pub startup_key: String,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -250,6 +258,10 @@ pub fn parse(text: &str, path: &Path, host: &Host<'_>) -> Result<RunConfig> {
         None => Some(Duration::from_millis(DEFAULT_LIVENESS_MS)),
         Some(v) => liveness(v, &format!("{file}: supervisor.liveness_timeout_ms"))?,
     };
+    let startup_default = match raw.supervisor.startup_timeout_ms {
+        None => Some(Duration::from_millis(DEFAULT_STARTUP_MS)),
+        Some(v) => startup(v, &format!("{file}: supervisor.startup_timeout_ms"))?,
+    };
 
     if raw.process.is_empty() {
         bail!("{file}: no [[process]] entries: nothing to run");
@@ -330,7 +342,16 @@ pub fn parse(text: &str, path: &Path, host: &Host<'_>) -> Result<RunConfig> {
                 backoff_max.as_millis()
             );
         }
+        let (startup_timeout, startup_key) = match p.startup_timeout_ms {
+            Some(v) => (
+                startup(v, &key("startup_timeout_ms"))?,
+                format!("process[{i}].startup_timeout_ms"),
+            ),
+            None => (startup_default, "supervisor.startup_timeout_ms".to_string()),
+        };
         processes.push(ProcessSpec {
+            startup_timeout,
+            startup_key,
             rt_priority,
             name: p.name,
             binary,
@@ -373,6 +394,27 @@ fn liveness(v: i64, what: &str) -> Result<Option<Duration>> {
         ),
     }
 }
+
+/// A start-up timeout of `v` ms, as `what` gave it: 0 is off.
+fn startup(v: i64, what: &str) -> Result<Option<Duration>> {
+    match v {
+        0 => Ok(None),
+        v if (MIN_STARTUP_MS..=MAX_LIVENESS_MS).contains(&v) => {
+            Ok(Some(Duration::from_millis(v as u64)))
+        }
+        v => bail!(
+            "{what} = {v}: must be 0 (off) or {MIN_STARTUP_MS}..={MAX_LIVENESS_MS} ms (the time from a process's start to its first heartbeat)"
+        ),
+    }
+}
+
+/// Long enough for every start-up here — a debug build loading the CAMSHIFT models, the
+/// replay decoding a recording of several hundred MB, a camera scene loaded — with a
+/// wide margin on a loaded 2-core machine; short enough that a stage stuck before its
+/// loop (a device that never opens, a deadlock in its set-up) is retried within the
+/// minute instead of holding the run for good.
+const DEFAULT_STARTUP_MS: u64 = 30_000;
+const MIN_STARTUP_MS: i64 = 1000;
 
 /// Twelve missed heartbeats: well above this VM's longest stalls (~0.1 s) and a debug
 /// build's slowest step, short enough that a hung stage is back within seconds.
@@ -573,6 +615,42 @@ core = 1
             let e = err(&format!("[supervisor]\nliveness_timeout_ms = {bad}\n{OK}"));
             assert!(
                 e.contains(&format!("supervisor.liveness_timeout_ms = {bad}")),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn start_up_timeout_defaults_is_off_at_zero_can_be_set_per_process_and_is_range_checked() {
+        let c = check(OK).unwrap();
+        let p = &c.processes[0];
+        assert_eq!(
+            p.startup_timeout,
+            Some(Duration::from_millis(DEFAULT_STARTUP_MS))
+        );
+        assert_eq!(p.startup_key, "supervisor.startup_timeout_ms");
+        let c = check(&format!("[supervisor]\nstartup_timeout_ms = 0\n{OK}")).unwrap();
+        assert_eq!(c.processes[0].startup_timeout, None);
+        // A process's own key wins over the supervisor's, and names itself.
+        let two = format!(
+            "[supervisor]\nstartup_timeout_ms = 5000\n{OK}\n[[process]]\nname = \"slow\"\nbinary = \"sg-ok\"\nstartup_timeout_ms = 120000\n"
+        );
+        let c = check(&two).unwrap();
+        assert_eq!(c.processes[0].startup_timeout, Some(Duration::from_secs(5)));
+        assert_eq!(
+            c.processes[1].startup_timeout,
+            Some(Duration::from_secs(120))
+        );
+        assert_eq!(c.processes[1].startup_key, "process[1].startup_timeout_ms");
+        for bad in ["999", "-5", "3600001"] {
+            let e = err(&format!("[supervisor]\nstartup_timeout_ms = {bad}\n{OK}"));
+            assert!(
+                e.contains(&format!("supervisor.startup_timeout_ms = {bad}")),
+                "{e}"
+            );
+            let e = err(&format!("{OK}startup_timeout_ms = {bad}\n"));
+            assert!(
+                e.contains(&format!("process[0].startup_timeout_ms = {bad}")),
                 "{e}"
             );
         }

@@ -9,7 +9,8 @@
 //!
 //! A child that hangs (alive, but its loop no longer turns) is found by its heartbeat
 //! (`bus::health`): silent for `supervisor.liveness_timeout_ms` (default 3 s), it is
-//! killed with SIGKILL and restarted like a crash.
+//! killed with SIGKILL and restarted like a crash. So is one that never beats within
+//! `supervisor.startup_timeout_ms` (default 30 s) of its start: stuck before its loop.
 //!
 //! Every child is reaped (a zombie still looks alive to iceoryx2) before the dead
 //! nodes' resources are removed. Children get SIGTERM from the kernel if the supervisor
@@ -65,8 +66,8 @@ struct Proc {
     usage: profile::cpu::CpuUsage,
     /// Exits with a failure status while the run went on (not during the stop).
     failed_exits: u32,
-    /// The running instance's last heartbeat; None until its loop first beats (start-up,
-    /// model loading and a child that does not beat are not watched).
+    /// The running instance's last heartbeat; None until its loop first beats (until
+    /// then it is judged on its start-up timeout instead).
     last_beat: Option<Instant>,
     /// The running instance was killed for silence; its exit says so.
     killed_hung: bool,
@@ -74,14 +75,38 @@ struct Proc {
     hung_kills: u32,
 }
 
-/// How long a child had been silent at the health reader's last read (`read_at`), if
-/// that is longer than `limit`: it is taken for hung. Silence is counted up to the last
-/// read, not up to now, so a supervisor that was itself stopped (Ctrl-Z on `grasp
-/// run`) or starved does not take the beats it has not read yet for silence. A child
-/// that never beat is not judged (it may still be starting, or not be a bus service).
-fn hung_for(last_beat: Option<Instant>, read_at: Instant, limit: Duration) -> Option<Duration> {
-    let silent = read_at.saturating_duration_since(last_beat?);
-    (silent > limit).then_some(silent)
+/// Why a running child is taken for stuck, and for how long it had been silent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Silence {
+    /// It beat, then stopped for longer than the liveness timeout.
+    Hung(Duration),
+    /// It never beat, for longer than its start-up timeout after it was started.
+    NeverStarted(Duration),
+}
+
+/// Judges a running child at the health reader's last read (`read_at`). Silence is
+/// counted up to the last read, not up to now, so a supervisor that was itself stopped
+/// (Ctrl-Z on `grasp run`) or starved does not take the beats it has not read yet for
+/// silence. Until its first beat a child is judged on `startup` from its start
+/// (`since`) instead: loading models and opening devices take longer than one loop
+/// turn, and a child stuck there would otherwise never be judged.
+fn silence(
+    last_beat: Option<Instant>,
+    since: Instant,
+    read_at: Instant,
+    limit: Duration,
+    startup: Option<Duration>,
+) -> Option<Silence> {
+    match last_beat {
+        Some(b) => {
+            let silent = read_at.saturating_duration_since(b);
+            (silent > limit).then_some(Silence::Hung(silent))
+        }
+        None => {
+            let waited = read_at.saturating_duration_since(since);
+            (waited > startup?).then_some(Silence::NeverStarted(waited))
+        }
+    }
 }
 
 /// CPU time of one configured process over the run (all its restarts), and the cores
@@ -438,20 +463,31 @@ fn describe(status: ExitStatus) -> String {
 /// then goes the way of a crash (restart with backoff, or the run's end).
 fn kill_hung(procs: &mut [Proc], limit: Duration, read_at: Instant, cfg: &RunConfig) {
     for p in procs.iter_mut() {
-        let State::Running { pid, .. } = p.state else {
+        let State::Running { pid, since, .. } = p.state else {
             continue;
         };
         if p.killed_hung {
             continue;
         }
-        if let Some(silent) = hung_for(p.last_beat, read_at, limit) {
-            log(format!(
-                "{} (pid {pid}) is hung: no heartbeat for {} ms ({}: supervisor.liveness_timeout_ms = {}; 0 turns the check off): killing it",
-                p.spec.name,
-                silent.as_millis(),
-                cfg.file.display(),
-                limit.as_millis()
-            ));
+        let verdict = silence(p.last_beat, since, read_at, limit, p.spec.startup_timeout);
+        if let Some(v) = verdict {
+            log(match v {
+                Silence::Hung(silent) => format!(
+                    "{} (pid {pid}) is hung: no heartbeat for {} ms ({}: supervisor.liveness_timeout_ms = {}; 0 turns the check off): killing it",
+                    p.spec.name,
+                    silent.as_millis(),
+                    cfg.file.display(),
+                    limit.as_millis()
+                ),
+                Silence::NeverStarted(waited) => format!(
+                    "{} (pid {pid}) is stuck starting: no heartbeat {} ms after it was started ({}: {} = {}; 0 turns the check off): killing it",
+                    p.spec.name,
+                    waited.as_millis(),
+                    cfg.file.display(),
+                    p.spec.startup_key,
+                    p.spec.startup_timeout.map_or(0, |d| d.as_millis())
+                ),
+            });
             // SAFETY: kill(2) on the child's own process group (process_group(0)).
             unsafe {
                 libc::kill(-pid, libc::SIGKILL);
@@ -845,6 +881,8 @@ mod tests {
             backoff: Duration::from_millis(100),
             backoff_max: Duration::from_millis(1000),
             ends_run: false,
+            startup_timeout: None,
+            startup_key: String::new(),
         };
         let ms: Vec<u128> = (0..6).map(|r| backoff(&spec, r).as_millis()).collect();
         assert_eq!(ms, vec![100, 200, 400, 800, 1000, 1000]);
@@ -866,19 +904,45 @@ mod tests {
         let t0 = Instant::now();
         let limit = Duration::from_secs(3);
         let at = |ms| t0 + Duration::from_millis(ms);
-        // Never beat: starting, or not a bus service; not judged.
-        assert_eq!(hung_for(None, at(60_000), limit), None);
-        assert_eq!(hung_for(Some(t0), at(2_999), limit), None);
-        assert_eq!(hung_for(Some(t0), at(3_000), limit), None);
+        let hung = |beat, read| silence(beat, t0, read, limit, None);
+        assert_eq!(hung(Some(t0), at(2_999)), None);
+        assert_eq!(hung(Some(t0), at(3_000)), None);
         assert_eq!(
-            hung_for(Some(t0), at(3_001), limit),
-            Some(Duration::from_millis(3_001))
+            hung(Some(t0), at(3_001)),
+            Some(Silence::Hung(Duration::from_millis(3_001)))
         );
         // A beat newer than the read (counted as it came in): not silent at all.
-        assert_eq!(hung_for(Some(at(10)), t0, limit), None);
+        assert_eq!(hung(Some(at(10)), t0), None);
         // Silence counts up to the last read, not up to now: a supervisor that was
         // stopped for a minute has not read the beats of that minute yet.
         // (The caller passes the read's time, whatever the clock says now.)
-        assert_eq!(hung_for(Some(t0), at(500), limit), None);
+        assert_eq!(hung(Some(t0), at(500)), None);
+    }
+
+    #[test]
+    fn a_child_that_never_beat_is_judged_on_its_start_up_timeout() {
+        let t0 = Instant::now();
+        let limit = Duration::from_secs(3);
+        let at = |ms| t0 + Duration::from_millis(ms);
+        let startup = Some(Duration::from_secs(30));
+        // Started at t0, no beat yet: the liveness limit does not apply, the start-up
+        // timeout does.
+        assert_eq!(silence(None, t0, at(29_000), limit, startup), None);
+        assert_eq!(silence(None, t0, at(30_000), limit, startup), None);
+        assert_eq!(
+            silence(None, t0, at(30_001), limit, startup),
+            Some(Silence::NeverStarted(Duration::from_millis(30_001)))
+        );
+        // Off for this process: never judged before its first beat.
+        assert_eq!(silence(None, t0, at(3_600_000), limit, None), None);
+        // Once it beat, the start-up timeout is out of the picture.
+        assert_eq!(silence(Some(at(100)), t0, at(2_000), limit, startup), None);
+        assert_eq!(
+            silence(Some(at(100)), t0, at(3_200), limit, startup),
+            Some(Silence::Hung(Duration::from_millis(3_100)))
+        );
+        // A read taken before the start (a restarted instance, the reader's batch
+        // still in flight) is not silence.
+        assert_eq!(silence(None, at(500), t0, limit, startup), None);
     }
 }
