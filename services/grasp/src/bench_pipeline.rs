@@ -1204,6 +1204,15 @@ fn split_row(label: &str, m: &Measured) {
     println!("{:<20} {}", label, cells.join(" "));
 }
 
+/// A rate in the table's rate column: Hz, or `max` for a consumer-paced run.
+fn column(rate: f64) -> String {
+    if rate > 0.0 {
+        format!("{rate:.0}")
+    } else {
+        "max".into()
+    }
+}
+
 fn label(rate: f64) -> String {
     if rate > 0.0 {
         format!("{rate} Hz")
@@ -1436,9 +1445,9 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
         if let Some(o) = &r.one_process {
             row("one process", r.rate_hz, o);
             println!(
-                "{:<13} {:>6.0} ratio capture->command p50 {:.2}x, p99 {:.2}x{}",
+                "{:<13} {:>6} ratio capture->command p50 {:.2}x, p99 {:.2}x{}",
                 "",
-                r.rate_hz,
+                column(r.rate_hz),
                 r.ratio_p50.unwrap_or(f64::NAN),
                 r.ratio_p99.unwrap_or(f64::NAN),
                 if r.rounds.len() > 1 {
@@ -1471,9 +1480,9 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
             ];
             for (q, multi, one) in quantiles {
                 println!(
-                    "{:<13} {:>6.0} rounds e2e {q}: processes {}; one process {}",
+                    "{:<13} {:>6} rounds e2e {q}: processes {}; one process {}",
                     "",
-                    r.rate_hz,
+                    column(r.rate_hz),
                     list(&multi),
                     list(&one)
                 );
@@ -1482,9 +1491,9 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
         // Transport against compute: each hop's hand-over (publish, wake-up, receive)
         // and each stage's work, so a gap between the sides shows where it is.
         println!(
-            "{:<13} {:>6.0} p50 by hop (ms), {}: hand-over to tracker | tracker work | to reconstructor | reconstructor work | to servo | servo work",
+            "{:<13} {:>6} p50 by hop (ms), {}: hand-over to tracker | tracker work | to reconstructor | reconstructor work | to servo | servo work",
             "",
-            r.rate_hz,
+            column(r.rate_hz),
             if r.rounds.len() > 1 {
                 "median round"
             } else {
@@ -1524,14 +1533,14 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
     });
     println!(
         "highest rate with zero drops: processes {}, one process {}",
-        max_multi.map_or("none".into(), |v| format!("{v} Hz")),
-        max_one.map_or("none".into(), |v| format!("{v} Hz"))
+        max_multi.map_or("none".into(), |v| format!("{v:.0} Hz")),
+        max_one.map_or("none".into(), |v| format!("{v:.0} Hz"))
     );
     for r in &results {
         if r.rounds.len() > 1 && !r.zero_drops_every_round.0 {
             println!(
-                "drops at {} Hz (processes) per round: {:?}",
-                r.rate_hz,
+                "drops at {} (processes) per round: {:?}",
+                label(r.rate_hz),
                 r.rounds
                     .iter()
                     .map(|x| x.processes_drops)
@@ -1541,8 +1550,12 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
         let d = &r.multi_process.drops;
         if d.total() > 0 {
             println!(
-                "drops at {} Hz (processes): trackers skipped {:?}, poses missing {:?}, one-sided poses {}, pairs the servo never stepped on {}",
-                r.rate_hz, d.tracker_skipped, d.pose_missing, d.pose_one_side, d.without_servo_step
+                "drops at {} (processes): trackers skipped {:?}, poses missing {:?}, one-sided poses {}, pairs the servo never stepped on {}",
+                label(r.rate_hz),
+                d.tracker_skipped,
+                d.pose_missing,
+                d.pose_one_side,
+                d.without_servo_step
             );
         }
     }
