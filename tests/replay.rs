@@ -338,3 +338,48 @@ fn a_recorder_killed_mid_recording_leaves_a_part_that_recover_makes_whole() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("exists"));
     assert_eq!(std::fs::read(&rec).unwrap(), whole);
 }
+
+/// A recording of small messages only (states and poses: tens of kB/s) would take half a
+/// minute to fill one 1 MiB chunk; the recorder hands what it has to the kernel every
+/// second, so a kill loses at most about the last second of it.
+#[test]
+fn a_recorder_of_small_messages_killed_loses_at_most_the_last_second() {
+    let d = Domain::new("recsmall");
+    let rec = d.dir.join("small.mcap");
+    let part = d.dir.join("small.mcap.part");
+    let cfg = d.repo_run_config("record-sim.toml", |t| {
+        t.replace(
+            r#""--duration", "{seconds}""#,
+            r#""--duration", "{seconds}", "--topics", "head/state,arm/state""#,
+        )
+    });
+    let out_var = format!("out={}", rec.display());
+    let mut run = Run::grasp([
+        "run",
+        cfg.to_str().unwrap(),
+        "--var",
+        &out_var,
+        "--var",
+        "seconds=60",
+    ]);
+    let recorder = run.started_pid("record", 0);
+    run.wait_line("recording", 0, Duration::from_secs(30));
+    std::thread::sleep(Duration::from_millis(3500));
+    kill9(recorder);
+    run.wait(Duration::from_secs(30));
+    assert!(part.is_file() && !rec.exists());
+    let o = std::process::Command::new(bin("grasp"))
+        .args(["recover", part.to_str().unwrap(), rec.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let msgs = raw_messages(&rec);
+    let heads = msgs.get(topics::HEAD_STATE).map_or(0, |v| v.len());
+    // 3.5 s at 30 Hz recorded; at most about a second of it may be lost.
+    assert!(heads >= 45, "{heads} head states kept of ~105");
+}

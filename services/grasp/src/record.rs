@@ -56,7 +56,15 @@ pub struct Sink {
     pub counts: BTreeMap<&'static str, u64>,
     pub gaps: BTreeMap<&'static str, u64>,
     last_seq: HashMap<&'static str, u64>,
+    /// When the file last got everything written so far (see [`Sink::flush_if_due`]),
+    /// and whether anything was written since.
+    flushed_at: Instant,
+    unflushed: bool,
 }
+
+/// How much of a recording a killed recorder may lose at most (see
+/// [`Sink::flush_if_due`]).
+pub const FLUSH_EVERY: Duration = Duration::from_secs(1);
 
 impl Sink {
     pub fn create(
@@ -145,6 +153,8 @@ impl Sink {
             counts: BTreeMap::new(),
             gaps: BTreeMap::new(),
             last_seq: HashMap::new(),
+            flushed_at: Instant::now(),
+            unflushed: false,
         })
     }
 
@@ -158,6 +168,7 @@ impl Sink {
     }
 
     fn count(&mut self, topic: &'static str, seq: u64) {
+        self.unflushed = true;
         *self.counts.entry(topic).or_default() += 1;
         if let Some(l) = self.last_seq.insert(topic, seq)
             && seq > l + 1
@@ -222,6 +233,20 @@ impl Sink {
         self.w
             .write_to_known_channel(&Self::header(iid, h.seq, now, h.capture_ns), &self.buf)?;
         self.count(topic, h.seq);
+        Ok(())
+    }
+
+    /// Every [`FLUSH_EVERY`], ends the open chunk and hands what was written to the
+    /// kernel, so a recorder killed later (SIGKILL, a hung-process kill) loses at most
+    /// the last second: the file is then cut short, and `grasp recover` keeps the rest.
+    /// Without it, a chunk of small messages only (poses, states: tens of kB/s) would
+    /// stay in this process's memory for half a minute before its 1 MiB filled.
+    pub fn flush_if_due(&mut self) -> Result<()> {
+        if self.unflushed && self.flushed_at.elapsed() >= FLUSH_EVERY {
+            self.w.flush()?;
+            self.flushed_at = Instant::now();
+            self.unflushed = false;
+        }
         Ok(())
     }
 
@@ -370,6 +395,7 @@ pub fn run(a: &RecordArgs) -> Result<()> {
             let _span = tracing::trace_span!("record", input = i).entered();
             taps[i].drain(&mut sink)?;
         }
+        sink.flush_if_due()?;
         Ok(if limit.is_some_and(|l| start.elapsed() >= l) {
             Flow::Stop
         } else {
