@@ -81,7 +81,11 @@ fn profile_and_trace_see_every_stage_of_a_replayed_run() {
         let l = &v["latency"];
         let n = |s: &str| l[s]["count"].as_u64().unwrap_or(0);
         assert!(n(hand_over) > 0 && n(work) > 0, "{hand_over} / {work}: {l}");
-        assert_eq!(n(hand_over), n(whole), "{hand_over}: {l}");
+        // Poses with a side missing and watchdog commands count on the whole hop only.
+        assert!(
+            n(hand_over) == n(work) && n(hand_over) <= n(whole) && 2 * n(hand_over) >= n(whole),
+            "{hand_over}: {l}"
+        );
         let p50 = |s: &str| l[s]["p50_ms"].as_f64().unwrap();
         assert!(
             p50(work) <= l[whole]["max_ms"].as_f64().unwrap() && p50(hand_over) > 0.0,

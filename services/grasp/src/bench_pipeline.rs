@@ -878,7 +878,6 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                         t.pairer
                             .expire(if done { u64::MAX } else { now }, timeout_ns, &mut paired);
                     }
-                    let received_ns = bus::monotonic_ns();
                     for p in paired.drain(..) {
                         let k = match &p {
                             stages::reconstruct::pairing::Paired::Both(l, _)
@@ -889,8 +888,14 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
                                 r.target as usize
                             }
                         };
+                        // As the service: the input time of a whole pair only, taken
+                        // as its own solve starts.
+                        let both = matches!(p, stages::reconstruct::pairing::Paired::Both(..));
+                        let started_ns = bus::monotonic_ns();
                         let mut pose = ts[k].solve(&rec_cfg, p);
-                        pose.stages.set_received(Stage::Reconstructor, received_ns);
+                        if both {
+                            pose.stages.set_received(Stage::Reconstructor, started_ns);
+                        }
                         pose.stages.set(Stage::Reconstructor, bus::monotonic_ns());
                         solved.push((k, pose));
                     }

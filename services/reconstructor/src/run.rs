@@ -66,16 +66,21 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                     Wake::Missed(_) => {}
                 }
             }
-            // Every track of this pass is in hand (or overdue): solving starts here.
-            let received_ns = bus::monotonic_ns();
             // One wake-up per topic, after both targets' poses are out. A failed send
             // still lets the poses sent before it be announced.
             let mut wakes = [None, None];
             let mut sent = Ok(());
             for k in 0..2 {
                 for p in out[k].drain(..) {
+                    // The work on this pose starts here. A pose with a side missing
+                    // (given up on, or passed by a newer pair) has no input time: its
+                    // wait for the partner is neither transport nor work.
+                    let both = matches!(p, Paired::Both(..));
+                    let started_ns = bus::monotonic_ns();
                     let mut pose = targets[k].solve(&cfg, p);
-                    pose.stages.set_received(Stage::Reconstructor, received_ns);
+                    if both {
+                        pose.stages.set_received(Stage::Reconstructor, started_ns);
+                    }
                     pose.stages.set(Stage::Reconstructor, bus::monotonic_ns());
                     match pubs[k].send_deferred(pose) {
                         Ok((_, w)) => {

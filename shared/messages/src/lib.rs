@@ -68,10 +68,11 @@ impl Stage {
 /// stage copies its inputs' record and fills its own slots.
 ///
 /// Slots 0..5 hold each [`Stage`]'s publish time. Slots 5..8 hold when the tracker, the
-/// reconstructor and the servo had their input in hand (read off the bus, before their
-/// own work): with both, a span between two stages splits into the hand-over (publish,
-/// wake-up, receive) and the stage's work, which is what tells transport from compute
-/// when a latency profile is read.
+/// reconstructor and the servo began their own work on it (its input in hand, read off
+/// the bus): with both, a span between two stages splits into the hand-over (publish,
+/// wake-up, receive, and any wait behind the stage's other work) and the stage's work
+/// on this message, which is what tells transport from compute when a latency profile
+/// is read.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[type_name("stereograsp::StageTimes")]
 #[repr(C)]
@@ -111,14 +112,27 @@ impl StageTimes {
             t => Some(t),
         }
     }
-    /// Combines the records of two inputs (e.g. left and right tracks): the later
-    /// time of each slot, since the output waited for both. (For a stage's work, the
-    /// later input time against the later publish time is never negative: the input
-    /// that came last was published after it.)
+    /// Combines the records of two inputs (e.g. left and right tracks), since the output
+    /// waited for both: the later publish time of each stage, and with it the input time
+    /// of that same input, so a stage's input and publish times always come from one
+    /// message (the later one) and its work is one message's work.
     pub fn merge_latest(&self, other: &StageTimes) -> StageTimes {
         let mut out = *self;
-        for (o, b) in out.publish_ns.iter_mut().zip(other.publish_ns.iter()) {
-            *o = (*o).max(*b);
+        for stage in Stage::ALL {
+            let (a, b) = (
+                self.publish_ns[stage as usize],
+                other.publish_ns[stage as usize],
+            );
+            if b > a {
+                out.publish_ns[stage as usize] = b;
+            }
+            if let Some(i) = Self::received_slot(stage) {
+                out.publish_ns[i] = match b.cmp(&a) {
+                    std::cmp::Ordering::Greater => other.publish_ns[i],
+                    std::cmp::Ordering::Less => self.publish_ns[i],
+                    std::cmp::Ordering::Equal => self.publish_ns[i].max(other.publish_ns[i]),
+                };
+            }
         }
         out
     }
@@ -608,12 +622,34 @@ mod tests {
         assert_eq!(a.received(Stage::Reconstructor), None);
         assert_eq!(a.received(Stage::Servo), Some(9));
         assert_eq!(a.received(Stage::Camera), None);
+        // The input time follows the later publish time of its stage: one message's
+        // work, not the later input of one and the later publish of the other.
         let mut b = StageTimes::default();
+        b.set(Stage::Tracker, 99);
         b.set_received(Stage::Tracker, 8);
+        b.set(Stage::Reconstructor, 5);
         b.set_received(Stage::Reconstructor, 3);
         let m = a.merge_latest(&b);
-        assert_eq!(m.received(Stage::Tracker), Some(8));
-        assert_eq!(m.received(Stage::Reconstructor), Some(3));
+        assert_eq!(m.get(Stage::Tracker), Some(101));
+        assert_eq!(m.received(Stage::Tracker), Some(7), "a's publish is later");
+        assert_eq!(m.get(Stage::Reconstructor), Some(102));
+        assert_eq!(
+            m.received(Stage::Reconstructor),
+            None,
+            "a has none of its own"
+        );
+        assert_eq!(
+            b.merge_latest(&a),
+            m,
+            "the order of the inputs does not matter"
+        );
+        let mut c = b;
+        c.set(Stage::Tracker, 200);
+        let m = a.merge_latest(&c);
+        assert_eq!(
+            (m.get(Stage::Tracker), m.received(Stage::Tracker)),
+            (Some(200), Some(8))
+        );
     }
 
     #[test]

@@ -16,16 +16,19 @@ pub enum Span {
     /// Camera publish to the arm command: the pipeline without the sensor.
     CameraToCommand,
     // The three stage-to-stage spans above, each split in two at the moment the later
-    // stage had its input in hand: the hand-over (the sender's publish and wake-up, the
-    // receiver's scheduling and receive) and that stage's own work. Hand-overs are
-    // what running stages as processes changes; work is the same code either way.
+    // stage began its work on the message: the hand-over (the sender's publish and
+    // wake-up, the receiver's scheduling and receive, and any wait behind the stage's
+    // other work) and that stage's own work on it. Hand-overs are what running stages
+    // as processes changes; work is the same code either way. A pose with one side
+    // missing, and a command the servo's watchdog sent, have no input time: they count
+    // on the whole spans only.
     /// Camera publish → the (later) tracker holds the frame.
     CameraToTrackerInput,
     /// Tracker holds the frame → its track is stamped (CAMSHIFT).
     TrackerWork,
-    /// Tracker publish → the reconstructor holds the track that completes the pair.
+    /// Tracker publish → the reconstructor starts on the pair it completed.
     TrackerToReconstructorInput,
-    /// Reconstructor holds the pair → its pose is stamped (triangulation, pose fit).
+    /// The reconstructor starts on the pair → its pose is stamped (triangulation, fit).
     ReconstructorWork,
     /// Reconstructor publish → the servo holds the poses it steps on.
     ReconstructorToServoInput,
