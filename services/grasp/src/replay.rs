@@ -105,7 +105,10 @@ pub struct Loaded {
 }
 
 /// Reads `path` and keeps the raw messages of `want` (frames joined with their images).
-fn load(path: &Path, want: &[&'static Topic]) -> Result<Loaded> {
+/// `go_on` is called once per message read: a recording of gigabytes takes a while, and
+/// under the supervisor the replay must beat meanwhile (or be taken for stuck starting)
+/// and stop when asked; reading stops when it returns false.
+fn load(path: &Path, want: &[&'static Topic], go_on: &mut dyn FnMut() -> bool) -> Result<Loaded> {
     let buf = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     // The reader would call any other file a damaged recording.
     if !buf.starts_with(b"\x89MCAP0\r\n") {
@@ -120,8 +123,11 @@ fn load(path: &Path, want: &[&'static Topic]) -> Result<Loaded> {
     let mut pending: HashMap<(&'static str, u32), FrameHeader> = HashMap::new();
     let mut checked: HashMap<u16, ()> = HashMap::new();
     let (mut frames, mut unpaired) = (0usize, 0usize);
-    let mut read = 0u64;
-    for m in stream {
+    // `read`: the complete messages before this one.
+    for (read, m) in stream.enumerate() {
+        if !go_on() {
+            bail!("{}: reading stopped by a signal", path.display());
+        }
         let m = match m {
             Ok(m) => m,
             // What a killed recorder leaves: every chunk but the last is whole. Replaying
@@ -133,7 +139,6 @@ fn load(path: &Path, want: &[&'static Topic]) -> Result<Loaded> {
             ),
             Err(e) => bail!("{}: damaged MCAP record ({e})", path.display()),
         };
-        read += 1;
         let ch = &m.channel;
         if ch.message_encoding == mcapfmt::RAW_ENCODING {
             let Some(t) = want.iter().find(|t| t.name == ch.topic) else {
@@ -518,7 +523,13 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
     if a.repeat == 0 {
         bail!("--repeat = 0: nothing would be replayed");
     }
-    let loaded = load(&a.input, &want)?;
+    // The bus first: its signal handlers and the heartbeat cover the reading too.
+    let bus = Bus::open(&a.bus.options(), &format!("replay-{}", std::process::id()))?;
+    let control = bus.control()?;
+    let loaded = load(&a.input, &want, &mut || {
+        control.beat();
+        !bus::termination_requested()
+    })?;
     if loaded.items.is_empty() {
         bail!(
             "{}: none of the selected topics ({}) is in the recording",
@@ -526,8 +537,6 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
             want.iter().map(|t| t.name).collect::<Vec<_>>().join(", ")
         );
     }
-    let bus = Bus::open(&a.bus.options(), &format!("replay-{}", std::process::id()))?;
-    let control = bus.control()?;
     let mut frame_pubs: HashMap<&'static str, bus::FramePublisher> = HashMap::new();
     let mut typed: HashMap<&'static str, Box<dyn RawPub>> = HashMap::new();
     let mut max_seq = 0u64;
@@ -798,7 +807,7 @@ pub fn load_pairs(path: &Path) -> Result<Vec<[(FrameHeader, Vec<u8>); 2]>> {
         topics::find(topics::CAMERA_LEFT).context("camera topic")?,
         topics::find(topics::CAMERA_RIGHT).context("camera topic")?,
     ];
-    let loaded = load(path, &want)?;
+    let loaded = load(path, &want, &mut || true)?;
     let mut left: HashMap<u64, (FrameHeader, Vec<u8>)> = HashMap::new();
     let mut right: HashMap<u64, (FrameHeader, Vec<u8>)> = HashMap::new();
     for it in loaded.items {

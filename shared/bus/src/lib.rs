@@ -331,8 +331,11 @@ pub struct Control {
 }
 
 impl Control {
-    /// Beats if a beat is due (and the service runs under `grasp run`).
-    pub(crate) fn beat(&self) {
+    /// Beats if a beat is due (and the service runs under `grasp run`). The loop's waits
+    /// do this; call it from long work on the loop's own thread that does not wait (a
+    /// replay decoding a recording of gigabytes before its loop starts), never from a
+    /// thread of its own, which would beat for a loop that is stuck.
+    pub fn beat(&self) {
         if let Some(hb) = &self.heartbeat {
             hb.beat_if_due(std::time::Instant::now());
         }
