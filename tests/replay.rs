@@ -365,6 +365,7 @@ fn a_recorder_of_small_messages_killed_loses_at_most_the_last_second() {
     let recorder = run.started_pid("record", 0);
     run.wait_line("recording", 0, Duration::from_secs(30));
     std::thread::sleep(Duration::from_millis(3500));
+    let killed_ns = monotonic_ns();
     kill9(recorder);
     run.wait(Duration::from_secs(30));
     assert!(part.is_file() && !rec.exists());
@@ -378,8 +379,71 @@ fn a_recorder_of_small_messages_killed_loses_at_most_the_last_second() {
         String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr)
     );
+    // The recorder stamps each message with CLOCK_MONOTONIC as it writes it: the newest
+    // one kept is at most about a second (the flush period, one tick, a slow wake-up on
+    // a loaded machine) older than the kill. Without the flush nothing is kept at all.
+    let buf = std::fs::read(&rec).unwrap();
+    let newest = mcap::MessageStream::new(&buf)
+        .unwrap()
+        .map(|m| m.unwrap().log_time)
+        .max()
+        .unwrap();
+    let lost_ms = killed_ns.saturating_sub(newest) / 1_000_000;
+    assert!(
+        lost_ms < 2500,
+        "the last {lost_ms} ms before the kill were lost"
+    );
+}
+
+fn monotonic_ns() -> u64 {
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes the timespec it is given.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut t) };
+    t.tv_sec as u64 * 1_000_000_000 + t.tv_nsec as u64
+}
+
+/// The recorder's file is written by a thread of its own: a disk that stalls for 1.5 s
+/// (writeback, another recording on the same disk) must not keep the recorder from
+/// taking frames off the bus, where the camera would reuse their samples. Every pair
+/// comes through, none missed; the stall is taken up by the recorder's memory.
+#[test]
+fn a_disk_that_stalls_loses_no_frame_of_the_recording() {
+    let d = Domain::new("recstall");
+    let rec = d.dir.join("stall.mcap");
+    let cfg = d.repo_run_config("record-sim.toml", |t| {
+        t.replace(
+            r#""--duration", "{seconds}""#,
+            r#""--duration", "{seconds}", "--inject-disk-stall-ms", "1500""#,
+        )
+    });
+    let out_var = format!("out={}", rec.display());
+    let log = grasp_run_ok(
+        &[
+            cfg.to_str().unwrap(),
+            "--var",
+            &out_var,
+            "--var",
+            "seconds=4",
+        ],
+        "recording with a stalled disk",
+        Duration::from_secs(120),
+    );
+    assert!(!log.contains("dropped"), "{log}");
     let msgs = raw_messages(&rec);
-    let heads = msgs.get(topics::HEAD_STATE).map_or(0, |v| v.len());
-    // 3.5 s at 30 Hz recorded; at most about a second of it may be lost.
-    assert!(heads >= 45, "{heads} head states kept of ~105");
+    for cam in [topics::CAMERA_LEFT, topics::CAMERA_RIGHT] {
+        let seqs: Vec<u64> = msgs[cam]
+            .iter()
+            .map(|b| pod::<messages::FrameHeader>(b).seq)
+            .collect();
+        assert!(seqs.len() >= 60, "{cam}: {} frames in 4 s", seqs.len());
+        let missing: Vec<u64> = seqs
+            .windows(2)
+            .filter(|w| w[1] != w[0] + 1)
+            .map(|w| w[0])
+            .collect();
+        assert!(missing.is_empty(), "{cam}: gaps after {missing:?}\n{log}");
+    }
 }

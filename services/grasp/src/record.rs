@@ -33,6 +33,16 @@ pub struct RecordArgs {
     /// Replace OUT if it exists.
     #[arg(long)]
     pub force: bool,
+    /// Memory (MiB) for messages taken off the bus and not yet on disk. The writer runs
+    /// on a thread of its own, so a disk that stalls (writeback, another recording) does
+    /// not stop the recorder from taking frames off the bus; past this, messages are
+    /// dropped, counted and named at the end. 128 MiB: over two seconds of both cameras.
+    #[arg(long, default_value_t = 128)]
+    pub buffer_mib: u64,
+    /// Fault injection: the writer thread stalls this long once, a second into the
+    /// recording, as a disk in writeback does (the fixture of the slow-disk test).
+    #[arg(long, hide = true)]
+    pub inject_disk_stall_ms: Option<u64>,
     /// Camera config with the head's `[head]` table (e.g. config/camera.toml): adds
     /// world → camera_left / camera_right to /tf from each head state.
     #[arg(long)]
@@ -178,11 +188,27 @@ impl Sink {
     }
 
     pub fn write_message<T: Recordable>(&mut self, topic: &'static str, m: &T) -> Result<()> {
-        let now = bus::monotonic_ns();
-        let raw = mcapfmt::bytes_of(m);
+        self.write_raw(
+            topic,
+            m.seq(),
+            bus::monotonic_ns(),
+            m.time_ns(),
+            mcapfmt::bytes_of(m),
+        )
+    }
+
+    /// A message as its bytes, read off the bus at `now` (the log time).
+    fn write_raw(
+        &mut self,
+        topic: &'static str,
+        seq: u64,
+        now: u64,
+        time_ns: u64,
+        raw: &[u8],
+    ) -> Result<()> {
         let id = self.raw[topic];
         self.w
-            .write_to_known_channel(&Self::header(id, m.seq(), now, m.time_ns()), raw)?;
+            .write_to_known_channel(&Self::header(id, seq, now, time_ns), raw)?;
         let tf = match (&self.head, topic) {
             (Some(h), topics::HEAD_STATE) => mcapfmt::camera_transforms(h, raw),
             _ => mcapfmt::transforms(topic, raw),
@@ -190,36 +216,33 @@ impl Sink {
         if let (Some(tf_id), Some(tf)) = (self.tf, tf) {
             self.buf.clear();
             tf.encode(&mut self.buf)?;
-            self.w.write_to_known_channel(
-                &Self::header(tf_id, m.seq(), now, m.time_ns()),
-                &self.buf,
-            )?;
+            self.w
+                .write_to_known_channel(&Self::header(tf_id, seq, now, time_ns), &self.buf)?;
         }
         if let (Some(ids), Some(head), topics::HEAD_STATE) = (self.calibration, &self.head, topic) {
             for (id, (cam, name)) in ids.into_iter().zip([
                 (geometry::CameraId::Left, "camera_left"),
                 (geometry::CameraId::Right, "camera_right"),
             ]) {
-                let c = mcapfmt::calibration(head, cam, name, m.time_ns());
+                let c = mcapfmt::calibration(head, cam, name, time_ns);
                 self.buf.clear();
                 c.encode(&mut self.buf)?;
-                self.w.write_to_known_channel(
-                    &Self::header(id, m.seq(), now, m.time_ns()),
-                    &self.buf,
-                )?;
+                self.w
+                    .write_to_known_channel(&Self::header(id, seq, now, time_ns), &self.buf)?;
             }
         }
-        self.count(topic, m.seq());
+        self.count(topic, seq);
         Ok(())
     }
 
-    pub fn write_frame(
+    /// An image read off the bus at `now` (the log time).
+    fn write_frame(
         &mut self,
         topic: &'static str,
         h: &messages::FrameHeader,
         pixels: &[u8],
+        now: u64,
     ) -> Result<()> {
-        let now = bus::monotonic_ns();
         let id = self.raw[topic];
         self.w.write_to_known_channel(
             &Self::header(id, h.seq, now, h.capture_ns),
@@ -254,12 +277,123 @@ impl Sink {
         self.w.finish()?;
         Ok(())
     }
+
+    fn write_entry(&mut self, e: &Entry) -> Result<()> {
+        match e {
+            Entry::Message {
+                topic,
+                seq,
+                log_ns,
+                time_ns,
+                raw,
+            } => self.write_raw(topic, *seq, *log_ns, *time_ns, raw),
+            Entry::Frame {
+                topic,
+                header,
+                log_ns,
+                pixels,
+            } => self.write_frame(topic, header, pixels, *log_ns),
+        }
+    }
+}
+
+/// A message taken off the bus (at `log_ns`), on its way to the writer thread.
+enum Entry {
+    Message {
+        topic: &'static str,
+        seq: u64,
+        log_ns: u64,
+        time_ns: u64,
+        raw: Vec<u8>,
+    },
+    Frame {
+        topic: &'static str,
+        header: messages::FrameHeader,
+        log_ns: u64,
+        pixels: Vec<u8>,
+    },
+}
+
+impl Entry {
+    /// What it holds in memory, for the spool's budget.
+    fn bytes(&self) -> usize {
+        64 + match self {
+            Entry::Message { raw, .. } => raw.len(),
+            Entry::Frame { pixels, .. } => pixels.len(),
+        }
+    }
+}
+
+/// The loop's side of the writer thread: messages go in as they are read off the bus,
+/// within a memory budget; past it they are dropped and counted, never waited for (a
+/// wait would leave them to be overwritten in shared memory, uncounted).
+struct Spool {
+    tx: crossbeam_channel::Sender<Entry>,
+    in_flight: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+    budget: usize,
+    dropped: BTreeMap<&'static str, u64>,
+}
+
+/// The writer thread is gone (it failed: its error is in its join).
+struct WriterGone;
+
+impl Spool {
+    fn push(&mut self, e: Entry) -> std::result::Result<(), WriterGone> {
+        use std::sync::atomic::Ordering::Relaxed;
+        let n = e.bytes();
+        if self.in_flight.load(Relaxed) + n > self.budget {
+            let topic = match &e {
+                Entry::Message { topic, .. } | Entry::Frame { topic, .. } => *topic,
+            };
+            let d = self.dropped.entry(topic).or_default();
+            *d += 1;
+            if d.is_power_of_two() {
+                tracing::warn!(
+                    topic,
+                    dropped = *d,
+                    budget_mib = self.budget >> 20,
+                    "the disk is not keeping up: dropping messages (--buffer-mib)"
+                );
+            }
+            return Ok(());
+        }
+        self.in_flight.fetch_add(n, Relaxed);
+        self.tx.send(e).map_err(|_| WriterGone)
+    }
+}
+
+/// The writer thread: everything the spool hands over goes into the file, which gets
+/// what was written at least every [`FLUSH_EVERY`]; ends with the sink, unfinished,
+/// once the spool is dropped and drained.
+fn write_all(
+    mut sink: Sink,
+    rx: crossbeam_channel::Receiver<Entry>,
+    in_flight: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+    mut stall: Option<Duration>,
+) -> Result<Sink> {
+    let start = Instant::now();
+    loop {
+        if let Some(d) = stall.filter(|_| start.elapsed() >= Duration::from_secs(1)) {
+            std::thread::sleep(d);
+            stall = None;
+        }
+        match rx.recv_timeout(Duration::from_millis(200)) {
+            Ok(e) => {
+                sink.write_entry(&e)?;
+                in_flight.fetch_sub(e.bytes(), std::sync::atomic::Ordering::Relaxed);
+            }
+            Err(crossbeam_channel::RecvTimeoutError::Timeout) => {}
+            Err(crossbeam_channel::RecvTimeoutError::Disconnected) => return Ok(sink),
+        }
+        sink.flush_if_due()?;
+    }
 }
 
 /// One subscribed topic.
 trait Tap {
     fn listener(&self) -> &Listener<ipc::Service>;
-    fn drain(&self, sink: &mut Sink) -> Result<()>;
+    /// Moves what is pending into the spool.
+    fn drain(&self, spool: &mut Spool) -> Result<std::result::Result<(), WriterGone>>;
     /// Drops what is pending.
     fn skip(&self) -> Result<()>;
 }
@@ -273,11 +407,20 @@ impl<T: Recordable + iceoryx2::prelude::ZeroCopySend> Tap for TypedTap<T> {
     fn listener(&self) -> &Listener<ipc::Service> {
         self.sub.listener()
     }
-    fn drain(&self, sink: &mut Sink) -> Result<()> {
+    fn drain(&self, spool: &mut Spool) -> Result<std::result::Result<(), WriterGone>> {
         while let Some(m) = self.sub.receive()? {
-            sink.write_message(self.topic, &m)?;
+            let e = Entry::Message {
+                topic: self.topic,
+                seq: m.seq(),
+                log_ns: bus::monotonic_ns(),
+                time_ns: m.time_ns(),
+                raw: mcapfmt::bytes_of(&m).to_vec(),
+            };
+            if let Err(g) = spool.push(e) {
+                return Ok(Err(g));
+            }
         }
-        Ok(())
+        Ok(Ok(()))
     }
     fn skip(&self) -> Result<()> {
         while self.sub.receive()?.is_some() {}
@@ -294,11 +437,21 @@ impl Tap for FrameTap {
     fn listener(&self) -> &Listener<ipc::Service> {
         self.sub.listener()
     }
-    fn drain(&self, sink: &mut Sink) -> Result<()> {
+    fn drain(&self, spool: &mut Spool) -> Result<std::result::Result<(), WriterGone>> {
         while let Some(s) = self.sub.receive()? {
-            sink.write_frame(self.topic, s.user_header(), s.payload())?;
+            let e = Entry::Frame {
+                topic: self.topic,
+                header: *s.user_header(),
+                log_ns: bus::monotonic_ns(),
+                pixels: s.payload().to_vec(),
+            };
+            // The sample goes back to the camera at once: the copy is what waits.
+            drop(s);
+            if let Err(g) = spool.push(e) {
+                return Ok(Err(g));
+            }
         }
-        Ok(())
+        Ok(Ok(()))
     }
     fn skip(&self) -> Result<()> {
         while self.sub.receive()?.is_some() {}
@@ -379,7 +532,28 @@ pub fn run(a: &RecordArgs) -> Result<()> {
     for t in &taps {
         t.skip()?;
     }
-    let mut sink = Sink::create(&part, &topics, &a.compression, head)?;
+    if !(1..=65_536).contains(&a.buffer_mib) {
+        bail!("--buffer-mib = {}: must be 1..=65536 MiB", a.buffer_mib);
+    }
+    let sink = Sink::create(&part, &topics, &a.compression, head)?;
+    // The file is written by a thread of its own: a disk that stalls must not keep the
+    // loop from taking frames off the bus before the camera reuses their samples.
+    let (tx, rx) = crossbeam_channel::unbounded();
+    let in_flight = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let stall = a.inject_disk_stall_ms.map(Duration::from_millis);
+    let writer = {
+        let in_flight = in_flight.clone();
+        std::thread::Builder::new()
+            .name("mcap-writer".into())
+            .spawn(move || write_all(sink, rx, in_flight, stall))?
+    };
+    let mut spool = Spool {
+        tx,
+        in_flight,
+        budget: (a.buffer_mib as usize) << 20,
+        dropped: BTreeMap::new(),
+    };
+    let mut writer_gone = false;
     let control = bus.control()?;
     let start = Instant::now();
     let limit = a.duration.map(Duration::from_secs_f64);
@@ -393,9 +567,11 @@ pub fn run(a: &RecordArgs) -> Result<()> {
     let exit = lp.run(|w| -> Result<Flow> {
         if let Wake::Input(i) = w {
             let _span = tracing::trace_span!("record", input = i).entered();
-            taps[i].drain(&mut sink)?;
+            if taps[i].drain(&mut spool)?.is_err() {
+                writer_gone = true;
+                return Ok(Flow::Stop);
+            }
         }
-        sink.flush_if_due()?;
         Ok(if limit.is_some_and(|l| start.elapsed() >= l) {
             Flow::Stop
         } else {
@@ -403,16 +579,34 @@ pub fn run(a: &RecordArgs) -> Result<()> {
         })
     });
     // Whatever ended the loop, what was received so far is kept: drain and finish.
-    for t in &taps {
-        if let Err(e) = t.drain(&mut sink) {
-            tracing::warn!("last drain: {e:#}");
+    for t in taps.iter().filter(|_| !writer_gone) {
+        match t.drain(&mut spool) {
+            Ok(Ok(())) => {}
+            Ok(Err(WriterGone)) => break,
+            Err(e) => tracing::warn!("last drain: {e:#}"),
         }
     }
+    let dropped = std::mem::take(&mut spool.dropped);
+    drop(spool);
+    let sink = match writer.join() {
+        Ok(Ok(sink)) => sink,
+        // What was written is in the .part: `grasp recover` keeps it.
+        Ok(Err(e)) => {
+            return Err(e.context(format!(
+                "cannot write {} (what is in it so far: grasp recover {} OUT.mcap)",
+                part.display(),
+                part.display()
+            )));
+        }
+        Err(_) => bail!("the writer thread of {} panicked", part.display()),
+    };
     let (counts, gaps) = (sink.counts.clone(), sink.gaps.clone());
     sink.finish()
         .with_context(|| format!("cannot finish {}", part.display()))?;
-    std::fs::rename(&part, &a.out)
-        .with_context(|| format!("cannot rename {} to {}", part.display(), a.out.display()))?;
+    move_into_place(&part, &a.out)?;
+    for (t, n) in &dropped {
+        tracing::warn!(topic = t, dropped = n, "dropped: the disk did not keep up");
+    }
     let total: u64 = counts.values().sum();
     tracing::info!(
         messages = total,
@@ -429,4 +623,30 @@ pub fn run(a: &RecordArgs) -> Result<()> {
         );
     }
     exit.map(|_| ())
+}
+
+/// Gives the finished `part` its final name `out`, never replacing a file that appeared
+/// at `out` meanwhile (another recorder, a recover, a copy): a hard link fails if `out`
+/// exists, where a rename would silently replace it. On a file system without hard
+/// links, a rename after a last check. On a refusal `part` stays, whole, and is named.
+pub fn move_into_place(part: &Path, out: &Path) -> Result<()> {
+    match std::fs::hard_link(part, out) {
+        Ok(()) => std::fs::remove_file(part).with_context(|| {
+            format!(
+                "{} is in place; cannot remove {}",
+                out.display(),
+                part.display()
+            )
+        }),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => bail!(
+            "{} appeared while this file was written; not replacing it: the finished file is {}",
+            out.display(),
+            part.display()
+        ),
+        Err(_) if !out.exists() => std::fs::rename(part, out)
+            .with_context(|| format!("cannot rename {} to {}", part.display(), out.display())),
+        Err(e) => {
+            Err(e).with_context(|| format!("cannot name {} {}", part.display(), out.display()))
+        }
+    }
 }

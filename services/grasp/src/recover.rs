@@ -117,8 +117,11 @@ pub fn run(a: &RecoverArgs) -> Result<()> {
             return Err(e.context(format!("cannot recover {}", a.input.display())));
         }
     };
-    std::fs::rename(&part, &a.out)
-        .with_context(|| format!("cannot rename {} to {}", part.display(), a.out.display()))?;
+    if let Err(e) = crate::record::move_into_place(&part, &a.out) {
+        // Nothing is lost by removing it: IN still holds every message.
+        let _ = std::fs::remove_file(&part);
+        return Err(e);
+    }
     match &s.cut_at {
         Some(e) => println!(
             "{}: cut short ({e}); {} complete messages saved to {}",
