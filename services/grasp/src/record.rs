@@ -315,12 +315,14 @@ enum Entry {
 }
 
 impl Entry {
+    const OVERHEAD: usize = 64;
     /// What it holds in memory, for the spool's budget.
     fn bytes(&self) -> usize {
-        64 + match self {
-            Entry::Message { raw, .. } => raw.len(),
-            Entry::Frame { pixels, .. } => pixels.len(),
-        }
+        Self::OVERHEAD
+            + match self {
+                Entry::Message { raw, .. } => raw.len(),
+                Entry::Frame { pixels, .. } => pixels.len(),
+            }
     }
 }
 
@@ -330,6 +332,8 @@ impl Entry {
 struct Spool {
     tx: crossbeam_channel::Sender<Entry>,
     in_flight: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+    /// Set by the writer thread when it fails: its error is in its join.
+    failed: std::sync::Arc<std::sync::atomic::AtomicBool>,
     budget: usize,
     dropped: BTreeMap<&'static str, u64>,
 }
@@ -338,26 +342,34 @@ struct Spool {
 struct WriterGone;
 
 impl Spool {
-    fn push(&mut self, e: Entry) -> std::result::Result<(), WriterGone> {
+    /// Whether a message of `bytes` fits the budget, asked before it is copied; a
+    /// refusal is counted. One message is always taken while nothing is in flight, so a
+    /// budget smaller than a frame slows the recording down instead of emptying it.
+    fn admit(&mut self, topic: &'static str, bytes: usize) -> Result<bool, WriterGone> {
         use std::sync::atomic::Ordering::Relaxed;
-        let n = e.bytes();
-        if self.in_flight.load(Relaxed) + n > self.budget {
-            let topic = match &e {
-                Entry::Message { topic, .. } | Entry::Frame { topic, .. } => *topic,
-            };
-            let d = self.dropped.entry(topic).or_default();
-            *d += 1;
-            if d.is_power_of_two() {
-                tracing::warn!(
-                    topic,
-                    dropped = *d,
-                    budget_mib = self.budget >> 20,
-                    "the disk is not keeping up: dropping messages (--buffer-mib)"
-                );
-            }
-            return Ok(());
+        if self.failed.load(Relaxed) {
+            return Err(WriterGone);
         }
-        self.in_flight.fetch_add(n, Relaxed);
+        let held = self.in_flight.load(Relaxed);
+        if held == 0 || held + Entry::OVERHEAD + bytes <= self.budget {
+            return Ok(true);
+        }
+        let d = self.dropped.entry(topic).or_default();
+        *d += 1;
+        if d.is_power_of_two() {
+            tracing::warn!(
+                topic,
+                dropped = *d,
+                budget_mib = self.budget >> 20,
+                "the disk is not keeping up: dropping messages (--buffer-mib)"
+            );
+        }
+        Ok(false)
+    }
+
+    fn send(&mut self, e: Entry) -> Result<(), WriterGone> {
+        self.in_flight
+            .fetch_add(e.bytes(), std::sync::atomic::Ordering::Relaxed);
         self.tx.send(e).map_err(|_| WriterGone)
     }
 }
@@ -374,6 +386,7 @@ fn write_all(
     let start = Instant::now();
     loop {
         if let Some(d) = stall.filter(|_| start.elapsed() >= Duration::from_secs(1)) {
+            tracing::warn!(ms = d.as_millis() as u64, "injected disk stall");
             std::thread::sleep(d);
             stall = None;
         }
@@ -409,14 +422,21 @@ impl<T: Recordable + iceoryx2::prelude::ZeroCopySend> Tap for TypedTap<T> {
     }
     fn drain(&self, spool: &mut Spool) -> Result<std::result::Result<(), WriterGone>> {
         while let Some(m) = self.sub.receive()? {
+            let log_ns = bus::monotonic_ns();
+            let raw = mcapfmt::bytes_of(&m);
+            match spool.admit(self.topic, raw.len()) {
+                Err(g) => return Ok(Err(g)),
+                Ok(false) => continue,
+                Ok(true) => {}
+            }
             let e = Entry::Message {
                 topic: self.topic,
                 seq: m.seq(),
-                log_ns: bus::monotonic_ns(),
+                log_ns,
                 time_ns: m.time_ns(),
-                raw: mcapfmt::bytes_of(&m).to_vec(),
+                raw: raw.to_vec(),
             };
-            if let Err(g) = spool.push(e) {
+            if let Err(g) = spool.send(e) {
                 return Ok(Err(g));
             }
         }
@@ -439,15 +459,21 @@ impl Tap for FrameTap {
     }
     fn drain(&self, spool: &mut Spool) -> Result<std::result::Result<(), WriterGone>> {
         while let Some(s) = self.sub.receive()? {
+            let log_ns = bus::monotonic_ns();
+            match spool.admit(self.topic, s.payload().len()) {
+                Err(g) => return Ok(Err(g)),
+                Ok(false) => continue,
+                Ok(true) => {}
+            }
             let e = Entry::Frame {
                 topic: self.topic,
                 header: *s.user_header(),
-                log_ns: bus::monotonic_ns(),
+                log_ns,
                 pixels: s.payload().to_vec(),
             };
             // The sample goes back to the camera at once: the copy is what waits.
             drop(s);
-            if let Err(g) = spool.push(e) {
+            if let Err(g) = spool.send(e) {
                 return Ok(Err(g));
             }
         }
@@ -513,6 +539,9 @@ pub fn check(
     {
         bail!("--duration = {d}: must be a positive number of seconds");
     }
+    if !(1..=65_536).contains(&a.buffer_mib) {
+        bail!("--buffer-mib = {}: must be 1..=65536 MiB", a.buffer_mib);
+    }
     let mut part = a.out.clone().into_os_string();
     part.push(".part");
     Ok((topics, PathBuf::from(part), head))
@@ -532,29 +561,36 @@ pub fn run(a: &RecordArgs) -> Result<()> {
     for t in &taps {
         t.skip()?;
     }
-    if !(1..=65_536).contains(&a.buffer_mib) {
-        bail!("--buffer-mib = {}: must be 1..=65536 MiB", a.buffer_mib);
-    }
+    // Everything that can fail before the file exists: a failure after it would leave a
+    // `.part` that blocks the next recording.
+    let control = bus.control()?;
     let sink = Sink::create(&part, &topics, &a.compression, head)?;
     // The file is written by a thread of its own: a disk that stalls must not keep the
     // loop from taking frames off the bus before the camera reuses their samples.
     let (tx, rx) = crossbeam_channel::unbounded();
     let in_flight = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let failed = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let stall = a.inject_disk_stall_ms.map(Duration::from_millis);
     let writer = {
-        let in_flight = in_flight.clone();
+        let (in_flight, failed) = (in_flight.clone(), failed.clone());
         std::thread::Builder::new()
             .name("mcap-writer".into())
-            .spawn(move || write_all(sink, rx, in_flight, stall))?
+            .spawn(move || {
+                let r = write_all(sink, rx, in_flight, stall);
+                if r.is_err() {
+                    failed.store(true, std::sync::atomic::Ordering::Relaxed);
+                }
+                r
+            })?
     };
     let mut spool = Spool {
         tx,
         in_flight,
+        failed,
         budget: (a.buffer_mib as usize) << 20,
         dropped: BTreeMap::new(),
     };
     let mut writer_gone = false;
-    let control = bus.control()?;
     let start = Instant::now();
     let limit = a.duration.map(Duration::from_secs_f64);
     let mut lp = EventLoop::new()
@@ -572,6 +608,12 @@ pub fn run(a: &RecordArgs) -> Result<()> {
                 return Ok(Flow::Stop);
             }
         }
+        // A writer that failed while every message was being dropped for the budget
+        // would not be noticed by a send: the tick looks.
+        if spool.failed.load(std::sync::atomic::Ordering::Relaxed) {
+            writer_gone = true;
+            return Ok(Flow::Stop);
+        }
         Ok(if limit.is_some_and(|l| start.elapsed() >= l) {
             Flow::Stop
         } else {
@@ -588,6 +630,10 @@ pub fn run(a: &RecordArgs) -> Result<()> {
     }
     let dropped = std::mem::take(&mut spool.dropped);
     drop(spool);
+    // Named before the wait for the disk: a stop that ends in SIGKILL still says it.
+    for (t, n) in &dropped {
+        tracing::warn!(topic = t, dropped = n, "dropped: the disk did not keep up");
+    }
     let sink = match writer.join() {
         Ok(Ok(sink)) => sink,
         // What was written is in the .part: `grasp recover` keeps it.
@@ -603,10 +649,8 @@ pub fn run(a: &RecordArgs) -> Result<()> {
     let (counts, gaps) = (sink.counts.clone(), sink.gaps.clone());
     sink.finish()
         .with_context(|| format!("cannot finish {}", part.display()))?;
-    move_into_place(&part, &a.out)?;
-    for (t, n) in &dropped {
-        tracing::warn!(topic = t, dropped = n, "dropped: the disk did not keep up");
-    }
+    move_into_place(&part, &a.out, a.force)
+        .with_context(|| format!("the finished recording stays in {}", part.display()))?;
     let total: u64 = counts.values().sum();
     tracing::info!(
         messages = total,
@@ -625,11 +669,23 @@ pub fn run(a: &RecordArgs) -> Result<()> {
     exit.map(|_| ())
 }
 
-/// Gives the finished `part` its final name `out`, never replacing a file that appeared
-/// at `out` meanwhile (another recorder, a recover, a copy): a hard link fails if `out`
-/// exists, where a rename would silently replace it. On a file system without hard
-/// links, a rename after a last check. On a refusal `part` stays, whole, and is named.
-pub fn move_into_place(part: &Path, out: &Path) -> Result<()> {
+/// Gives the finished `part` its final name `out`. Unless `replace` (`--force`), never
+/// over a file that appeared at `out` meanwhile (another recorder, a recover, a copy):
+/// an atomic rename that refuses an existing target (`RENAME_NOREPLACE`); where the
+/// file system has none, a hard link, which fails on an existing target too; where it
+/// has neither (FAT, some FUSE), a rename after a last check.
+pub fn move_into_place(part: &Path, out: &Path, replace: bool) -> Result<()> {
+    let named = || format!("cannot name {} {}", part.display(), out.display());
+    if replace {
+        return std::fs::rename(part, out).with_context(named);
+    }
+    let exists = || anyhow::anyhow!("{} appeared meanwhile; not replacing it", out.display());
+    match rename_noreplace(part, out) {
+        Ok(()) => return Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => return Err(exists()),
+        Err(e) if matches!(e.raw_os_error(), Some(libc::EINVAL | libc::ENOSYS)) => {}
+        Err(e) => return Err(e).with_context(named),
+    }
     match std::fs::hard_link(part, out) {
         Ok(()) => std::fs::remove_file(part).with_context(|| {
             format!(
@@ -638,15 +694,69 @@ pub fn move_into_place(part: &Path, out: &Path) -> Result<()> {
                 part.display()
             )
         }),
-        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => bail!(
-            "{} appeared while this file was written; not replacing it: the finished file is {}",
-            out.display(),
-            part.display()
-        ),
-        Err(_) if !out.exists() => std::fs::rename(part, out)
-            .with_context(|| format!("cannot rename {} to {}", part.display(), out.display())),
-        Err(e) => {
-            Err(e).with_context(|| format!("cannot name {} {}", part.display(), out.display()))
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Err(exists()),
+        Err(e)
+            if matches!(
+                e.kind(),
+                std::io::ErrorKind::PermissionDenied | std::io::ErrorKind::Unsupported
+            ) =>
+        {
+            if out.exists() {
+                return Err(exists());
+            }
+            std::fs::rename(part, out).with_context(named)
         }
+        Err(e) => Err(e).with_context(named),
+    }
+}
+
+fn rename_noreplace(from: &Path, to: &Path) -> std::io::Result<()> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = |p: &Path| {
+        std::ffi::CString::new(p.as_os_str().as_bytes())
+            .map_err(|_| std::io::Error::from(std::io::ErrorKind::InvalidInput))
+    };
+    let (f, t) = (c(from)?, c(to)?);
+    // SAFETY: two valid NUL-terminated paths; renameat2 reads them and nothing else.
+    let r = unsafe {
+        libc::renameat2(
+            libc::AT_FDCWD,
+            f.as_ptr(),
+            libc::AT_FDCWD,
+            t.as_ptr(),
+            libc::RENAME_NOREPLACE,
+        )
+    };
+    if r == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_final_name_never_replaces_a_file_unless_told_to() {
+        let dir = std::env::temp_dir().join(format!("sg-move-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let (part, out) = (dir.join("r.mcap.part"), dir.join("r.mcap"));
+        std::fs::write(&part, b"new").unwrap();
+        move_into_place(&part, &out, false).unwrap();
+        assert_eq!(std::fs::read(&out).unwrap(), b"new");
+        assert!(!part.exists());
+        // A file that appeared at OUT meanwhile is kept, and so is the finished part.
+        std::fs::write(&part, b"newer").unwrap();
+        let e = format!("{:#}", move_into_place(&part, &out, false).unwrap_err());
+        assert!(e.contains("appeared meanwhile"), "{e}");
+        assert_eq!(std::fs::read(&out).unwrap(), b"new");
+        assert_eq!(std::fs::read(&part).unwrap(), b"newer");
+        // --force: replaced.
+        move_into_place(&part, &out, true).unwrap();
+        assert_eq!(std::fs::read(&out).unwrap(), b"newer");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -117,10 +117,10 @@ pub fn run(a: &RecoverArgs) -> Result<()> {
             return Err(e.context(format!("cannot recover {}", a.input.display())));
         }
     };
-    if let Err(e) = crate::record::move_into_place(&part, &a.out) {
+    if let Err(e) = crate::record::move_into_place(&part, &a.out, false) {
         // Nothing is lost by removing it: IN still holds every message.
         let _ = std::fs::remove_file(&part);
-        return Err(e);
+        return Err(e.context(format!("{} is unchanged", a.input.display())));
     }
     match &s.cut_at {
         Some(e) => println!(

@@ -126,7 +126,10 @@ fn load(path: &Path, want: &[&'static Topic], go_on: &mut dyn FnMut() -> bool) -
     // `read`: the complete messages before this one.
     for (read, m) in stream.enumerate() {
         if !go_on() {
-            bail!("{}: reading stopped by a signal", path.display());
+            bail!(
+                "{}: reading stopped (a stop request or a signal)",
+                path.display()
+            );
         }
         let m = match m {
             Ok(m) => m,
@@ -526,8 +529,16 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
     // The bus first: its signal handlers and the heartbeat cover the reading too.
     let bus = Bus::open(&a.bus.options(), &format!("replay-{}", std::process::id()))?;
     let control = bus.control()?;
+    let mut looked = Instant::now();
     let loaded = load(&a.input, &want, &mut || {
         control.beat();
+        // The stop event costs a system call to look at: ten times a second is enough.
+        if looked.elapsed() >= Duration::from_millis(100) {
+            looked = Instant::now();
+            if control.stop_requested() {
+                return false;
+            }
+        }
         !bus::termination_requested()
     })?;
     if loaded.items.is_empty() {

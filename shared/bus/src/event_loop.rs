@@ -298,7 +298,7 @@ pub struct Waiter<'w, 'l> {
 
 /// Drains the supervisor's control channel; true if it asked for a stop. A failed read
 /// only means no event was read: the next notification wakes the loop again.
-fn read_stop(control: &Listener<ipc::Service>) -> bool {
+pub(crate) fn read_stop(control: &Listener<ipc::Service>) -> bool {
     let mut stop = false;
     let _ = control.try_wait(|a| stop |= a.id == EventId::new(messages::CONTROL_EVENT_STOP));
     stop

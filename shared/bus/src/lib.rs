@@ -340,6 +340,12 @@ impl Control {
             hb.beat_if_due(std::time::Instant::now());
         }
     }
+
+    /// Whether the supervisor asked for a stop since the last look (non-blocking), for
+    /// the same long work before a loop; the loop's waits see it themselves.
+    pub fn stop_requested(&self) -> bool {
+        event_loop::read_stop(&self.listener)
+    }
 }
 
 #[cfg(test)]
