@@ -251,17 +251,7 @@ fn a_recorder_killed_mid_recording_leaves_a_part_that_recover_makes_whole() {
     let d = Domain::new("recover");
     let rec = d.dir.join("killed.mcap");
     let part = d.dir.join("killed.mcap.part");
-    let cfg = d.repo_run_config("record-sim.toml", |t| t);
-    let out_var = format!("out={}", rec.display());
-    let mut run = Run::grasp([
-        "run",
-        cfg.to_str().unwrap(),
-        "--var",
-        &out_var,
-        "--var",
-        "seconds=60",
-    ]);
-    let recorder = run.started_pid("record", 0);
+    let (mut run, recorder) = record_for_a_minute(&d, &rec, |t| t);
     // Several chunks on disk (a pair is ~1.8 MB): then the kill.
     let end = std::time::Instant::now() + Duration::from_secs(60);
     while std::fs::metadata(&part).map_or(0, |m| m.len()) < 24 << 20 {
@@ -294,13 +284,7 @@ fn a_recorder_killed_mid_recording_leaves_a_part_that_recover_makes_whole() {
         "{err}"
     );
 
-    let recover = |out: &Path| {
-        std::process::Command::new(bin("grasp"))
-            .args(["recover", part.to_str().unwrap(), out.to_str().unwrap()])
-            .output()
-            .unwrap()
-    };
-    let o = recover(&rec);
+    let o = recover(&part, &rec);
     let (stdout, stderr) = (
         String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr),
@@ -335,7 +319,7 @@ fn a_recorder_killed_mid_recording_leaves_a_part_that_recover_makes_whole() {
     assert!(st.success(), "{out}\n{err}");
 
     // A second recover never replaces the first one's file.
-    let o = recover(&rec);
+    let o = recover(&part, &rec);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("exists"));
     assert_eq!(std::fs::read(&rec).unwrap(), whole);
@@ -349,32 +333,19 @@ fn a_recorder_of_small_messages_killed_loses_at_most_the_last_second() {
     let d = Domain::new("recsmall");
     let rec = d.dir.join("small.mcap");
     let part = d.dir.join("small.mcap.part");
-    let cfg = d.repo_run_config("record-sim.toml", |t| {
+    let (mut run, recorder) = record_for_a_minute(&d, &rec, |t| {
         t.replace(
             r#""--duration", "{seconds}""#,
             r#""--duration", "{seconds}", "--topics", "head/state,arm/state""#,
         )
     });
-    let out_var = format!("out={}", rec.display());
-    let mut run = Run::grasp([
-        "run",
-        cfg.to_str().unwrap(),
-        "--var",
-        &out_var,
-        "--var",
-        "seconds=60",
-    ]);
-    let recorder = run.started_pid("record", 0);
     run.wait_line("recording", 0, Duration::from_secs(30));
     std::thread::sleep(Duration::from_millis(3500));
     let killed_ns = monotonic_ns();
     kill9(recorder);
     run.wait(Duration::from_secs(30));
     assert!(part.is_file() && !rec.exists());
-    let o = std::process::Command::new(bin("grasp"))
-        .args(["recover", part.to_str().unwrap(), rec.to_str().unwrap()])
-        .output()
-        .unwrap();
+    let o = recover(&part, &rec);
     assert!(
         o.status.success(),
         "{}\n{}",
@@ -450,4 +421,28 @@ fn a_disk_that_stalls_loses_no_frame_of_the_recording() {
         let missing: u64 = seqs.windows(2).map(|w| w[1] - w[0] - 1).sum();
         assert!(missing <= 10, "{cam}: {missing} frames missing\n{log}");
     }
+}
+
+/// `grasp run config/record-sim.toml` recording into `rec` for a minute (the test kills
+/// the recorder long before), its config edited by `edit`; with the recorder's pid.
+fn record_for_a_minute(d: &Domain, rec: &Path, edit: impl Fn(String) -> String) -> (Run, i32) {
+    let cfg = d.repo_run_config("record-sim.toml", edit);
+    let out_var = format!("out={}", rec.display());
+    let run = Run::grasp([
+        "run",
+        cfg.to_str().unwrap(),
+        "--var",
+        &out_var,
+        "--var",
+        "seconds=60",
+    ]);
+    let pid = run.started_pid("record", 0);
+    (run, pid)
+}
+
+fn recover(part: &Path, out: &Path) -> std::process::Output {
+    std::process::Command::new(bin("grasp"))
+        .args(["recover", part.to_str().unwrap(), out.to_str().unwrap()])
+        .output()
+        .unwrap()
 }
