@@ -69,6 +69,15 @@ pub fn bytes_of<T: Recordable>(v: &T) -> &[u8] {
     unsafe { std::slice::from_raw_parts((v as *const T).cast::<u8>(), size_of::<T>()) }
 }
 
+/// Refuses a file that is not MCAP before the reader sees it: the reader would call it
+/// a damaged recording.
+pub fn check_magic(buf: &[u8]) -> Result<()> {
+    if !buf.starts_with(mcap::MAGIC) {
+        bail!("not an MCAP file (it does not start with MCAP's magic bytes)");
+    }
+    Ok(())
+}
+
 /// Reads a recorded message back; the length must be exactly the type's.
 pub fn read<T: Recordable>(bytes: &[u8], topic: &str) -> Result<T> {
     if bytes.len() != size_of::<T>() {

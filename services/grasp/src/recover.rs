@@ -42,9 +42,7 @@ impl Salvaged {
 /// Copies every message of `buf` that reads whole into `w`, in file order, with its
 /// channel and schema, up to the first record that does not read.
 pub fn salvage<W: Write + Seek>(buf: &[u8], w: &mut mcap::Writer<W>) -> Result<Salvaged> {
-    if !buf.starts_with(mcap::MAGIC) {
-        bail!("not an MCAP file (it does not start with MCAP's magic bytes)");
-    }
+    crate::mcapfmt::check_magic(buf)?;
     let mut out = Salvaged::default();
     for m in mcap::MessageStream::new(buf)? {
         match m {

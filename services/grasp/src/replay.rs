@@ -110,13 +110,7 @@ pub struct Loaded {
 /// and stop when asked; reading stops when it returns false.
 fn load(path: &Path, want: &[&'static Topic], go_on: &mut dyn FnMut() -> bool) -> Result<Loaded> {
     let buf = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    // The reader would call any other file a damaged recording.
-    if !buf.starts_with(b"\x89MCAP0\r\n") {
-        bail!(
-            "{} is not an MCAP file (it does not start with MCAP's magic bytes)",
-            path.display()
-        );
-    }
+    mcapfmt::check_magic(&buf).with_context(|| path.display().to_string())?;
     let stream = mcap::MessageStream::new(&buf)
         .with_context(|| format!("{} is not an MCAP file", path.display()))?;
     let mut items = Vec::new();
