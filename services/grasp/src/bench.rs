@@ -343,7 +343,7 @@ fn wait_ack(acks: &bus::Subscriber<Stamp>, seq: u64) -> Result<u64> {
         if left.as_micros() == 0 {
             bail!("no acknowledgement for message {seq} within {ACK_TIMEOUT:?}");
         }
-        let _ = acks.listener().timed_wait(|_| {}, left);
+        acks.listener().wait(left)?;
     }
 }
 
@@ -435,10 +435,7 @@ pub fn peer(a: &PeerArgs) -> Result<()> {
                 }
                 // Measurement only: the receiver is killed when the bench ends.
                 "listener" => loop {
-                    frames
-                        .listener()
-                        .blocking_wait(|_| {})
-                        .map_err(|e| anyhow::anyhow!("listener wait: {e:?}"))?;
+                    frames.listener().wait_forever()?;
                     answer()?;
                 },
                 w => bail!("--wait {w:?}: expected waitset or listener"),

@@ -95,13 +95,8 @@ pub fn read<T: Recordable>(bytes: &[u8], topic: &str) -> Result<T> {
 
 /// The type name and size a raw channel's schema declares for a topic's kind.
 pub fn raw_type(kind: Kind) -> (&'static str, usize) {
-    fn of<T: iceoryx2::prelude::ZeroCopySend>() -> (&'static str, usize) {
-        // SAFETY: only reads the name the type declares with `#[type_name]`; the layout
-        // promise is the messages crate's.
-        (
-            unsafe { <T as iceoryx2::prelude::ZeroCopySend>::type_name() },
-            std::mem::size_of::<T>(),
-        )
+    fn of<T: bus::Payload>() -> (&'static str, usize) {
+        (bus::type_name::<T>(), std::mem::size_of::<T>())
     }
     messages::with_kind_type!(kind, frame => of::<FrameHeader>(), T => of::<T>())
 }

@@ -70,7 +70,7 @@ pub fn run(bus: &Bus, a: &ProfileArgs, duration: Duration) -> Result<()> {
     let mut watches: BTreeMap<i32, CpuWatch> = BTreeMap::new();
     let me = std::process::id() as i32;
     let sample = |watches: &mut BTreeMap<i32, CpuWatch>| -> Result<()> {
-        for n in bus::list_nodes(bus.config())? {
+        for n in bus::list_nodes(bus.domain())? {
             let Some(pid) = n.pid.filter(|p| n.alive && *p != me) else {
                 continue;
             };

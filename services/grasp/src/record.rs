@@ -7,8 +7,6 @@ use crate::mcapfmt::{self, Recordable};
 use anyhow::{Context, Result, bail};
 use bus::{Bus, EventLoop, Flow, Wake};
 use foxglove::Encode;
-use iceoryx2::port::listener::Listener;
-use iceoryx2::prelude::ipc;
 use messages::topics::{self, Kind, Topic};
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
@@ -404,20 +402,20 @@ fn write_all(
 
 /// One subscribed topic.
 trait Tap {
-    fn listener(&self) -> &Listener<ipc::Service>;
+    fn listener(&self) -> &bus::Listener;
     /// Moves what is pending into the spool.
     fn drain(&self, spool: &mut Spool) -> Result<std::result::Result<(), WriterGone>>;
     /// Drops what is pending.
     fn skip(&self) -> Result<()>;
 }
 
-struct TypedTap<T: Recordable + iceoryx2::prelude::ZeroCopySend> {
+struct TypedTap<T: Recordable + bus::Payload> {
     sub: bus::Subscriber<T>,
     topic: &'static str,
 }
 
-impl<T: Recordable + iceoryx2::prelude::ZeroCopySend> Tap for TypedTap<T> {
-    fn listener(&self) -> &Listener<ipc::Service> {
+impl<T: Recordable + bus::Payload> Tap for TypedTap<T> {
+    fn listener(&self) -> &bus::Listener {
         self.sub.listener()
     }
     fn drain(&self, spool: &mut Spool) -> Result<std::result::Result<(), WriterGone>> {
@@ -454,7 +452,7 @@ struct FrameTap {
 }
 
 impl Tap for FrameTap {
-    fn listener(&self) -> &Listener<ipc::Service> {
+    fn listener(&self) -> &bus::Listener {
         self.sub.listener()
     }
     fn drain(&self, spool: &mut Spool) -> Result<std::result::Result<(), WriterGone>> {

@@ -286,12 +286,12 @@ trait RawPub {
     fn send(&self, raw: &[u8], now: u64, seq_offset: u64) -> Result<()>;
 }
 
-struct TypedPub<T: mcapfmt::Recordable + iceoryx2::prelude::ZeroCopySend> {
+struct TypedPub<T: mcapfmt::Recordable + bus::Payload> {
     p: bus::Publisher<T>,
     topic: &'static str,
 }
 
-impl<T: mcapfmt::Recordable + iceoryx2::prelude::ZeroCopySend + Restamp> RawPub for TypedPub<T> {
+impl<T: mcapfmt::Recordable + bus::Payload + Restamp> RawPub for TypedPub<T> {
     fn send(&self, raw: &[u8], now: u64, seq_offset: u64) -> Result<()> {
         let mut v: T = mcapfmt::read(raw, self.topic)?;
         v.restamp(now, seq_offset);
@@ -350,19 +350,19 @@ fn typed_pub(bus: &Bus, t: &'static Topic) -> Result<Box<dyn RawPub>> {
 
 /// One `--wait-for` topic: a subscriber whose messages name the frame they answer.
 trait AnswerTap {
-    fn listener(&self) -> &iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>;
+    fn listener(&self) -> &bus::Listener;
     /// Reads what arrived (recording it in `sink`); returns the newest frame sequence.
     fn drain(&self, sink: Option<&mut crate::record::Sink>) -> Result<Option<u64>>;
 }
 
-struct Tap<T: mcapfmt::Recordable + iceoryx2::prelude::ZeroCopySend> {
+struct Tap<T: mcapfmt::Recordable + bus::Payload> {
     sub: bus::Subscriber<T>,
     topic: &'static str,
     frame_seq: fn(&T) -> u64,
 }
 
-impl<T: mcapfmt::Recordable + iceoryx2::prelude::ZeroCopySend> AnswerTap for Tap<T> {
-    fn listener(&self) -> &iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service> {
+impl<T: mcapfmt::Recordable + bus::Payload> AnswerTap for Tap<T> {
+    fn listener(&self) -> &bus::Listener {
         self.sub.listener()
     }
     fn drain(&self, mut sink: Option<&mut crate::record::Sink>) -> Result<Option<u64>> {

@@ -519,7 +519,7 @@ impl Drop for HealthWatch {
 /// supervisor wakes at most ~10 times a second however many children beat.
 const HEALTH_BATCH: Duration = Duration::from_millis(100);
 
-fn watch_health(icfg: &bus::iceoryx2::config::Config, tx: Sender<Event>) -> Result<HealthWatch> {
+fn watch_health(icfg: &bus::Domain, tx: Sender<Event>) -> Result<HealthWatch> {
     let (ready_tx, ready_rx) = crossbeam_channel::bounded::<Result<(), bus::BusError>>(1);
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let stopped = stop.clone();
@@ -530,7 +530,7 @@ fn watch_health(icfg: &bus::iceoryx2::config::Config, tx: Sender<Event>) -> Resu
             // The node lives on this thread: iceoryx2's ipc ports stay where they
             // were made.
             let opened = bus::Bus::with_config_no_signals(&icfg, "grasp-health").and_then(|b| {
-                let l = bus::health::HealthListener::create(b.node())?;
+                let l = bus::health::HealthListener::create(&b)?;
                 Ok((b, l))
             });
             let (_bus, listener) = match opened {
@@ -790,12 +790,7 @@ fn signal_groups(procs: &[Proc], sig: i32) {
     }
 }
 
-fn stop_all(
-    cfg: &RunConfig,
-    procs: &mut [Proc],
-    control: &iceoryx2::port::notifier::Notifier<iceoryx2::prelude::ipc::Service>,
-    rx: &Receiver<Event>,
-) {
+fn stop_all(cfg: &RunConfig, procs: &mut [Proc], control: &bus::StopSender, rx: &Receiver<Event>) {
     for p in procs.iter_mut() {
         if let State::Waiting { .. } = p.state {
             p.state = State::Failed;
@@ -808,7 +803,7 @@ fn stop_all(
         "stop 1/3: cooperative stop (up to {} ms)",
         cfg.stop_timeout.as_millis()
     ));
-    if let Err(e) = control.notify() {
+    if let Err(e) = control.request_stop() {
         log(format!(
             "cannot send the stop event ({e:?}); going on with SIGTERM"
         ));

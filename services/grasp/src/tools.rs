@@ -2,7 +2,6 @@
 
 use anyhow::{Context, Result, bail};
 use bus::{Bus, EventLoop, Exit, Flow, Wake};
-use iceoryx2::prelude::Config;
 use messages::topics;
 use std::time::{Duration, Instant};
 
@@ -25,12 +24,13 @@ fn is_node_of(tool: &str, node: &str) -> bool {
 /// the last files iceoryx2 keeps, so nothing of a finished or killed run remains.
 /// With `refuse_if_alive`, a live node other than a tool's means another run owns the
 /// domain: refuse rather than have two supervisors fight over it.
-pub fn clean_domain(cfg: &Config, refuse_if_alive: bool) -> Result<()> {
+pub fn clean_domain(cfg: &bus::Domain, refuse_if_alive: bool) -> Result<()> {
     let report = bus::cleanup_dead_nodes(cfg)?;
     if report.removed > 0 {
         crate::supervisor::log(format!(
             "removed stale resources of {} dead node(s) on prefix {}",
-            report.removed, cfg.global.prefix
+            report.removed,
+            cfg.prefix()
         ));
     }
     if refuse_if_alive && report.alive > 0 {
@@ -45,7 +45,7 @@ pub fn clean_domain(cfg: &Config, refuse_if_alive: bool) -> Result<()> {
         }
         bail!(
             "another run is active on iceoryx2 prefix {:?}: {}; stop it or use another prefix",
-            cfg.global.prefix.to_string(),
+            cfg.prefix().to_string(),
             alive.join(", ")
         );
     }
@@ -76,13 +76,10 @@ fn lookup(name: &str) -> Result<&'static topics::Topic> {
 }
 
 pub fn topics_cmd(bus: &Bus) -> Result<()> {
-    let present = bus::service_names(bus.config())?;
-    let mut nodes = bus::list_nodes(bus.config())?;
+    let present = bus::service_names(bus.domain())?;
+    let mut nodes = bus::list_nodes(bus.domain())?;
     nodes.sort_by(|a, b| a.name.cmp(&b.name));
-    println!(
-        "nodes on prefix {:?}:",
-        bus.config().global.prefix.to_string()
-    );
+    println!("nodes on prefix {:?}:", bus.domain().prefix());
     for n in nodes.iter().filter(|n| !is_node_of(TOPICS_NODE, &n.name)) {
         println!(
             "  {:<28} pid {:<8} {}",

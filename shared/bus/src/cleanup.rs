@@ -26,9 +26,9 @@ fn details_of(view: &impl NodeView) -> (String, Option<i32>) {
 }
 
 /// Every node registered in the domain, alive or dead.
-pub fn list_nodes(cfg: &Config) -> crate::Result<Vec<NodeInfo>> {
+pub fn list_nodes(cfg: &crate::Domain) -> crate::Result<Vec<NodeInfo>> {
     let mut out = Vec::new();
-    Node::<ipc::Service>::list(cfg, |state| {
+    Node::<ipc::Service>::list(&cfg.0, |state| {
         match &state {
             NodeState::Alive(v) => {
                 let (name, pid) = details_of(v);
@@ -60,9 +60,9 @@ pub fn list_nodes(cfg: &Config) -> crate::Result<Vec<NodeInfo>> {
 /// Removes the shared memory, node and service files of every dead node of the domain
 /// (a process killed with SIGKILL cannot clean up after itself). A zombie child still
 /// counts as alive: the supervisor reaps its children before calling this.
-pub fn cleanup_dead_nodes(cfg: &Config) -> crate::Result<CleanupReport> {
+pub fn cleanup_dead_nodes(cfg: &crate::Domain) -> crate::Result<CleanupReport> {
     let mut report = CleanupReport::default();
-    Node::<ipc::Service>::list(cfg, |state| {
+    Node::<ipc::Service>::list(&cfg.0, |state| {
         match state {
             NodeState::Alive(_) => report.alive += 1,
             NodeState::Dead(view) => match view.try_remove_stale_resources() {
@@ -84,11 +84,11 @@ pub fn cleanup_dead_nodes(cfg: &Config) -> crate::Result<CleanupReport> {
 /// design (its global management segment) so nothing of the run remains. Only files
 /// whose names start with the domain's prefix are touched, and only when no node of
 /// the domain is alive. Returns the paths removed.
-pub fn remove_all_resources(cfg: &Config) -> crate::Result<Vec<std::path::PathBuf>> {
+pub fn remove_all_resources(cfg: &crate::Domain) -> crate::Result<Vec<std::path::PathBuf>> {
     // Only when every node is known dead: an alive node, or one we cannot inspect
     // (another user's, or being created), may still be using the files.
     let mut only_dead = true;
-    Node::<ipc::Service>::list(cfg, |state| {
+    Node::<ipc::Service>::list(&cfg.0, |state| {
         if !matches!(state, NodeState::Dead(_)) {
             only_dead = false;
         }
@@ -101,9 +101,9 @@ pub fn remove_all_resources(cfg: &Config) -> crate::Result<Vec<std::path::PathBu
     if !only_dead {
         return Ok(Vec::new());
     }
-    let prefix = cfg.global.prefix.to_string();
+    let prefix = cfg.0.global.prefix.to_string();
     let mut removed = Vec::new();
-    let root = std::path::PathBuf::from(cfg.global.root_path().to_string());
+    let root = std::path::PathBuf::from(cfg.0.global.root_path().to_string());
     for dir in [std::path::PathBuf::from("/dev/shm"), root] {
         remove_prefixed(&dir, &prefix, &mut removed);
     }

@@ -10,8 +10,7 @@
 //! the count: a service whose every publish fails still has wake-ups that succeed), so
 //! a bus that is truly gone still surfaces as an exit the supervisor acts on.
 
-use crate::{BusError, Control, health::HEARTBEAT_EVERY, ports::drain};
-use iceoryx2::port::listener::Listener;
+use crate::{BusError, Control, health::HEARTBEAT_EVERY, ports::Listener, ports::drain};
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::{WaitSet, WaitSetGuard, WaitSetRunResult};
 use std::time::Duration;
@@ -55,7 +54,7 @@ pub const IO_ERROR_WINDOW: Duration = Duration::from_secs(1);
 
 pub struct EventLoop<'a> {
     control: Option<&'a Control>,
-    inputs: Vec<(&'a Listener<ipc::Service>, Option<Duration>)>,
+    inputs: Vec<(&'a Listener, Option<Duration>)>,
     tick: Option<Duration>,
     io_error_budget: u32,
     io_error_window: Duration,
@@ -94,11 +93,7 @@ impl<'a> EventLoop<'a> {
     }
 
     /// Adds an input; its index in [`Wake`] is the number of inputs added before it.
-    pub fn input(
-        mut self,
-        listener: &'a Listener<ipc::Service>,
-        deadline: Option<Duration>,
-    ) -> Self {
+    pub fn input(mut self, listener: &'a Listener, deadline: Option<Duration>) -> Self {
         self.inputs.push((listener, deadline));
         self
     }
@@ -165,8 +160,8 @@ impl<'a> EventLoop<'a> {
         let mut guards = Vec::with_capacity(self.inputs.len());
         for (l, deadline) in &self.inputs {
             let g = match deadline {
-                Some(d) => waitset.attach_deadline(*l, *d),
-                None => waitset.attach_notification(*l),
+                Some(d) => waitset.attach_deadline(&l.inner, *d),
+                None => waitset.attach_notification(&l.inner),
             }
             .map_err(|e| ws_err(&e))?;
             guards.push(g);
@@ -290,15 +285,12 @@ pub struct Waiter<'w, 'l> {
     control: Option<(WaitSetGuard<'w, 'l, ipc::Service>, &'l Control)>,
     /// Wakes a long wait often enough to beat.
     _beat: Option<WaitSetGuard<'w, 'static, ipc::Service>>,
-    inputs: Vec<(
-        WaitSetGuard<'w, 'l, ipc::Service>,
-        &'l Listener<ipc::Service>,
-    )>,
+    inputs: Vec<(WaitSetGuard<'w, 'l, ipc::Service>, &'l Listener)>,
 }
 
 /// Drains the supervisor's control channel; true if it asked for a stop. A failed read
 /// only means no event was read: the next notification wakes the loop again.
-pub(crate) fn read_stop(control: &Listener<ipc::Service>) -> bool {
+pub(crate) fn read_stop(control: &iceoryx2::port::listener::Listener<ipc::Service>) -> bool {
     let mut stop = false;
     let _ = control.try_wait(|a| stop |= a.id == EventId::new(messages::CONTROL_EVENT_STOP));
     stop
@@ -338,7 +330,7 @@ impl Waits {
     pub fn attach<'w, 'l>(
         &'w self,
         control: Option<&'l Control>,
-        inputs: &[&'l Listener<ipc::Service>],
+        inputs: &[&'l Listener],
     ) -> Result<Waiter<'w, 'l>, BusError> {
         let control = match control {
             Some(c) => Some((
@@ -354,7 +346,7 @@ impl Waits {
         for l in inputs {
             attached.push((
                 self.waitset
-                    .attach_notification(*l)
+                    .attach_notification(&l.inner)
                     .map_err(|e| ws_err(&e))?,
                 *l,
             ));

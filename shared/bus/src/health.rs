@@ -109,9 +109,9 @@ pub struct HealthListener {
 }
 
 impl HealthListener {
-    pub fn create(node: &Node<ipc::Service>) -> Result<HealthListener> {
+    pub fn create(bus: &crate::Bus) -> Result<HealthListener> {
         let topic = messages::topics::HEALTH;
-        let listener = open(node)?
+        let listener = open(bus.node())?
             .listener_builder()
             .create()
             .map_err(|e| ports::port_err(topic, "listener", e))?;

@@ -13,9 +13,9 @@ pub struct TopicPorts {
 }
 
 /// Names of every publish-subscribe service in the domain.
-pub fn service_names(cfg: &Config) -> Result<Vec<String>> {
+pub fn service_names(cfg: &crate::Domain) -> Result<Vec<String>> {
     let mut names = Vec::new();
-    ipc::Service::list(cfg, |details| {
+    ipc::Service::list(&cfg.0, |details| {
         if matches!(
             details.static_details.messaging_pattern(),
             iceoryx2::service::static_config::messaging_pattern::MessagingPattern::PublishSubscribe(
@@ -35,9 +35,9 @@ pub fn service_names(cfg: &Config) -> Result<Vec<String>> {
     Ok(names)
 }
 
-fn node_names(cfg: &Config) -> HashMap<iceoryx2::identifiers::UniqueNodeId, String> {
+fn node_names(cfg: &crate::Domain) -> HashMap<iceoryx2::identifiers::UniqueNodeId, String> {
     let mut m = HashMap::new();
-    let _ = Node::<ipc::Service>::list(cfg, |state| {
+    let _ = Node::<ipc::Service>::list(&cfg.0, |state| {
         if let NodeState::Alive(v) = &state {
             let name = v
                 .details()
@@ -57,7 +57,7 @@ macro_rules! ports_of {
             service: $topic.to_string(),
             reason: format!("{e:?}"),
         })?;
-        let names = node_names($bus.config());
+        let names = node_names($bus.domain());
         let mut out = TopicPorts::default();
         let lookup = |id: &iceoryx2::identifiers::UniqueNodeId| {
             names.get(id).cloned().unwrap_or_else(|| "(dead)".into())

@@ -32,7 +32,7 @@ pub use event_loop::{
 };
 pub use introspect::{TopicPorts, service_names};
 pub use ports::{
-    DeferredWake, FrameLoan, FramePublisher, FrameSample, FrameSubscriber, Publisher,
+    DeferredWake, FrameLoan, FramePublisher, FrameSample, FrameSubscriber, Listener, Publisher,
     QuietSubscriber, Subscriber,
 };
 pub use signals::termination_requested;
@@ -40,7 +40,41 @@ pub use signals::termination_requested;
 use iceoryx2::prelude::*;
 use std::path::{Path, PathBuf};
 
-pub use iceoryx2;
+/// A message type that can cross the bus: plain `#[repr(C)]` data with an explicit
+/// type name (every type of `messages`). Generic code outside this crate (the recorder's
+/// taps, the replay's publishers) names this bound instead of iceoryx2's own trait, so
+/// that nothing but `bus` and `messages` depends on iceoryx2.
+pub trait Payload: ZeroCopySend + std::fmt::Debug + Copy + 'static {}
+impl<T: ZeroCopySend + std::fmt::Debug + Copy + 'static> Payload for T {}
+
+/// The type name a payload declares (`#[type_name]`), which iceoryx2 matches across
+/// processes and a recording's schema carries.
+pub fn type_name<T: Payload>() -> &'static str {
+    // SAFETY: only reads the name the type declares; the layout promise is the
+    // messages crate's, whose derives checked it.
+    unsafe { <T as ZeroCopySend>::type_name() }
+}
+
+/// An iceoryx2 domain: the config file and prefix every process of a run shares.
+/// Opaque: the supervisor and the tools hand it back to this crate (nodes, clean-up,
+/// introspection) and read only its prefix.
+#[derive(Clone)]
+pub struct Domain(pub(crate) Config);
+
+impl Domain {
+    /// The prefix of every file the domain makes in /dev/shm and its root folder.
+    pub fn prefix(&self) -> String {
+        self.0.global.prefix.to_string()
+    }
+}
+
+impl std::fmt::Debug for Domain {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Domain")
+            .field("prefix", &self.prefix())
+            .finish()
+    }
+}
 
 /// Everything that can go wrong on the bus, each naming the service or file involved.
 #[derive(Debug, thiserror::Error)]
@@ -130,7 +164,7 @@ impl BusOptions {
 
 /// Loads the iceoryx2 config: the given file, or iceoryx2's defaults when none is given,
 /// then applies the prefix override.
-pub fn load_config(opts: &BusOptions) -> Result<Config> {
+pub fn load_config(opts: &BusOptions) -> Result<Domain> {
     let mut cfg = match &opts.config_file {
         Some(path) => load_config_file(path)?,
         None => Config::default(),
@@ -142,7 +176,7 @@ pub fn load_config(opts: &BusOptions) -> Result<Config> {
             reason: format!("{e:?}"),
         })?;
     }
-    Ok(cfg)
+    Ok(Domain(cfg))
 }
 
 fn load_config_file(path: &Path) -> Result<Config> {
@@ -182,6 +216,7 @@ pub fn validate_prefix(prefix: &str) -> Result<()> {
 /// One process's membership of the bus: an iceoryx2 node plus the project's QoS.
 pub struct Bus {
     node: Node<ipc::Service>,
+    domain: Domain,
     name: String,
     heartbeat_slot: Option<usize>,
 }
@@ -203,7 +238,7 @@ impl Bus {
         Ok(bus)
     }
 
-    pub fn with_config(cfg: &Config, name: &str) -> Result<Bus> {
+    pub fn with_config(cfg: &Domain, name: &str) -> Result<Bus> {
         Self::create(cfg, name, SignalHandlingMode::HandleTerminationRequests)
     }
 
@@ -211,11 +246,11 @@ impl Bus {
     /// itself (the supervisor runs its own stop ladder). Such a process must not run an
     /// `EventLoop` or a `Waiter`: their WaitSets handle termination requests whatever
     /// the node's mode, and iceoryx2 would install its handler over the process's own.
-    pub fn with_config_no_signals(cfg: &Config, name: &str) -> Result<Bus> {
+    pub fn with_config_no_signals(cfg: &Domain, name: &str) -> Result<Bus> {
         Self::create(cfg, name, SignalHandlingMode::Disabled)
     }
 
-    fn create(cfg: &Config, name: &str, mode: SignalHandlingMode) -> Result<Bus> {
+    fn create(cfg: &Domain, name: &str, mode: SignalHandlingMode) -> Result<Bus> {
         if mode == SignalHandlingMode::HandleTerminationRequests {
             signals::install();
         }
@@ -226,7 +261,7 @@ impl Bus {
         let node = NodeBuilder::new()
             .name(&node_name)
             .signal_handling_mode(mode)
-            .config(cfg)
+            .config(&cfg.0)
             .create::<ipc::Service>()
             .map_err(|e| BusError::Node {
                 node: name.to_string(),
@@ -234,6 +269,7 @@ impl Bus {
             })?;
         Ok(Bus {
             node,
+            domain: cfg.clone(),
             name: name.to_string(),
             heartbeat_slot: None,
         })
@@ -243,12 +279,13 @@ impl Bus {
         &self.name
     }
 
-    pub fn node(&self) -> &Node<ipc::Service> {
+    pub(crate) fn node(&self) -> &Node<ipc::Service> {
         &self.node
     }
 
-    pub fn config(&self) -> &Config {
-        self.node.config()
+    /// The domain this node joined.
+    pub fn domain(&self) -> &Domain {
+        &self.domain
     }
 
     /// Publisher of a fixed-size message.
@@ -308,16 +345,32 @@ impl Bus {
 
     /// Notifier on the control channel: the supervisor uses it to ask every service to
     /// stop before it resorts to signals.
-    pub fn control_notifier(&self) -> Result<iceoryx2::port::notifier::Notifier<ipc::Service>> {
+    pub fn control_notifier(&self) -> Result<StopSender> {
         let svc = ports::open_event(&self.node, messages::topics::CONTROL)?;
         svc.notifier_builder()
             .default_event_id(EventId::new(messages::CONTROL_EVENT_STOP))
             .create()
+            .map(StopSender)
             .map_err(|e| BusError::Port {
                 service: messages::topics::CONTROL.into(),
                 port: "notifier",
                 reason: format!("{e:?}"),
             })
+    }
+}
+
+/// The supervisor's sending side of the control channel.
+pub struct StopSender(iceoryx2::port::notifier::Notifier<ipc::Service>);
+
+impl StopSender {
+    /// Asks every service of the domain to leave its loop; returns how many listeners
+    /// were notified.
+    pub fn request_stop(&self) -> Result<usize> {
+        self.0.notify().map_err(|e| BusError::Io {
+            service: messages::topics::CONTROL.into(),
+            op: "notify",
+            reason: format!("{e:?}"),
+        })
     }
 }
 
@@ -410,9 +463,9 @@ mod tests {
         (Bus::open(&opts, "unit").unwrap(), opts)
     }
 
-    fn pending(l: &iceoryx2::port::listener::Listener<ipc::Service>) -> usize {
+    fn pending(l: &Listener) -> usize {
         let mut n = 0;
-        l.try_wait(|_| n += 1).unwrap();
+        l.inner.try_wait(|_| n += 1).unwrap();
         n
     }
 
@@ -465,7 +518,7 @@ mod tests {
             // The wake-up was drained: the next wait does not fire again for it.
             assert_eq!(w.wait(Duration::from_millis(5)).unwrap(), Waited::TimedOut);
         }
-        stop.notify().unwrap();
+        stop.request_stop().unwrap();
         assert_eq!(
             w.wait(Duration::from_secs(5)).unwrap(),
             Waited::Stop(Exit::StopRequested)
@@ -486,7 +539,7 @@ mod tests {
             heartbeat_slot: Some(5),
         };
         let bus = Bus::open(&opts, "unit").unwrap();
-        let health = health::HealthListener::create(bus.node()).unwrap();
+        let health = health::HealthListener::create(&bus).unwrap();
         let control = bus.control().unwrap();
         let mut slots = Vec::new();
         let mut ticks = 0;
@@ -529,7 +582,7 @@ mod tests {
         drop((waits, control));
 
         let (quiet, quiet_opts) = unit_bus("hq");
-        let health_q = health::HealthListener::create(quiet.node()).unwrap();
+        let health_q = health::HealthListener::create(&quiet).unwrap();
         let control_q = quiet.control().unwrap();
         let waits = Waits::new().unwrap();
         let w = waits.attach(Some(&control_q), &[]).unwrap();

@@ -1,7 +1,6 @@
 //! Publishers and subscribers that always come with their wake-up event.
 
 use crate::{BusError, Result};
-use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
@@ -74,18 +73,62 @@ fn notifier(node: &Node<ipc::Service>, topic: &str) -> Result<Notifier<ipc::Serv
         .map_err(|e| port_err(topic, "notifier", e))
 }
 
-fn listener(node: &Node<ipc::Service>, topic: &str) -> Result<Listener<ipc::Service>> {
+fn listener(node: &Node<ipc::Service>, topic: &str) -> Result<Listener> {
     open_event(node, topic)?
         .listener_builder()
         .create()
+        .map(|inner| Listener {
+            inner,
+            topic: topic.to_string(),
+        })
         .map_err(|e| port_err(topic, "listener", e))
 }
 
+/// The wake-up side of a topic: what an [`crate::EventLoop`] or a [`crate::Waits`]
+/// waits on. Opaque, so that no iceoryx2 type leaves this crate.
+pub struct Listener {
+    pub(crate) inner: iceoryx2::port::listener::Listener<ipc::Service>,
+    topic: String,
+}
+
+impl Listener {
+    /// Blocks until the topic is notified or `timeout` passes, then drains its pending
+    /// wake-ups; true if it was notified. For a one-off wait outside a loop (a
+    /// benchmark's acknowledgement); a service waits in an [`crate::EventLoop`].
+    pub fn wait(&self, timeout: std::time::Duration) -> Result<bool> {
+        // Under a microsecond, the socket's receive timeout would round to 0, which
+        // means "block for good".
+        if timeout.as_micros() == 0 {
+            return Ok(self.try_drain());
+        }
+        let mut woken = false;
+        self.inner
+            .timed_wait(|_| woken = true, timeout)
+            .map_err(|e| io_err(&self.topic, "wait", e))?;
+        Ok(woken)
+    }
+
+    /// Blocks until the topic is notified, then drains its pending wake-ups.
+    pub fn wait_forever(&self) -> Result<()> {
+        self.inner
+            .blocking_wait(|_| {})
+            .map_err(|e| io_err(&self.topic, "wait", e))?;
+        Ok(())
+    }
+
+    /// Drains pending wake-ups without blocking; true if there were any.
+    fn try_drain(&self) -> bool {
+        let mut woken = false;
+        // A failed try_wait only means no events could be read; the samples themselves
+        // are still received from the subscriber, so nothing is lost by ignoring it.
+        let _ = self.inner.try_wait(|_| woken = true);
+        woken
+    }
+}
+
 /// Drains pending wake-ups so the WaitSet does not fire again for events already seen.
-pub(crate) fn drain(listener: &Listener<ipc::Service>) {
-    // A failed try_wait only means no events could be read; the samples themselves are
-    // still received from the subscriber, so nothing is lost by ignoring it.
-    let _ = listener.try_wait(|_| {});
+pub(crate) fn drain(listener: &Listener) {
+    listener.try_drain();
 }
 
 /// The pub-sub service of a fixed-size topic, with the one QoS every opener shares.
@@ -198,7 +241,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> QuietSubscriber<T> {
 /// [`QuietSubscriber`] plus the listener its publishers notify.
 pub struct Subscriber<T: ZeroCopySend + Debug + Copy + 'static> {
     inner: QuietSubscriber<T>,
-    listener: Listener<ipc::Service>,
+    listener: Listener,
 }
 
 impl<T: ZeroCopySend + Debug + Copy + 'static> Subscriber<T> {
@@ -213,7 +256,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Subscriber<T> {
         &self.inner.topic
     }
 
-    pub fn listener(&self) -> &Listener<ipc::Service> {
+    pub fn listener(&self) -> &Listener {
         &self.listener
     }
 
@@ -399,13 +442,24 @@ fn frame_service(
         .map_err(|e| svc_err(topic, e))
 }
 
-/// A received frame, still in shared memory.
-pub type FrameSample = Sample<ipc::Service, [u8], FrameHeader>;
+/// A received frame, still in shared memory until dropped.
+pub struct FrameSample(Sample<ipc::Service, [u8], FrameHeader>);
+
+impl FrameSample {
+    /// The frame's bytes, read in place.
+    pub fn payload(&self) -> &[u8] {
+        self.0.payload()
+    }
+
+    pub fn user_header(&self) -> &FrameHeader {
+        self.0.user_header()
+    }
+}
 
 /// Subscriber of camera frames with its wake-up listener.
 pub struct FrameSubscriber {
     subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, [u8], FrameHeader>,
-    listener: Listener<ipc::Service>,
+    listener: Listener,
     topic: String,
 }
 
@@ -427,7 +481,7 @@ impl FrameSubscriber {
         &self.topic
     }
 
-    pub fn listener(&self) -> &Listener<ipc::Service> {
+    pub fn listener(&self) -> &Listener {
         &self.listener
     }
 
@@ -435,6 +489,7 @@ impl FrameSubscriber {
     pub fn receive(&self) -> Result<Option<FrameSample>> {
         self.subscriber
             .receive()
+            .map(|s| s.map(FrameSample))
             .map_err(|e| io_err(&self.topic, "receive", e))
     }
 
