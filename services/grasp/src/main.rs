@@ -1,20 +1,11 @@
 //! `grasp`: the one command of stereograsp — runs a system of processes from a config,
 //! inspects the bus, and benchmarks the transport.
 
-mod bench;
-mod bench_pipeline;
-mod config;
-mod eval;
-mod mcapfmt;
-mod pmqos;
 mod profile_cmd;
 mod record;
-mod recover;
 mod replay;
 mod summary;
-mod supervisor;
 mod tools;
-mod trace_merge;
 mod track;
 
 use anyhow::{Context, Result};
@@ -94,7 +85,7 @@ enum Cmd {
     Record(record::RecordArgs),
     /// Save the complete messages of a recording cut short (a `.part` left by a
     /// recorder that was killed) into a whole MCAP file; IN is never changed.
-    Recover(recover::RecoverArgs),
+    Recover(recording::recover::RecoverArgs),
     /// Publish a recording back onto the bus (recorded timing, a fixed rate, or as fast
     /// as the consumers allow), so trackers and everything downstream run without a camera.
     Replay(replay::ReplayArgs),
@@ -107,18 +98,18 @@ enum Cmd {
     Bench(BenchCmd),
     /// Internal: the observer process of `grasp bench pipeline`.
     #[command(hide = true)]
-    BenchObserve(bench_pipeline::ObserveArgs),
+    BenchObserve(bench::pipeline::ObserveArgs),
     /// Internal: the receiving side of `grasp bench transport`.
     #[command(hide = true)]
-    BenchPeer(bench::PeerArgs),
+    BenchPeer(bench::transport::PeerArgs),
 }
 
 #[derive(Subcommand, Debug)]
 enum BenchCmd {
     /// Zero-copy iceoryx2 frames vs a copying Unix-socket baseline, process to process.
-    Transport(bench::TransportArgs),
+    Transport(bench::transport::TransportArgs),
     /// The full pipeline as processes vs the same stages in one process (crossbeam).
-    Pipeline(bench_pipeline::PipelineArgs),
+    Pipeline(bench::pipeline::PipelineArgs),
 }
 
 fn secs(v: f64, flag: &str) -> Result<Duration> {
@@ -154,7 +145,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             trace,
             liveness_timeout_ms,
         } => {
-            let mut cfg = config::load_for_this_host(&config)?;
+            let mut cfg = supervisor::load_for_this_host(&config)?;
             if let Some(ms) = liveness_timeout_ms {
                 cfg.set_liveness_timeout_ms(ms)?;
             }
@@ -172,14 +163,14 @@ fn run(cli: Cli) -> Result<ExitCode> {
             });
             cfg.substitute(&summary_path.display().to_string(), &vars)?;
             if let Some(t) = &trace {
-                let dir = trace_merge::parts_dir(t);
+                let dir = supervisor::trace_merge::parts_dir(t);
                 std::fs::create_dir_all(&dir)
                     .with_context(|| format!("--trace: cannot create {}", dir.display()))?;
                 cfg.trace_dir = Some(dir);
             }
             let outcome = supervisor::run(&cfg)?;
             if let (Some(t), Some(dir)) = (&trace, &cfg.trace_dir) {
-                let (files, events, bad) = trace_merge::merge(dir, t)?;
+                let (files, events, bad) = supervisor::trace_merge::merge(dir, t)?;
                 supervisor::log(format!(
                     "trace: {events} events from {files} processes in {} ({bad} torn lines dropped)",
                     t.display()
@@ -210,7 +201,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Recover(r) => {
-            recover::run(&r)?;
+            recording::recover::run(&r)?;
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Replay(r) => {
@@ -242,7 +233,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Bench(BenchCmd::Transport(a)) => {
-            bench::transport(&a)?;
+            bench::transport::transport(&a)?;
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Eval(a) => Ok(if eval::run(&a)? {
@@ -255,16 +246,16 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Cmd::BenchPeer(a) => {
-            bench::peer(&a)?;
+            bench::transport::peer(&a)?;
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Bench(BenchCmd::Pipeline(a)) => {
-            bench_pipeline::run(&a)?;
+            bench::pipeline::run(&a)?;
             Ok(ExitCode::SUCCESS)
         }
         Cmd::BenchObserve(a) => {
             let _trace = bus::cli::init_service(&a.log, &a.bus);
-            bench_pipeline::observe(&a)?;
+            bench::pipeline::observe(&a)?;
             Ok(ExitCode::SUCCESS)
         }
     }

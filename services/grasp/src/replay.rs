@@ -9,25 +9,16 @@
 //! answered the previous one), which also makes a replay deterministic: no consumer
 //! ever has two frames queued, so none skips one.
 
-use crate::mcapfmt;
 use anyhow::{Context, Result, bail};
 use bus::Bus;
-use foxglove::Decode;
 use messages::topics::{self, Kind, Topic};
 use messages::{EllipseTrack, FrameHeader, GroundTruth, HeadState, Pose3d};
+use recording::layout as mcapfmt;
+use recording::reader::{Payload, load};
+use recording::schedule::stage_lead;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-
-/// How long before a pair's time its images are copied into their buffers, at least
-/// (the one-process baseline of `grasp bench pipeline` stages its copies the same way).
-pub const STAGE_LEAD: Duration = Duration::from_millis(2);
-
-/// The lead for the next pair: [`STAGE_LEAD`], or twice the last copy if that took
-/// longer (large images, a slow host), so a pair is not sent late for its copy.
-pub fn stage_lead(last_copy: Duration) -> Duration {
-    STAGE_LEAD.max(last_copy * 2)
-}
 
 #[derive(clap::Args, Debug)]
 pub struct ReplayArgs {
@@ -75,209 +66,6 @@ pub struct ReplayArgs {
     pub log: String,
     #[command(flatten)]
     pub bus: bus::cli::BusArgs,
-}
-
-enum Payload {
-    Frame {
-        header: FrameHeader,
-        pixels: Vec<u8>,
-    },
-    Raw(Vec<u8>),
-}
-
-struct Item {
-    topic: &'static Topic,
-    log_ns: u64,
-    payload: Payload,
-}
-
-/// A recording's selected messages, decoded, in file order.
-pub struct Loaded {
-    items: Vec<Item>,
-    pub frames: usize,
-    pub unpaired_images: usize,
-    /// Frames left out because their stereo partner is not in the file (a recording
-    /// that ended, or started, between the two images of a pair).
-    pub half_pairs: usize,
-    /// Head states (and ground truths) left out because they come before the first
-    /// frame and belong to an earlier pair, whose images are not in the file.
-    pub orphans: usize,
-}
-
-/// Reads `path` and keeps the raw messages of `want` (frames joined with their images).
-/// `go_on` is called once per message read: a recording of gigabytes takes a while, and
-/// under the supervisor the replay must beat meanwhile (or be taken for stuck starting)
-/// and stop when asked; reading stops when it returns false.
-fn load(path: &Path, want: &[&'static Topic], go_on: &mut dyn FnMut() -> bool) -> Result<Loaded> {
-    let buf = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    mcapfmt::check_magic(&buf).with_context(|| path.display().to_string())?;
-    let stream = mcap::MessageStream::new(&buf)
-        .with_context(|| format!("{} is not an MCAP file", path.display()))?;
-    let mut items = Vec::new();
-    let mut pending: HashMap<(&'static str, u32), FrameHeader> = HashMap::new();
-    let mut checked: HashMap<u16, ()> = HashMap::new();
-    let (mut frames, mut unpaired) = (0usize, 0usize);
-    // `read`: the complete messages before this one.
-    for (read, m) in stream.enumerate() {
-        if !go_on() {
-            bail!(
-                "{}: reading stopped (a stop request or a signal)",
-                path.display()
-            );
-        }
-        let m = match m {
-            Ok(m) => m,
-            // What a killed recorder leaves: every chunk but the last is whole. Replaying
-            // half a recording silently would pass for the whole run.
-            Err(e) if read > 0 => bail!(
-                "{}: cut short or damaged after {read} complete messages ({e}): a recording the recorder did not finish (killed, or out of disk?); `grasp recover {} OUT.mcap` saves the complete messages into a whole recording",
-                path.display(),
-                path.display()
-            ),
-            Err(e) => bail!("{}: damaged MCAP record ({e})", path.display()),
-        };
-        let ch = &m.channel;
-        if ch.message_encoding == mcapfmt::RAW_ENCODING {
-            let Some(t) = want.iter().find(|t| t.name == ch.topic) else {
-                continue;
-            };
-            if checked.insert(ch.id, ()).is_none() {
-                let (name, size) = mcapfmt::raw_type(t.kind);
-                let schema = ch.schema.as_ref();
-                let got_name = schema.map(|s| s.name.as_str()).unwrap_or("(none)");
-                let got_size = schema.and_then(|s| mcapfmt::raw_schema_size(&s.data));
-                if got_name != name || got_size != Some(size) {
-                    bail!(
-                        "{}: channel {} holds {got_name} of {got_size:?} bytes, this build's {name} has {size}: recorded by an incompatible version",
-                        path.display(),
-                        ch.topic
-                    );
-                }
-            }
-            if t.kind == Kind::Frame {
-                let h: FrameHeader = mcapfmt::read(&m.data, t.name)?;
-                pending.insert((t.name, m.sequence), h);
-            } else {
-                items.push(Item {
-                    topic: t,
-                    log_ns: m.log_time,
-                    payload: Payload::Raw(m.data.to_vec()),
-                });
-            }
-        } else if let Some(of) = ch.metadata.get(mcapfmt::META_FRAME_OF) {
-            let Some(t) = want.iter().find(|t| t.name == of.as_str()) else {
-                continue;
-            };
-            let Some(header) = pending.remove(&(t.name, m.sequence)) else {
-                unpaired += 1;
-                continue;
-            };
-            let img = foxglove::messages::RawImage::decode(&m.data[..])
-                .with_context(|| format!("{}: bad image on {}", path.display(), ch.topic))?;
-            if img.data.len() < header.payload_len() {
-                bail!(
-                    "{}: image {} of {} has {} bytes, its header needs {}",
-                    path.display(),
-                    header.seq,
-                    t.name,
-                    img.data.len(),
-                    header.payload_len()
-                );
-            }
-            frames += 1;
-            items.push(Item {
-                topic: t,
-                // A pair's two frames share their capture time, which orders them
-                // together whatever order the recorder happened to drain them in.
-                log_ns: header.capture_ns,
-                payload: Payload::Frame {
-                    header,
-                    pixels: img.data.to_vec(),
-                },
-            });
-        }
-    }
-    // With both cameras selected, only whole pairs are replayed: a lone image would
-    // leave the other camera's consumers waiting for a frame that never comes.
-    let mut half_pairs = 0;
-    let both = [topics::CAMERA_LEFT, topics::CAMERA_RIGHT];
-    if both.iter().all(|c| want.iter().any(|t| t.name == *c)) {
-        let seqs = |cam: &str| -> std::collections::HashSet<u64> {
-            items
-                .iter()
-                .filter(|i| i.topic.name == cam)
-                .filter_map(|i| match &i.payload {
-                    Payload::Frame { header, .. } => Some(header.seq),
-                    _ => None,
-                })
-                .collect()
-        };
-        let (l, r) = (seqs(topics::CAMERA_LEFT), seqs(topics::CAMERA_RIGHT));
-        let before = items.len();
-        items.retain(|i| match &i.payload {
-            Payload::Frame { header, .. } => l.contains(&header.seq) && r.contains(&header.seq),
-            _ => true,
-        });
-        half_pairs = before - items.len();
-        frames -= half_pairs;
-    }
-    items.sort_by_key(|i| i.log_ns);
-    let orphans = drop_leading_orphans(&mut items)?;
-    Ok(Loaded {
-        items,
-        frames,
-        unpaired_images: unpaired + pending.len(),
-        half_pairs,
-        orphans,
-    })
-}
-
-/// The sequence number of a message numbered like the frames (the camera's head state
-/// and ground truth of a pair carry the pair's number).
-fn frame_seq(it: &Item) -> Result<Option<u64>> {
-    let Payload::Raw(raw) = &it.payload else {
-        return Ok(None);
-    };
-    Ok(match it.topic.kind {
-        Kind::HeadState => Some(mcapfmt::read::<messages::HeadState>(raw, it.topic.name)?.seq),
-        Kind::GroundTruth => Some(mcapfmt::read::<messages::GroundTruth>(raw, it.topic.name)?.seq),
-        _ => None,
-    })
-}
-
-/// Drops the head states (and ground truths) of pairs before the first one the file
-/// holds images of. The camera sends a pair's images, then its head state: a recording
-/// that began between the two holds a head state whose images it does not have, and
-/// replayed, that head state announces a pair that never comes (a bench observer
-/// counted one pair too many, then missed its pose). Such messages are numbered below
-/// the first frame and come before the first message numbered from it on; they need
-/// not come before the first frame (frames sort by capture time, the rest by the
-/// recorder's receive time). Returns how many were dropped.
-fn drop_leading_orphans(items: &mut Vec<Item>) -> Result<usize> {
-    let Some(first_seq) = items.iter().find_map(|i| match &i.payload {
-        Payload::Frame { header, .. } => Some(header.seq),
-        Payload::Raw(_) => None,
-    }) else {
-        return Ok(0);
-    };
-    let mut orphan = vec![false; items.len()];
-    for (k, it) in items.iter().enumerate() {
-        match frame_seq(it)? {
-            Some(s) if s < first_seq => orphan[k] = true,
-            // From here on the numbering is the frames' (a later lower number is a
-            // camera that started again, not an orphan).
-            Some(_) => break,
-            None => {}
-        }
-    }
-    let dropped = orphan.iter().filter(|o| **o).count();
-    let mut k = 0;
-    items.retain(|_| {
-        let keep = !orphan[k];
-        k += 1;
-        keep
-    });
-    Ok(dropped)
 }
 
 /// Publishes recorded bytes of one typed topic.
@@ -352,7 +140,7 @@ fn typed_pub(bus: &Bus, t: &'static Topic) -> Result<Box<dyn RawPub>> {
 trait AnswerTap {
     fn listener(&self) -> &bus::Listener;
     /// Reads what arrived (recording it in `sink`); returns the newest frame sequence.
-    fn drain(&self, sink: Option<&mut crate::record::Sink>) -> Result<Option<u64>>;
+    fn drain(&self, sink: Option<&mut recording::writer::Sink>) -> Result<Option<u64>>;
 }
 
 struct Tap<T: mcapfmt::Recordable + bus::Payload> {
@@ -365,13 +153,13 @@ impl<T: mcapfmt::Recordable + bus::Payload> AnswerTap for Tap<T> {
     fn listener(&self) -> &bus::Listener {
         self.sub.listener()
     }
-    fn drain(&self, mut sink: Option<&mut crate::record::Sink>) -> Result<Option<u64>> {
+    fn drain(&self, mut sink: Option<&mut recording::writer::Sink>) -> Result<Option<u64>> {
         let mut newest = None;
         while let Some(m) = self.sub.receive()? {
             let s = (self.frame_seq)(&m);
             newest = Some(newest.map_or(s, |v: u64| v.max(s)));
             if let Some(sink) = sink.as_deref_mut() {
-                sink.write_message(self.topic, &m)?;
+                sink.write_message(self.topic, &m, bus::monotonic_ns())?;
             }
         }
         Ok(newest)
@@ -388,7 +176,7 @@ struct Answers {
 
 struct Seen {
     newest: Vec<Option<u64>>,
-    sink: Option<crate::record::Sink>,
+    sink: Option<recording::writer::Sink>,
 }
 
 impl Answers {
@@ -428,7 +216,7 @@ impl Answers {
             });
         }
         let sink = match record {
-            Some(p) => Some(crate::record::Sink::create(p, &all, "none", None)?),
+            Some(p) => Some(recording::writer::Sink::create(p, &all, "none", None)?),
             None => None,
         };
         Ok(Answers {
@@ -803,112 +591,4 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
             .with_context(|| format!("cannot finish {}", p.display()))?;
     }
     Ok(())
-}
-
-/// The stereo pairs of a recording in order, decoded (for the one-process baseline of
-/// `grasp bench pipeline`): frames whose partner is missing are left out.
-pub fn load_pairs(path: &Path) -> Result<Vec<[(FrameHeader, Vec<u8>); 2]>> {
-    let want = [
-        topics::find(topics::CAMERA_LEFT).context("camera topic")?,
-        topics::find(topics::CAMERA_RIGHT).context("camera topic")?,
-    ];
-    let loaded = load(path, &want, &mut || true)?;
-    let mut left: HashMap<u64, (FrameHeader, Vec<u8>)> = HashMap::new();
-    let mut right: HashMap<u64, (FrameHeader, Vec<u8>)> = HashMap::new();
-    for it in loaded.items {
-        if let Payload::Frame { header, pixels } = it.payload {
-            let side = if it.topic.name == topics::CAMERA_LEFT {
-                &mut left
-            } else {
-                &mut right
-            };
-            side.insert(header.seq, (header, pixels));
-        }
-    }
-    let mut seqs: Vec<u64> = left
-        .keys()
-        .filter(|s| right.contains_key(s))
-        .copied()
-        .collect();
-    seqs.sort_unstable();
-    Ok(seqs
-        .into_iter()
-        .filter_map(|s| Some([left.remove(&s)?, right.remove(&s)?]))
-        .collect())
-}
-
-#[cfg(test)]
-#[allow(clippy::unwrap_used)]
-mod tests {
-    use super::*;
-
-    fn head(seq: u64, log_ns: u64) -> Item {
-        let hs = HeadState {
-            seq,
-            ..HeadState::default()
-        };
-        Item {
-            topic: topics::find(topics::HEAD_STATE).unwrap(),
-            log_ns,
-            payload: Payload::Raw(mcapfmt::bytes_of(&hs).to_vec()),
-        }
-    }
-
-    fn frame(cam: &str, seq: u64, log_ns: u64) -> Item {
-        let header = FrameHeader {
-            seq,
-            ..FrameHeader::default()
-        };
-        Item {
-            topic: topics::find(cam).unwrap(),
-            log_ns,
-            payload: Payload::Frame {
-                header,
-                pixels: Vec::new(),
-            },
-        }
-    }
-
-    fn order(items: &[Item]) -> Vec<(&str, u64)> {
-        items
-            .iter()
-            .map(|i| match &i.payload {
-                Payload::Frame { header, .. } => (i.topic.name, header.seq),
-                Payload::Raw(_) => (i.topic.name, frame_seq(i).unwrap().unwrap()),
-            })
-            .collect()
-    }
-
-    /// A recording that began between pair 7's images and its head state: that head
-    /// state goes, wherever it sorts before pair 8's; pair 8's and a later one numbered
-    /// 7 (a camera that started again) stay.
-    #[test]
-    fn a_head_state_before_the_first_pair_and_numbered_below_it_is_dropped() {
-        let (l, r, h) = (
-            topics::CAMERA_LEFT,
-            topics::CAMERA_RIGHT,
-            topics::HEAD_STATE,
-        );
-        let mut items = vec![
-            head(7, 1),
-            frame(l, 8, 2),
-            frame(r, 8, 2),
-            head(8, 3),
-            head(7, 4),
-        ];
-        assert_eq!(drop_leading_orphans(&mut items).unwrap(), 1);
-        assert_eq!(order(&items), vec![(l, 8), (r, 8), (h, 8), (h, 7)]);
-        // Sorted after pair 8's images (received late), still pair 7's.
-        let mut items = vec![frame(l, 8, 2), frame(r, 8, 2), head(7, 2), head(8, 3)];
-        assert_eq!(drop_leading_orphans(&mut items).unwrap(), 1);
-        assert_eq!(order(&items), vec![(l, 8), (r, 8), (h, 8)]);
-        // A head state sent before its own pair's images is that pair's: kept.
-        let mut items = vec![head(8, 1), frame(l, 8, 2), frame(r, 8, 2)];
-        assert_eq!(drop_leading_orphans(&mut items).unwrap(), 0);
-        assert_eq!(items.len(), 3);
-        // No frames selected (a replay of head states alone): nothing to judge by.
-        let mut items = vec![head(3, 1), head(4, 2)];
-        assert_eq!(drop_leading_orphans(&mut items).unwrap(), 0);
-        assert_eq!(items.len(), 2);
-    }
 }

@@ -6,7 +6,7 @@ use std::path::Path;
 
 /// Adds the supervisor's per-process CPU figures to the summary the monitor wrote, as
 /// `processes`. A missing or unreadable summary is left alone: `report` says so.
-pub fn add_processes(path: &Path, usage: &[crate::supervisor::ProcessUsage]) {
+pub fn add_processes(path: &Path, usage: &[supervisor::ProcessUsage]) {
     let Ok(text) = std::fs::read_to_string(path) else {
         return;
     };
@@ -18,7 +18,7 @@ pub fn add_processes(path: &Path, usage: &[crate::supervisor::ProcessUsage]) {
         if let Ok(out) = serde_json::to_string_pretty(&v)
             && let Err(e) = std::fs::write(path, out)
         {
-            crate::supervisor::log(format!("cannot add CPU figures to {}: {e}", path.display()));
+            supervisor::log(format!("cannot add CPU figures to {}: {e}", path.display()));
         }
     }
 }
@@ -27,7 +27,7 @@ pub fn add_processes(path: &Path, usage: &[crate::supervisor::ProcessUsage]) {
 /// file afterwards (no `--summary` was given).
 pub fn report(path: &Path, temporary: bool) -> Result<bool> {
     let Ok(text) = std::fs::read_to_string(path) else {
-        crate::supervisor::log(format!("no run summary was written ({})", path.display()));
+        supervisor::log(format!("no run summary was written ({})", path.display()));
         return Ok(false);
     };
     let v: serde_json::Value = serde_json::from_str(&text)

@@ -22,6 +22,23 @@ pub enum Kind {
     Stamp,
 }
 
+impl Kind {
+    /// The type name its payload declares (`#[type_name]`: what iceoryx2 matches
+    /// across processes and a recording's schema carries) and its size; for frames,
+    /// the header's.
+    pub fn raw_type(self) -> (&'static str, usize) {
+        fn of<T: iceoryx2::prelude::ZeroCopySend>() -> (&'static str, usize) {
+            // SAFETY: only reads the name the type declares; its layout promise is
+            // this crate's derives'.
+            (
+                unsafe { <T as iceoryx2::prelude::ZeroCopySend>::type_name() },
+                std::mem::size_of::<T>(),
+            )
+        }
+        crate::with_kind_type!(self, frame => of::<crate::FrameHeader>(), T => of::<T>())
+    }
+}
+
 /// The one place a [`Kind`] becomes a Rust type: evaluates `$body` with the type alias
 /// `$T` naming the message type of a fixed-size kind, or `$frame` for [`Kind::Frame`]
 /// (a `[u8]` payload under a [`crate::FrameHeader`]). The tools that print, record and

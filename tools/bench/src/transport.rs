@@ -19,7 +19,7 @@ use serde::Serialize;
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::Child;
 use std::time::{Duration, Instant};
 
 #[derive(clap::Args, Debug)]
@@ -102,14 +102,14 @@ pub fn transport(a: &TransportArgs) -> Result<()> {
         bail!("--count must be > 0");
     }
     if let Some(c) = &a.cores {
-        let n = crate::config::host_cpus();
+        let n = supervisor::host_cpus();
         if c.len() != 2 || c.iter().any(|&x| x >= n) {
             bail!("--cores {c:?}: give two cores below {n}");
         }
         pin_self(c[0])?;
     }
     let _latency = match a.cpu_dma_latency {
-        Some(us) => Some(crate::pmqos::hold(us).context("--cpu-dma-latency")?),
+        Some(us) => Some(supervisor::pmqos::hold(us).context("--cpu-dma-latency")?),
         None => None,
     };
     let mut rows = Vec::new();
@@ -224,24 +224,15 @@ pub(crate) fn pin_self(core: usize) -> Result<()> {
 }
 
 fn spawn_peer(a: &TransportArgs, extra: &[String]) -> Result<Child> {
-    use std::os::unix::process::CommandExt;
-    let mut cmd = Command::new(std::env::current_exe()?);
-    cmd.arg("bench-peer").args(extra).stdin(Stdio::null());
-    if let Some(core) = a.cores.as_ref().map(|c| c[1]) {
-        // SAFETY: only the async-signal-safe sched_setaffinity runs between fork and exec.
-        unsafe {
-            cmd.pre_exec(move || {
-                let mut set: libc::cpu_set_t = std::mem::zeroed();
-                libc::CPU_SET(core, &mut set);
-                if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-                Ok(())
-            });
-        }
-    }
-    cmd.spawn()
-        .context("cannot start the benchmark peer process")
+    let mut args = vec!["bench-peer".to_string()];
+    args.extend_from_slice(extra);
+    supervisor::spawn_helper(
+        &std::env::current_exe()?,
+        &args,
+        a.cores.as_ref().map(|c| c[1]),
+        false,
+    )
+    .context("cannot start the benchmark peer process")
 }
 
 struct Pacer {
@@ -275,7 +266,7 @@ fn run_iceoryx(a: &TransportArgs, size: usize) -> Result<Histogram<u64>> {
         ..Default::default()
     };
     let cfg = bus::load_config(&opts)?;
-    crate::tools::clean_domain(&cfg, false)?;
+    supervisor::clean_domain(&cfg, false)?;
     let hist = {
         let bus = Bus::with_config(&cfg, "bench-sender")?;
         let frames = bus.frame_publisher(topics::BENCH_FRAMES, size)?;
@@ -324,7 +315,7 @@ fn run_iceoryx(a: &TransportArgs, size: usize) -> Result<Histogram<u64>> {
         let _ = child.wait();
         result?
     };
-    crate::tools::clean_domain(&cfg, false)?;
+    supervisor::clean_domain(&cfg, false)?;
     Ok(hist)
 }
 

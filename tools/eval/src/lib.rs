@@ -313,14 +313,16 @@ pub fn run(a: &EvalArgs) -> Result<bool> {
         std::fs::create_dir_all(&dir)?;
         let run_cfg = prepare(&base, &dir, &p, &a.bus_prefix)?;
         let summary = dir.join("summary.json");
-        let out = std::process::Command::new(&exe)
-            .arg("run")
-            .arg(&run_cfg)
-            .arg("--summary")
-            .arg(&summary)
-            .stdin(std::process::Stdio::null())
-            .output()
-            .context("cannot start grasp run")?;
+        let args = [
+            "run".to_string(),
+            run_cfg.display().to_string(),
+            "--summary".to_string(),
+            summary.display().to_string(),
+        ];
+        let out = supervisor::spawn_helper(&exe, &args, None, true)
+            .context("cannot start grasp run")?
+            .wait_with_output()
+            .context("grasp run")?;
         std::fs::write(dir.join("run.log"), [out.stdout, out.stderr].concat())?;
         let s: serde_json::Value = std::fs::read_to_string(&summary)
             .ok()

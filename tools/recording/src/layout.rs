@@ -95,10 +95,7 @@ pub fn read<T: Recordable>(bytes: &[u8], topic: &str) -> Result<T> {
 
 /// The type name and size a raw channel's schema declares for a topic's kind.
 pub fn raw_type(kind: Kind) -> (&'static str, usize) {
-    fn of<T: bus::Payload>() -> (&'static str, usize) {
-        (bus::type_name::<T>(), std::mem::size_of::<T>())
-    }
-    messages::with_kind_type!(kind, frame => of::<FrameHeader>(), T => of::<T>())
+    kind.raw_type()
 }
 
 /// Schema text of a raw channel: what a reader needs to check it decodes the same layout.

@@ -18,8 +18,6 @@
 //! → servo command), drops per stage against the pairs the source published, the
 //! sustained pair rate, and CPU per process (baseline: per thread).
 
-use crate::config;
-use crate::replay;
 use anyhow::{Context, Result, bail};
 use bus::{Bus, EventLoop, Flow};
 use crossbeam_channel::{RecvTimeoutError, Sender, unbounded};
@@ -507,15 +505,15 @@ fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -> Result<Me
     );
     let cfg_path = scratch.join(format!("pipeline-{k}.toml"));
     std::fs::write(&cfg_path, &text)?;
-    let cfg = config::load_for_this_host(&cfg_path)?;
+    let cfg = supervisor::load_for_this_host(&cfg_path)?;
     let probe = StallProbe::start(stall_limit(rate))?;
-    let outcome = crate::supervisor::run(&cfg);
+    let outcome = supervisor::run(&cfg);
     let mut stalls = Measured::empty();
     probe.finish(&mut stalls);
     let outcome = outcome?;
     // Ctrl-C ends the bench, not only this run: the supervisor took the signal, so the
     // baseline would not see it, and a cut-short run's figures are not a measurement.
-    if let crate::supervisor::Ending::Signal(sig) = outcome.ending {
+    if let supervisor::Ending::Signal(sig) = outcome.ending {
         bail!("interrupted by signal {sig}: the bench stops here, no figures for this run");
     }
     // Figures from a run that failed or restarted a stage would describe something else.
@@ -608,7 +606,7 @@ impl Affinity {
     fn pin(core: Option<usize>) -> Result<Affinity> {
         let was = Affinity::allowed()?;
         if let Some(c) = core {
-            crate::bench::pin_self(c).context("a baseline thread")?;
+            crate::transport::pin_self(c).context("a baseline thread")?;
         }
         Ok(Affinity(was))
     }
@@ -1012,7 +1010,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
     // The probe first: it must not inherit the stages' SCHED_FIFO.
     let probe = StallProbe::start(stall_limit(rate))?;
     // Before the pin: the first call starts the signal thread, which must not inherit it.
-    let signals = crate::supervisor::signal_channel()?;
+    let signals = supervisor::signal_channel()?;
     // The source on the processes' source core, for this run only.
     let _pinned = Affinity::pin(core(0))?;
     if rt.is_some() {
@@ -1041,7 +1039,7 @@ fn run_baseline(a: &PipelineArgs, rate: f64, source: &mut BaseSource) -> Result<
         // Recorded frames go into their buffers shortly before the pair's time, as the
         // replay process does with its shared-memory loans.
         if let Some(d) = due
-            .and_then(|d| d.checked_sub(crate::replay::stage_lead(last_copy)))
+            .and_then(|d| d.checked_sub(recording::schedule::stage_lead(last_copy)))
             .and_then(|at| at.checked_duration_since(Instant::now()))
         {
             std::thread::sleep(d);
@@ -1271,8 +1269,8 @@ fn tuning(a: &PipelineArgs) -> String {
         None => {}
     }
     // Another holder (a tuning daemon, a second bench) changes the figures too.
-    if let Ok(limit) = crate::pmqos::current()
-        && limit < crate::pmqos::NO_LIMIT_US
+    if let Ok(limit) = supervisor::pmqos::current()
+        && limit < supervisor::pmqos::NO_LIMIT_US
         && a.cpu_dma_latency.is_none_or(|us| limit < us)
     {
         t.push(format!("kernel's wake-up limit {limit} µs"));
@@ -1313,7 +1311,7 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
     }
     // Held until the bench returns, so the processes and the baseline run under it alike.
     let _latency = match a.cpu_dma_latency {
-        Some(us) => Some(crate::pmqos::hold(us).context("--cpu-dma-latency")?),
+        Some(us) => Some(supervisor::pmqos::hold(us).context("--cpu-dma-latency")?),
         None => None,
     };
     let scratch = std::env::temp_dir().join(format!("stereograsp-bench-{}", std::process::id()));
@@ -1321,7 +1319,7 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
     let mut base_source = if a.no_baseline {
         None
     } else if a.source == "replay" {
-        let pairs = replay::load_pairs(&a.recording)?;
+        let pairs = recording::reader::load_pairs(&a.recording)?;
         if pairs.is_empty() {
             bail!(
                 "{}: no stereo pairs in the recording",
@@ -1338,7 +1336,7 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
     for (k, &rate) in rates.iter().enumerate() {
         let mut runs = Vec::new();
         for round in 0..a.rounds {
-            crate::supervisor::log(format!(
+            supervisor::log(format!(
                 "bench pipeline: {} at {}, {} pairs, multi-process (round {} of {})",
                 a.source,
                 label(rate),
@@ -1349,7 +1347,7 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
             let multi = run_multi(a, rate, k * a.rounds as usize + round as usize, &scratch)?;
             let one = match &mut base_source {
                 Some(s) => {
-                    crate::supervisor::log(format!(
+                    supervisor::log(format!(
                         "bench pipeline: {} at {}, one process (round {} of {})",
                         a.source,
                         label(rate),
@@ -1575,7 +1573,7 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
             "rt_priority": a.rt_priority,
             "cpu_dma_latency_us": a.cpu_dma_latency,
             "liveness_timeout_ms": a.liveness_timeout_ms,
-            "kernel_wake_latency_limit_us": crate::pmqos::current().ok(),
+            "kernel_wake_latency_limit_us": supervisor::pmqos::current().ok(),
             "runs": results,
             "max_zero_drop_rate_hz": { "multi_process": max_multi, "one_process": max_one },
         });

@@ -42,7 +42,7 @@ impl Salvaged {
 /// Copies every message of `buf` that reads whole into `w`, in file order, with its
 /// channel and schema, up to the first record that does not read.
 pub fn salvage<W: Write + Seek>(buf: &[u8], w: &mut mcap::Writer<W>) -> Result<Salvaged> {
-    crate::mcapfmt::check_magic(buf)?;
+    crate::layout::check_magic(buf)?;
     let mut out = Salvaged::default();
     for m in mcap::MessageStream::new(buf)? {
         match m {
@@ -115,7 +115,7 @@ pub fn run(a: &RecoverArgs) -> Result<()> {
             return Err(e.context(format!("cannot recover {}", a.input.display())));
         }
     };
-    if let Err(e) = crate::record::move_into_place(&part, &a.out, false) {
+    if let Err(e) = crate::place::move_into_place(&part, &a.out, false) {
         // Nothing is lost by removing it: IN still holds every message.
         let _ = std::fs::remove_file(&part);
         return Err(e.context(format!("{} is unchanged", a.input.display())));

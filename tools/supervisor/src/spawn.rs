@@ -1,0 +1,190 @@
+use crate::*;
+use anyhow::{Context, Result};
+use crossbeam_channel::Sender;
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::Instant;
+
+pub(crate) fn spawn(
+    p: &mut Proc,
+    idx: usize,
+    bus_args: &[String],
+    heartbeat: bool,
+    trace_dir: Option<&std::path::Path>,
+    tx: &Sender<Event>,
+) -> Result<()> {
+    p.last_beat = None;
+    p.killed_hung = false;
+    let spec = &p.spec;
+    let mut cmd = Command::new(&spec.binary);
+    cmd.args(&spec.args).args(bus_args);
+    if heartbeat {
+        // The instance about to start is number generation + 1.
+        cmd.arg("--heartbeat-slot")
+            .arg(heartbeat_slot(idx, p.generation + 1).to_string());
+    }
+    if let Some(dir) = trace_dir {
+        // One file per instance: a restarted process must not truncate its
+        // predecessor's trace.
+        let file = match p.generation {
+            0 => format!("{}.trace.json", spec.name),
+            g => format!("{}~{}.trace.json", spec.name, g + 1),
+        };
+        cmd.arg("--trace").arg(dir.join(file));
+    }
+    cmd.stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        // Own process group: a Ctrl-C in the terminal reaches only the supervisor,
+        // which then runs the stop ladder instead of every child dying at once.
+        .process_group(0);
+    let core = spec.core;
+    let rt = spec.rt_priority;
+    // SAFETY: only async-signal-safe syscalls (prctl, getppid, sched_setscheduler,
+    // sched_setaffinity)
+    // run between fork and exec, and they touch no memory shared with the parent.
+    unsafe {
+        cmd.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            if libc::getppid() == 1 {
+                // The supervisor died between fork and prctl: do not run orphaned.
+                return Err(std::io::Error::other("supervisor exited"));
+            }
+            if let Some(prio) = rt {
+                let param = libc::sched_param {
+                    sched_priority: prio,
+                };
+                if libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+            }
+            if let Some(core) = core {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                libc::CPU_SET(core, &mut set);
+                if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+            }
+            Ok(())
+        });
+    }
+    let mut child: Child = cmd.spawn().with_context(|| {
+        format!(
+            "cannot start {} ({}){}",
+            spec.name,
+            spec.binary.display(),
+            match (spec.rt_priority, spec.core) {
+                (Some(p), _) => format!(
+                    " — rt_priority = {p} needs SCHED_FIFO rights (CAP_SYS_NICE or an rtprio limit)"
+                ),
+                (None, Some(c)) => format!(" — core = {c} may be outside this process's CPU set"),
+                _ => String::new(),
+            }
+        )
+    })?;
+    let pid = child.id() as i32;
+    p.generation += 1;
+    let generation = p.generation;
+    log(format!(
+        "started {} pid {pid}{}",
+        spec.name,
+        core.map(|c| format!(" on core {c}")).unwrap_or_default()
+    ));
+    if let Some(out) = child.stdout.take() {
+        forward(spec.name.clone(), out, false);
+    }
+    if let Some(err) = child.stderr.take() {
+        forward(spec.name.clone(), err, true);
+    }
+    let tx = tx.clone();
+    std::thread::Builder::new()
+        .name(format!("wait-{}", spec.name))
+        .spawn(move || {
+            // wait4() reaps the child, so it never lingers as a zombie that iceoryx2
+            // would still count as alive, and reports the CPU its threads used.
+            let _keep = child;
+            let mut raw = 0i32;
+            // SAFETY: plain syscall on our own child; `ru` is written by the kernel.
+            let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+            let r = loop {
+                let r = unsafe { libc::wait4(pid, &mut raw, 0, &mut ru) };
+                if r < 0
+                    && std::io::Error::last_os_error().kind() == std::io::ErrorKind::Interrupted
+                {
+                    continue;
+                }
+                break r;
+            };
+            if r == pid {
+                let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+                let _ = tx.send(Event::Exited {
+                    idx,
+                    generation,
+                    status: ExitStatus::from_raw(raw),
+                    cpu_s: tv(ru.ru_utime) + tv(ru.ru_stime),
+                });
+            }
+        })?;
+    p.state = State::Running {
+        pid,
+        generation,
+        since: Instant::now(),
+    };
+    Ok(())
+}
+
+pub(crate) fn forward(name: String, stream: impl std::io::Read + Send + 'static, is_err: bool) {
+    let _ = std::thread::Builder::new()
+        .name(format!("log-{name}"))
+        .spawn(move || {
+            let reader = BufReader::new(stream);
+            for line in reader.split(b'\n') {
+                let Ok(line) = line else { break };
+                let text = String::from_utf8_lossy(&line);
+                if is_err {
+                    let _ = writeln!(std::io::stderr().lock(), "[{name}] {text}");
+                } else {
+                    let _ = writeln!(std::io::stdout().lock(), "[{name}] {text}");
+                }
+            }
+        });
+}
+
+/// Starts a helper that is not a process of a run config (the transport bench's peer,
+/// one `grasp run` of an evaluation): stdin closed, stdout and stderr piped when
+/// `capture` (read them, or the helper blocks once a pipe fills), pinned to `core` if
+/// given, and, like every child, sent SIGTERM should this process die.
+pub fn spawn_helper(
+    program: &std::path::Path,
+    args: &[String],
+    core: Option<usize>,
+    capture: bool,
+) -> Result<Child> {
+    let mut cmd = Command::new(program);
+    cmd.args(args).stdin(Stdio::null());
+    if capture {
+        cmd.stdout(Stdio::piped()).stderr(Stdio::piped());
+    }
+    // SAFETY: only async-signal-safe syscalls (prctl, sched_setaffinity) run between
+    // fork and exec, and they touch no memory shared with the parent.
+    unsafe {
+        cmd.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            if let Some(core) = core {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                libc::CPU_SET(core, &mut set);
+                if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+            }
+            Ok(())
+        });
+    }
+    cmd.spawn()
+        .with_context(|| format!("cannot start {}", program.display()))
+}
