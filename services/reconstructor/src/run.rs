@@ -1,10 +1,9 @@
 use anyhow::{Context, Result};
 use bus::{Bus, EventLoop, Flow, Wake};
-use messages::{EllipseTrack, Pose3d, Stage, TargetId, topics};
+use messages::{EllipseTrack, Pose3d, topics};
 pub use stages::reconstruct::Config;
-use stages::reconstruct::{Target, pairing::Paired};
+use stages::reconstruct::ReconstructStage;
 use std::path::PathBuf;
-use std::time::Duration;
 
 #[derive(clap::Parser, Debug)]
 #[command(about = "Stereo reconstruction of the object's and the hand's axes")]
@@ -30,8 +29,6 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
         bus.publisher::<Pose3d>(topics::POSE_HAND)?,
     ];
     let control = bus.control()?;
-    let mut targets = [Target::new(TargetId::Object), Target::new(TargetId::Hand)];
-    let mut out: [Vec<Paired>; 2] = [Vec::new(), Vec::new()];
     let mut counts = [0u64; 2];
     let mut lp = EventLoop::new().control(&control);
     for s in &subs {
@@ -41,8 +38,9 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
         timeout_ms = cfg.timeout_ns / 1_000_000,
         "reconstructor ready"
     );
+    let mut stage = ReconstructStage::new(cfg);
     let exit = lp
-        .tick(Duration::from_nanos(cfg.timeout_ns / 2))
+        .tick(stage.tick_period())
         // Once per wake-up, with every track topic that woke it: the four tracks of a
         // frame often arrive together, and solving both targets before announcing
         // either lets the servo find both poses of the frame on its first wake-up.
@@ -53,16 +51,10 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                 match w {
                     Wake::Input(i) => {
                         while let Some(t) = subs[i].receive()? {
-                            targets[i / 2]
-                                .pairer
-                                .push(t, i % 2 == 0, now, &mut out[i / 2]);
+                            stage.on_track(i, t, now);
                         }
                     }
-                    Wake::Tick => {
-                        for (k, t) in targets.iter_mut().enumerate() {
-                            t.pairer.expire(now, cfg.timeout_ns, &mut out[k]);
-                        }
-                    }
+                    Wake::Tick => stage.on_tick(now),
                     Wake::Missed(_) => {}
                 }
             }
@@ -70,27 +62,15 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
             // still lets the poses sent before it be announced.
             let mut wakes = [None, None];
             let mut sent = Ok(());
-            for k in 0..2 {
-                for p in out[k].drain(..) {
-                    // The work on this pose starts here. A pose with a side missing
-                    // (given up on, or passed by a newer pair) has no input time: its
-                    // wait for the partner is neither transport nor work.
-                    let both = matches!(p, Paired::Both(..));
-                    let started_ns = bus::monotonic_ns();
-                    let mut pose = targets[k].solve(&cfg, p);
-                    if both {
-                        pose.stages.set_received(Stage::Reconstructor, started_ns);
+            stage.solve(&mut bus::monotonic_ns, |k, pose| {
+                match pubs[k].send_deferred(pose) {
+                    Ok((_, w)) => {
+                        wakes[k] = Some(w);
+                        counts[k] += 1;
                     }
-                    pose.stages.set(Stage::Reconstructor, bus::monotonic_ns());
-                    match pubs[k].send_deferred(pose) {
-                        Ok((_, w)) => {
-                            wakes[k] = Some(w);
-                            counts[k] += 1;
-                        }
-                        Err(e) => sent = Err(e),
-                    }
+                    Err(e) => sent = Err(e),
                 }
-            }
+            });
             let mut woken = Ok(());
             for w in wakes.into_iter().flatten() {
                 if let Err(e) = w.wake() {

@@ -13,6 +13,7 @@ pub mod reconstruct;
 pub mod servo_config;
 pub mod servo_hold;
 pub mod servo_io;
+pub mod servo_step;
 pub mod servo_sync;
 pub mod track;
 pub mod tracker_config;

@@ -36,6 +36,18 @@ pub fn arm_pose(s: &ArmState) -> Isometry3<f64> {
     )
 }
 
+/// An arm at rest with its tool centre point at `tcp` (the inverse of [`arm_pose`]),
+/// for a caller with no arm process (the one-process baseline).
+pub fn arm_at_rest(tcp: &Isometry3<f64>) -> ArmState {
+    let q = tcp.rotation;
+    ArmState {
+        tcp_position: tcp.translation.vector.into(),
+        tcp_orientation: [q.i, q.j, q.k, q.w],
+        motion: messages::ArmMotion::Idle.code(),
+        ..ArmState::default()
+    }
+}
+
 pub fn phase_code(p: Phase) -> ServoPhase {
     match p {
         Phase::Acquire => ServoPhase::Acquire,

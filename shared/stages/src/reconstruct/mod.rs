@@ -3,6 +3,9 @@
 
 pub mod estimate;
 pub mod pairing;
+mod stage;
+
+pub use stage::ReconstructStage;
 
 use crate::ConfigError;
 use estimate::estimate;

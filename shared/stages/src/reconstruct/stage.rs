@@ -1,0 +1,160 @@
+//! The reconstructor stage as one value: tracks in (from the four track topics), the
+//! pairing's clock ticks, and the poses solved from what is complete. `sg-reconstructor`
+//! and the one-process baseline of `grasp bench pipeline` both run this; the caller
+//! reads the bus and the clock and publishes.
+
+use super::pairing::Paired;
+use super::{Config, Target};
+use messages::{EllipseTrack, Pose3d, Stage, TargetId};
+use std::time::Duration;
+
+pub struct ReconstructStage {
+    cfg: Config,
+    targets: [Target; 2],
+    /// What the pairing completed since the last solve, per target (0 object, 1 hand).
+    out: [Vec<Paired>; 2],
+}
+
+impl ReconstructStage {
+    pub fn new(cfg: Config) -> ReconstructStage {
+        ReconstructStage {
+            cfg,
+            targets: [Target::new(TargetId::Object), Target::new(TargetId::Hand)],
+            out: [Vec::new(), Vec::new()],
+        }
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+
+    /// How often the caller ticks ([`ReconstructStage::on_tick`]): half the pairing's
+    /// timeout, so a side is reported missing at most 1.5 timeouts after its partner.
+    pub fn tick_period(&self) -> Duration {
+        Duration::from_nanos(self.cfg.timeout_ns / 2)
+    }
+
+    /// A track read at `now_ns` from input `i`, in the order of the track topics:
+    /// 0 left/object, 1 right/object, 2 left/hand, 3 right/hand.
+    pub fn on_track(&mut self, i: usize, t: EllipseTrack, now_ns: u64) {
+        let k = (i / 2).min(1);
+        self.targets[k]
+            .pairer
+            .push(t, i % 2 == 0, now_ns, &mut self.out[k]);
+    }
+
+    /// The periodic tick at `now_ns`: sides overdue by the timeout are reported
+    /// missing (`u64::MAX`: every side still waiting, at the end of a stream).
+    pub fn on_tick(&mut self, now_ns: u64) {
+        for (k, t) in self.targets.iter_mut().enumerate() {
+            t.pairer
+                .expire(now_ns, self.cfg.timeout_ns, &mut self.out[k]);
+        }
+    }
+
+    /// Solves what is complete, the object's poses first, then the hand's, handing each
+    /// to `emit(target, pose)` as it is solved. `clock` is read as each solve starts (a
+    /// whole pair's input time: a side missing has none, its wait for the partner is
+    /// neither transport nor work) and as it ends (the publish time).
+    pub fn solve(&mut self, clock: &mut impl FnMut() -> u64, mut emit: impl FnMut(usize, Pose3d)) {
+        for k in 0..2 {
+            for p in self.out[k].drain(..) {
+                let both = matches!(p, Paired::Both(..));
+                let started_ns = clock();
+                let mut pose = self.targets[k].solve(&self.cfg, p);
+                if both {
+                    pose.stages.set_received(Stage::Reconstructor, started_ns);
+                }
+                pose.stages.set(Stage::Reconstructor, clock());
+                emit(k, pose);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use messages::{CameraId, PoseStatus, Stamp};
+
+    const MS: u64 = 1_000_000;
+
+    fn stage() -> ReconstructStage {
+        ReconstructStage::new(
+            Config::parse(
+                include_str!("../../../../config/reconstructor.toml"),
+                std::path::Path::new("config/reconstructor.toml"),
+            )
+            .unwrap(),
+        )
+    }
+
+    fn track(camera: CameraId, target: TargetId, seq: u64) -> EllipseTrack {
+        EllipseTrack {
+            stamp: Stamp {
+                seq,
+                capture_ns: seq * 33 * MS,
+                ..Stamp::default()
+            },
+            camera: camera as u32,
+            target: target as u32,
+            ..EllipseTrack::default()
+        }
+    }
+
+    fn solved(s: &mut ReconstructStage) -> Vec<(usize, u32, u64)> {
+        let mut t = 0;
+        let mut clock = || {
+            t += 1;
+            t
+        };
+        let mut v = Vec::new();
+        s.solve(&mut clock, |k, p| v.push((k, p.status, p.stamp.seq)));
+        v
+    }
+
+    #[test]
+    fn a_late_side_pairs_until_the_tick_gives_up_on_it() {
+        let mut s = stage();
+        let timeout = s.config().timeout_ns;
+        s.on_track(0, track(CameraId::Left, TargetId::Object, 1), 0);
+        // Past the timeout, but no tick yet: the right side still pairs.
+        s.on_track(1, track(CameraId::Right, TargetId::Object, 1), 2 * timeout);
+        let v = solved(&mut s);
+        assert_eq!(v.len(), 1);
+        assert_ne!(v[0].1, PoseStatus::MissingRight.code());
+        // A left side whose right never comes: reported missing by the tick only.
+        s.on_track(0, track(CameraId::Left, TargetId::Object, 2), 3 * timeout);
+        assert!(solved(&mut s).is_empty());
+        s.on_tick(3 * timeout + timeout / 2);
+        assert!(solved(&mut s).is_empty(), "not overdue yet");
+        s.on_tick(4 * timeout + 1);
+        assert_eq!(
+            solved(&mut s),
+            vec![(0, PoseStatus::MissingRight.code(), 2)]
+        );
+    }
+
+    #[test]
+    fn the_object_comes_first_and_only_a_whole_pair_has_an_input_time() {
+        let mut s = stage();
+        s.on_track(2, track(CameraId::Left, TargetId::Hand, 1), 0);
+        s.on_track(3, track(CameraId::Right, TargetId::Hand, 1), 0);
+        s.on_track(0, track(CameraId::Left, TargetId::Object, 1), 0);
+        s.on_tick(u64::MAX);
+        let mut t = 10;
+        let mut clock = || {
+            t += 1;
+            t
+        };
+        let mut got = Vec::new();
+        s.solve(&mut clock, |k, p| got.push((k, p)));
+        assert_eq!(got.iter().map(|(k, _)| *k).collect::<Vec<_>>(), [0, 1]);
+        let (obj, hand) = (&got[0].1, &got[1].1);
+        assert_eq!(obj.status, PoseStatus::MissingRight.code());
+        assert_eq!(obj.stages.received(Stage::Reconstructor), None);
+        assert_eq!(hand.stages.received(Stage::Reconstructor), Some(13));
+        assert_eq!(hand.stages.get(Stage::Reconstructor), Some(14));
+    }
+}

@@ -1,0 +1,362 @@
+//! The servo stage: poses and arm states in, one step per frame (or per watchdog
+//! period when poses stop), and what that step sends out — a velocity command or an
+//! open-loop pose target, the gripper command, and the status. `sg-servo` and the
+//! one-process baseline of `grasp bench pipeline` both run this; the caller reads the
+//! bus and the clock, publishes, and stamps the servo's publish time as it sends.
+
+use crate::servo_config::Config;
+use crate::servo_hold::{HoldEvent, Holds};
+use crate::servo_io::{arm_pose, phase_code, tracked};
+use crate::servo_sync::PoseSync;
+use messages::{
+    ArmMotion, ArmPoseTarget, ArmState, ArmVelocityCommand, GripperCommand, Pose3d, ServoOutcome,
+    ServoStatus, Stage, StageTimes, Stamp,
+};
+use nalgebra::{Isometry3, Translation3, Vector3};
+use servo::{Outcome, Phase, Servo, ServoCommand, ServoError, ServoInput, StepOutput};
+use std::time::Duration;
+
+/// The watchdog's step rate when no pose arrives (the service's `--watchdog-hz`).
+pub const DEFAULT_WATCHDOG_HZ: f64 = 20.0;
+
+/// The period of the watchdog at `hz` (clamped to 1..=1000 Hz).
+pub fn watchdog_period(hz: f64) -> Duration {
+    Duration::from_secs_f64(1.0 / hz.clamp(1.0, 1000.0))
+}
+
+/// Speed limits of the open-loop reach (m/s, rad/s).
+const REACH_LINEAR_SPEED: f64 = 0.25;
+const REACH_ANGULAR_SPEED: f64 = 1.0;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Options {
+    /// Move the hand to the goal through the arm's kinematics and believed base, never
+    /// look at the hand, stop when the arm arrives (for comparison).
+    pub open_loop_only: bool,
+    pub watchdog_hz: f64,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            open_loop_only: false,
+            watchdog_hz: DEFAULT_WATCHDOG_HZ,
+        }
+    }
+}
+
+/// What one step sends; the caller publishes each part that is there.
+#[derive(Debug, Clone)]
+pub struct Step {
+    /// The servo machine's output (phase, command, law), for the caller's logs.
+    pub out: StepOutput,
+    /// The phase, when it changed with this step.
+    pub phase_changed: Option<Phase>,
+    /// A hold began, went on too long or ended with this step.
+    pub hold: Option<HoldEvent>,
+    /// The velocity command (zero in a hold, at the end and while closing), its
+    /// `Stage::Servo` input time set; the caller sets the publish time as it sends.
+    pub velocity: Option<ArmVelocityCommand>,
+    /// A new open-loop reach target for the tool centre point; acknowledge a send
+    /// that went out with [`ServoStage::pose_target_sent`], or it is offered again.
+    pub pose_target: Option<ArmPoseTarget>,
+    /// The gripper command, offered on every step until [`ServoStage::gripper_sent`].
+    pub gripper: Option<GripperCommand>,
+    /// The machine asked to close the gripper on this step (converged).
+    pub closing: bool,
+    pub status: ServoStatus,
+}
+
+pub struct ServoStage {
+    cfg: Config,
+    open_loop_only: bool,
+    watchdog_ns: u64,
+    servo: Servo,
+    sync: PoseSync,
+    holds: Holds,
+    target: Option<Pose3d>,
+    hand: Option<Pose3d>,
+    arm: Option<ArmState>,
+    seq: u64,
+    last_step_ns: u64,
+    /// The reach target that went out last (tool centre point), until a velocity or a
+    /// zero command ends the open-loop move.
+    last_pose_target: Option<Isometry3<f64>>,
+    /// The reach target offered by the last step, until acknowledged.
+    offered_target: Option<Isometry3<f64>>,
+    /// Open loop: the arm has reported moving toward the target sent last, so a later
+    /// "reached" is about that target and not the previous state.
+    seen_moving: bool,
+    initial: Option<(f64, [f64; 3])>,
+    announced: Option<Phase>,
+    /// A gripper command is asked for once by the machine: one lost to a transient bus
+    /// failure is offered again on every step until it goes out.
+    gripper_pending: bool,
+}
+
+impl ServoStage {
+    pub fn new(cfg: Config, o: Options) -> Result<ServoStage, ServoError> {
+        let mut servo_cfg = cfg.servo;
+        if o.open_loop_only {
+            // Straight to the goal: no safe offset to stop at first.
+            servo_cfg.safe_offset.distance = 0.0;
+        }
+        Ok(ServoStage {
+            servo: Servo::new(servo_cfg)?,
+            // A hold as long as the pose deadline is a stall, not a frame or two of a
+            // target lost from view: only that is a warning.
+            holds: Holds::new(cfg.servo.pose_deadline_ns),
+            cfg,
+            open_loop_only: o.open_loop_only,
+            watchdog_ns: watchdog_period(o.watchdog_hz).as_nanos() as u64,
+            sync: PoseSync::new(),
+            target: None,
+            hand: None,
+            arm: None,
+            seq: 0,
+            last_step_ns: 0,
+            last_pose_target: None,
+            offered_target: None,
+            seen_moving: false,
+            initial: None,
+            announced: None,
+            gripper_pending: false,
+        })
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+
+    /// The newest object and hand poses read on one wake-up; true when the frame they
+    /// complete warrants a step (one step per frame, on both of its poses; open loop
+    /// never looks at the hand, so it steps on the object alone).
+    pub fn on_poses(&mut self, object: Option<Pose3d>, hand: Option<Pose3d>) -> bool {
+        let mut read = [(0, object), (1, hand)];
+        // Oldest frame first: an object pose of frame N+1 read together with the
+        // hand's of N must not count N's hand as late.
+        read.sort_by_key(|(_, p)| p.map(|p| p.stamp.seq));
+        let mut step = false;
+        for (k, p) in read {
+            let Some(p) = p else { continue };
+            let seq = p.stamp.seq;
+            *(if k == 0 {
+                &mut self.target
+            } else {
+                &mut self.hand
+            }) = Some(p);
+            step |= if self.open_loop_only {
+                k == 0
+            } else {
+                self.sync.arrived(k, seq)
+            };
+        }
+        step
+    }
+
+    /// The newest arm state read (None: nothing new). An arm state alone does not
+    /// warrant a step: it comes at 200 Hz.
+    pub fn on_arm(&mut self, s: Option<ArmState>) {
+        self.arm = s.or(self.arm);
+        if self
+            .arm
+            .is_some_and(|s| s.motion == ArmMotion::MovingToTarget.code())
+        {
+            self.seen_moving = true;
+        }
+    }
+
+    /// Whether a watchdog tick at `now_ns` steps: only when poses have stopped driving
+    /// the steps (stale poses then give a zero command). A watchdog, not a second clock.
+    pub fn watchdog_due(&self, now_ns: u64) -> bool {
+        now_ns.saturating_sub(self.last_step_ns) >= self.watchdog_ns
+    }
+
+    /// The watchdog's period.
+    pub fn watchdog_period(&self) -> Duration {
+        Duration::from_nanos(self.watchdog_ns)
+    }
+
+    /// One step at `now_ns`; `received_ns`: when this step's poses were in hand (none
+    /// for a watchdog step).
+    pub fn step(&mut self, now_ns: u64, received_ns: Option<u64>) -> Step {
+        self.last_step_ns = now_ns;
+        let cfg = &self.cfg;
+        let input = ServoInput {
+            now_ns,
+            target: self
+                .target
+                .as_ref()
+                .and_then(|p| tracked(p, &cfg.goal_offset)),
+            // Open loop: the hand is never "seen", so the servo stays in reach
+            // preparation (configured with no safe distance: straight to the goal).
+            hand: if self.open_loop_only {
+                None
+            } else {
+                self.hand
+                    .as_ref()
+                    .and_then(|p| tracked(p, &Vector3::zeros()))
+            },
+            arm_ee: self.arm.as_ref().map(arm_pose),
+        };
+        let out = self.servo.step(&input);
+        let hold = self.holds.observe(&out.command, now_ns);
+        let phase_changed = (self.announced != Some(out.phase)).then_some(out.phase);
+        self.announced = Some(out.phase);
+        let (stamp, mut stages) = match &self.hand {
+            Some(h) if out.phase == Phase::GraspPreparation => (h.stamp, h.stages),
+            _ => self
+                .target
+                .as_ref()
+                .map(|t| (t.stamp, t.stages))
+                .unwrap_or((Stamp::default(), StageTimes::default())),
+        };
+        // Every command carries the servo's times, so capture → command is measured
+        // whatever the phase (the profile counts each frame once).
+        if let Some(t) = received_ns {
+            stages.set_received(Stage::Servo, t);
+        }
+        let seq = self.seq;
+        let zero = ArmVelocityCommand {
+            stamp,
+            stages,
+            seq,
+            valid_for_ns: cfg.command_valid_ns,
+            ..Default::default()
+        };
+        let mut outcome = ServoOutcome::Running;
+        if self.open_loop_only
+            && self.last_pose_target.is_some()
+            && self.seen_moving
+            && self.arm.is_some_and(|s| {
+                s.motion == ArmMotion::Reached.code() || s.motion == ArmMotion::Unreachable.code()
+            })
+        {
+            outcome = ServoOutcome::Reached;
+        }
+        let (mut velocity, mut pose_target, mut closing) = (None, None, false);
+        match out.command {
+            ServoCommand::PoseTarget(p) => {
+                // The servo plans where the hand's centre goes; the arm moves its tool
+                // centre point, which sits `hand_in_tool` away from it.
+                let p = p * Translation3::from(-cfg.hand_in_tool);
+                if self.last_pose_target != Some(p) {
+                    self.offered_target = Some(p);
+                    let q = p.rotation;
+                    pose_target = Some(ArmPoseTarget {
+                        stamp,
+                        seq,
+                        position: p.translation.vector.into(),
+                        orientation: [q.i, q.j, q.k, q.w],
+                        max_linear_speed: REACH_LINEAR_SPEED,
+                        max_angular_speed: REACH_ANGULAR_SPEED,
+                    });
+                }
+            }
+            ServoCommand::Velocity(t) => {
+                velocity = Some(ArmVelocityCommand {
+                    linear: t.linear.into(),
+                    angular: t.angular.into(),
+                    // Roll about the hand's own axis does not matter to eq. 1-2.
+                    free_axis: out
+                        .law
+                        .map(|l| l.hand_axis.into_inner().into())
+                        .unwrap_or([0.0; 3]),
+                    ..zero
+                });
+                self.last_pose_target = None;
+            }
+            ServoCommand::Zero { .. } => {
+                // The zero command also ends an open-loop move in progress: the reach
+                // target is sent again once the poses are fresh.
+                self.last_pose_target = None;
+                velocity = Some(zero);
+            }
+            ServoCommand::CloseGripper => {
+                self.gripper_pending = true;
+                closing = true;
+                velocity = Some(zero);
+            }
+            ServoCommand::Done(o) => {
+                outcome = match o {
+                    Outcome::Converged => ServoOutcome::Converged,
+                    Outcome::Timeout { .. } => ServoOutcome::Timeout,
+                };
+                velocity = Some(zero);
+            }
+        }
+        let gripper = self.gripper_pending.then_some(GripperCommand {
+            seq,
+            time_ns: now_ns,
+            close: 1,
+            _pad: 0,
+        });
+        if let Some(l) = &out.law
+            && self.initial.is_none()
+        {
+            self.initial = Some((l.theta.to_degrees(), l.u.into()));
+        }
+        let (theta, u, err) = out
+            .law
+            .map(|l| (l.theta.to_degrees(), l.u.into(), l.position_error.norm()))
+            .unwrap_or((f64::NAN, [f64::NAN; 3], f64::NAN));
+        let status = ServoStatus {
+            seq,
+            time_ns: now_ns,
+            stamp,
+            phase: phase_code(out.phase).code(),
+            outcome: outcome.code(),
+            position_error_m: err,
+            theta_deg: theta,
+            u,
+            initial_theta_deg: self.initial.map_or(f64::NAN, |i| i.0),
+            initial_u: self.initial.map_or([f64::NAN; 3], |i| i.1),
+            goal_offset: cfg.goal_offset.into(),
+            dwell: out.dwell,
+            holds: u32::try_from(self.holds.faults()).unwrap_or(u32::MAX),
+        };
+        self.seq += 1;
+        Step {
+            out,
+            phase_changed,
+            hold,
+            velocity,
+            pose_target,
+            gripper,
+            closing,
+            status,
+        }
+    }
+
+    /// The step's pose target went out: it is not offered again until it changes, and
+    /// the arm must report moving toward it before a "reached" counts.
+    pub fn pose_target_sent(&mut self) {
+        if let Some(p) = self.offered_target.take() {
+            self.last_pose_target = Some(p);
+            self.seen_moving = false;
+        }
+    }
+
+    /// The gripper command went out.
+    pub fn gripper_sent(&mut self) {
+        self.gripper_pending = false;
+    }
+
+    /// Steps taken so far.
+    pub fn steps(&self) -> u64 {
+        self.seq
+    }
+
+    /// Steps taken on a frame with one of its poses missing.
+    pub fn unpaired_steps(&self) -> u64 {
+        self.sync.unpaired_steps()
+    }
+
+    pub fn holds(&self) -> &Holds {
+        &self.holds
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests;

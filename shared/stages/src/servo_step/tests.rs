@@ -1,0 +1,154 @@
+use super::*;
+use messages::PoseStatus;
+
+const MS: u64 = 1_000_000;
+
+fn config() -> Config {
+    crate::servo_config::parse(
+        include_str!("../../../../config/servo.toml"),
+        std::path::Path::new("config/servo.toml"),
+    )
+    .unwrap()
+}
+
+fn pose(seq: u64, capture_ns: u64, position: [f64; 3]) -> Pose3d {
+    Pose3d {
+        stamp: Stamp {
+            seq,
+            capture_ns,
+            ..Stamp::default()
+        },
+        status: PoseStatus::Valid.code(),
+        position,
+        axis: [1.0, 0.0, 0.0],
+        ..Pose3d::default()
+    }
+}
+
+/// The arm at rest, its tool centre point at `p` and no rotation.
+fn arm_at(p: [f64; 3], motion: ArmMotion) -> ArmState {
+    ArmState {
+        tcp_position: p,
+        tcp_orientation: [0.0, 0.0, 0.0, 1.0],
+        motion: motion.code(),
+        ..ArmState::default()
+    }
+}
+
+#[test]
+fn a_frame_steps_once_both_of_its_poses_are_in() {
+    let mut s = ServoStage::new(config(), Options::default()).unwrap();
+    assert!(s.on_poses(
+        Some(pose(1, MS, [0.5, 0.0, 0.0])),
+        Some(pose(1, MS, [0.3, 0.0, 0.3]))
+    ));
+    // Frame 2's object pose alone: its hand pose is on its way.
+    assert!(!s.on_poses(Some(pose(2, 2 * MS, [0.5, 0.0, 0.0])), None));
+    assert!(s.on_poses(None, Some(pose(2, 2 * MS, [0.3, 0.0, 0.3]))));
+    // Open loop never waits for the hand.
+    let mut o = ServoStage::new(
+        config(),
+        Options {
+            open_loop_only: true,
+            ..Options::default()
+        },
+    )
+    .unwrap();
+    assert!(o.on_poses(Some(pose(1, MS, [0.5, 0.0, 0.0])), None));
+}
+
+#[test]
+fn the_reach_target_is_the_tool_centre_and_goes_out_once_acknowledged() {
+    let cfg = config();
+    let hand_in_tool = cfg.hand_in_tool;
+    let mut s = ServoStage::new(cfg, Options::default()).unwrap();
+    s.on_arm(Some(arm_at([0.3, 0.0, 0.4], ArmMotion::Idle)));
+    s.on_poses(Some(pose(1, MS, [0.5, 0.0, 0.0])), None);
+    let a = s.step(2 * MS, Some(2 * MS));
+    let t = a
+        .pose_target
+        .expect("reach preparation sends a pose target");
+    assert_eq!(a.phase_changed, Some(Phase::ReachPreparation));
+    assert!(a.velocity.is_none());
+    // The target is the hand's centre moved by -hand_in_tool in the target's frame.
+    let ServoCommand::PoseTarget(p) = a.out.command else {
+        panic!("{:?}", a.out.command)
+    };
+    let tcp = p * Translation3::from(-hand_in_tool);
+    assert_eq!(t.position, <[f64; 3]>::from(tcp.translation.vector));
+    // Not acknowledged (the send failed): offered again with the next step.
+    s.on_poses(Some(pose(2, 3 * MS, [0.5, 0.0, 0.0])), None);
+    let b = s.step(4 * MS, Some(4 * MS));
+    assert!(b.pose_target.is_some());
+    assert_eq!(b.phase_changed, None);
+    s.pose_target_sent();
+    s.on_poses(Some(pose(3, 5 * MS, [0.5, 0.0, 0.0])), None);
+    let c = s.step(6 * MS, Some(6 * MS));
+    assert!(c.pose_target.is_none(), "the same target is not sent twice");
+    assert_eq!([a.status.seq, b.status.seq, c.status.seq], [0, 1, 2]);
+}
+
+#[test]
+fn stale_poses_hold_the_arm_with_a_zero_command_stamped_by_the_servo() {
+    let mut s = ServoStage::new(config(), Options::default()).unwrap();
+    s.on_poses(Some(pose(1, MS, [0.5, 0.0, 0.0])), None);
+    s.step(2 * MS, Some(2 * MS));
+    // Nothing new for a second: the watchdog steps, with no input time.
+    assert!(!s.watchdog_due(2 * MS + s.watchdog_period().as_nanos() as u64 - 1));
+    let now = 1000 * MS;
+    assert!(s.watchdog_due(now));
+    let st = s.step(now, None);
+    let v = st.velocity.expect("a hold is a zero velocity command");
+    assert_eq!((v.linear, v.angular), ([0.0; 3], [0.0; 3]));
+    assert!(matches!(st.out.command, ServoCommand::Zero { .. }));
+    assert_eq!(v.stages.received(Stage::Servo), None);
+    assert_eq!(v.valid_for_ns, 150 * MS);
+    assert!(st.hold.is_some());
+}
+
+#[test]
+fn the_gripper_command_is_offered_until_it_went_out() {
+    let mut s = ServoStage::new(config(), Options::default()).unwrap();
+    s.gripper_pending = true;
+    let a = s.step(MS, None);
+    assert_eq!(a.gripper.map(|g| (g.seq, g.close)), Some((0, 1)));
+    let b = s.step(2 * MS, None);
+    assert_eq!(
+        b.gripper.map(|g| g.seq),
+        Some(1),
+        "again, with the new step"
+    );
+    s.gripper_sent();
+    assert!(s.step(3 * MS, None).gripper.is_none());
+}
+
+#[test]
+fn open_loop_reaches_only_after_the_arm_moved_toward_the_target_sent() {
+    let mut s = ServoStage::new(
+        config(),
+        Options {
+            open_loop_only: true,
+            ..Options::default()
+        },
+    )
+    .unwrap();
+    let reached = arm_at([0.3, 0.0, 0.4], ArmMotion::Reached);
+    s.on_arm(Some(reached));
+    s.on_poses(Some(pose(1, MS, [0.5, 0.0, 0.0])), None);
+    let a = s.step(2 * MS, Some(2 * MS));
+    assert!(a.pose_target.is_some());
+    s.pose_target_sent();
+    // "Reached" left over from before the target went out does not count.
+    s.on_poses(Some(pose(2, 3 * MS, [0.5, 0.0, 0.0])), None);
+    assert_eq!(
+        s.step(4 * MS, Some(4 * MS)).status.outcome,
+        ServoOutcome::Running.code()
+    );
+    s.on_arm(Some(arm_at([0.3, 0.0, 0.4], ArmMotion::MovingToTarget)));
+    s.on_arm(Some(reached));
+    s.on_poses(Some(pose(3, 5 * MS, [0.5, 0.0, 0.0])), None);
+    assert_eq!(
+        s.step(6 * MS, Some(6 * MS)).status.outcome,
+        ServoOutcome::Reached.code()
+    );
+}
