@@ -119,6 +119,18 @@ fn secs(v: f64, flag: &str) -> Result<Duration> {
     Ok(Duration::from_secs_f64(v))
 }
 
+/// A bus command started on its own (not under `grasp run`) is the last node of its
+/// domain when it ends: the files iceoryx2 keeps for a domain go with it, however the
+/// command ended. Under a supervisor other nodes are alive and nothing is removed.
+fn leaving_domain(opts: &bus::BusOptions, r: Result<()>) -> Result<()> {
+    if let Ok(domain) = bus::load_config(opts)
+        && let Err(e) = supervisor::clean_domain(&domain, false)
+    {
+        supervisor::log(format!("cannot clean up the bus domain: {e:#}"));
+    }
+    r
+}
+
 fn main() -> ExitCode {
     // Like any Unix filter: `grasp topics | head` ends quietly when the reader goes.
     // SAFETY: restoring the default disposition of SIGPIPE before any thread starts.
@@ -197,7 +209,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Cmd::Record(r) => {
             let _trace = bus::cli::init_service(&r.log, &r.bus);
-            record::run(&r)?;
+            leaving_domain(&r.bus.options(), record::run(&r))?;
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Recover(r) => {
@@ -206,7 +218,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Cmd::Replay(r) => {
             let _trace = bus::cli::init_service(&r.log, &r.bus);
-            replay::run(&r)?;
+            leaving_domain(&r.bus.options(), replay::run(&r))?;
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Topics(b) => {
@@ -255,7 +267,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Cmd::BenchObserve(a) => {
             let _trace = bus::cli::init_service(&a.log, &a.bus);
-            bench::pipeline::observe(&a)?;
+            leaving_domain(&a.bus.options(), bench::pipeline::observe(&a))?;
             Ok(ExitCode::SUCCESS)
         }
     }

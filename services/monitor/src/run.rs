@@ -1,11 +1,14 @@
 use anyhow::{Context, Result};
 use bus::{Bus, EventLoop, Exit, Flow, Wake};
+use messages::summary::{
+    FramesSummary, PoseFlows, RunOutcome, RunSummary, ServoEstimate, TargetSummary, TrackFlow,
+    finite, finite3,
+};
 use messages::{
     ArmVelocityCommand, EllipseTrack, GroundTruth, HeadState, Pose3d, PoseStatus, ServoOutcome,
     ServoStatus, TrackStatus, topics,
 };
 use nalgebra::Vector3;
-use serde_json::json;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -39,19 +42,12 @@ impl Flowmeter {
         }
         self.last = Some(seq);
     }
-    fn json(&self) -> serde_json::Value {
-        json!({ "received": self.received, "dropped": self.dropped })
+    fn flow(&self) -> messages::summary::Flow {
+        messages::summary::Flow {
+            received: self.received,
+            dropped: self.dropped,
+        }
     }
-}
-
-/// Span name → percentiles (null when that span saw nothing), in pipeline order.
-fn latency_json(r: &profile::LatencyReport) -> serde_json::Value {
-    let mut m = serde_json::Map::new();
-    for (name, stats) in &r.spans {
-        m.insert(name.clone(), json!(stats));
-    }
-    m.insert("frames".into(), json!(r.frames));
-    serde_json::Value::Object(m)
 }
 
 fn angle_deg(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
@@ -180,37 +176,62 @@ pub fn run(a: &Args) -> Result<()> {
         None => (f64::NAN, f64::NAN),
     };
     let est = last_valid[0];
-    let summary = json!({
-        "outcome": match outcome {
-            ServoOutcome::Converged => "converged",
-            ServoOutcome::Reached => "reached-open-loop",
-            ServoOutcome::Timeout => "timeout",
-            _ => "failed",
+    let summary = RunSummary {
+        outcome: match outcome {
+            ServoOutcome::Converged => RunOutcome::Converged,
+            ServoOutcome::Reached => RunOutcome::ReachedOpenLoop,
+            ServoOutcome::Timeout => RunOutcome::Timeout,
+            _ => RunOutcome::Failed,
         },
-        "elapsed_s": (bus::monotonic_ns() - start) as f64 * 1e-9,
-        "final_position_error_m": pos_err,
-        "final_angle_error_deg": ang_err,
-        "goal_offset_m": goal.as_slice(),
-        "target": {
-            "estimated_position_m": est.map(|p| p.position),
-            "estimated_axis": est.map(|p| p.axis),
-            "true_position_m": truth.map(|t| t.target_position),
-            "true_axis": truth.map(|t| t.target_axis),
-            "position_error_m": match (&est, &truth) { (Some(p), Some(t)) => Some((v3(p.position) - v3(t.target_position)).norm()), _ => None },
-            "axis_error_deg": match (&est, &truth) { (Some(p), Some(t)) => Some(angle_deg(&v3(p.axis), &v3(t.target_axis))), _ => None },
+        elapsed_s: (bus::monotonic_ns() - start) as f64 * 1e-9,
+        final_position_error_m: finite(pos_err),
+        final_angle_error_deg: finite(ang_err),
+        goal_offset_m: goal.into(),
+        target: TargetSummary {
+            estimated_position_m: est.map(|p| p.position),
+            estimated_axis: est.map(|p| p.axis),
+            true_position_m: truth.map(|t| t.target_position),
+            true_axis: truth.map(|t| t.target_axis),
+            position_error_m: match (&est, &truth) {
+                (Some(p), Some(t)) => finite((v3(p.position) - v3(t.target_position)).norm()),
+                _ => None,
+            },
+            axis_error_deg: match (&est, &truth) {
+                (Some(p), Some(t)) => finite(angle_deg(&v3(p.axis), &v3(t.target_axis))),
+                _ => None,
+            },
         },
-        "initial_theta_deg": status.map(|s| s.initial_theta_deg),
-        "initial_u": status.map(|s| s.initial_u),
-        "watchdog_holds": status.map(|s| s.holds),
-        "final_servo_estimate": last_law.map(|s| json!({ "position_error_m": s.position_error_m, "theta_deg": s.theta_deg })),
-        "frames": {
-            "camera_pairs": camera_flow.json(),
-            "arm_velocity_commands": commands,
-            "tracks": track_names.iter().zip(track_flow.iter()).zip(lost.iter()).map(|((n, f), l)| (n.to_string(), json!({ "received": f.received, "dropped": f.dropped, "lost": l }))).collect::<serde_json::Map<_, _>>(),
-            "poses": { "object": pose_flow[0].json(), "hand": pose_flow[1].json() },
+        initial_theta_deg: status.and_then(|s| finite(s.initial_theta_deg)),
+        initial_u: status.and_then(|s| finite3(s.initial_u)),
+        watchdog_holds: status.map(|s| s.holds),
+        final_servo_estimate: last_law.map(|s| ServoEstimate {
+            position_error_m: finite(s.position_error_m),
+            theta_deg: finite(s.theta_deg),
+        }),
+        frames: FramesSummary {
+            camera_pairs: camera_flow.flow(),
+            arm_velocity_commands: commands,
+            tracks: track_names
+                .iter()
+                .zip(track_flow.iter())
+                .zip(lost.iter())
+                .map(|((n, f), l)| {
+                    let t = TrackFlow {
+                        received: f.received,
+                        dropped: f.dropped,
+                        lost: *l,
+                    };
+                    (n.to_string(), t)
+                })
+                .collect(),
+            poses: PoseFlows {
+                object: pose_flow[0].flow(),
+                hand: pose_flow[1].flow(),
+            },
         },
-        "latency": latency_json(&latency.report()),
-    });
+        latency: latency.report().summary(),
+        processes: None,
+    };
     let text = serde_json::to_string_pretty(&summary)?;
     std::fs::write(&a.summary, &text)
         .with_context(|| format!("cannot write the summary to {}", a.summary.display()))?;

@@ -38,7 +38,8 @@ pub struct LineAxis {
 
 fn plane_normal(view: &crate::CameraView, o: &LineObservation) -> Option<Vector3<f64>> {
     let d = o.direction;
-    if !(d.norm() > 1e-9) {
+    // NaN too: a direction that is not a number fixes no plane.
+    if d.norm().is_nan() || d.norm() <= 1e-9 {
         return None;
     }
     let p = Vector3::new(o.centroid.x, o.centroid.y, 1.0);
@@ -73,7 +74,7 @@ pub fn reconstruct_line_axis(
     };
     let cross = nl.cross(&nr);
     let s = cross.norm();
-    if !(s > 1e-12) {
+    if s.is_nan() || s <= 1e-12 {
         return Err(GeometryError::DegenerateAxis);
     }
     let mut axis = cross / s;

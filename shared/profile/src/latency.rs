@@ -110,16 +110,8 @@ impl Mark {
     }
 }
 
-/// Percentiles of one span, in milliseconds.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SpanStats {
-    pub count: u64,
-    pub p50_ms: f64,
-    pub p90_ms: f64,
-    pub p99_ms: f64,
-    pub max_ms: f64,
-    pub mean_ms: f64,
-}
+/// Percentiles of one span, in milliseconds (a type of the run summary).
+pub use messages::summary::SpanStats;
 
 /// What [`LatencyProfile::report`] gives: span name → stats (`None` when nothing was
 /// measured on that span), in pipeline order.
@@ -132,6 +124,14 @@ pub struct LatencyReport {
 }
 
 impl LatencyReport {
+    /// The run summary's form: span name → stats, and the frames counted.
+    pub fn summary(&self) -> messages::summary::LatencySummary {
+        messages::summary::LatencySummary {
+            frames: self.frames,
+            spans: self.spans.iter().cloned().collect(),
+        }
+    }
+
     pub fn get(&self, span: Span) -> Option<&SpanStats> {
         self.spans
             .iter()

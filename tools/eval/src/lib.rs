@@ -9,6 +9,7 @@
 //! convergence and the TRUE hand is within 1 cm and 3° of the TRUE goal.
 
 use anyhow::{Context, Result, bail};
+use messages::summary::{RunOutcome, RunSummary};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use toml::Value;
@@ -324,14 +325,30 @@ pub fn run(a: &EvalArgs) -> Result<bool> {
             .wait_with_output()
             .context("grasp run")?;
         std::fs::write(dir.join("run.log"), [out.stdout, out.stderr].concat())?;
-        let s: serde_json::Value = std::fs::read_to_string(&summary)
-            .ok()
-            .and_then(|t| serde_json::from_str(&t).ok())
-            .unwrap_or(serde_json::Value::Null);
-        let f = |k: &str| s.pointer(k).and_then(|x| x.as_f64()).unwrap_or(f64::NAN);
-        let outcome = s["outcome"].as_str().unwrap_or("no-summary").to_string();
-        let (pe, ae) = (f("/final_position_error_m"), f("/final_angle_error_deg"));
-        let success = outcome == "converged" && pe <= 0.01 && ae <= 3.0;
+        // A run that wrote no summary (or one that does not read) failed; why is in
+        // its run.log, and said here.
+        let s: Option<RunSummary> = match std::fs::read_to_string(&summary) {
+            Ok(t) => match serde_json::from_str(&t) {
+                Ok(s) => Some(s),
+                Err(e) => {
+                    eprintln!("[eval] scene {i}: {}: {e}", summary.display());
+                    None
+                }
+            },
+            Err(_) => None,
+        };
+        let nan = |x: Option<f64>| x.unwrap_or(f64::NAN);
+        let outcome = s
+            .as_ref()
+            .map_or("no-summary", |s| s.outcome.name())
+            .to_string();
+        let pe = nan(s.as_ref().and_then(|s| s.final_position_error_m));
+        let ae = nan(s.as_ref().and_then(|s| s.final_angle_error_deg));
+        let success = s
+            .as_ref()
+            .is_some_and(|s| s.outcome == RunOutcome::Converged)
+            && pe <= 0.01
+            && ae <= 3.0;
         eprintln!(
             "[eval] scene {i:>3}: {outcome:<10} {:>6.1} mm {:>5.2} deg  (yaw {:>5.1}, base error {:.1} cm / {:.1} deg) {}",
             pe * 1e3,
@@ -347,12 +364,12 @@ pub fn run(a: &EvalArgs) -> Result<bool> {
             params: p,
             outcome,
             success,
-            elapsed_s: f("/elapsed_s"),
+            elapsed_s: nan(s.as_ref().map(|s| s.elapsed_s)),
             final_position_error_m: pe,
             final_angle_error_deg: ae,
-            target_position_error_m: f("/target/position_error_m"),
-            target_axis_error_deg: f("/target/axis_error_deg"),
-            initial_theta_deg: f("/initial_theta_deg"),
+            target_position_error_m: nan(s.as_ref().and_then(|s| s.target.position_error_m)),
+            target_axis_error_deg: nan(s.as_ref().and_then(|s| s.target.axis_error_deg)),
+            initial_theta_deg: nan(s.as_ref().and_then(|s| s.initial_theta_deg)),
         });
     }
     let n = results.len() as f64;

@@ -218,14 +218,17 @@ fn drop_leading_orphans(items: &mut Vec<Item>) -> Result<usize> {
 
 /// The stereo pairs of a recording in order, decoded (for the one-process baseline of
 /// `grasp bench pipeline`): frames whose partner is missing are left out.
-pub fn load_pairs(path: &Path) -> Result<Vec<[(FrameHeader, Vec<u8>); 2]>> {
+/// One camera's image of a pair: its header and pixels.
+pub type Image = (FrameHeader, Vec<u8>);
+
+pub fn load_pairs(path: &Path) -> Result<Vec<[Image; 2]>> {
     let want = [
         topics::find(topics::CAMERA_LEFT).context("camera topic")?,
         topics::find(topics::CAMERA_RIGHT).context("camera topic")?,
     ];
     let loaded = load(path, &want, &mut || true)?;
-    let mut left: HashMap<u64, (FrameHeader, Vec<u8>)> = HashMap::new();
-    let mut right: HashMap<u64, (FrameHeader, Vec<u8>)> = HashMap::new();
+    let mut left: HashMap<u64, Image> = HashMap::new();
+    let mut right: HashMap<u64, Image> = HashMap::new();
     for it in loaded.items {
         if let Payload::Frame { header, pixels } = it.payload {
             let side = if it.topic.name == topics::CAMERA_LEFT {

@@ -226,7 +226,7 @@ mod tests {
         let (s, msgs) = recover(cut);
         assert!(s.cut_at.is_some(), "{s:?}");
         let n = s.messages();
-        assert!(n >= 80 && n < 200, "{n} of 200 recovered");
+        assert!((80..200).contains(&n), "{n} of 200 recovered");
         assert_eq!(msgs.len() as u64, n);
         // In order, none skipped, each with its data, channel and schema.
         for (i, m) in msgs.iter().enumerate() {

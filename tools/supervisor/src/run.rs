@@ -71,11 +71,11 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
             next_sample = Instant::now() + SAMPLE_EVERY;
         }
         let now = Instant::now();
-        for idx in 0..procs.len() {
-            if let State::Waiting { until } = procs[idx].state
+        for (idx, p) in procs.iter_mut().enumerate() {
+            if let State::Waiting { until } = p.state
                 && until <= now
             {
-                if procs[idx].generation > 0 {
+                if p.generation > 0 {
                     // The previous instance is reaped; free its ports (a publisher slot
                     // held by a SIGKILLed camera would refuse the new one) before it
                     // starts again.
@@ -84,7 +84,7 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
                     }
                 }
                 if let Err(e) = spawn(
-                    &mut procs[idx],
+                    p,
                     idx,
                     &bus_args,
                     health.is_some(),
@@ -94,7 +94,7 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
                     // A failed start (binary being replaced, EAGAIN under load) counts
                     // like a crash: retried with backoff, not fatal for the whole run.
                     log(format!("{e:#}"));
-                    if let Some(end) = schedule_restart(&mut procs[idx]) {
+                    if let Some(end) = schedule_restart(p) {
                         ending = Some(end);
                     }
                 }

@@ -1,22 +1,8 @@
 use crate::*;
 use std::time::{Duration, Instant};
 
-/// CPU time of one configured process over the run (all its restarts), and the cores
-/// it was seen running on (sampled from /proc every second).
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct ProcessUsage {
-    pub name: String,
-    pub pinned_core: Option<usize>,
-    pub starts: u64,
-    pub cpu_s: f64,
-    pub wall_s: f64,
-    pub cpu_percent: f64,
-    pub cores_seen: std::collections::BTreeMap<String, u64>,
-    /// Exits with a failure status during the run (crashes, errors; hung kills too).
-    pub failed_exits: u32,
-    /// Instances killed because their heartbeat stopped (`liveness_timeout_ms`).
-    pub hung_kills: u32,
-}
+/// CPU time of one configured process over the run (a part of the run summary).
+pub use messages::summary::ProcessUsage;
 
 /// Seconds between the /proc samples of where each child runs.
 pub(crate) const SAMPLE_EVERY: Duration = Duration::from_secs(1);

@@ -4,6 +4,8 @@
 use messages::EllipseTrack;
 use std::collections::BTreeMap;
 
+// Both sides inline: a box would allocate once per frame and target, on the hot path.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Paired {
     Both(EllipseTrack, EllipseTrack),

@@ -40,7 +40,7 @@ impl ReconstructStage {
         let k = (i / 2).min(1);
         self.targets[k]
             .pairer
-            .push(t, i % 2 == 0, now_ns, &mut self.out[k]);
+            .push(t, i.is_multiple_of(2), now_ns, &mut self.out[k]);
     }
 
     /// The periodic tick at `now_ns`: sides overdue by the timeout are reported
@@ -95,7 +95,6 @@ mod tests {
             stamp: Stamp {
                 seq,
                 capture_ns: seq * 33 * MS,
-                ..Stamp::default()
             },
             camera: camera as u32,
             target: target as u32,

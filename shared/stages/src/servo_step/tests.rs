@@ -13,11 +13,7 @@ fn config() -> Config {
 
 fn pose(seq: u64, capture_ns: u64, position: [f64; 3]) -> Pose3d {
     Pose3d {
-        stamp: Stamp {
-            seq,
-            capture_ns,
-            ..Stamp::default()
-        },
+        stamp: Stamp { seq, capture_ns },
         status: PoseStatus::Valid.code(),
         position,
         axis: [1.0, 0.0, 0.0],

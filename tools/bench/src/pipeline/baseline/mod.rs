@@ -104,7 +104,12 @@ pub(crate) fn run_baseline(
     let (done_tx, done_rx) = unbounded::<u64>();
     let servo_thread = servo(cfgs.servo, arm_ee, pose_rx, done_tx, a.warmup, place(1))?;
 
-    let (pair_log, source_cpu, wall, probe) = feed(
+    let Fed {
+        pair_log,
+        source_cpu,
+        wall,
+        probe,
+    } = feed(
         a,
         rate,
         source,
@@ -142,6 +147,15 @@ pub(crate) fn run_baseline(
     Ok(m)
 }
 
+/// What the source did: the pairs it sent with their times, its CPU seconds, the wall
+/// time, and the stall probe that watched it.
+struct Fed {
+    pair_log: Vec<(u64, u64)>,
+    source_cpu: f64,
+    wall: f64,
+    probe: StallProbe,
+}
+
 /// The source, on this thread: pairs at `rate` (0: as fast as the servo steps), stamped
 /// as the camera stamps them, handed to the trackers' channels. Returns the pairs sent
 /// with their times, the source's CPU seconds, the wall time and the stall probe.
@@ -152,7 +166,7 @@ fn feed(
     frame_txs: Vec<Sender<Arc<Frame>>>,
     done_rx: &crossbeam_channel::Receiver<u64>,
     core: Option<usize>,
-) -> Result<(Vec<(u64, u64)>, f64, f64, StallProbe)> {
+) -> Result<Fed> {
     let rt = a.rt_priority;
     // The source, on this thread: pairs at `rate`, stamped as the camera stamps them.
     let total = a.frames + a.warmup;
@@ -265,5 +279,10 @@ fn feed(
     }
     let wall = start.elapsed().as_secs_f64();
     drop(frame_txs);
-    Ok((pair_log, source_cpu, wall, probe))
+    Ok(Fed {
+        pair_log,
+        source_cpu,
+        wall,
+        probe,
+    })
 }

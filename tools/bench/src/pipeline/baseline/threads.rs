@@ -41,7 +41,7 @@ pub(crate) fn tracker(
     out: Sender<(usize, EllipseTrack)>,
     place: Place,
 ) -> Result<JoinHandle<Result<f64>>> {
-    let camera = if i % 2 == 0 {
+    let camera = if i.is_multiple_of(2) {
         CameraId::Left
     } else {
         CameraId::Right

@@ -1,0 +1,217 @@
+//! The run summary: what `sg-monitor` writes at the end of a run (JSON, judged on the
+//! simulator's ground truth, with what the system believed beside it), what `grasp run`
+//! adds its per-process figures to and prints, and what `grasp eval` reads per scene.
+//! One type both ways, so a field renamed on one side fails to compile on the other
+//! instead of reading as NaN. Figures that can be undefined (no ground truth, nothing
+//! measured) are `Option`: JSON has no NaN.
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// How the run ended, as the servo (or the monitor, for a run stopped from outside)
+/// reported it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RunOutcome {
+    Converged,
+    /// Open loop only: the arm arrived where it was sent.
+    ReachedOpenLoop,
+    Timeout,
+    Failed,
+}
+
+impl RunOutcome {
+    /// The grasp did what it was asked (closed loop converged, or open loop arrived).
+    pub fn succeeded(self) -> bool {
+        matches!(self, RunOutcome::Converged | RunOutcome::ReachedOpenLoop)
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            RunOutcome::Converged => "converged",
+            RunOutcome::ReachedOpenLoop => "reached-open-loop",
+            RunOutcome::Timeout => "timeout",
+            RunOutcome::Failed => "failed",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunSummary {
+    pub outcome: RunOutcome,
+    pub elapsed_s: f64,
+    /// True hand centre vs true goal (target centre + goal offset), metres.
+    pub final_position_error_m: Option<f64>,
+    /// True hand axis vs true target axis, degrees.
+    pub final_angle_error_deg: Option<f64>,
+    pub goal_offset_m: [f64; 3],
+    pub target: TargetSummary,
+    /// θ of eq. 2 at the first grasp-preparation step.
+    pub initial_theta_deg: Option<f64>,
+    pub initial_u: Option<[f64; 3]>,
+    /// Zero-velocity holds on lost or stale poses after the arm moved.
+    pub watchdog_holds: Option<u32>,
+    /// The servo's own last error (what it believed).
+    pub final_servo_estimate: Option<ServoEstimate>,
+    pub frames: FramesSummary,
+    pub latency: LatencySummary,
+    /// CPU per configured process, added by `grasp run` after the monitor wrote the
+    /// rest.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub processes: Option<Vec<ProcessUsage>>,
+}
+
+/// The last valid target estimate beside the truth.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TargetSummary {
+    pub estimated_position_m: Option<[f64; 3]>,
+    pub estimated_axis: Option<[f64; 3]>,
+    pub true_position_m: Option<[f64; 3]>,
+    pub true_axis: Option<[f64; 3]>,
+    pub position_error_m: Option<f64>,
+    pub axis_error_deg: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ServoEstimate {
+    pub position_error_m: Option<f64>,
+    pub theta_deg: Option<f64>,
+}
+
+/// Messages seen and missed (by sequence gaps) on one topic.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Flow {
+    pub received: u64,
+    pub dropped: u64,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TrackFlow {
+    pub received: u64,
+    pub dropped: u64,
+    /// Tracks that reported the target lost.
+    pub lost: u64,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PoseFlows {
+    pub object: Flow,
+    pub hand: Flow,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct FramesSummary {
+    pub camera_pairs: Flow,
+    pub arm_velocity_commands: u64,
+    /// Per track topic (short name, e.g. `track/left/object`).
+    pub tracks: BTreeMap<String, TrackFlow>,
+    pub poses: PoseFlows,
+}
+
+/// Percentiles of one latency span, in milliseconds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SpanStats {
+    pub count: u64,
+    pub p50_ms: f64,
+    pub p90_ms: f64,
+    pub p99_ms: f64,
+    pub max_ms: f64,
+    pub mean_ms: f64,
+}
+
+/// Latency per span (none where nothing was measured) and the frames counted.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct LatencySummary {
+    pub frames: u64,
+    #[serde(flatten)]
+    pub spans: BTreeMap<String, Option<SpanStats>>,
+}
+
+/// CPU time of one configured process over the run (all its restarts), and the cores
+/// it was seen running on (sampled from /proc every second).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ProcessUsage {
+    pub name: String,
+    pub pinned_core: Option<usize>,
+    pub starts: u64,
+    pub cpu_s: f64,
+    pub wall_s: f64,
+    pub cpu_percent: f64,
+    pub cores_seen: BTreeMap<String, u64>,
+    /// Exits with a failure status during the run (crashes, errors; hung kills too).
+    pub failed_exits: u32,
+    /// Instances killed because their heartbeat stopped (`liveness_timeout_ms`).
+    pub hung_kills: u32,
+}
+
+/// `Some(x)` when `x` is a number (NaN and infinities are "undefined").
+pub fn finite(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
+}
+
+/// `Some(v)` when every component is a number.
+pub fn finite3(v: [f64; 3]) -> Option<[f64; 3]> {
+    v.iter().all(|x| x.is_finite()).then_some(v)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn summary() -> RunSummary {
+        RunSummary {
+            outcome: RunOutcome::ReachedOpenLoop,
+            elapsed_s: 6.5,
+            final_position_error_m: Some(0.003),
+            final_angle_error_deg: None,
+            goal_offset_m: [0.0, 0.0, 0.06],
+            target: TargetSummary::default(),
+            initial_theta_deg: finite(f64::NAN),
+            initial_u: finite3([1.0, f64::NAN, 0.0]),
+            watchdog_holds: Some(2),
+            final_servo_estimate: None,
+            frames: FramesSummary::default(),
+            latency: LatencySummary {
+                frames: 10,
+                spans: [(
+                    "capture_to_arm_command".to_string(),
+                    Some(SpanStats {
+                        count: 10,
+                        p50_ms: 0.4,
+                        p90_ms: 0.6,
+                        p99_ms: 1.1,
+                        max_ms: 1.2,
+                        mean_ms: 0.45,
+                    }),
+                )]
+                .into(),
+            },
+            processes: None,
+        }
+    }
+
+    /// The layout tests and scripts read (`/latency/<span>/p50_ms`, `outcome`), and
+    /// back to the same value.
+    #[test]
+    fn a_summary_round_trips_through_json_with_its_layout() {
+        let s = summary();
+        let v = serde_json::to_value(&s).unwrap();
+        assert_eq!(v["outcome"], "reached-open-loop");
+        assert_eq!(v["latency"]["frames"], 10);
+        assert_eq!(v["latency"]["capture_to_arm_command"]["p50_ms"], 0.4);
+        assert!(v["initial_theta_deg"].is_null() && v["initial_u"].is_null());
+        assert!(v.get("processes").is_none());
+        let back: RunSummary = serde_json::from_value(v).unwrap();
+        assert_eq!(back, s);
+    }
+
+    /// A field missing is an error naming it, not a NaN.
+    #[test]
+    fn a_summary_missing_a_field_is_refused_naming_it() {
+        let mut v = serde_json::to_value(summary()).unwrap();
+        v.as_object_mut().unwrap().remove("elapsed_s");
+        let e = serde_json::from_value::<RunSummary>(v).unwrap_err();
+        assert!(e.to_string().contains("elapsed_s"), "{e}");
+    }
+}

@@ -1,0 +1,279 @@
+use super::*;
+use crate::law::tests::{integrate, pose, unit};
+
+const MS: u64 = 1_000_000;
+
+fn tracked(p: AxisPose, stamp_ns: u64) -> Option<TrackedPose> {
+    Some(TrackedPose {
+        pose: p,
+        stamp_ns,
+        lost: false,
+    })
+}
+
+fn servo() -> Servo {
+    let Ok(s) = Servo::new(ServoConfig::default()) else {
+        panic!()
+    };
+    s
+}
+
+fn input(now: u64, target: Option<TrackedPose>, hand: Option<TrackedPose>) -> ServoInput {
+    ServoInput {
+        now_ns: now,
+        target,
+        hand,
+        arm_ee: None,
+    }
+}
+
+#[test]
+fn acquire_waits_for_a_target() {
+    let mut s = servo();
+    let o = s.step(&input(0, None, None));
+    assert_eq!(o.phase, Phase::Acquire);
+    assert_eq!(
+        o.command,
+        ServoCommand::Zero {
+            reason: ZeroReason::NoTarget
+        }
+    );
+    let target = pose([0.0, 1.5, -0.2], unit(0.0, 0.0, 1.0));
+    let lost = Some(TrackedPose {
+        pose: target,
+        stamp_ns: 0,
+        lost: true,
+    });
+    let o = s.step(&input(10 * MS, lost, None));
+    assert_eq!(
+        o.command,
+        ServoCommand::Zero {
+            reason: ZeroReason::TargetLost
+        }
+    );
+    assert_eq!(o.phase, Phase::Acquire);
+    let o = s.step(&input(400 * MS, tracked(target, 100 * MS), None));
+    assert_eq!(
+        o.command,
+        ServoCommand::Zero {
+            reason: ZeroReason::TargetStale { age_ns: 300 * MS }
+        }
+    );
+}
+
+#[test]
+fn reach_preparation_pose_backs_off_and_aligns() {
+    let mut s = servo();
+    let target = pose([0.05, 1.5, -0.25], unit(0.2, 0.0, 1.0));
+    let ee = Isometry3::from_parts(
+        Translation3::new(0.3, 1.8, 0.0),
+        UnitQuaternion::from_euler_angles(0.3, -0.2, 0.5),
+    );
+    let mut inp = input(0, tracked(target, 0), None);
+    inp.arm_ee = Some(ee);
+    let o = s.step(&inp);
+    assert_eq!(o.phase, Phase::ReachPreparation);
+    let ServoCommand::PoseTarget(p) = o.command else {
+        panic!("{:?}", o.command)
+    };
+    let offset = Point3::from(p.translation.vector) - target.position;
+    assert!((offset.norm() - 0.10).abs() < 1e-12, "safe distance");
+    assert!(
+        offset.dot(&target.axis).abs() < 1e-12,
+        "approach perpendicular to the axis"
+    );
+    let from_ee = Point3::from(ee.translation.vector) - target.position;
+    assert!(
+        offset.dot(&from_ee) > 0.0,
+        "backed off toward the arm's side"
+    );
+    let hand_axis = p.rotation * Vector3::z_axis();
+    assert!(
+        hand_axis.dot(&target.axis).abs() > 1.0 - 1e-12,
+        "hand axis aligned"
+    );
+    // Minimal rotation: the roll about the axis follows the current EE orientation.
+    let delta = p.rotation * ee.rotation.inverse();
+    let cur_axis = ee.rotation * Vector3::z_axis();
+    assert!((delta.angle() - cur_axis.dot(&target.axis).abs().acos()).abs() < 1e-9);
+    assert!(delta.angle() <= std::f64::consts::FRAC_PI_2 + 1e-12);
+    // Small target jitter does not move the pose target; a real move does.
+    let jitter = pose([0.06, 1.5, -0.25], unit(0.21, 0.0, 1.0));
+    let mut inp2 = input(10 * MS, tracked(jitter, 10 * MS), None);
+    inp2.arm_ee = Some(ee);
+    assert_eq!(s.step(&inp2).command, ServoCommand::PoseTarget(p));
+    let moved = pose([0.15, 1.5, -0.25], unit(0.2, 0.0, 1.0));
+    let mut inp3 = input(20 * MS, tracked(moved, 20 * MS), None);
+    inp3.arm_ee = Some(ee);
+    assert_ne!(s.step(&inp3).command, ServoCommand::PoseTarget(p));
+    // Fixed approach rule and unknown arm pose.
+    let cfg = ServoConfig {
+        safe_offset: SafeOffset {
+            distance: 0.2,
+            rule: ApproachRule::Fixed(-Vector3::z_axis()),
+            fallback: Vector3::x_axis(),
+        },
+        ..ServoConfig::default()
+    };
+    let Ok(s2) = Servo::new(cfg) else { panic!() };
+    let p = s2.reach_pose(&target, None);
+    assert!(
+        (p.translation.vector - (target.position.coords + Vector3::new(0.0, 0.0, 0.2))).norm()
+            < 1e-12
+    );
+}
+
+/// Full run: reach while the hand is unseen, servo once both are tracked, with a
+/// tracker dropout in the middle, then close and finish.
+#[test]
+fn two_phase_run_with_watchdog() {
+    let mut s = servo();
+    let target = pose([0.05, 1.45, -0.20], unit(0.1, 0.2, 1.0));
+    let mut hand = pose([0.15, 1.30, -0.10], unit(1.0, 0.3, 0.8));
+    let dt = 10 * MS;
+    let mut now = 0;
+    for _ in 0..20 {
+        let o = s.step(&input(now, tracked(target, now), None));
+        assert!(matches!(o.command, ServoCommand::PoseTarget(_)));
+        now += dt;
+    }
+    let mut zeros = 0;
+    let mut closed_at = None;
+    for k in 0..3000 {
+        // Hand tracker drops out for 30 steps; it reports 'lost' for the first 10 and
+        // then its last pose just goes stale.
+        let h = if (300..310).contains(&k) {
+            Some(TrackedPose {
+                pose: hand,
+                stamp_ns: now,
+                lost: true,
+            })
+        } else if (310..330).contains(&k) {
+            tracked(hand, now - (k - 300) as u64 * dt)
+        } else {
+            tracked(hand, now)
+        };
+        let o = s.step(&input(now, tracked(target, now), h));
+        match o.command {
+            ServoCommand::Velocity(t) => {
+                assert_eq!(o.phase, Phase::GraspPreparation);
+                hand = integrate(&hand, &t, 0.01);
+            }
+            ServoCommand::Zero { reason } => {
+                zeros += 1;
+                assert!(matches!(
+                    reason,
+                    ZeroReason::HandLost | ZeroReason::HandStale { .. }
+                ));
+                assert!(
+                    (300..330).contains(&k),
+                    "zero only during the dropout, at {k}"
+                );
+            }
+            ServoCommand::CloseGripper => {
+                assert_eq!(o.phase, Phase::Grasp);
+                assert!(o.dwell >= 10);
+                closed_at = Some(k);
+                break;
+            }
+            other => panic!("unexpected {other:?} at {k}"),
+        }
+        now += dt;
+    }
+    // Lost for 10 steps, then stale for the 9 steps whose age exceeds the 200 ms
+    // deadline (ages 210..290 ms; 100..200 ms is still fresh enough to servo on).
+    assert_eq!(zeros, 10 + 9);
+    assert!(closed_at.is_some());
+    let o = s.step(&input(now + dt, tracked(target, now), tracked(hand, now)));
+    assert_eq!(
+        (o.phase, o.command),
+        (Phase::Converged, ServoCommand::Done(Outcome::Converged))
+    );
+    let o = s.step(&input(now + 2 * dt, None, None));
+    assert_eq!(o.command, ServoCommand::Done(Outcome::Converged));
+    assert!((hand.position - target.position).norm() < 0.005);
+}
+
+#[test]
+fn dwell_restarts_after_a_gap_and_timeout_fails() {
+    let cfg = ServoConfig {
+        convergence: Convergence {
+            dwell_steps: 5,
+            ..Convergence::default()
+        },
+        timeout_ns: 1_000 * MS,
+        ..ServoConfig::default()
+    };
+    let Ok(mut s) = Servo::new(cfg) else { panic!() };
+    let target = pose([0.0, 1.5, 0.0], unit(0.0, 0.0, 1.0));
+    let hand = pose([0.001, 1.5, 0.0], unit(0.0, 0.01, 1.0));
+    for k in 0..4 {
+        let o = s.step(&input(
+            k * MS,
+            tracked(target, k * MS),
+            tracked(hand, k * MS),
+        ));
+        assert_eq!(o.dwell, k as u32 + 1);
+    }
+    let o = s.step(&input(4 * MS, tracked(target, 4 * MS), None));
+    assert_eq!(o.dwell, 0);
+    assert!(matches!(o.command, ServoCommand::Zero { .. }));
+    for k in 5..9 {
+        let o = s.step(&input(
+            k * MS,
+            tracked(target, k * MS),
+            tracked(hand, k * MS),
+        ));
+        assert!(matches!(o.command, ServoCommand::Velocity(_)));
+    }
+    let o = s.step(&input(
+        9 * MS,
+        tracked(target, 9 * MS),
+        tracked(hand, 9 * MS),
+    ));
+    assert_eq!(o.command, ServoCommand::CloseGripper);
+
+    let Ok(mut s) = Servo::new(cfg) else { panic!() };
+    let far = pose([0.3, 1.2, 0.2], unit(1.0, 0.0, 0.0));
+    s.step(&input(0, tracked(target, 0), tracked(far, 0)));
+    let o = s.step(&input(
+        1_001 * MS,
+        tracked(target, 1_001 * MS),
+        tracked(far, 1_001 * MS),
+    ));
+    assert_eq!(
+        o.command,
+        ServoCommand::Done(Outcome::Timeout {
+            phase: Phase::GraspPreparation
+        })
+    );
+    assert_eq!(s.phase(), Phase::Failed);
+}
+
+#[test]
+fn velocity_refers_to_the_arm_ee_point() {
+    let mut s = servo();
+    let target = pose([0.0, 1.5, 0.0], unit(0.0, 0.0, 1.0));
+    let hand = pose([0.02, 1.5, 0.0], unit(0.1, 0.0, 1.0));
+    let ee = Isometry3::translation(0.02, 1.5, 0.05);
+    let mut inp = input(0, tracked(target, 0), tracked(hand, 0));
+    inp.arm_ee = Some(ee);
+    let o = s.step(&inp);
+    let (ServoCommand::Velocity(t), Some(law)) = (o.command, o.law) else {
+        panic!()
+    };
+    // The marker (hand point) then moves exactly as the law asks.
+    let at_hand = t.shifted(&Point3::from(ee.translation.vector), &hand.position);
+    assert!((at_hand.linear - law.twist_point.linear).norm() < 1e-12);
+    assert!((t.linear - law.twist_point.linear).norm() > 1e-4);
+}
+
+#[test]
+fn invalid_config_is_rejected() {
+    let mut c = ServoConfig::default();
+    c.gains.lambda = -1.0;
+    assert!(Servo::new(c).is_err());
+    let mut c = ServoConfig::default();
+    c.convergence.dwell_steps = 0;
+    assert!(Servo::new(c).is_err());
+}
