@@ -1,18 +1,29 @@
 //! Reading a recording back: the selected topics' raw messages, frames joined with
-//! their images, in capture order, with what could not be used counted.
+//! their images, in capture order, with what could not be used counted ([`load`]), and
+//! the images themselves streamed in that order by a thread of their own ([`Images`]).
+//!
+//! Both read the file through a buffered reader, a chunk at a time: memory follows the
+//! largest chunk and a few images ahead, not the recording's length. The index that
+//! [`load`] keeps is the small part of each message (a frame's 96-byte header, a head
+//! state); the pixels are read again, as they are sent.
 
 use crate::layout;
 use anyhow::{Context, Result, bail};
+use crossbeam_channel::{Receiver, RecvTimeoutError};
 use foxglove::Decode;
 use messages::FrameHeader;
 use messages::topics::{self, Kind, Topic};
-use std::collections::HashMap;
-use std::path::Path;
+use std::collections::{HashMap, HashSet};
+use std::io::{BufReader, Read};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 pub enum Payload {
+    /// A frame's header; its pixels are image message number `image` of the file (in
+    /// file order, counting every message), read by [`Images`].
     Frame {
         header: FrameHeader,
-        pixels: Vec<u8>,
+        image: u64,
     },
     Raw(Vec<u8>),
 }
@@ -23,7 +34,7 @@ pub struct Item {
     pub payload: Payload,
 }
 
-/// A recording's selected messages, decoded, in file order.
+/// A recording's selected messages, in capture order.
 pub struct Loaded {
     pub items: Vec<Item>,
     pub frames: usize,
@@ -45,10 +56,7 @@ pub fn load(
     want: &[&'static Topic],
     go_on: &mut dyn FnMut() -> bool,
 ) -> Result<Loaded> {
-    let buf = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    layout::check_magic(&buf).with_context(|| path.display().to_string())?;
-    let stream = mcap::MessageStream::new(&buf)
-        .with_context(|| format!("{} is not an MCAP file", path.display()))?;
+    let stream = open(path)?;
     let mut items = Vec::new();
     let mut pending: HashMap<(&'static str, u32), FrameHeader> = HashMap::new();
     let mut checked: HashMap<u16, ()> = HashMap::new();
@@ -128,7 +136,7 @@ pub fn load(
                 log_ns: header.capture_ns,
                 payload: Payload::Frame {
                     header,
-                    pixels: img.data.to_vec(),
+                    image: read as u64,
                 },
             });
         }
@@ -218,19 +226,133 @@ fn drop_leading_orphans(items: &mut Vec<Item>) -> Result<usize> {
 
 /// The stereo pairs of a recording in order, decoded (for the one-process baseline of
 /// `grasp bench pipeline`): frames whose partner is missing are left out.
+/// The messages of the MCAP file at `path`, in file order, read a chunk at a time.
+fn open(path: &Path) -> Result<mcap::io::MessageReader<BufReader<std::fs::File>>> {
+    let file =
+        std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut magic = [0u8; 8];
+    let n = (&file)
+        .take(8)
+        .read(&mut magic)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    layout::check_magic(&magic[..n]).with_context(|| path.display().to_string())?;
+    let file =
+        std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+    Ok(mcap::io::MessageReader::new(BufReader::with_capacity(
+        1 << 20,
+        file,
+    )))
+}
+
+/// Images read ahead of the replay: at most this many wait in memory.
+const IMAGES_AHEAD: usize = 8;
+
+/// The pixels of a recording's frames, streamed in file order by a thread of its own,
+/// `repeat` times over: a replay takes each as it sends its pair, and the reader stays
+/// at most [`IMAGES_AHEAD`] images (plus the few a pair's capture order reorders)
+/// ahead, so memory does not grow with the recording.
+pub struct Images {
+    rx: Receiver<Result<(u32, u64, Vec<u8>)>>,
+    /// Read, not yet taken: images the reader met before the one asked for.
+    early: HashMap<(u32, u64), Vec<u8>>,
+    path: PathBuf,
+}
+
+impl Images {
+    /// Starts reading the images numbered `wanted` (see [`Payload::Frame`]) of `path`.
+    pub fn open(path: &Path, wanted: HashSet<u64>, repeat: u32) -> Result<Images> {
+        let (tx, rx) = crossbeam_channel::bounded(IMAGES_AHEAD);
+        let p = path.to_path_buf();
+        std::thread::Builder::new()
+            .name("mcap-images".into())
+            .spawn(move || {
+                for rep in 0..repeat {
+                    let stream = match open(&p) {
+                        Ok(s) => s,
+                        Err(e) => {
+                            let _ = tx.send(Err(e));
+                            return;
+                        }
+                    };
+                    for (n, m) in stream.enumerate() {
+                        let n = n as u64;
+                        if !wanted.contains(&n) {
+                            continue;
+                        }
+                        let img = m
+                            .map_err(anyhow::Error::from)
+                            .and_then(|m| Ok(foxglove::messages::RawImage::decode(&m.data[..])?));
+                        let sent = match img {
+                            Ok(img) => tx.send(Ok((rep, n, img.data.to_vec()))),
+                            Err(e) => tx.send(Err(
+                                e.context(format!("{}: image message {n}", p.display()))
+                            )),
+                        };
+                        // The replay is done with the images (or gone): stop reading.
+                        if sent.is_err() {
+                            return;
+                        }
+                    }
+                }
+            })?;
+        Ok(Images {
+            rx,
+            early: HashMap::new(),
+            path: path.to_path_buf(),
+        })
+    }
+
+    /// The pixels of image `image` in pass `rep`, waiting for the reader if it is not
+    /// there yet; `beat` is called every 100 ms meanwhile (the caller's heartbeat).
+    pub fn take(&mut self, rep: u32, image: u64, beat: &mut dyn FnMut()) -> Result<Vec<u8>> {
+        if let Some(px) = self.early.remove(&(rep, image)) {
+            return Ok(px);
+        }
+        loop {
+            match self.rx.recv_timeout(Duration::from_millis(100)) {
+                Ok(r) => {
+                    let (r_rep, n, px) = r?;
+                    if (r_rep, n) == (rep, image) {
+                        return Ok(px);
+                    }
+                    self.early.insert((r_rep, n), px);
+                }
+                Err(RecvTimeoutError::Timeout) => beat(),
+                Err(RecvTimeoutError::Disconnected) => bail!(
+                    "{}: image message {image} (pass {rep}) was not read again",
+                    self.path.display()
+                ),
+            }
+        }
+    }
+}
+
 /// One camera's image of a pair: its header and pixels.
 pub type Image = (FrameHeader, Vec<u8>);
 
+/// The stereo pairs of a recording in order, decoded (for the one-process baseline of
+/// `grasp bench pipeline`, which holds them all): frames whose partner is missing are
+/// left out.
 pub fn load_pairs(path: &Path) -> Result<Vec<[Image; 2]>> {
     let want = [
         topics::find(topics::CAMERA_LEFT).context("camera topic")?,
         topics::find(topics::CAMERA_RIGHT).context("camera topic")?,
     ];
     let loaded = load(path, &want, &mut || true)?;
+    let wanted: HashSet<u64> = loaded
+        .items
+        .iter()
+        .filter_map(|i| match i.payload {
+            Payload::Frame { image, .. } => Some(image),
+            Payload::Raw(_) => None,
+        })
+        .collect();
+    let mut images = Images::open(path, wanted, 1)?;
     let mut left: HashMap<u64, Image> = HashMap::new();
     let mut right: HashMap<u64, Image> = HashMap::new();
     for it in loaded.items {
-        if let Payload::Frame { header, pixels } = it.payload {
+        if let Payload::Frame { header, image } = it.payload {
+            let pixels = images.take(0, image, &mut || {})?;
             let side = if it.topic.name == topics::CAMERA_LEFT {
                 &mut left
             } else {
@@ -277,10 +399,7 @@ mod tests {
         Item {
             topic: topics::find(cam).unwrap(),
             log_ns,
-            payload: Payload::Frame {
-                header,
-                pixels: Vec::new(),
-            },
+            payload: Payload::Frame { header, image: 0 },
         }
     }
 

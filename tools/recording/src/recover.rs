@@ -9,7 +9,7 @@
 
 use anyhow::{Context, Result, bail};
 use std::collections::BTreeMap;
-use std::io::{BufWriter, Seek, Write};
+use std::io::{BufReader, BufWriter, Read, Seek, Write};
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Debug)]
@@ -39,12 +39,17 @@ impl Salvaged {
     }
 }
 
-/// Copies every message of `buf` that reads whole into `w`, in file order, with its
-/// channel and schema, up to the first record that does not read.
-pub fn salvage<W: Write + Seek>(buf: &[u8], w: &mut mcap::Writer<W>) -> Result<Salvaged> {
-    crate::layout::check_magic(buf)?;
+/// Copies every message of `src` that reads whole into `w`, in file order, with its
+/// channel and schema, up to the first record that does not read. `src` is read a
+/// chunk at a time: memory follows the largest chunk, not the recording.
+pub fn salvage<R: Read, W: Write + Seek>(mut src: R, w: &mut mcap::Writer<W>) -> Result<Salvaged> {
+    let mut magic = [0u8; 8];
+    let n = (&mut src).take(8).read(&mut magic)?;
+    crate::layout::check_magic(&magic[..n])?;
     let mut out = Salvaged::default();
-    for m in mcap::MessageStream::new(buf)? {
+    // The magic is read already: the reader starts behind it.
+    let opts = mcap::sans_io::LinearReaderOptions::default().with_skip_start_magic(true);
+    for m in mcap::io::MessageReader::new_with_options(src, opts) {
         match m {
             Ok(m) => {
                 w.write(&m)?;
@@ -74,8 +79,8 @@ pub fn run(a: &RecoverArgs) -> Result<()> {
     if same_file(&a.input, &a.out) {
         bail!("{}: IN and OUT are the same file", a.out.display());
     }
-    let buf =
-        std::fs::read(&a.input).with_context(|| format!("cannot read {}", a.input.display()))?;
+    let input = std::fs::File::open(&a.input)
+        .with_context(|| format!("cannot read {}", a.input.display()))?;
     // Not `OUT.part`: that is the natural IN (`grasp recover rec.mcap.part rec.mcap`).
     let mut part = a.out.clone().into_os_string();
     part.push(".recover.part");
@@ -96,7 +101,7 @@ pub fn run(a: &RecoverArgs) -> Result<()> {
             .profile("")
             .library("stereograsp recover")
             .create(BufWriter::with_capacity(4 << 20, file))?;
-        let s = salvage(&buf, &mut w)?;
+        let s = salvage(BufReader::with_capacity(1 << 20, input), &mut w)?;
         w.finish()?;
         Ok(s)
     })();
@@ -251,7 +256,7 @@ mod tests {
     fn a_file_that_is_not_mcap_is_refused() {
         let mut out = Cursor::new(Vec::new());
         let mut w = mcap::WriteOptions::new().create(&mut out).unwrap();
-        let e = salvage(b"PNG and not MCAP", &mut w).unwrap_err();
+        let e = salvage(&b"PNG and not MCAP"[..], &mut w).unwrap_err();
         assert!(e.to_string().contains("not an MCAP file"), "{e}");
     }
 }
