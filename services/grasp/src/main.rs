@@ -169,10 +169,22 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 .processes
                 .iter()
                 .any(|p| p.args.iter().any(|a| a.contains("{summary}")));
-            let summary_path = summary.clone().unwrap_or_else(|| {
-                std::env::temp_dir()
-                    .join(format!("stereograsp-summary-{}.json", std::process::id()))
-            });
+            // Without --summary, the monitor writes into a temporary file that goes
+            // once the summary is printed.
+            let temp = if summary.is_none() && wants_summary {
+                let t = tempfile::Builder::new()
+                    .prefix("stereograsp-summary-")
+                    .suffix(".json")
+                    .tempfile()
+                    .context("cannot create a temporary file for the run summary")?;
+                Some(t)
+            } else {
+                None
+            };
+            let summary_path = summary
+                .clone()
+                .or_else(|| temp.as_ref().map(|t| t.path().to_path_buf()))
+                .unwrap_or_default();
             cfg.substitute(&summary_path.display().to_string(), &vars)?;
             if let Some(t) = &trace {
                 let dir = supervisor::trace_merge::parts_dir(t);

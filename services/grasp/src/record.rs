@@ -24,9 +24,9 @@ pub struct RecordArgs {
     /// Stop after this many seconds (default: until Ctrl-C or the supervisor's stop).
     #[arg(long)]
     pub duration: Option<f64>,
-    /// Chunk compression: lz4 or none.
-    #[arg(long, default_value = "lz4")]
-    pub compression: String,
+    /// Chunk compression.
+    #[arg(long, value_enum, default_value_t = recording::layout::Compression::Lz4)]
+    pub compression: recording::layout::Compression,
     /// Replace OUT if it exists.
     #[arg(long)]
     pub force: bool,
@@ -212,7 +212,7 @@ pub fn run(a: &RecordArgs) -> Result<()> {
     // Everything that can fail before the file exists: a failure after it would leave a
     // `.part` that blocks the next recording.
     let control = bus.control()?;
-    let sink = Sink::create(&part, &topics, &a.compression, head)?;
+    let sink = Sink::create(&part, &topics, a.compression, head)?;
     // The file is written by a thread of its own: a disk that stalls must not keep the
     // loop from taking frames off the bus before the camera reuses their samples.
     let stall = a.inject_disk_stall_ms.map(Duration::from_millis);

@@ -16,7 +16,7 @@ pub fn read(path: &Path) -> Result<RunSummary> {
 /// Adds the supervisor's per-process CPU figures to the summary the monitor wrote, as
 /// `processes`. A missing summary is left alone: `report` says so.
 pub fn add_processes(path: &Path, usage: &[supervisor::ProcessUsage]) {
-    if !path.exists() {
+    if std::fs::metadata(path).map_or(true, |m| m.len() == 0) {
         return;
     }
     let added = read(path).and_then(|mut s| {
@@ -32,7 +32,8 @@ pub fn add_processes(path: &Path, usage: &[supervisor::ProcessUsage]) {
 /// Prints the summary; returns whether the servo converged (or, open loop, arrived).
 /// `temporary` removes the file afterwards (no `--summary` was given).
 pub fn report(path: &Path, temporary: bool) -> Result<bool> {
-    if !path.exists() {
+    // A temporary file exists, empty, before the monitor writes it.
+    if std::fs::metadata(path).map_or(true, |m| m.len() == 0) {
         supervisor::log(format!("no run summary was written ({})", path.display()));
         return Ok(false);
     }

@@ -10,6 +10,6 @@ use clap::Parser;
 fn main() -> anyhow::Result<()> {
     let args = run::Args::parse();
     let _trace = bus::cli::init_service(&args.log, &args.bus);
-    let cfg = config::load(&args.config, &args.target)?;
+    let cfg = config::load(&args.config, args.target.key())?;
     run::run(&args, cfg)
 }

@@ -11,12 +11,11 @@ use vision::{RgbView, TrackOutcome, Tracker};
 pub struct Args {
     #[arg(long, default_value = "config/trackers.toml")]
     pub config: PathBuf,
-    /// left | right
-    #[arg(long)]
-    pub camera: String,
-    /// object | hand (a key of [targets] in the config)
-    #[arg(long)]
-    pub target: String,
+    #[arg(long, value_enum)]
+    pub camera: Camera,
+    /// Which target to track (its key of [targets] in the config).
+    #[arg(long, value_enum)]
+    pub target: Target,
     /// Warn when no frame arrives for this long (ms).
     #[arg(long, default_value_t = 1000)]
     pub frame_deadline_ms: u64,
@@ -26,28 +25,52 @@ pub struct Args {
     pub bus: bus::cli::BusArgs,
 }
 
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Camera {
+    Left,
+    Right,
+}
+
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Target {
+    Object,
+    Hand,
+}
+
+impl Target {
+    /// Its key of `[targets]` in the trackers' config.
+    pub fn key(self) -> &'static str {
+        match self {
+            Target::Object => "object",
+            Target::Hand => "hand",
+        }
+    }
+}
+
 pub fn run(a: &Args, cfg: Loaded) -> Result<()> {
-    let camera = match a.camera.as_str() {
-        "left" => CameraId::Left,
-        "right" => CameraId::Right,
-        c => bail!("--camera {c:?}: expected left or right"),
+    let camera = match a.camera {
+        Camera::Left => CameraId::Left,
+        Camera::Right => CameraId::Right,
     };
-    let target = match a.target.as_str() {
-        "object" => TargetId::Object,
-        "hand" => TargetId::Hand,
-        t => bail!("--target {t:?}: expected object or hand"),
+    let target = match a.target {
+        Target::Object => TargetId::Object,
+        Target::Hand => TargetId::Hand,
     };
     if a.frame_deadline_ms == 0 {
         bail!("--frame-deadline-ms must be at least 1");
     }
-    let name = format!("tracker-{}-{}", a.camera, a.target);
+    let side = match a.camera {
+        Camera::Left => "left",
+        Camera::Right => "right",
+    };
+    let name = format!("tracker-{side}-{}", a.target.key());
     let bus = Bus::open(&a.bus.options(), &name)?;
     let frames = bus.frame_subscriber(topics::camera(camera))?;
     let out = bus.publisher::<EllipseTrack>(topics::track(camera, target))?;
     let control = bus.control()?;
     let mut tracker = Tracker::new(cfg.model, cfg.tracker)?;
     let (mut tracked, mut lost, mut skipped, mut was_lost) = (0u64, 0u64, 0u64, true);
-    tracing::info!(camera = %a.camera, target = %a.target, "tracker ready");
+    tracing::info!(camera = side, target = a.target.key(), "tracker ready");
     let exit = EventLoop::new()
         .control(&control)
         .input(
@@ -102,7 +125,7 @@ pub fn run(a: &Args, cfg: Loaded) -> Result<()> {
                     out.send(m)?;
                 }
                 Wake::Missed(_) => {
-                    tracing::warn!(camera = %a.camera, "no frame for {} ms", a.frame_deadline_ms)
+                    tracing::warn!(camera = side, "no frame for {} ms", a.frame_deadline_ms)
                 }
                 Wake::Tick => {}
             }

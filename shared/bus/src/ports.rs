@@ -102,10 +102,12 @@ impl Listener {
             return Ok(self.try_drain());
         }
         let mut woken = false;
-        self.inner
-            .timed_wait(|_| woken = true, timeout)
-            .map_err(|e| io_err(&self.topic, "wait", e))?;
-        Ok(woken)
+        match self.inner.timed_wait(|_| woken = true, timeout) {
+            Ok(_) => Ok(woken),
+            // A signal (a debugger attaching, SIGCONT) cut the wait short: not woken.
+            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(false),
+            Err(e) => Err(io_err(&self.topic, "wait", e)),
+        }
     }
 
     /// Blocks until the topic is notified, then drains its pending wake-ups.

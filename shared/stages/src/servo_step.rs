@@ -181,6 +181,8 @@ impl ServoStage {
     /// for a watchdog step).
     pub fn step(&mut self, now_ns: u64, received_ns: Option<u64>) -> Step {
         self.last_step_ns = now_ns;
+        // Only this step's target may be acknowledged.
+        self.offered_target = None;
         let cfg = &self.cfg;
         let input = ServoInput {
             now_ns,

@@ -45,8 +45,8 @@ pub struct TransportArgs {
     /// How the iceoryx2 receiver waits: `waitset` (as every service does) or `listener`
     /// (blocking on the topic's listener alone), to tell the WaitSet's share of a
     /// wake-up from the event's.
-    #[arg(long, default_value = "waitset")]
-    peer_wait: String,
+    #[arg(long, value_enum, default_value_t = PeerWait::Waitset)]
+    peer_wait: PeerWait,
     /// Hold a CPU wake-up latency request (µs) while measuring, both transports alike
     /// (0 = idle cores poll instead of halting). Needs write access to
     /// /dev/cpu_dma_latency (root).
@@ -54,16 +54,41 @@ pub struct TransportArgs {
     cpu_dma_latency: Option<u32>,
 }
 
+/// The two transports measured.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+enum Transport {
+    Iceoryx2,
+    UnixSocket,
+}
+
+impl Transport {
+    fn name(self) -> &'static str {
+        match self {
+            Transport::Iceoryx2 => "iceoryx2",
+            Transport::UnixSocket => "unix-socket",
+        }
+    }
+}
+
+/// How the iceoryx2 receiver waits.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+enum PeerWait {
+    /// In a WaitSet, as every service does.
+    Waitset,
+    /// Blocking on the topic's listener alone.
+    Listener,
+}
+
 #[derive(clap::Args, Debug)]
 pub struct PeerArgs {
-    #[arg(long)]
-    transport: String,
+    #[arg(long, value_enum)]
+    transport: Transport,
     #[arg(long)]
     size: usize,
     #[arg(long)]
     socket: Option<PathBuf>,
-    #[arg(long, default_value = "waitset")]
-    wait: String,
+    #[arg(long, value_enum, default_value_t = PeerWait::Waitset)]
+    wait: PeerWait,
     #[command(flatten)]
     bus: bus::cli::BusArgs,
 }
@@ -114,14 +139,14 @@ pub fn transport(a: &TransportArgs) -> Result<()> {
     };
     let mut rows = Vec::new();
     for &size in &a.sizes {
-        for t in ["iceoryx2", "unix-socket"] {
+        for t in [Transport::Iceoryx2, Transport::UnixSocket] {
             let h = match t {
-                "iceoryx2" => run_iceoryx(a, size)?,
-                _ => run_socket(a, size)?,
+                Transport::Iceoryx2 => run_iceoryx(a, size)?,
+                Transport::UnixSocket => run_socket(a, size)?,
             };
             let us = |q: f64| h.value_at_quantile(q) as f64 / 1000.0;
             let row = Row {
-                transport: t,
+                transport: t.name(),
                 size_bytes: size,
                 count: h.len(),
                 p50_us: us(0.5),
@@ -130,8 +155,10 @@ pub fn transport(a: &TransportArgs) -> Result<()> {
                 mean_us: h.mean() / 1000.0,
             };
             eprintln!(
-                "[bench] {t:<12} {size:>9} B  p50 {:>9.1} us  p99 {:>9.1} us",
-                row.p50_us, row.p99_us
+                "[bench] {:<12} {size:>9} B  p50 {:>9.1} us  p99 {:>9.1} us",
+                t.name(),
+                row.p50_us,
+                row.p99_us
             );
             rows.push(row);
         }
@@ -281,7 +308,10 @@ fn run_iceoryx(a: &TransportArgs, size: usize) -> Result<Histogram<u64>> {
                 "--bus-prefix".into(),
                 prefix.clone(),
                 "--wait".into(),
-                a.peer_wait.clone(),
+                match a.peer_wait {
+                    PeerWait::Waitset => "waitset".into(),
+                    PeerWait::Listener => "listener".into(),
+                },
             ],
         )?;
         let result = (|| -> Result<Histogram<u64>> {
@@ -339,8 +369,11 @@ fn wait_ack(acks: &bus::Subscriber<Stamp>, seq: u64) -> Result<u64> {
 }
 
 fn run_socket(a: &TransportArgs, size: usize) -> Result<Histogram<u64>> {
-    let path = std::env::temp_dir().join(format!("sgbench-{}-{size}.sock", std::process::id()));
-    let _ = std::fs::remove_file(&path);
+    let dir = tempfile::Builder::new()
+        .prefix("sgbench-")
+        .tempdir()
+        .context("cannot create a folder for the benchmark's socket")?;
+    let path = dir.path().join(format!("{size}.sock"));
     let listener =
         UnixListener::bind(&path).with_context(|| format!("cannot bind {}", path.display()))?;
     let mut child = spawn_peer(
@@ -392,8 +425,8 @@ fn split16(b: &[u8]) -> (u64, u64) {
 }
 
 pub fn peer(a: &PeerArgs) -> Result<()> {
-    match a.transport.as_str() {
-        "iceoryx2" => {
+    match a.transport {
+        Transport::Iceoryx2 => {
             let bus = Bus::open(&a.bus.options(), "bench-receiver")?;
             let frames = bus.frame_subscriber(topics::BENCH_FRAMES)?;
             let acks = bus.publisher::<Stamp>(topics::BENCH_ACK)?;
@@ -413,8 +446,8 @@ pub fn peer(a: &PeerArgs) -> Result<()> {
                 }
                 Ok(())
             };
-            match a.wait.as_str() {
-                "waitset" => {
+            match a.wait {
+                PeerWait::Waitset => {
                     EventLoop::new()
                         .input(frames.listener(), None)
                         .run(|w| -> Result<Flow> {
@@ -425,15 +458,14 @@ pub fn peer(a: &PeerArgs) -> Result<()> {
                         })?;
                 }
                 // Measurement only: the receiver is killed when the bench ends.
-                "listener" => loop {
+                PeerWait::Listener => loop {
                     frames.listener().wait_forever()?;
                     answer()?;
                 },
-                w => bail!("--wait {w:?}: expected waitset or listener"),
             }
             Ok(())
         }
-        "unix-socket" => {
+        Transport::UnixSocket => {
             let path = a
                 .socket
                 .as_ref()
@@ -451,6 +483,5 @@ pub fn peer(a: &PeerArgs) -> Result<()> {
                 s.write_all(&ack)?;
             }
         }
-        other => bail!("--transport {other:?}: expected iceoryx2 or unix-socket"),
     }
 }

@@ -36,22 +36,6 @@ pub struct EvalArgs {
     bus_prefix: String,
 }
 
-/// SplitMix64: a seeded, dependency-free generator; the same seed gives the same scenes.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * (self.next() >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
-
 #[derive(Debug, Serialize)]
 struct SceneParams {
     index: u32,
@@ -239,9 +223,11 @@ fn prepare(base: &Path, dir: &Path, p: &SceneParams, prefix: &str) -> Result<Pat
 }
 
 fn params(seed: u64, index: u32) -> SceneParams {
-    let mut r = Rng(seed
-        .wrapping_mul(0x9E37_79B9)
-        .wrapping_add(u64::from(index) * 7919 + 1));
+    // The scenes' own generator: the same seed gives the same scenes.
+    let mut r = scene::SplitMix64::new(
+        seed.wrapping_mul(0x9E37_79B9)
+            .wrapping_add(u64::from(index) * 7919 + 1),
+    );
     // Table region in the arm's reach and both cameras' view; yaw away from the
     // baseline direction by at least 50 deg (an axis near the epipolar plane is not
     // measurable by stereo: see ARCHITECTURE.md / the scene file).
@@ -304,8 +290,12 @@ pub fn run(a: &EvalArgs) -> Result<bool> {
     bus::validate_prefix(&a.bus_prefix)?;
     let base = std::fs::canonicalize(&a.base)
         .with_context(|| format!("--base {}: no such file", a.base.display()))?;
-    let tmp = std::env::temp_dir().join(format!("stereograsp-eval-{}", std::process::id()));
-    let root = a.keep.clone().unwrap_or_else(|| tmp.clone());
+    // Without --keep, the scenes' folders go when the evaluation ends, however it ends.
+    let tmp = tempfile::Builder::new()
+        .prefix("stereograsp-eval-")
+        .tempdir()
+        .context("cannot create the evaluation's scratch folder")?;
+    let root = a.keep.clone().unwrap_or_else(|| tmp.path().to_path_buf());
     let exe = std::env::current_exe()?;
     let mut results = Vec::new();
     for i in 0..a.scenes {
@@ -417,9 +407,6 @@ pub fn run(a: &EvalArgs) -> Result<bool> {
         });
         std::fs::write(path, serde_json::to_string_pretty(&report)?)
             .with_context(|| format!("cannot write {}", path.display()))?;
-    }
-    if a.keep.is_none() {
-        let _ = std::fs::remove_dir_all(&tmp);
     }
     Ok(ok as f64 / n >= 0.95)
 }

@@ -24,6 +24,22 @@ use messages::{
 };
 
 pub const RAW_ENCODING: &str = "stereograsp-reprc";
+
+/// How a recording's chunks are compressed.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Compression {
+    Lz4,
+    None,
+}
+
+impl Compression {
+    pub fn mcap(self) -> Option<mcap::Compression> {
+        match self {
+            Compression::Lz4 => Some(mcap::Compression::Lz4),
+            Compression::None => None,
+        }
+    }
+}
 pub const META_FRAME_OF: &str = "stereograsp.frame_of";
 pub const TF_TOPIC: &str = "/tf";
 

@@ -14,7 +14,7 @@ use foxglove::Decode;
 use messages::FrameHeader;
 use messages::topics::{self, Kind, Topic};
 use std::collections::{HashMap, HashSet};
-use std::io::{BufReader, Read};
+use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -226,90 +226,199 @@ fn drop_leading_orphans(items: &mut Vec<Item>) -> Result<usize> {
 
 /// The stereo pairs of a recording in order, decoded (for the one-process baseline of
 /// `grasp bench pipeline`): frames whose partner is missing are left out.
-/// The messages of the MCAP file at `path`, in file order, read a chunk at a time.
+/// The largest record a reader accepts: a damaged length field must be an error, not
+/// an allocation of its value (a recording's chunks are a few MiB).
+const RECORD_LIMIT: usize = 1 << 30;
+
+/// The options every reader of a recording uses.
+pub(crate) fn read_options() -> mcap::sans_io::LinearReaderOptions {
+    mcap::sans_io::LinearReaderOptions::default().with_record_length_limit(RECORD_LIMIT)
+}
+
+/// The start of `file` is MCAP's magic; the file is left where it was read to.
+pub(crate) fn check_magic(mut file: impl Read, path: &Path) -> Result<()> {
+    let mut magic = [0u8; 8];
+    let got = file.read_exact(&mut magic);
+    let n = if got.is_ok() { 8 } else { 0 };
+    layout::check_magic(&magic[..n]).with_context(|| path.display().to_string())
+}
+
+/// The messages of `file` (the recording at `path`), from its start, in file order,
+/// read a chunk at a time.
+fn stream(
+    mut file: std::fs::File,
+    path: &Path,
+) -> Result<mcap::io::MessageReader<BufReader<std::fs::File>>> {
+    file.seek(SeekFrom::Start(0))
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    check_magic(&mut file, path)?;
+    file.seek(SeekFrom::Start(0))
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    Ok(mcap::io::MessageReader::new_with_options(
+        BufReader::with_capacity(1 << 20, file),
+        read_options(),
+    ))
+}
+
 fn open(path: &Path) -> Result<mcap::io::MessageReader<BufReader<std::fs::File>>> {
     let file =
         std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let mut magic = [0u8; 8];
-    let n = (&file)
-        .take(8)
-        .read(&mut magic)
-        .with_context(|| format!("cannot read {}", path.display()))?;
-    layout::check_magic(&magic[..n]).with_context(|| path.display().to_string())?;
-    let file =
-        std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
-    Ok(mcap::io::MessageReader::new(BufReader::with_capacity(
-        1 << 20,
-        file,
-    )))
+    stream(file, path)
 }
 
-/// Images read ahead of the replay: at most this many wait in memory.
+/// Images read ahead of the replay: at most this many wait in the channel.
 const IMAGES_AHEAD: usize = 8;
 
-/// The pixels of a recording's frames, streamed in file order by a thread of its own,
-/// `repeat` times over: a replay takes each as it sends its pair, and the reader stays
-/// at most [`IMAGES_AHEAD`] images (plus the few a pair's capture order reorders)
-/// ahead, so memory does not grow with the recording.
+/// An image's pixels, shared (a preloaded image goes out once per repeat).
+pub type Pixels = std::sync::Arc<Vec<u8>>;
+
+/// How [`Images`] gets the pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ImageMode {
+    /// Streamed in file order by a thread of its own, a few images ahead of the
+    /// replay: memory does not grow with the recording, and the pixels are decoded
+    /// while the replay runs (on a thread at normal priority).
+    Stream,
+    /// Every image decoded into memory before the first pair (a benchmark that must
+    /// not measure decompression; memory grows with the recording).
+    Preload,
+}
+
+/// The pixels of a recording's frames, by their image number (see
+/// [`Payload::Frame`]), for `repeat` passes over it.
 pub struct Images {
-    rx: Receiver<Result<(u32, u64, Vec<u8>)>>,
-    /// Read, not yet taken: images the reader met before the one asked for.
-    early: HashMap<(u32, u64), Vec<u8>>,
+    rx: Option<Receiver<Result<(u32, u64, Pixels)>>>,
+    /// Streamed: read, not yet taken (the reader met them before the one asked for).
+    /// Preloaded: every image, in pass 0.
+    early: HashMap<(u32, u64), Pixels>,
+    preloaded: bool,
     path: PathBuf,
 }
 
 impl Images {
-    /// Starts reading the images numbered `wanted` (see [`Payload::Frame`]) of `path`.
-    pub fn open(path: &Path, wanted: HashSet<u64>, repeat: u32) -> Result<Images> {
+    /// Opens the images numbered `wanted` of the recording at `path` (the same file
+    /// [`load`] indexed: it is opened once, here, and rewound for each pass).
+    pub fn open(
+        path: &Path,
+        wanted: HashSet<u64>,
+        repeat: u32,
+        mode: ImageMode,
+        go_on: &mut dyn FnMut() -> bool,
+    ) -> Result<Images> {
+        let file =
+            std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let mut images = Images {
+            rx: None,
+            early: HashMap::new(),
+            preloaded: mode == ImageMode::Preload,
+            path: path.to_path_buf(),
+        };
+        if mode == ImageMode::Preload {
+            for (n, m) in stream(file, path)?.enumerate() {
+                if !go_on() {
+                    bail!(
+                        "{}: reading stopped (a stop request or a signal)",
+                        path.display()
+                    );
+                }
+                let n = n as u64;
+                if wanted.contains(&n) {
+                    let px = decode_image(m, n, path)?;
+                    images.early.insert((0, n), px);
+                }
+            }
+            return Ok(images);
+        }
         let (tx, rx) = crossbeam_channel::bounded(IMAGES_AHEAD);
         let p = path.to_path_buf();
         std::thread::Builder::new()
             .name("mcap-images".into())
             .spawn(move || {
+                // The replay runs under SCHED_FIFO on its core when asked to: reading
+                // ahead must not hold that core against the stages.
+                normal_priority();
+                let mut file = file;
                 for rep in 0..repeat {
-                    let stream = match open(&p) {
+                    let reader = match stream(file, &p) {
                         Ok(s) => s,
                         Err(e) => {
                             let _ = tx.send(Err(e));
                             return;
                         }
                     };
-                    for (n, m) in stream.enumerate() {
+                    let mut reader = reader;
+                    for (n, m) in reader.by_ref().enumerate() {
                         let n = n as u64;
                         if !wanted.contains(&n) {
                             continue;
                         }
-                        let img = m
-                            .map_err(anyhow::Error::from)
-                            .and_then(|m| Ok(foxglove::messages::RawImage::decode(&m.data[..])?));
-                        let sent = match img {
-                            Ok(img) => tx.send(Ok((rep, n, img.data.to_vec()))),
-                            Err(e) => tx.send(Err(
-                                e.context(format!("{}: image message {n}", p.display()))
-                            )),
+                        let sent = match decode_image(m, n, &p) {
+                            Ok(px) => tx.send(Ok((rep, n, px))),
+                            Err(e) => tx.send(Err(e)),
                         };
                         // The replay is done with the images (or gone): stop reading.
                         if sent.is_err() {
                             return;
                         }
                     }
+                    file = reader.into_inner().into_inner();
                 }
             })?;
-        Ok(Images {
-            rx,
-            early: HashMap::new(),
-            path: path.to_path_buf(),
-        })
+        images.rx = Some(rx);
+        Ok(images)
+    }
+
+    /// Waits until the reader is ahead by its whole window (or done), so a replay's
+    /// clock does not start behind its first images.
+    pub fn prime(&mut self, go_on: &mut dyn FnMut() -> bool) -> Result<()> {
+        let Some(rx) = &self.rx else {
+            return Ok(());
+        };
+        while self.early.len() < IMAGES_AHEAD {
+            match rx.recv_timeout(Duration::from_millis(100)) {
+                Ok(r) => {
+                    let (rep, n, px) = r?;
+                    self.early.insert((rep, n), px);
+                }
+                Err(RecvTimeoutError::Timeout) => {
+                    if !go_on() {
+                        bail!(
+                            "{}: reading stopped (a stop request or a signal)",
+                            self.path.display()
+                        );
+                    }
+                }
+                // Read to its end already.
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+        }
+        Ok(())
     }
 
     /// The pixels of image `image` in pass `rep`, waiting for the reader if it is not
-    /// there yet; `beat` is called every 100 ms meanwhile (the caller's heartbeat).
-    pub fn take(&mut self, rep: u32, image: u64, beat: &mut dyn FnMut()) -> Result<Vec<u8>> {
+    /// there yet; `go_on` is called every 100 ms meanwhile (the caller beats, and says
+    /// whether to go on waiting).
+    pub fn take(
+        &mut self,
+        rep: u32,
+        image: u64,
+        go_on: &mut dyn FnMut() -> bool,
+    ) -> Result<Pixels> {
+        if self.preloaded {
+            return self
+                .early
+                .get(&(0, image))
+                .cloned()
+                .with_context(|| format!("{}: no image message {image}", self.path.display()));
+        }
         if let Some(px) = self.early.remove(&(rep, image)) {
             return Ok(px);
         }
+        let Some(rx) = &self.rx else {
+            bail!("{}: no image reader", self.path.display());
+        };
         loop {
-            match self.rx.recv_timeout(Duration::from_millis(100)) {
+            match rx.recv_timeout(Duration::from_millis(100)) {
                 Ok(r) => {
                     let (r_rep, n, px) = r?;
                     if (r_rep, n) == (rep, image) {
@@ -317,13 +426,41 @@ impl Images {
                     }
                     self.early.insert((r_rep, n), px);
                 }
-                Err(RecvTimeoutError::Timeout) => beat(),
+                Err(RecvTimeoutError::Timeout) => {
+                    if !go_on() {
+                        bail!(
+                            "{}: reading stopped (a stop request or a signal)",
+                            self.path.display()
+                        );
+                    }
+                }
                 Err(RecvTimeoutError::Disconnected) => bail!(
                     "{}: image message {image} (pass {rep}) was not read again",
                     self.path.display()
                 ),
             }
         }
+    }
+}
+
+fn decode_image(
+    m: mcap::McapResult<mcap::Message<'static>>,
+    n: u64,
+    path: &Path,
+) -> Result<Pixels> {
+    let m = m.with_context(|| format!("{}: image message {n}", path.display()))?;
+    let img = foxglove::messages::RawImage::decode(&m.data[..])
+        .with_context(|| format!("{}: image message {n}", path.display()))?;
+    Ok(std::sync::Arc::new(img.data.to_vec()))
+}
+
+/// The calling thread back to SCHED_OTHER (a thread of a SCHED_FIFO process inherits
+/// its class); failing that, it stays as it was.
+fn normal_priority() {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: pid 0 is the calling thread; `param` outlives the call.
+    unsafe {
+        libc::sched_setscheduler(0, libc::SCHED_OTHER, &param);
     }
 }
 
@@ -347,12 +484,12 @@ pub fn load_pairs(path: &Path) -> Result<Vec<[Image; 2]>> {
             Payload::Raw(_) => None,
         })
         .collect();
-    let mut images = Images::open(path, wanted, 1)?;
+    let mut images = Images::open(path, wanted, 1, ImageMode::Preload, &mut || true)?;
     let mut left: HashMap<u64, Image> = HashMap::new();
     let mut right: HashMap<u64, Image> = HashMap::new();
     for it in loaded.items {
         if let Payload::Frame { header, image } = it.payload {
-            let pixels = images.take(0, image, &mut || {})?;
+            let pixels = images.take(0, image, &mut || true)?.to_vec();
             let side = if it.topic.name == topics::CAMERA_LEFT {
                 &mut left
             } else {

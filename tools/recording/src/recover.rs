@@ -18,9 +18,9 @@ pub struct RecoverArgs {
     pub input: PathBuf,
     /// Where the complete messages go: a new file, never overwritten.
     pub out: PathBuf,
-    /// Chunk compression of OUT: lz4 or none.
-    #[arg(long, default_value = "lz4")]
-    pub compression: String,
+    /// Chunk compression of OUT.
+    #[arg(long, value_enum, default_value_t = crate::layout::Compression::Lz4)]
+    pub compression: crate::layout::Compression,
 }
 
 /// What a scan of a recording kept.
@@ -44,11 +44,15 @@ impl Salvaged {
 /// chunk at a time: memory follows the largest chunk, not the recording.
 pub fn salvage<R: Read, W: Write + Seek>(mut src: R, w: &mut mcap::Writer<W>) -> Result<Salvaged> {
     let mut magic = [0u8; 8];
-    let n = (&mut src).take(8).read(&mut magic)?;
+    let n = if src.read_exact(&mut magic).is_ok() {
+        8
+    } else {
+        0
+    };
     crate::layout::check_magic(&magic[..n])?;
     let mut out = Salvaged::default();
     // The magic is read already: the reader starts behind it.
-    let opts = mcap::sans_io::LinearReaderOptions::default().with_skip_start_magic(true);
+    let opts = crate::reader::read_options().with_skip_start_magic(true);
     for m in mcap::io::MessageReader::new_with_options(src, opts) {
         match m {
             Ok(m) => {
@@ -65,11 +69,7 @@ pub fn salvage<R: Read, W: Write + Seek>(mut src: R, w: &mut mcap::Writer<W>) ->
 }
 
 pub fn run(a: &RecoverArgs) -> Result<()> {
-    let compression = match a.compression.as_str() {
-        "lz4" => Some(mcap::Compression::Lz4),
-        "none" => None,
-        other => bail!("--compression {other:?}: expected lz4 or none"),
-    };
+    let compression = a.compression.mcap();
     if a.out.exists() {
         bail!(
             "{} exists: recover writes a new file and never replaces one",

@@ -3,7 +3,7 @@
 
 use crate::layout::{self, Recordable};
 use crate::spool::Entry;
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use foxglove::Encode;
 use messages::topics::{self, Kind, Topic};
 use std::collections::{BTreeMap, HashMap};
@@ -39,14 +39,10 @@ impl Sink {
     pub fn create(
         path: &Path,
         topics: &[&'static Topic],
-        compression: &str,
+        compression: layout::Compression,
         head: Option<geometry::HeadModel>,
     ) -> Result<Sink> {
-        let compression = match compression {
-            "lz4" => Some(mcap::Compression::Lz4),
-            "none" => None,
-            other => bail!("--compression {other:?}: expected lz4 or none"),
-        };
+        let compression = compression.mcap();
         // create_new: two recorders aimed at one file must not truncate each other.
         let file = std::fs::OpenOptions::new()
             .write(true)

@@ -18,7 +18,7 @@ use bus::Bus;
 use messages::FrameHeader;
 use messages::topics::{self, Kind, Topic};
 use ports::{AnswerTap, Answers, RawPub, Seen, typed_pub, wait};
-use recording::reader::{Images, Item, Loaded, Payload, load};
+use recording::reader::{ImageMode, Images, Item, Loaded, Payload, load};
 use recording::schedule::{Due, Key, Pacing, Schedule, Step, stage_lead};
 use std::collections::{HashMap, HashSet};
 use std::ops::Range;
@@ -64,6 +64,12 @@ pub struct ReplayArgs {
     /// Wait (up to 20 s) until each frame topic has this many subscribers.
     #[arg(long, default_value_t = 1)]
     pub subscribers: usize,
+    /// Decode every image into memory before the first pair, as a benchmark wants (no
+    /// decompression while it measures); memory then grows with the recording.
+    /// Without it the images are read a few ahead of the sends, by a thread of their
+    /// own: memory stays flat however long the recording.
+    #[arg(long)]
+    pub preload: bool,
     /// Milliseconds to stay on the bus after the last message (consumers finish).
     #[arg(long, default_value_t = 500)]
     pub linger_ms: u64,
@@ -188,11 +194,14 @@ struct Replayer<'a, 'w, 'l> {
     frame_pubs: HashMap<&'static str, bus::FramePublisher>,
     typed: HashMap<&'static str, Box<dyn RawPub>>,
     images: Images,
+    control: &'a bus::Control,
     waiter: &'a bus::Waiter<'w, 'l>,
     taps: &'a [Box<dyn AnswerTap>],
     seen: Seen,
     start: Instant,
     last_copy: Duration,
+    /// Pairs sent.
+    pairs: u64,
     unanswered: u64,
     sent: u64,
 }
@@ -244,6 +253,7 @@ impl Replayer<'_, '_, '_> {
         items: Range<usize>,
         rep: u32,
         seq_offset: u64,
+        new_pair: bool,
         due: Due,
         answer: Option<u64>,
     ) -> Result<bool> {
@@ -254,17 +264,35 @@ impl Replayer<'_, '_, '_> {
         {
             return Ok(false);
         }
-        let copy_start = Instant::now();
-        let mut loans = Vec::with_capacity(items.len());
+        // The pixels first: a wait for the image reader is not the copy's time.
+        let mut pixels = Vec::with_capacity(items.len());
         for item in &self.items[items] {
             if let Payload::Frame { header: h, image } = &item.payload {
                 let waiter = self.waiter;
-                let pixels = self.images.take(rep, *image, &mut || waiter.beat())?;
-                let mut loan = self.frame_pubs[item.topic.name].loan(h.payload_len())?;
-                loan.payload_mut()
-                    .copy_from_slice(&pixels[..h.payload_len()]);
-                loans.push((loan, *h));
+                let control = self.control;
+                let px = self.images.take(rep, *image, &mut || {
+                    waiter.beat();
+                    !control.stop_requested() && !bus::termination_requested()
+                })?;
+                if px.len() < h.payload_len() {
+                    bail!(
+                        "{}: image {} of {} has {} bytes, its header needs {}",
+                        self.a.input.display(),
+                        h.seq,
+                        item.topic.name,
+                        px.len(),
+                        h.payload_len()
+                    );
+                }
+                pixels.push((item.topic.name, *h, px));
             }
+        }
+        let copy_start = Instant::now();
+        let mut loans = Vec::with_capacity(pixels.len());
+        for (topic, h, px) in &pixels {
+            let mut loan = self.frame_pubs[topic].loan(h.payload_len())?;
+            loan.payload_mut().copy_from_slice(&px[..h.payload_len()]);
+            loans.push((loan, *h));
         }
         self.last_copy = copy_start.elapsed();
         let answer = answer.map(|prev| {
@@ -307,6 +335,9 @@ impl Replayer<'_, '_, '_> {
         for w in wakes {
             w.wake()?;
         }
+        if new_pair {
+            self.pairs += 1;
+        }
         Ok(true)
     }
 
@@ -327,10 +358,11 @@ impl Replayer<'_, '_, '_> {
                     items,
                     rep,
                     seq_offset,
+                    new_pair,
                     due,
                     answer,
                     ..
-                } => self.pair(items, rep, seq_offset, due, answer)?,
+                } => self.pair(items, rep, seq_offset, new_pair, due, answer)?,
             };
             if !went_on {
                 return Ok(false);
@@ -395,17 +427,31 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
         a.repeat,
         a.max_pairs,
     );
+    let mode = if a.preload {
+        ImageMode::Preload
+    } else {
+        ImageMode::Stream
+    };
+    let mut go_on = || {
+        waiter.beat();
+        !control.stop_requested() && !bus::termination_requested()
+    };
+    let mut images = Images::open(&a.input, wanted, a.repeat, mode, &mut go_on)?;
+    // The clock starts once the reader is ahead.
+    images.prime(&mut go_on)?;
     let mut r = Replayer {
         a,
         items: &loaded.items,
         frame_pubs,
         typed,
-        images: Images::open(&a.input, wanted, a.repeat)?,
+        images,
+        control: &control,
         waiter: &waiter,
         taps: &taps,
         seen,
         start: Instant::now(),
         last_copy: Duration::ZERO,
+        pairs: 0,
         unanswered: 0,
         sent: 0,
     };
@@ -423,7 +469,7 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
     if finished {
         r.wait(Instant::now() + Duration::from_millis(a.linger_ms), None)?;
     }
-    let pairs = schedule.pairs();
+    let pairs = r.pairs;
     tracing::info!(
         pairs,
         messages = r.sent,

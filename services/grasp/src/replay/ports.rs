@@ -157,7 +157,12 @@ impl Answers {
             });
         }
         let sink = match record {
-            Some(p) => Some(recording::writer::Sink::create(p, &all, "none", None)?),
+            Some(p) => Some(recording::writer::Sink::create(
+                p,
+                &all,
+                recording::layout::Compression::None,
+                None,
+            )?),
             None => None,
         };
         Ok(Answers {

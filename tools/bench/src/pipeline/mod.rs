@@ -33,11 +33,36 @@ use processes::*;
 
 use std::path::PathBuf;
 
+/// Where the pairs come from.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Source {
+    /// A recording: bit-identical frames for both sides, the renderer's cost out of
+    /// the measure.
+    Replay,
+    /// The simulator renders in the loop.
+    Sim,
+}
+
+impl Source {
+    pub fn name(self) -> &'static str {
+        match self {
+            Source::Replay => "replay",
+            Source::Sim => "sim",
+        }
+    }
+}
+
+impl std::fmt::Display for Source {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 #[derive(clap::Args, Debug)]
 pub struct PipelineArgs {
-    /// Frame source: replay (a recording; see --recording) or sim.
-    #[arg(long, default_value = "replay")]
-    pub source: String,
+    /// Frame source: a recording (see --recording) or the simulator.
+    #[arg(long, value_enum, default_value_t = Source::Replay)]
+    pub source: Source,
     /// Recording for --source replay (make one with `grasp run config/record-sim.toml`).
     #[arg(long, default_value = "target/recordings/sim.mcap")]
     pub recording: PathBuf,

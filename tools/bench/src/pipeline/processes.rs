@@ -37,18 +37,18 @@ pub(crate) fn run_multi(a: &PipelineArgs, rate: f64, k: usize, scratch: &Path) -
         "\"--as-fast-as-consumers\", \"--wait-for\", \"pose/object,pose/hand,servo/status\""
             .to_string()
     };
-    match a.source.as_str() {
-        "replay" => add(
+    match a.source {
+        Source::Replay => add(
             "replay",
             "grasp",
             format!(
-                "\"replay\", {:?}, {pace}, \"--repeat\", \"1000000\", \"--max-pairs\", \"{total}\", \"--subscribers\", \"2\", \"--linger-ms\", \"0\", {quiet}",
+                "\"replay\", {:?}, \"--preload\", {pace}, \"--repeat\", \"1000000\", \"--max-pairs\", \"{total}\", \"--subscribers\", \"2\", \"--linger-ms\", \"0\", {quiet}",
                 abs(&a.recording)?.display().to_string()
             ),
             Some(0),
             "restart = \"never\"\n",
         ),
-        _ => {
+        Source::Sim => {
             add(
                 "camera",
                 "sg-camera",

@@ -139,9 +139,6 @@ pub(crate) fn tuning(a: &PipelineArgs) -> String {
 }
 
 pub fn run(a: &PipelineArgs) -> Result<()> {
-    if !matches!(a.source.as_str(), "replay" | "sim") {
-        bail!("--source {:?}: expected replay or sim", a.source);
-    }
     if a.frames < 10 {
         bail!("--frames = {}: at least 10 pairs", a.frames);
     }
@@ -149,7 +146,7 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
     let mut rates = Vec::new();
     for r in &a.rates {
         let v = match r.trim() {
-            "max" if a.source == "replay" => 0.0,
+            "max" if a.source == Source::Replay => 0.0,
             "max" => {
                 bail!("--rates max needs --source replay (a camera cannot wait for its consumers)")
             }
@@ -163,7 +160,7 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
     if rates.is_empty() {
         bail!("--rates: give at least one rate");
     }
-    if a.source == "replay" && !a.recording.is_file() {
+    if a.source == Source::Replay && !a.recording.is_file() {
         bail!(
             "--recording {}: no such file (record one with: grasp run config/record-sim.toml)",
             a.recording.display()
@@ -174,11 +171,15 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
         Some(us) => Some(supervisor::pmqos::hold(us).context("--cpu-dma-latency")?),
         None => None,
     };
-    let scratch = std::env::temp_dir().join(format!("stereograsp-bench-{}", std::process::id()));
-    std::fs::create_dir_all(&scratch)?;
+    // Removed when the bench ends, however it ends.
+    let scratch_dir = tempfile::Builder::new()
+        .prefix("stereograsp-bench-")
+        .tempdir()
+        .context("cannot create the bench's scratch folder")?;
+    let scratch = scratch_dir.path().to_path_buf();
     let mut base_source = if a.no_baseline {
         None
-    } else if a.source == "replay" {
+    } else if a.source == Source::Replay {
         let pairs = recording::reader::load_pairs(&a.recording)?;
         if pairs.is_empty() {
             bail!(
@@ -280,7 +281,7 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
             kept_up_every_round,
         });
     }
-    let _ = std::fs::remove_dir_all(&scratch);
+    drop(scratch_dir);
     println!(
         "== bench pipeline: source {}, {} pairs per run after {} warm-up (ms; cpu % of one core, all processes){}",
         a.source,
@@ -424,7 +425,7 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
     }
     if let Some(path) = &a.json {
         let v = serde_json::json!({
-            "source": a.source,
+            "source": a.source.name(),
             "frames": a.frames,
             "warmup": a.warmup,
             "pinned": !a.no_pin,

@@ -156,12 +156,22 @@ pub(crate) fn servo(
             // As in the process run: with the simulator the arm reports its (home)
             // pose; a replay runs without an arm.
             stage.on_arm(arm_ee.map(|e| stages::servo_io::arm_at_rest(&e)));
+            // The service's watchdog is an interval of its wait: it ticks whether or
+            // not poses come.
             let watchdog = stage.watchdog_period();
+            let mut next_tick = Instant::now() + watchdog;
             // The source numbers pairs from 0; the warm-up counts from there.
             let mut tally = Tally::from_first_pair(0);
             let mut newest_pose = [None::<u64>; 2];
             loop {
-                let received_ns = match poses.recv_timeout(watchdog) {
+                let msg = poses.recv_deadline(next_tick);
+                let ticked = Instant::now() >= next_tick;
+                if ticked {
+                    while next_tick <= Instant::now() {
+                        next_tick += watchdog;
+                    }
+                }
+                let received_ns = match msg {
                     Ok(first) => {
                         // Every pose that is in, on one wake-up; the newest per target
                         // goes to the stage, as the service's `latest()` reads it.
@@ -173,19 +183,15 @@ pub(crate) fn servo(
                             newest[k] = Some(q);
                         }
                         let r = bus::monotonic_ns();
-                        if !stage.on_poses(newest[0], newest[1]) {
-                            continue;
-                        }
-                        Some(r)
+                        stage.on_poses(newest[0], newest[1]).then_some(r)
                     }
-                    Err(RecvTimeoutError::Timeout) => {
-                        if !stage.watchdog_due(bus::monotonic_ns()) {
-                            continue;
-                        }
-                        None
-                    }
+                    Err(RecvTimeoutError::Timeout) => None,
                     Err(RecvTimeoutError::Disconnected) => break,
                 };
+                // A pose-driven step, or the tick's, when poses stopped driving them.
+                if received_ns.is_none() && !(ticked && stage.watchdog_due(bus::monotonic_ns())) {
+                    continue;
+                }
                 let step = stage.step(bus::monotonic_ns(), received_ns);
                 tally.servo_step(step.status.stamp.seq, warmup);
                 if step.pose_target.is_some() {
