@@ -243,9 +243,9 @@ fn bench_pipeline_measures_processes_against_one_process() {
     assert_eq!(max["drops"]["without_servo_step"], 0, "{max}\n{log}");
 }
 
-/// Ctrl-C during the processes' run ends the whole bench with an error: it used to end
-/// that run only, after which the bench measured the baseline and reported the cut-short
-/// run's figures as a result.
+/// Ctrl-C during the processes' run ends the whole bench with an error: ending that run
+/// only would let the bench go on to the baseline and report the cut-short run's
+/// figures as a result.
 #[test]
 fn an_interrupted_bench_stops_and_reports_no_figures() {
     let _one = exclusive();

@@ -197,8 +197,8 @@ fn replay_refuses_bad_input_naming_it() {
 }
 
 /// A replay asked for a rate above what it can keep publishes back to back and never
-/// waits; its waits were where it beat, so the supervisor took it for hung and killed
-/// it (found in review). Behind its schedule it must still beat.
+/// waits; if its waits were its only beats, the supervisor would take it for hung and
+/// kill it. Behind its schedule it must still beat.
 #[test]
 fn a_replay_behind_its_schedule_still_beats() {
     let d = Domain::new("rb");

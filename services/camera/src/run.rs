@@ -257,6 +257,10 @@ pub fn run(a: &Args, mut cfg: CameraConfig) -> Result<()> {
                     if let (Some(fs), Some(i)) = (&files, frame_idx) {
                         joints = fs.joints[i];
                     }
+                    // The pair is announced once both images are out: a reader of the
+                    // left image woken before the right one is rendered would take the
+                    // core the camera renders on, and its partner would come late.
+                    let mut wakes = Vec::with_capacity(CAMS.len());
                     for (k, (gcam, mcam)) in CAMS.iter().enumerate() {
                         let mut loan = pubs[k].loan(len)?;
                         match (&cfg.source, &mut files, frame_idx) {
@@ -288,7 +292,10 @@ pub fn run(a: &Args, mut cfg: CameraConfig) -> Result<()> {
                             stride,
                             &joints,
                         );
-                        loan.send()?;
+                        wakes.push(loan.send_deferred()?.1);
+                    }
+                    for w in wakes {
+                        w.wake()?;
                     }
                     let mut hs = HeadState {
                         seq,

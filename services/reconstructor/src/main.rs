@@ -1,6 +1,9 @@
 //! `sg-reconstructor`: pairs the left and right ellipse tracks of each target by frame
-//! sequence number, triangulates the major-axis endpoints through the head model at the
-//! frame's joint angles (eq. 3–5) and publishes the object's and the hand's 3D axis.
+//! sequence number and, through the head model at the frame's joint angles, turns each
+//! pair into the target's 3D pose: the centre triangulated from the sub-pixel centroids
+//! (eq. 3–5), the axis as the intersection of the planes back-projected from the two
+//! image axes (the triangulated endpoints where those planes are near parallel). The
+//! logic is `stages::reconstruct::ReconstructStage`; this is its bus side.
 
 mod run;
 

@@ -144,6 +144,7 @@ impl<'a> EventLoop<'a> {
             + AsRef<dyn std::error::Error + Send + Sync + 'static>
             + std::fmt::Display,
     {
+        crate::quiet_iceoryx2();
         let waitset = WaitSetBuilder::new()
             .create::<ipc::Service>()
             .map_err(|e| ws_err(&e))?;
@@ -319,9 +320,12 @@ fn ws_err(e: &dyn std::fmt::Debug) -> BusError {
 impl Waits {
     pub fn new() -> Result<Self, BusError> {
         Ok(Waits {
-            waitset: WaitSetBuilder::new()
-                .create::<ipc::Service>()
-                .map_err(|e| ws_err(&e))?,
+            waitset: {
+                crate::quiet_iceoryx2();
+                WaitSetBuilder::new()
+            }
+            .create::<ipc::Service>()
+            .map_err(|e| ws_err(&e))?,
         })
     }
 

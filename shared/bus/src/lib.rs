@@ -162,9 +162,18 @@ impl BusOptions {
     }
 }
 
+/// iceoryx2 logs at its info level by default (and at whatever `IOX2_LOG_LEVEL` says),
+/// which puts its start-up lines ("Using config file at …") in every service's output:
+/// only its warnings and errors are ours to show. Set once, before any iceoryx2 call.
+pub(crate) fn quiet_iceoryx2() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| set_log_level(LogLevel::Warn));
+}
+
 /// Loads the iceoryx2 config: the given file, or iceoryx2's defaults when none is given,
 /// then applies the prefix override.
 pub fn load_config(opts: &BusOptions) -> Result<Domain> {
+    quiet_iceoryx2();
     let mut cfg = match &opts.config_file {
         Some(path) => load_config_file(path)?,
         None => Config::default(),
@@ -251,6 +260,7 @@ impl Bus {
     }
 
     fn create(cfg: &Domain, name: &str, mode: SignalHandlingMode) -> Result<Bus> {
+        quiet_iceoryx2();
         if mode == SignalHandlingMode::HandleTerminationRequests {
             signals::install();
         }

@@ -3,7 +3,7 @@
 //!
 //! The servo commands zero velocity on every step whose poses are lost or stale (a
 //! paused or dead tracker or reconstructor, the target out of view). At 20–30 steps a
-//! second that is too many lines to log, and none at all (the old way) hides from the
+//! second that is too many lines to log, and none at all hides from the
 //! bench why the arm stopped. A hold is one episode: from the first zero command after
 //! the arm was last driven to the next command that drives it again.
 

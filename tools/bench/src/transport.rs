@@ -127,9 +127,9 @@ pub fn transport(a: &TransportArgs) -> Result<()> {
         bail!("--count must be > 0");
     }
     if let Some(c) = &a.cores {
-        let n = supervisor::host_cpus();
-        if c.len() != 2 || c.iter().any(|&x| x >= n) {
-            bail!("--cores {c:?}: give two cores below {n}");
+        let allowed = supervisor::allowed_cores();
+        if c.len() != 2 || c.iter().any(|x| !allowed.contains(x)) {
+            bail!("--cores {c:?}: give two of the cores this process may run on, {allowed:?}");
         }
         pin_self(c[0])?;
     }

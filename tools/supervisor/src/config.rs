@@ -189,7 +189,9 @@ pub const DEFAULT_PREFIX: &str = "stereograsp_";
 /// What validation needs to know about the machine and the file system, passed in so
 /// the rules can be tested without depending on the host.
 pub struct Host<'a> {
-    pub cpus: usize,
+    /// The cores this process may run on (its affinity mask): a child pinned
+    /// elsewhere would fail to start.
+    pub cores: Vec<usize>,
     /// Directories searched for a binary named without a path (the directory of the
     /// `grasp` executable first, so a workspace build finds its siblings).
     pub search_dirs: &'a [PathBuf],
@@ -203,7 +205,7 @@ pub fn load_for_this_host(path: &Path) -> Result<RunConfig> {
         .unwrap_or_default();
     let dirs = [exe_dir];
     let host = Host {
-        cpus: host_cpus(),
+        cores: allowed_cores(),
         search_dirs: &dirs,
     };
     load(path, &host)
@@ -307,12 +309,11 @@ pub fn parse(text: &str, path: &Path, host: &Host<'_>) -> Result<RunConfig> {
         })?;
         let core = match p.core {
             None => None,
-            Some(c) if c >= 0 && (c as usize) < host.cpus => Some(c as usize),
+            Some(c) if c >= 0 && host.cores.contains(&(c as usize)) => Some(c as usize),
             Some(c) => bail!(
-                "{} = {c}: this machine has {} CPUs (cores 0..={})",
+                "{} = {c}: this process may run on cores {:?} only",
                 key("core"),
-                host.cpus,
-                host.cpus.saturating_sub(1)
+                host.cores
             ),
         };
         let rt_priority = match p.rt_priority {
@@ -461,11 +462,20 @@ fn resolve_binary(base: &Path, name: &str, search_dirs: &[PathBuf]) -> Option<Pa
         .find(|p| is_executable(p))
 }
 
-/// Online CPUs of this machine.
-pub fn host_cpus() -> usize {
-    std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1)
+/// The cores this process may run on: its affinity mask (what `taskset`, a cgroup's
+/// cpuset or a container leaves it), not every online CPU. Empty if it cannot be read.
+pub fn allowed_cores() -> Vec<usize> {
+    // SAFETY: a zeroed cpu_set_t is an empty set for sched_getaffinity to fill; pid 0
+    // is the calling thread.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return Vec::new();
+        }
+        (0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect()
+    }
 }
 
 #[cfg(test)]

@@ -27,7 +27,7 @@ pub mod trace_merge;
 mod usage;
 
 pub use config::{
-    Host, ProcessSpec, Restart, RunConfig, host_cpus, load, load_for_this_host, parse,
+    Host, ProcessSpec, Restart, RunConfig, allowed_cores, load, load_for_this_host, parse,
 };
 pub use domain::{
     ECHO_NODE, HZ_NODE, PROFILE_NODE, TOOL_NODES, TOPICS_NODE, clean_domain, is_node_of,

@@ -139,10 +139,87 @@ pub(crate) fn tuning(a: &PipelineArgs) -> String {
 }
 
 pub fn run(a: &PipelineArgs) -> Result<()> {
+    let rates = check(a)?;
+    // Held until the bench returns, so the processes and the baseline run under it alike.
+    let _latency = match a.cpu_dma_latency {
+        Some(us) => Some(supervisor::pmqos::hold(us).context("--cpu-dma-latency")?),
+        None => None,
+    };
+    // Removed when the bench ends, however it ends.
+    let scratch_dir = tempfile::Builder::new()
+        .prefix("stereograsp-bench-")
+        .tempdir()
+        .context("cannot create the bench's scratch folder")?;
+    let scratch = scratch_dir.path().to_path_buf();
+    let mut base_source = baseline_source(a)?;
+    let mut results = Vec::new();
+    for (k, &rate) in rates.iter().enumerate() {
+        results.push(measure_rate(a, rate, k, &scratch, base_source.as_mut())?);
+    }
+    drop(scratch_dir);
+    print_results(a, &results);
+    let max_multi = best_rate(&results, |r| {
+        Some(&r.multi_process).filter(|_| r.zero_drops_every_round.0 && r.kept_up_every_round.0)
+    });
+    let max_one = best_rate(&results, |r| {
+        r.one_process.as_ref().filter(|_| {
+            r.zero_drops_every_round.1 == Some(true) && r.kept_up_every_round.1 == Some(true)
+        })
+    });
+    print_drops(&results, max_multi, max_one);
+    if let Some(path) = &a.json {
+        let v = serde_json::json!({
+            "source": a.source.name(),
+            "frames": a.frames,
+            "warmup": a.warmup,
+            "pinned": !a.no_pin,
+            "baseline_pinned": a.pin_baseline,
+            "rounds": a.rounds,
+            "rt_priority": a.rt_priority,
+            "cpu_dma_latency_us": a.cpu_dma_latency,
+            "liveness_timeout_ms": a.liveness_timeout_ms,
+            "kernel_wake_latency_limit_us": supervisor::pmqos::current().ok(),
+            "runs": results,
+            "max_zero_drop_rate_hz": { "multi_process": max_multi, "one_process": max_one },
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&v)?)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    if let Some(path) = &a.svg {
+        let mut series = Vec::new();
+        for r in &results {
+            let pick = |m: &Measured| {
+                m.curves
+                    .iter()
+                    .find(|(n, _)| n == Span::CaptureToCommand.name())
+                    .map(|c| c.1.clone())
+                    .unwrap_or_default()
+            };
+            series.push((
+                format!("processes {} Hz", r.rate_hz),
+                pick(&r.multi_process),
+            ));
+            if let Some(o) = &r.one_process {
+                series.push((format!("one process {} Hz", r.rate_hz), pick(o)));
+            }
+        }
+        std::fs::write(
+            path,
+            profile::svg::percentile_plot(
+                &format!("capture -> arm command, source {}", a.source),
+                &series,
+            ),
+        )
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// The arguments checked before anything runs; the rates to measure (0 stands for `max`).
+fn check(a: &PipelineArgs) -> Result<Vec<f64>> {
     if a.frames < 10 {
         bail!("--frames = {}: at least 10 pairs", a.frames);
     }
-    // 0 stands for `max`.
     let mut rates = Vec::new();
     for r in &a.rates {
         let v = match r.trim() {
@@ -166,18 +243,12 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
             a.recording.display()
         );
     }
-    // Held until the bench returns, so the processes and the baseline run under it alike.
-    let _latency = match a.cpu_dma_latency {
-        Some(us) => Some(supervisor::pmqos::hold(us).context("--cpu-dma-latency")?),
-        None => None,
-    };
-    // Removed when the bench ends, however it ends.
-    let scratch_dir = tempfile::Builder::new()
-        .prefix("stereograsp-bench-")
-        .tempdir()
-        .context("cannot create the bench's scratch folder")?;
-    let scratch = scratch_dir.path().to_path_buf();
-    let mut base_source = if a.no_baseline {
+    Ok(rates)
+}
+
+/// What the baseline replays or renders; none with `--no-baseline`.
+fn baseline_source(a: &PipelineArgs) -> Result<Option<BaseSource>> {
+    Ok(if a.no_baseline {
         None
     } else if a.source == Source::Replay {
         let pairs = recording::reader::load_pairs(&a.recording)?;
@@ -192,96 +263,107 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
         Some(BaseSource::Sim(Box::new(SimSource::open(&abs(
             &a.config_dir
         )?)?)))
-    };
-    let mut results = Vec::new();
-    for (k, &rate) in rates.iter().enumerate() {
-        let mut runs = Vec::new();
-        for round in 0..a.rounds {
-            supervisor::log(format!(
-                "bench pipeline: {} at {}, {} pairs, multi-process (round {} of {})",
-                a.source,
-                label(rate),
-                a.frames,
-                round + 1,
-                a.rounds
-            ));
-            let multi = run_multi(a, rate, k * a.rounds as usize + round as usize, &scratch)?;
-            let one = match &mut base_source {
-                Some(s) => {
-                    supervisor::log(format!(
-                        "bench pipeline: {} at {}, one process (round {} of {})",
-                        a.source,
-                        label(rate),
-                        round + 1,
-                        a.rounds
-                    ));
-                    Some(run_baseline(a, rate, s)?)
-                }
-                None => None,
-            };
-            runs.push((multi, one));
-        }
-        let figures: Vec<RoundFigures> = runs
-            .iter()
-            .map(|(m, o)| {
-                let (m50, m99) = p(m, Span::CaptureToCommand);
-                let op = o.as_ref().map(|o| p(o, Span::CaptureToCommand));
-                RoundFigures {
-                    processes_p50_ms: m50,
-                    processes_p99_ms: m99,
-                    one_process_p50_ms: op.map(|x| x.0),
-                    one_process_p99_ms: op.map(|x| x.1),
-                    processes_drops: m.drops.total(),
-                    one_process_drops: o.as_ref().map(|o| o.drops.total()),
-                    processes_host_stalls: m.host_stalls,
-                    one_process_host_stalls: o.as_ref().map(|o| o.host_stalls),
-                }
-            })
-            .collect();
-        let med = |f: fn(&RoundFigures) -> Option<f64>| -> Option<f64> {
-            let v: Option<Vec<f64>> = figures.iter().map(f).collect();
-            v.map(median)
+    })
+}
+
+/// One rate: `--rounds` rounds of the processes, each followed by the baseline, and the
+/// figures over the rounds.
+fn measure_rate(
+    a: &PipelineArgs,
+    rate: f64,
+    k: usize,
+    scratch: &std::path::Path,
+    mut base_source: Option<&mut BaseSource>,
+) -> Result<RateResult> {
+    let mut runs = Vec::new();
+    for round in 0..a.rounds {
+        supervisor::log(format!(
+            "bench pipeline: {} at {}, {} pairs, multi-process (round {} of {})",
+            a.source,
+            label(rate),
+            a.frames,
+            round + 1,
+            a.rounds
+        ));
+        let multi = run_multi(a, rate, k * a.rounds as usize + round as usize, scratch)?;
+        let one = match base_source.as_deref_mut() {
+            Some(s) => {
+                supervisor::log(format!(
+                    "bench pipeline: {} at {}, one process (round {} of {})",
+                    a.source,
+                    label(rate),
+                    round + 1,
+                    a.rounds
+                ));
+                Some(run_baseline(a, rate, s)?)
+            }
+            None => None,
         };
-        let ratio = |mq: fn(&RoundFigures) -> Option<f64>, oq: fn(&RoundFigures) -> Option<f64>| {
-            Some(med(mq)? / med(oq)?)
-        };
-        let ratio_p50 = ratio(|f| Some(f.processes_p50_ms), |f| f.one_process_p50_ms);
-        let ratio_p99 = ratio(|f| Some(f.processes_p99_ms), |f| f.one_process_p99_ms);
-        let zero_drops_every_round = (
-            runs.iter().all(|r| r.0.zero_drops),
-            runs.iter()
-                .map(|r| r.1.as_ref().map(|o| o.zero_drops))
-                .collect::<Option<Vec<bool>>>()
-                .map(|v| v.iter().all(|&z| z)),
-        );
-        let kept_up = |m: &Measured| rate == 0.0 || m.sustained_hz >= 0.97 * rate;
-        let kept_up_every_round = (
-            runs.iter().all(|r| kept_up(&r.0)),
-            runs.iter()
-                .map(|r| r.1.as_ref().map(&kept_up))
-                .collect::<Option<Vec<bool>>>()
-                .map(|v| v.iter().all(|&z| z)),
-        );
-        // The representative round: the processes' median p50.
-        let mut order: Vec<usize> = (0..runs.len()).collect();
-        order.sort_by(|&i, &j| {
-            figures[i]
-                .processes_p50_ms
-                .total_cmp(&figures[j].processes_p50_ms)
-        });
-        let (multi, one) = runs.swap_remove(order[order.len() / 2]);
-        results.push(RateResult {
-            rate_hz: rate,
-            ratio_p50,
-            ratio_p99,
-            multi_process: multi,
-            one_process: one,
-            rounds: figures,
-            zero_drops_every_round,
-            kept_up_every_round,
-        });
+        runs.push((multi, one));
     }
-    drop(scratch_dir);
+    let figures: Vec<RoundFigures> = runs
+        .iter()
+        .map(|(m, o)| {
+            let (m50, m99) = p(m, Span::CaptureToCommand);
+            let op = o.as_ref().map(|o| p(o, Span::CaptureToCommand));
+            RoundFigures {
+                processes_p50_ms: m50,
+                processes_p99_ms: m99,
+                one_process_p50_ms: op.map(|x| x.0),
+                one_process_p99_ms: op.map(|x| x.1),
+                processes_drops: m.drops.total(),
+                one_process_drops: o.as_ref().map(|o| o.drops.total()),
+                processes_host_stalls: m.host_stalls,
+                one_process_host_stalls: o.as_ref().map(|o| o.host_stalls),
+            }
+        })
+        .collect();
+    let med = |f: fn(&RoundFigures) -> Option<f64>| -> Option<f64> {
+        let v: Option<Vec<f64>> = figures.iter().map(f).collect();
+        v.map(median)
+    };
+    let ratio = |mq: fn(&RoundFigures) -> Option<f64>, oq: fn(&RoundFigures) -> Option<f64>| {
+        Some(med(mq)? / med(oq)?)
+    };
+    let ratio_p50 = ratio(|f| Some(f.processes_p50_ms), |f| f.one_process_p50_ms);
+    let ratio_p99 = ratio(|f| Some(f.processes_p99_ms), |f| f.one_process_p99_ms);
+    let zero_drops_every_round = (
+        runs.iter().all(|r| r.0.zero_drops),
+        runs.iter()
+            .map(|r| r.1.as_ref().map(|o| o.zero_drops))
+            .collect::<Option<Vec<bool>>>()
+            .map(|v| v.iter().all(|&z| z)),
+    );
+    let kept_up = |m: &Measured| rate == 0.0 || m.sustained_hz >= 0.97 * rate;
+    let kept_up_every_round = (
+        runs.iter().all(|r| kept_up(&r.0)),
+        runs.iter()
+            .map(|r| r.1.as_ref().map(&kept_up))
+            .collect::<Option<Vec<bool>>>()
+            .map(|v| v.iter().all(|&z| z)),
+    );
+    // The representative round: the processes' median p50.
+    let mut order: Vec<usize> = (0..runs.len()).collect();
+    order.sort_by(|&i, &j| {
+        figures[i]
+            .processes_p50_ms
+            .total_cmp(&figures[j].processes_p50_ms)
+    });
+    let (multi, one) = runs.swap_remove(order[order.len() / 2]);
+    Ok(RateResult {
+        rate_hz: rate,
+        ratio_p50,
+        ratio_p99,
+        multi_process: multi,
+        one_process: one,
+        rounds: figures,
+        zero_drops_every_round,
+        kept_up_every_round,
+    })
+}
+
+/// The figures of every rate, as a table.
+fn print_results(a: &PipelineArgs, results: &[RateResult]) {
     println!(
         "== bench pipeline: source {}, {} pairs per run after {} warm-up (ms; cpu % of one core, all processes){}",
         a.source,
@@ -304,7 +386,7 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
         "stalls",
         "worst ms"
     );
-    for r in &results {
+    for r in results {
         row("processes", r.rate_hz, &r.multi_process);
         if let Some(o) = &r.one_process {
             row("one process", r.rate_hz, o);
@@ -369,38 +451,35 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
             split_row("  one process", o);
         }
     }
-    let best = |f: fn(&RateResult) -> Option<&Measured>| {
-        results
-            .iter()
-            .filter_map(|r| {
-                // `f` answers only for a side with no drops and the rate kept in every
-                // round; `max` runs reach whatever rate the consumers allow: the median
-                // round's rate counts.
-                let m = f(r)?;
-                Some(if r.rate_hz > 0.0 {
-                    r.rate_hz
-                } else {
-                    m.sustained_hz
-                })
+}
+
+/// The highest rate at which `f` answers (a side with no drops and the rate kept in
+/// every round); `max` runs reach whatever rate the consumers allow: the median round's
+/// rate counts.
+fn best_rate(results: &[RateResult], f: impl Fn(&RateResult) -> Option<&Measured>) -> Option<f64> {
+    results
+        .iter()
+        .filter_map(|r| {
+            let m = f(r)?;
+            Some(if r.rate_hz > 0.0 {
+                r.rate_hz
+            } else {
+                m.sustained_hz
             })
-            .fold(None, |acc: Option<f64>, v| {
-                Some(acc.map_or(v, |a| a.max(v)))
-            })
-    };
-    let max_multi = best(|r| {
-        Some(&r.multi_process).filter(|_| r.zero_drops_every_round.0 && r.kept_up_every_round.0)
-    });
-    let max_one = best(|r| {
-        r.one_process.as_ref().filter(|_| {
-            r.zero_drops_every_round.1 == Some(true) && r.kept_up_every_round.1 == Some(true)
         })
-    });
+        .fold(None, |acc: Option<f64>, v| {
+            Some(acc.map_or(v, |a| a.max(v)))
+        })
+}
+
+/// The highest zero-drop rates, and where the drops were.
+fn print_drops(results: &[RateResult], max_multi: Option<f64>, max_one: Option<f64>) {
     println!(
         "highest rate with zero drops: processes {}, one process {}",
         max_multi.map_or("none".into(), |v| format!("{v:.0} Hz")),
         max_one.map_or("none".into(), |v| format!("{v:.0} Hz"))
     );
-    for r in &results {
+    for r in results {
         if r.rounds.len() > 1 && !r.zero_drops_every_round.0 {
             println!(
                 "drops at {} (processes) per round: {:?}",
@@ -423,50 +502,4 @@ pub fn run(a: &PipelineArgs) -> Result<()> {
             );
         }
     }
-    if let Some(path) = &a.json {
-        let v = serde_json::json!({
-            "source": a.source.name(),
-            "frames": a.frames,
-            "warmup": a.warmup,
-            "pinned": !a.no_pin,
-            "baseline_pinned": a.pin_baseline,
-            "rounds": a.rounds,
-            "rt_priority": a.rt_priority,
-            "cpu_dma_latency_us": a.cpu_dma_latency,
-            "liveness_timeout_ms": a.liveness_timeout_ms,
-            "kernel_wake_latency_limit_us": supervisor::pmqos::current().ok(),
-            "runs": results,
-            "max_zero_drop_rate_hz": { "multi_process": max_multi, "one_process": max_one },
-        });
-        std::fs::write(path, serde_json::to_string_pretty(&v)?)
-            .with_context(|| format!("cannot write {}", path.display()))?;
-    }
-    if let Some(path) = &a.svg {
-        let mut series = Vec::new();
-        for r in &results {
-            let pick = |m: &Measured| {
-                m.curves
-                    .iter()
-                    .find(|(n, _)| n == Span::CaptureToCommand.name())
-                    .map(|c| c.1.clone())
-                    .unwrap_or_default()
-            };
-            series.push((
-                format!("processes {} Hz", r.rate_hz),
-                pick(&r.multi_process),
-            ));
-            if let Some(o) = &r.one_process {
-                series.push((format!("one process {} Hz", r.rate_hz), pick(o)));
-            }
-        }
-        std::fs::write(
-            path,
-            profile::svg::percentile_plot(
-                &format!("capture -> arm command, source {}", a.source),
-                &series,
-            ),
-        )
-        .with_context(|| format!("cannot write {}", path.display()))?;
-    }
-    Ok(())
 }

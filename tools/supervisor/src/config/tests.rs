@@ -37,7 +37,7 @@ mod tempdir {
 fn check(text: &str) -> Result<RunConfig> {
     let (d, dirs) = host();
     let h = Host {
-        cpus: 2,
+        cores: vec![0, 1],
         search_dirs: &dirs,
     };
     parse(text, &d.path.join("run.toml"), &h)

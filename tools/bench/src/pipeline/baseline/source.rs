@@ -79,10 +79,11 @@ impl SimSource {
         })
     }
 
-    /// Renders pair `seq` as the camera does: capture stamp, then each image, handed
-    /// to `send` as soon as it is rendered (sg-camera publishes the left image before
-    /// rendering the right one).
+    /// Renders pair `seq` as the camera does: capture stamp, each image, and both
+    /// handed to `send` once both are rendered (sg-camera announces a pair once both
+    /// of its images are out).
     pub(crate) fn pair(&mut self, seq: u64, mut send: impl FnMut(usize, Frame)) -> Result<()> {
+        let mut rendered = Vec::with_capacity(2);
         let capture_ns = bus::monotonic_ns();
         let (w, h) = (self.intr.width, self.intr.height);
         let stride = w * 3;
@@ -115,7 +116,7 @@ impl SimSource {
                 buf,
                 stride as usize,
             )?;
-            send(
+            rendered.push((
                 k,
                 Frame {
                     header: FrameHeader::rgb8(
@@ -130,7 +131,10 @@ impl SimSource {
                     ),
                     pixels: ring[slot].clone(),
                 },
-            );
+            ));
+        }
+        for (k, f) in rendered {
+            send(k, f);
         }
         Ok(())
     }
