@@ -181,7 +181,6 @@ fn a_reconstructor_paused_mid_grasp_holds_the_arm_and_the_grasp_still_converges(
     }
     // A hold as long as the pose deadline (200 ms) is a warning.
     run.wait_line("arm held", warned, Duration::from_secs(10));
-    std::thread::sleep(Duration::from_millis(300));
     // SAFETY: as above.
     unsafe { libc::kill(victim, libc::SIGCONT) };
     run.wait_line("poses fresh again", freed, Duration::from_secs(10));

@@ -21,22 +21,16 @@ fn profile_and_trace_see_every_stage_of_a_replayed_run() {
     let trace = d.dir.join("trace.json");
     let rec_var = format!("recording={}", rec.display());
     // Four passes over the recording: long enough for a 2 s profile window.
-    let mut run = std::process::Command::new(bin("grasp"))
-        .args([
-            "run",
-            cfg.to_str().unwrap(),
-            "--var",
-            &rec_var,
-            "--var",
-            "repeat=4",
-            "--trace",
-        ])
-        .arg(&trace)
-        .stdin(std::process::Stdio::null())
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut run = Run::grasp([
+        std::ffi::OsStr::new("run"),
+        cfg.as_os_str(),
+        "--var".as_ref(),
+        rec_var.as_ref(),
+        "--var".as_ref(),
+        "repeat=4".as_ref(),
+        "--trace".as_ref(),
+        trace.as_os_str(),
+    ]);
     // Wait until pairs flow (five head states seen), then profile for 2 s.
     let (st, out, err) = d.grasp(&["echo", "head/state", "--count", "5"]);
     assert!(st.success(), "{out}\n{err}");
@@ -108,8 +102,8 @@ fn profile_and_trace_see_every_stage_of_a_replayed_run() {
     }
     assert!(std::fs::read_to_string(&svg).unwrap().starts_with("<svg"));
 
-    let status = run.wait().unwrap();
-    assert!(status.success());
+    let status = run.wait(std::time::Duration::from_secs(120));
+    assert!(status.success(), "{}", run.output());
     let t: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&trace).unwrap()).unwrap();
     let events = t["traceEvents"].as_array().unwrap();
@@ -272,7 +266,21 @@ fn an_interrupted_bench_stops_and_reports_no_figures() {
         0,
         std::time::Duration::from_secs(60),
     );
-    std::thread::sleep(std::time::Duration::from_secs(2));
+    // Pairs flow: the servo of the first round's domain has stepped three times.
+    let prefix = format!("sgbench{}x0_", run.child.id());
+    let cfg = cfg_dir.join("iceoryx2.toml");
+    let cfg = cfg.display().to_string();
+    let mut echo = Run::grasp(
+        "echo stereograsp/servo/status --count 3 --iceoryx-config"
+            .split(' ')
+            .chain([cfg.as_str(), "--bus-prefix", &prefix]),
+    );
+    assert!(
+        echo.wait(std::time::Duration::from_secs(60)).success(),
+        "{}\n{}",
+        echo.output(),
+        run.output()
+    );
     run.signal(libc::SIGINT);
     let status = run.wait(std::time::Duration::from_secs(30));
     let out = run.output();

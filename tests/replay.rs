@@ -340,7 +340,8 @@ fn a_recorder_of_small_messages_killed_loses_at_most_the_last_second() {
         )
     });
     run.wait_line("recording", 0, Duration::from_secs(30));
-    std::thread::sleep(Duration::from_millis(3500));
+    // Three writes of the file reached the kernel (the recorder flushes every second).
+    wait_grows(&part, 3, Duration::from_secs(30));
     let killed_ns = monotonic_ns();
     kill9(recorder);
     run.wait(Duration::from_secs(30));

@@ -82,9 +82,21 @@ fn cameras_publish_at_the_configured_rate_and_the_arm_follows_velocity_commands(
         seq += 1;
         std::thread::sleep(Duration::from_millis(20));
     }
-    // The horizon runs out: the arm must come to rest on its own.
-    std::thread::sleep(Duration::from_millis(400));
-    let after = latest(Duration::from_secs(5));
+    // The horizon runs out: the arm must come to rest on its own — a state stamped
+    // after the last command's horizon, every joint still.
+    let horizon_end = bus::monotonic_ns() + 100_000_000;
+    let rest = Instant::now() + Duration::from_secs(5);
+    let after = loop {
+        let s = latest(Duration::from_secs(5));
+        if s.time_ns > horizon_end && s.joint_velocities.iter().all(|v| v.abs() < 1e-9) {
+            break s;
+        }
+        assert!(
+            Instant::now() < rest,
+            "the arm did not come to rest within 5 s of the horizon: {:?}",
+            s.joint_velocities
+        );
+    };
     let dz = after.tcp_position[2] - before.tcp_position[2];
     let dxy = ((after.tcp_position[0] - before.tcp_position[0]).powi(2)
         + (after.tcp_position[1] - before.tcp_position[1]).powi(2))

@@ -160,7 +160,9 @@ fn a_stopped_and_continued_child_goes_on_where_it_was() {
         // SAFETY: kill(2) on children of this test's supervisor.
         unsafe { libc::kill(pid, libc::SIGSTOP) };
     }
-    std::thread::sleep(Duration::from_millis(300));
+    // Stopped, not only signalled: a SIGCONT drops a SIGSTOP still pending.
+    wait_stopped(s, LONG);
+    wait_stopped(p, LONG);
     for pid in [p, s] {
         // SAFETY: as above.
         unsafe { libc::kill(pid, libc::SIGCONT) };
@@ -290,10 +292,12 @@ startup_timeout_ms = 1000
 fn a_supervisor_stopped_longer_than_the_liveness_timeout_kills_no_child() {
     let (_d, mut run, p, s) = streaming_pair_with("ss", "liveness_timeout_ms = 1000", &[]);
     run.signal(libc::SIGSTOP);
+    wait_stopped(run.child.id() as i32, LONG);
+    // Stopped for longer than the liveness timeout, the children beating meanwhile.
     std::thread::sleep(Duration::from_millis(2500));
     run.signal(libc::SIGCONT);
-    // Time for a read of the beats and a judgement after it, with room to spare.
-    std::thread::sleep(Duration::from_millis(1500));
+    // The supervisor read the beats again and judged the children on them.
+    run.wait_line("beats read again after a", 0, LONG);
     let out = run.output();
     assert!(!out.contains("is hung"), "{out}");
     assert!(!out.contains("exited"), "{out}");
@@ -315,7 +319,8 @@ fn with_liveness_off_a_stopped_child_is_left_alone() {
     let report = d.dir.join("report.json");
     // SAFETY: kill(2) on a child of this test's supervisor.
     unsafe { libc::kill(sub, libc::SIGSTOP) };
-    // Past the shortest timeout a config may set, with room to spare.
+    wait_stopped(sub, LONG);
+    // Stopped past the shortest timeout a config may set, with room to spare.
     std::thread::sleep(Duration::from_millis(2500));
     // SAFETY: as above.
     unsafe { libc::kill(sub, libc::SIGCONT) };
@@ -440,14 +445,16 @@ fn a_cpu_latency_request_is_held_while_the_children_run_or_refused_before_they_s
 fn a_tool_watching_before_the_run_starts_is_not_another_run() {
     let d = Domain::new("tw");
     // `grasp echo` first, as in a second terminal, then the run on the same domain.
-    let echo = std::process::Command::new(bin("grasp"))
-        .args(["echo", "demo/frames", "--count", "3"])
-        .args(d.bus_args())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    std::thread::sleep(Duration::from_secs(1));
+    let mut args = vec![
+        "echo".to_string(),
+        "demo/frames".into(),
+        "--count".into(),
+        "3".into(),
+    ];
+    args.extend(d.bus_args());
+    let mut echo = Run::grasp(&args);
+    // Its node is on the bus before the run starts.
+    d.wait_node("grasp-echo-", LONG);
     let cfg = d.run_config(
         "run.toml",
         "",
@@ -455,14 +462,19 @@ fn a_tool_watching_before_the_run_starts_is_not_another_run() {
     );
     let run = Run::start(&cfg);
     run.started_pid("demo-pub", 0);
-    let out = echo.wait_with_output().unwrap();
+    let status = echo.wait(LONG);
     assert!(
-        out.status.success(),
+        status.success(),
         "echo: {}\nrun:\n{}",
-        String::from_utf8_lossy(&out.stderr),
+        echo.output(),
         run.output()
     );
-    assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 3);
+    let frames = echo.output();
+    assert_eq!(
+        frames.lines().filter(|l| l.contains("payload=")).count(),
+        3,
+        "{frames}"
+    );
     assert!(
         !run.output().contains("another run is active"),
         "{}",

@@ -11,7 +11,7 @@ use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 /// The directory holding the workspace binaries of this profile (target/debug).
@@ -104,6 +104,34 @@ impl Domain {
     }
 }
 
+impl Domain {
+    /// Waits until a live node of this domain has a name starting with `name`.
+    pub fn wait_node(&self, name: &str, timeout: Duration) -> bus::NodeInfo {
+        let domain = bus::load_config(&bus::BusOptions {
+            config_file: Some(self.iceoryx_config()),
+            prefix: Some(self.prefix.clone()),
+            ..Default::default()
+        })
+        .unwrap();
+        let end = Instant::now() + timeout;
+        loop {
+            if let Some(n) = bus::list_nodes(&domain)
+                .unwrap()
+                .into_iter()
+                .find(|n| n.alive && n.name.starts_with(name))
+            {
+                return n;
+            }
+            assert!(
+                Instant::now() < end,
+                "no node {name}* on {} within {timeout:?}",
+                self.prefix
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
 fn collect(dir: &Path, prefix: &str, out: &mut Vec<PathBuf>) {
     let Ok(rd) = std::fs::read_dir(dir) else {
         return;
@@ -124,10 +152,19 @@ impl Drop for Domain {
     }
 }
 
-/// A running `grasp run` with its output collected.
+/// What the reader threads of a [`Run`] collected, and how many pipes are still open.
+#[derive(Default)]
+struct Out {
+    lines: Vec<String>,
+    open: usize,
+}
+
+/// A running `grasp` command with its output collected as it comes: both pipes are read
+/// all along (a child whose pipe fills blocks), and waiters are woken by each line.
 pub struct Run {
     pub child: Child,
-    lines: Arc<Mutex<Vec<String>>>,
+    out: Arc<(Mutex<Out>, Condvar)>,
+    readers: Vec<std::thread::JoinHandle<()>>,
 }
 
 impl Run {
@@ -144,45 +181,72 @@ impl Run {
             .stderr(Stdio::piped())
             .spawn()
             .unwrap();
-        let lines = Arc::new(Mutex::new(Vec::new()));
+        let out = Arc::new((
+            Mutex::new(Out {
+                lines: Vec::new(),
+                open: 2,
+            }),
+            Condvar::new(),
+        ));
+        let mut readers = Vec::new();
         for stream in [
             Box::new(child.stdout.take().unwrap()) as Box<dyn std::io::Read + Send>,
             Box::new(child.stderr.take().unwrap()),
         ] {
-            let lines = lines.clone();
-            std::thread::spawn(move || {
-                for l in BufReader::new(stream).lines().map_while(Result::ok) {
-                    lines.lock().unwrap().push(l);
+            let out = out.clone();
+            readers.push(std::thread::spawn(move || {
+                let mut r = BufReader::new(stream);
+                let mut buf = Vec::new();
+                // To the end of the stream, whatever its bytes: a reader that stopped at
+                // a line that is not UTF-8 would leave the pipe to fill.
+                while let Ok(n) = r.read_until(b'\n', &mut buf) {
+                    if n == 0 {
+                        break;
+                    }
+                    let line = String::from_utf8_lossy(buf.strip_suffix(b"\n").unwrap_or(&buf));
+                    let (m, cv) = &*out;
+                    m.lock().unwrap().lines.push(line.into_owned());
+                    cv.notify_all();
+                    buf.clear();
                 }
-            });
+                let (m, cv) = &*out;
+                m.lock().unwrap().open -= 1;
+                cv.notify_all();
+            }));
         }
-        Run { child, lines }
+        Run {
+            child,
+            out,
+            readers,
+        }
     }
 
     pub fn output(&self) -> String {
-        self.lines.lock().unwrap().join("\n")
+        self.out.0.lock().unwrap().lines.join("\n")
     }
 
-    /// Waits for a line containing `needle`, after skipping `skip` earlier matches.
+    /// Waits for a line containing `needle`, after skipping `skip` earlier matches;
+    /// fails at once when the output has ended without it.
     pub fn wait_line(&self, needle: &str, skip: usize, timeout: Duration) -> String {
         let end = Instant::now() + timeout;
+        let (m, cv) = &*self.out;
+        let mut g = m.lock().unwrap();
         loop {
-            if let Some(l) = self
-                .lines
-                .lock()
-                .unwrap()
-                .iter()
-                .filter(|l| l.contains(needle))
-                .nth(skip)
-            {
+            if let Some(l) = g.lines.iter().filter(|l| l.contains(needle)).nth(skip) {
                 return l.clone();
             }
+            let left = end.saturating_duration_since(Instant::now());
             assert!(
-                Instant::now() < end,
-                "no line containing {needle:?} (match #{skip}) within {timeout:?}; output:\n{}",
-                self.output()
+                g.open > 0 && !left.is_zero(),
+                "no line containing {needle:?} (match #{skip}) {}; output:\n{}",
+                if g.open == 0 {
+                    "before the output ended".to_string()
+                } else {
+                    format!("within {timeout:?}")
+                },
+                g.lines.join("\n")
             );
-            std::thread::sleep(Duration::from_millis(20));
+            g = cv.wait_timeout(g, left).unwrap().0;
         }
     }
 
@@ -204,44 +268,106 @@ impl Run {
         }
     }
 
-    pub fn wait(&mut self, timeout: Duration) -> ExitStatus {
+    /// The exit, then the end of both pipes (every line read), then the readers
+    /// joined; an error when either does not come within `timeout`.
+    pub fn finish(&mut self, timeout: Duration) -> Result<ExitStatus, String> {
         let end = Instant::now() + timeout;
-        loop {
+        let status = loop {
             if let Some(s) = self.child.try_wait().unwrap() {
-                // Let the reader threads take the last lines.
-                std::thread::sleep(Duration::from_millis(100));
-                return s;
+                break s;
             }
             if Instant::now() >= end {
                 let _ = self.child.kill();
-                panic!(
-                    "grasp run did not end within {timeout:?}; output:\n{}",
-                    self.output()
-                );
+                let _ = self.child.wait();
+                return Err(format!("did not end within {timeout:?}"));
             }
             std::thread::sleep(Duration::from_millis(20));
+        };
+        let (m, cv) = &*self.out;
+        let mut g = m.lock().unwrap();
+        while g.open > 0 {
+            let left = end.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Err("exited, but a process it started still holds its output".into());
+            }
+            g = cv.wait_timeout(g, left).unwrap().0;
+        }
+        drop(g);
+        for h in self.readers.drain(..) {
+            h.join().unwrap();
+        }
+        Ok(status)
+    }
+
+    pub fn wait(&mut self, timeout: Duration) -> ExitStatus {
+        match self.finish(timeout) {
+            Ok(s) => s,
+            Err(e) => panic!("grasp {e}; output:\n{}", self.output()),
         }
     }
 }
 
 impl Drop for Run {
     fn drop(&mut self) {
+        // No panic here: a test that already failed must report its own failure.
         if let Ok(None) = self.child.try_wait() {
             self.signal(libc::SIGTERM);
-            let _ = self.wait(Duration::from_secs(10));
+            if self.finish(Duration::from_secs(10)).is_err() {
+                let _ = self.child.kill();
+                let _ = self.finish(Duration::from_secs(5));
+            }
         }
     }
 }
 
+/// The state letter of `pid` in /proc (`R`, `S`, `T` stopped, `Z` zombie, …); `None`
+/// once it is gone.
+pub fn proc_state(pid: i32) -> Option<char> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // The command name may hold ')': the state follows the last one.
+    s.rsplit(')').next()?.trim_start().chars().next()
+}
+
+/// Waits until `pid` is stopped (SIGSTOP delivered, not only sent).
+pub fn wait_stopped(pid: i32, timeout: Duration) {
+    let end = Instant::now() + timeout;
+    loop {
+        let st = proc_state(pid);
+        if st == Some('T') {
+            return;
+        }
+        assert!(
+            Instant::now() < end,
+            "process {pid} not stopped after {timeout:?} (state {st:?})"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// Waits until the file at `path` has grown `n` times (n writes reached the kernel).
+pub fn wait_grows(path: &Path, n: usize, timeout: Duration) -> u64 {
+    let end = Instant::now() + timeout;
+    let size = || std::fs::metadata(path).map_or(0, |m| m.len());
+    let (mut last, mut grew) = (size(), 0);
+    while grew < n {
+        assert!(
+            Instant::now() < end,
+            "{} grew {grew} of {n} times within {timeout:?}",
+            path.display()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+        let now = size();
+        if now > last {
+            grew += 1;
+            last = now;
+        }
+    }
+    last
+}
+
 pub fn alive(pid: i32) -> bool {
     // A zombie has a /proc entry too; state Z counts as gone.
-    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
-        Ok(s) => !s
-            .split(')')
-            .nth(1)
-            .is_some_and(|r| r.trim_start().starts_with('Z')),
-        Err(_) => false,
-    }
+    proc_state(pid).is_some_and(|st| st != 'Z')
 }
 
 pub fn wait_gone(pid: i32, timeout: Duration) {
@@ -344,31 +470,14 @@ impl Domain {
 }
 
 /// Runs `grasp run ARGS…` to completion (at most `limit`), asserting success; returns
-/// its stdout and stderr.
+/// its output (read all along: a run that logs a lot must not block on a full pipe).
 pub fn grasp_run_ok(args: &[&str], what: &str, limit: Duration) -> String {
-    let mut child = Command::new(bin("grasp"))
-        .arg("run")
-        .args(args)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let end = Instant::now() + limit;
-    while child.try_wait().unwrap().is_none() {
-        if Instant::now() > end {
-            let _ = child.kill();
-            panic!("{what} did not finish within {limit:?}");
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    let out = child.wait_with_output().unwrap();
-    let log = format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(out.status.success(), "{what} failed:\n{log}");
+    let mut run = Run::grasp(std::iter::once("run").chain(args.iter().copied()));
+    let status = run
+        .finish(limit)
+        .unwrap_or_else(|e| panic!("{what}: grasp {e}; output:\n{}", run.output()));
+    let log = run.output();
+    assert!(status.success(), "{what} failed:\n{log}");
     log
 }
 

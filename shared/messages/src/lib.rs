@@ -17,6 +17,9 @@
 pub mod summary;
 pub mod topics;
 
+// Pod: every bit pattern valid and no padding, checked by the derive at compile time,
+// so a message may be viewed as its bytes (recordings) and read back from them.
+use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Most head joints any supported head has (two pan/tilt units use 4; a neck plus eyes
@@ -27,7 +30,7 @@ pub const ARM_JOINTS: usize = 6;
 
 /// Identifies the frame a message derives from: the camera's sequence number and its
 /// capture time on CLOCK_MONOTONIC, in nanoseconds.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("stereograsp::Stamp")]
 #[repr(C)]
 pub struct Stamp {
@@ -74,7 +77,7 @@ impl Stage {
 /// wake-up, receive, and any wait behind the stage's other work) and the stage's work
 /// on this message, which is what tells transport from compute when a latency profile
 /// is read.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("stereograsp::StageTimes")]
 #[repr(C)]
 pub struct StageTimes {
@@ -197,7 +200,7 @@ code_enum!(
 );
 
 /// User header of every camera frame; the payload is `height * stride` bytes.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("stereograsp::FrameHeader")]
 #[repr(C)]
 pub struct FrameHeader {
@@ -276,7 +279,7 @@ impl FrameHeader {
 
 /// One tracker's ellipse for one frame (OpenCV RotatedRect conventions: `size[1]` is the
 /// major axis, `angle_deg` in [0, 180)).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("stereograsp::EllipseTrack")]
 #[repr(C)]
 pub struct EllipseTrack {
@@ -315,7 +318,7 @@ pub struct EllipseTrack {
 }
 
 /// A reconstructed 3D axis pose of the object or the hand, in the world frame.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("stereograsp::Pose3d")]
 #[repr(C)]
 pub struct Pose3d {
@@ -344,7 +347,7 @@ pub struct Pose3d {
 /// Cartesian velocity for the arm: `linear` is the velocity of the tool centre point and
 /// `angular` the angular velocity, both in world coordinates. The arm falls back to zero
 /// velocity when no newer command arrives within `valid_for_ns`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("stereograsp::ArmVelocityCommand")]
 #[repr(C)]
 pub struct ArmVelocityCommand {
@@ -361,7 +364,7 @@ pub struct ArmVelocityCommand {
 }
 
 /// Open-loop move of the tool centre point to a world pose.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("stereograsp::ArmPoseTarget")]
 #[repr(C)]
 pub struct ArmPoseTarget {
@@ -375,7 +378,7 @@ pub struct ArmPoseTarget {
 }
 
 /// Open or close the gripper.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("stereograsp::GripperCommand")]
 #[repr(C)]
 pub struct GripperCommand {
@@ -387,7 +390,7 @@ pub struct GripperCommand {
 }
 
 /// What the arm reports about itself (through its *believed* base pose).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("stereograsp::ArmState")]
 #[repr(C)]
 pub struct ArmState {
@@ -409,7 +412,7 @@ pub struct ArmState {
 }
 
 /// Position command for the head joints (rad).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("stereograsp::HeadCommand")]
 #[repr(C)]
 pub struct HeadCommand {
@@ -421,7 +424,7 @@ pub struct HeadCommand {
 }
 
 /// Head joint state (rad, rad/s).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("stereograsp::HeadState")]
 #[repr(C)]
 pub struct HeadState {
@@ -434,7 +437,7 @@ pub struct HeadState {
 }
 
 /// True poses from the simulator, for evaluation only: no control stage subscribes.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("stereograsp::GroundTruth")]
 #[repr(C)]
 pub struct GroundTruth {
@@ -448,7 +451,7 @@ pub struct GroundTruth {
 
 /// The arm's TRUE tool pose, published by the simulated arm for the simulated cameras
 /// (which must draw the hand where it really is). Simulator-only, like [`GroundTruth`].
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("stereograsp::SimToolPose")]
 #[repr(C)]
 pub struct SimToolPose {
@@ -470,7 +473,7 @@ code_enum!(
 );
 
 /// What the servo is doing, published every step (for the monitor and the tools).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("stereograsp::ServoStatus")]
 #[repr(C)]
 pub struct ServoStatus {

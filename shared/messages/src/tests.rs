@@ -46,34 +46,8 @@ fn an_rgb8_header_carries_its_joints_and_cuts_extra_ones() {
     assert_eq!(h.head_joint_count as usize, MAX_HEAD_JOINTS);
 }
 
-#[test]
-fn messages_have_no_implicit_padding() {
-    use std::mem::offset_of;
-    assert_eq!(
-        offset_of!(EllipseTrack, _pad),
-        offset_of!(EllipseTrack, head_joint_count) + 4
-    );
-    assert_eq!(
-        offset_of!(EllipseTrack, head_joints),
-        offset_of!(EllipseTrack, _pad) + 4
-    );
-    assert_eq!(offset_of!(FrameHeader, head_joints), 48);
-    assert_eq!(
-        offset_of!(Pose3d, residual_px),
-        offset_of!(Pose3d, _pad) + 4
-    );
-    assert_eq!(
-        offset_of!(ArmState, last_command_stamp),
-        offset_of!(ArmState, _pad) + 4
-    );
-    assert_eq!(offset_of!(ServoStatus, holds) + 4, size_of::<ServoStatus>());
-    assert_eq!(offset_of!(HeadState, joints), 24);
-    assert_eq!(offset_of!(HeadCommand, joints), 24);
-    assert_eq!(
-        offset_of!(GripperCommand, _pad) + 4,
-        size_of::<GripperCommand>()
-    );
-}
+// No implicit padding: the `Pod` derive on every message refuses it at compile time (a
+// padding byte would be uninitialised in a recording's bytes).
 
 #[test]
 fn codes_round_trip_and_unknown_is_reported() {

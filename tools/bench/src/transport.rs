@@ -316,9 +316,7 @@ fn run_iceoryx(a: &TransportArgs, size: usize) -> Result<Histogram<u64>> {
         )?;
         let result = (|| -> Result<Histogram<u64>> {
             wait_ack(&acks, u64::MAX).context("peer did not report ready")?;
-            let mut hist = new_hist()?;
-            let mut pace = Pacer::new(a.rate_hz);
-            for seq in 0..a.warmup + a.count {
+            paced_round_trips(a, |seq| {
                 let mut loan = frames.loan(size)?;
                 let h = loan.header_mut();
                 *h = FrameHeader {
@@ -333,13 +331,8 @@ fn run_iceoryx(a: &TransportArgs, size: usize) -> Result<Histogram<u64>> {
                 h.publish_ns = t0;
                 h.capture_ns = t0;
                 loan.send()?;
-                let t1 = wait_ack(&acks, seq)?;
-                if seq >= a.warmup {
-                    hist.record(t1.saturating_sub(t0).max(1))?;
-                }
-                pace.wait();
-            }
-            Ok(hist)
+                Ok((t0, wait_ack(&acks, seq)?))
+            })
         })();
         let _ = child.kill();
         let _ = child.wait();
@@ -391,9 +384,7 @@ fn run_socket(a: &TransportArgs, size: usize) -> Result<Histogram<u64>> {
         let (mut s, _) = listener.accept()?;
         let mut msg = vec![0u8; 16 + size];
         let mut ack = [0u8; 16];
-        let mut hist = new_hist()?;
-        let mut pace = Pacer::new(a.rate_hz);
-        for seq in 0..a.warmup + a.count {
+        paced_round_trips(a, |seq| {
             msg[..8].copy_from_slice(&seq.to_le_bytes());
             let t0 = bus::monotonic_ns();
             msg[8..16].copy_from_slice(&t0.to_le_bytes());
@@ -403,17 +394,31 @@ fn run_socket(a: &TransportArgs, size: usize) -> Result<Histogram<u64>> {
             if aseq != seq {
                 bail!("socket peer acknowledged {aseq}, expected {seq}");
             }
-            if seq >= a.warmup {
-                hist.record(t1.saturating_sub(t0).max(1))?;
-            }
-            pace.wait();
-        }
-        Ok(hist)
+            Ok((t0, t1))
+        })
     })();
     let _ = child.kill();
     let _ = child.wait();
     let _ = std::fs::remove_file(&path);
     result
+}
+
+/// The warm-up and the measured round trips at `--rate-hz`: `trip(seq)` sends message
+/// `seq` and returns when it left and when the peer had it.
+fn paced_round_trips(
+    a: &TransportArgs,
+    mut trip: impl FnMut(u64) -> Result<(u64, u64)>,
+) -> Result<Histogram<u64>> {
+    let mut hist = new_hist()?;
+    let mut pace = Pacer::new(a.rate_hz);
+    for seq in 0..a.warmup + a.count {
+        let (t0, t1) = trip(seq)?;
+        if seq >= a.warmup {
+            hist.record(t1.saturating_sub(t0).max(1))?;
+        }
+        pace.wait();
+    }
+    Ok(hist)
 }
 
 fn split16(b: &[u8]) -> (u64, u64) {

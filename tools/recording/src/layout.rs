@@ -43,21 +43,17 @@ impl Compression {
 pub const META_FRAME_OF: &str = "stereograsp.frame_of";
 pub const TF_TOPIC: &str = "/tf";
 
-/// A bus message type whose bytes may be recorded and read back.
-///
-/// # Safety
-/// Implementors are `#[repr(C)]` structs of integers and floats only: no pointers,
-/// every bit pattern valid, and no implicit padding (its bytes would be uninitialised
-/// when viewed as `&[u8]`; `messages` pins this with `messages_have_no_implicit_padding`).
-pub unsafe trait Recordable: Copy + Default + std::fmt::Debug + 'static {
+/// A bus message type whose bytes may be recorded and read back: plain data
+/// (`bytemuck::Pod`, whose derive in `messages` refuses padding and pointers at compile
+/// time) that names its sequence number and its time.
+pub trait Recordable: bytemuck::Pod + Default + std::fmt::Debug {
     fn seq(&self) -> u64;
     fn time_ns(&self) -> u64;
 }
 
 macro_rules! recordable {
     ($($t:ty => |$m:ident| ($seq:expr, $time:expr)),+ $(,)?) => {$(
-        // SAFETY: see the trait; the type is a plain #[repr(C)] message of `messages`.
-        unsafe impl Recordable for $t {
+        impl Recordable for $t {
             fn seq(&self) -> u64 { let $m = self; $seq }
             fn time_ns(&self) -> u64 { let $m = self; $time }
         }
@@ -81,8 +77,7 @@ recordable!(
 );
 
 pub fn bytes_of<T: Recordable>(v: &T) -> &[u8] {
-    // SAFETY: T is plain data (Recordable's contract); the slice covers exactly `v`.
-    unsafe { std::slice::from_raw_parts((v as *const T).cast::<u8>(), size_of::<T>()) }
+    bytemuck::bytes_of(v)
 }
 
 /// Refuses a file that is not MCAP before the reader sees it: the reader would call it
@@ -104,9 +99,8 @@ pub fn read<T: Recordable>(bytes: &[u8], topic: &str) -> Result<T> {
             size_of::<T>()
         );
     }
-    // SAFETY: length checked; every bit pattern is a valid T (Recordable); unaligned
-    // read because the buffer comes from a file.
-    Ok(unsafe { std::ptr::read_unaligned(bytes.as_ptr().cast::<T>()) })
+    // Unaligned: the buffer comes from a file.
+    Ok(bytemuck::pod_read_unaligned(bytes))
 }
 
 /// The type name and size a raw channel's schema declares for a topic's kind.

@@ -64,10 +64,7 @@ pub fn load(
     // `read`: the complete messages before this one.
     for (read, m) in stream.enumerate() {
         if !go_on() {
-            bail!(
-                "{}: reading stopped (a stop request or a signal)",
-                path.display()
-            );
+            return Err(stopped(path));
         }
         let m = match m {
             Ok(m) => m,
@@ -295,6 +292,19 @@ pub struct Images {
     path: PathBuf,
 }
 
+impl Loaded {
+    /// The image numbers of its frames (what [`Images`] reads).
+    pub fn images(&self) -> HashSet<u64> {
+        self.items
+            .iter()
+            .filter_map(|i| match i.payload {
+                Payload::Frame { image, .. } => Some(image),
+                Payload::Raw(_) => None,
+            })
+            .collect()
+    }
+}
+
 impl Images {
     /// Opens the images numbered `wanted` of the recording at `path` (the same file
     /// [`load`] indexed: it is opened once, here, and rewound for each pass).
@@ -316,10 +326,7 @@ impl Images {
         if mode == ImageMode::Preload {
             for (n, m) in stream(file, path)?.enumerate() {
                 if !go_on() {
-                    bail!(
-                        "{}: reading stopped (a stop request or a signal)",
-                        path.display()
-                    );
+                    return Err(stopped(path));
                 }
                 let n = n as u64;
                 if wanted.contains(&n) {
@@ -382,10 +389,7 @@ impl Images {
                 }
                 Err(RecvTimeoutError::Timeout) => {
                     if !go_on() {
-                        bail!(
-                            "{}: reading stopped (a stop request or a signal)",
-                            self.path.display()
-                        );
+                        return Err(stopped(&self.path));
                     }
                 }
                 // Read to its end already.
@@ -428,10 +432,7 @@ impl Images {
                 }
                 Err(RecvTimeoutError::Timeout) => {
                     if !go_on() {
-                        bail!(
-                            "{}: reading stopped (a stop request or a signal)",
-                            self.path.display()
-                        );
+                        return Err(stopped(&self.path));
                     }
                 }
                 Err(RecvTimeoutError::Disconnected) => bail!(
@@ -441,6 +442,14 @@ impl Images {
             }
         }
     }
+}
+
+/// Reading `path` was given up: a stop request or a signal.
+fn stopped(path: &Path) -> anyhow::Error {
+    anyhow::anyhow!(
+        "{}: reading stopped (a stop request or a signal)",
+        path.display()
+    )
 }
 
 fn decode_image(
@@ -476,14 +485,7 @@ pub fn load_pairs(path: &Path) -> Result<Vec<[Image; 2]>> {
         topics::find(topics::CAMERA_RIGHT).context("camera topic")?,
     ];
     let loaded = load(path, &want, &mut || true)?;
-    let wanted: HashSet<u64> = loaded
-        .items
-        .iter()
-        .filter_map(|i| match i.payload {
-            Payload::Frame { image, .. } => Some(image),
-            Payload::Raw(_) => None,
-        })
-        .collect();
+    let wanted = loaded.images();
     let mut images = Images::open(path, wanted, 1, ImageMode::Preload, &mut || true)?;
     let mut left: HashMap<u64, Image> = HashMap::new();
     let mut right: HashMap<u64, Image> = HashMap::new();

@@ -64,6 +64,9 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
     let mut ending: Option<Ending> = None;
     let mut next_sample = Instant::now() + SAMPLE_EVERY;
     let mut last_health_read: Option<Instant> = None;
+    // Two reads of the beats further apart than the liveness timeout: the supervisor
+    // itself was stopped or starved. Said once the children were judged on the read.
+    let mut read_gap: Option<Duration> = None;
 
     while ending.is_none() {
         if Instant::now() >= next_sample {
@@ -104,6 +107,12 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
         // events wake this loop, so liveness needs no deadline of its own here.
         if let (Some(limit), Some(read_at)) = (cfg.liveness_timeout, last_health_read) {
             kill_hung(&mut procs, limit, read_at, cfg);
+            if let Some(gap) = read_gap.take() {
+                log(format!(
+                    "beats read again after a {} ms gap (the supervisor was stopped or starved): children judged on the beats since",
+                    gap.as_millis()
+                ));
+            }
         }
         let mut next = cfg.run_for.map(|d| started + d);
         for p in &procs {
@@ -134,6 +143,11 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
                         {
                             p.last_beat = Some(now);
                         }
+                    }
+                    if let (Some(limit), Some(prev)) = (cfg.liveness_timeout, last_health_read)
+                        && covered.saturating_duration_since(prev) > limit
+                    {
+                        read_gap = Some(covered.saturating_duration_since(prev));
                     }
                     last_health_read = Some(covered);
                 }

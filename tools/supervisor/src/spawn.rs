@@ -61,14 +61,7 @@ pub(crate) fn spawn(
                     return Err(std::io::Error::last_os_error());
                 }
             }
-            if let Some(core) = core {
-                let mut set: libc::cpu_set_t = std::mem::zeroed();
-                libc::CPU_SET(core, &mut set);
-                if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-            }
-            Ok(())
+            pin_to(core)
         });
     }
     let mut child: Child = cmd.spawn().with_context(|| {
@@ -93,12 +86,41 @@ pub(crate) fn spawn(
         spec.name,
         core.map(|c| format!(" on core {c}")).unwrap_or_default()
     ));
-    if let Some(out) = child.stdout.take() {
-        forward(spec.name.clone(), out, false);
+    // Both pipes are forwarded all along (a child whose pipe fills blocks); the exit
+    // is reported once both reached their end, so a child's last lines come before
+    // its exit and before the run ends.
+    let (done_tx, done_rx) = crossbeam_channel::bounded::<()>(0);
+    let mut forwarded = Vec::new();
+    for (stream, is_err) in [
+        (
+            child
+                .stdout
+                .take()
+                .map(|s| Box::new(s) as Box<dyn std::io::Read + Send>),
+            false,
+        ),
+        (
+            child
+                .stderr
+                .take()
+                .map(|s| Box::new(s) as Box<dyn std::io::Read + Send>),
+            true,
+        ),
+    ] {
+        if let Some(s) = stream {
+            match forward(spec.name.clone(), s, is_err, done_tx.clone()) {
+                Ok(h) => forwarded.push(h),
+                Err(e) => {
+                    // Nobody would read that pipe: the child would block once it fills.
+                    // SAFETY: kill(2) on the group of the child just started.
+                    unsafe { libc::kill(-pid, libc::SIGKILL) };
+                    return Err(anyhow::Error::from(e)
+                        .context(format!("cannot forward the output of {}", spec.name)));
+                }
+            }
+        }
     }
-    if let Some(err) = child.stderr.take() {
-        forward(spec.name.clone(), err, true);
-    }
+    drop(done_tx);
     let tx = tx.clone();
     std::thread::Builder::new()
         .name(format!("wait-{}", spec.name))
@@ -118,6 +140,14 @@ pub(crate) fn spawn(
                 }
                 break r;
             };
+            // Every sender gone: both pipes at their end. A process the child left
+            // behind may hold them open: its output is not waited for longer.
+            let _ = done_rx.recv_timeout(FORWARD_GRACE);
+            for h in forwarded {
+                if h.is_finished() {
+                    let _ = h.join();
+                }
+            }
             if r == pid {
                 let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
                 let _ = tx.send(Event::Exited {
@@ -136,21 +166,55 @@ pub(crate) fn spawn(
     Ok(())
 }
 
-pub(crate) fn forward(name: String, stream: impl std::io::Read + Send + 'static, is_err: bool) {
-    let _ = std::thread::Builder::new()
+/// How long an exited child's output is waited for: its pipes reach their end at once
+/// unless a process it started holds them.
+const FORWARD_GRACE: Duration = Duration::from_secs(2);
+
+/// Forwards `stream` line by line behind `[name]` until its end; `done` is dropped then.
+pub(crate) fn forward(
+    name: String,
+    stream: impl std::io::Read + Send + 'static,
+    is_err: bool,
+    done: crossbeam_channel::Sender<()>,
+) -> std::io::Result<std::thread::JoinHandle<()>> {
+    std::thread::Builder::new()
         .name(format!("log-{name}"))
         .spawn(move || {
-            let reader = BufReader::new(stream);
-            for line in reader.split(b'\n') {
-                let Ok(line) = line else { break };
-                let text = String::from_utf8_lossy(&line);
+            let _done = done;
+            let mut reader = BufReader::new(stream);
+            let mut line = Vec::new();
+            loop {
+                line.clear();
+                match reader.read_until(b'\n', &mut line) {
+                    Ok(0) => break,
+                    Ok(_) => {}
+                    // EINTR is retried by read_until; anything else ends the stream.
+                    Err(_) => break,
+                }
+                let text = String::from_utf8_lossy(line.strip_suffix(b"\n").unwrap_or(&line));
                 if is_err {
                     let _ = writeln!(std::io::stderr().lock(), "[{name}] {text}");
                 } else {
                     let _ = writeln!(std::io::stdout().lock(), "[{name}] {text}");
                 }
             }
-        });
+        })
+}
+
+/// Between fork and exec: the child onto `core`, if given. Only the async-signal-safe
+/// sched_setaffinity runs.
+fn pin_to(core: Option<usize>) -> std::io::Result<()> {
+    if let Some(core) = core {
+        // SAFETY: a zeroed cpu_set_t is an empty set; the call writes nothing shared.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(core, &mut set);
+            if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Starts a helper that is not a process of a run config (the transport bench's peer,
@@ -175,14 +239,7 @@ pub fn spawn_helper(
             if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
                 return Err(std::io::Error::last_os_error());
             }
-            if let Some(core) = core {
-                let mut set: libc::cpu_set_t = std::mem::zeroed();
-                libc::CPU_SET(core, &mut set);
-                if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-            }
-            Ok(())
+            pin_to(core)
         });
     }
     cmd.spawn()

@@ -20,7 +20,7 @@ use messages::topics::{self, Kind, Topic};
 use ports::{AnswerTap, Answers, RawPub, Seen, typed_pub, wait};
 use recording::reader::{ImageMode, Images, Item, Loaded, Payload, load};
 use recording::schedule::{Due, Key, Pacing, Schedule, Step, stage_lead};
-use std::collections::{HashMap, HashSet};
+use std::collections::HashMap;
 use std::ops::Range;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -413,14 +413,7 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
         unpaired_images = loaded.unpaired_images, half_pairs = loaded.half_pairs, orphans = loaded.orphans, rate = ?pacing.rate, consumers = a.as_fast_as_consumers,
         "replaying"
     );
-    let wanted: HashSet<u64> = loaded
-        .items
-        .iter()
-        .filter_map(|i| match i.payload {
-            Payload::Frame { image, .. } => Some(image),
-            Payload::Raw(_) => None,
-        })
-        .collect();
+    let wanted = loaded.images();
     let mut schedule = Schedule::new(
         loaded.items.iter().map(key).collect(),
         pacing,

@@ -31,6 +31,14 @@ fn arm_at(p: [f64; 3], motion: ArmMotion) -> ArmState {
     }
 }
 
+fn open_loop() -> ServoStage {
+    let o = Options {
+        open_loop_only: true,
+        ..Options::default()
+    };
+    ServoStage::new(config(), o).unwrap()
+}
+
 #[test]
 fn a_frame_steps_once_both_of_its_poses_are_in() {
     let mut s = ServoStage::new(config(), Options::default()).unwrap();
@@ -42,14 +50,7 @@ fn a_frame_steps_once_both_of_its_poses_are_in() {
     assert!(!s.on_poses(Some(pose(2, 2 * MS, [0.5, 0.0, 0.0])), None));
     assert!(s.on_poses(None, Some(pose(2, 2 * MS, [0.3, 0.0, 0.3]))));
     // Open loop never waits for the hand.
-    let mut o = ServoStage::new(
-        config(),
-        Options {
-            open_loop_only: true,
-            ..Options::default()
-        },
-    )
-    .unwrap();
+    let mut o = open_loop();
     assert!(o.on_poses(Some(pose(1, MS, [0.5, 0.0, 0.0])), None));
 }
 
@@ -120,14 +121,7 @@ fn the_gripper_command_is_offered_until_it_went_out() {
 
 #[test]
 fn open_loop_reaches_only_after_the_arm_moved_toward_the_target_sent() {
-    let mut s = ServoStage::new(
-        config(),
-        Options {
-            open_loop_only: true,
-            ..Options::default()
-        },
-    )
-    .unwrap();
+    let mut s = open_loop();
     let reached = arm_at([0.3, 0.0, 0.4], ArmMotion::Reached);
     s.on_arm(Some(reached));
     s.on_poses(Some(pose(1, MS, [0.5, 0.0, 0.0])), None);

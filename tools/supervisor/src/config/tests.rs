@@ -87,7 +87,7 @@ fn missing_binary_is_named() {
 fn core_beyond_machine_is_named() {
     let e = err("[[process]]\nname = \"a\"\nbinary = \"sg-ok\"\ncore = 2\n");
     assert!(
-        e.contains("process[0].core = 2") && e.contains("2 CPUs"),
+        e.contains("process[0].core = 2") && e.contains("cores [0, 1]"),
         "{e}"
     );
     let e = err("[[process]]\nname = \"a\"\nbinary = \"sg-ok\"\ncore = -1\n");
