@@ -44,6 +44,60 @@ fn iso_from(position: [f64; 3], q: [f64; 4]) -> Option<Isometry3<f64>> {
     ))
 }
 
+/// A velocity command applied on the arm's own clock: the horizon then counts the
+/// motion actually integrated, even if the process fell behind. A free axis (finite,
+/// not zero) leaves the roll about it to the arm.
+fn command_velocity(
+    sim: &mut ArmSim,
+    c: &messages::ArmVelocityCommand,
+) -> Result<(), arm::ArmError> {
+    let twist = Twist::new(Vector3::from(c.linear), Vector3::from(c.angular));
+    let now = sim.time();
+    let horizon = c.valid_for_ns as f64 * 1e-9;
+    let free = Vector3::from(c.free_axis);
+    if free.norm() > 1e-9 && free.iter().all(|v| v.is_finite()) {
+        sim.command_velocity_free_axis(twist, nalgebra::Unit::new_normalize(free), now, horizon)
+    } else {
+        sim.command_velocity(twist, now, horizon)
+    }
+}
+
+/// A pose target's speed limits; the defaults where it gives none.
+fn limits_of(p: &messages::ArmPoseTarget) -> MoveLimits {
+    let or = |v: f64, d: f64| if v > 0.0 { v } else { d };
+    MoveLimits {
+        max_linear_speed: or(p.max_linear_speed, 0.25),
+        max_angular_speed: or(p.max_angular_speed, 1.0),
+        ..MoveLimits::default()
+    }
+}
+
+/// The arm as it reports itself (through its believed base) at `now_ns`.
+fn state_of(sim: &ArmSim, moving: bool, seq: u64, now_ns: u64) -> ArmState {
+    let reported = sim.reported_tcp_pose();
+    let motion = match sim.move_status() {
+        Some(MoveStatus::InProgress) if moving => ArmMotion::MovingToTarget,
+        Some(MoveStatus::Reached) => ArmMotion::Reached,
+        Some(MoveStatus::Unreachable(_)) => ArmMotion::Unreachable,
+        _ if sim.last_step().is_some_and(|s| s.qd.norm() > 1e-9) => ArmMotion::Velocity,
+        _ => ArmMotion::Idle,
+    };
+    let q = sim.q();
+    let qd = sim.last_step().map(|s| s.qd).unwrap_or_default();
+    let mut st = ArmState {
+        seq,
+        time_ns: now_ns,
+        tcp_position: reported.translation.vector.into(),
+        tcp_orientation: quat(&reported.rotation),
+        gripper_width: sim.gripper().width,
+        motion: motion.code(),
+        ..ArmState::default()
+    };
+    st.joints.copy_from_slice(q.as_slice());
+    st.joint_velocities.copy_from_slice(qd.as_slice());
+    st
+}
+
 pub fn run(a: &Args, mut sim: ArmSim) -> Result<()> {
     let bus = Bus::open(&a.bus.options(), "arm")?;
     let vel = bus.subscriber::<messages::ArmVelocityCommand>(topics::ARM_VELOCITY)?;
@@ -75,23 +129,7 @@ pub fn run(a: &Args, mut sim: ArmSim) -> Result<()> {
             match w {
                 Wake::Input(0) => {
                     if let Some(c) = vel.latest()? {
-                        let twist = Twist::new(Vector3::from(c.linear), Vector3::from(c.angular));
-                        // Placed on the arm's own clock: the horizon then counts the
-                        // motion actually integrated, even if the process fell behind.
-                        let now = sim.time();
-                        let horizon = c.valid_for_ns as f64 * 1e-9;
-                        let free = Vector3::from(c.free_axis);
-                        let res = if free.norm() > 1e-9 && free.iter().all(|v| v.is_finite()) {
-                            sim.command_velocity_free_axis(
-                                twist,
-                                nalgebra::Unit::new_normalize(free),
-                                now,
-                                horizon,
-                            )
-                        } else {
-                            sim.command_velocity(twist, now, horizon)
-                        };
-                        match res {
+                        match command_velocity(&mut sim, &c) {
                             Ok(()) => {
                                 moving = false;
                                 last_cmd_stamp = c.stamp;
@@ -106,21 +144,8 @@ pub fn run(a: &Args, mut sim: ArmSim) -> Result<()> {
                 }
                 Wake::Input(1) => {
                     if let Some(p) = pose.latest()? {
-                        let limits = MoveLimits {
-                            max_linear_speed: if p.max_linear_speed > 0.0 {
-                                p.max_linear_speed
-                            } else {
-                                0.25
-                            },
-                            max_angular_speed: if p.max_angular_speed > 0.0 {
-                                p.max_angular_speed
-                            } else {
-                                1.0
-                            },
-                            ..MoveLimits::default()
-                        };
                         match iso_from(p.position, p.orientation)
-                            .map(|t| sim.command_pose(t, limits))
+                            .map(|t| sim.command_pose(t, limits_of(&p)))
                         {
                             Some(Ok(())) => {
                                 moving = true;
@@ -163,31 +188,9 @@ pub fn run(a: &Args, mut sim: ArmSim) -> Result<()> {
                         );
                     }
                     let now_ns = bus::monotonic_ns();
-                    let reported = sim.reported_tcp_pose();
-                    let motion = match sim.move_status() {
-                        Some(MoveStatus::InProgress) if moving => ArmMotion::MovingToTarget,
-                        Some(MoveStatus::Reached) => ArmMotion::Reached,
-                        Some(MoveStatus::Unreachable(_)) => ArmMotion::Unreachable,
-                        _ if sim.last_step().is_some_and(|s| s.qd.norm() > 1e-9) => {
-                            ArmMotion::Velocity
-                        }
-                        _ => ArmMotion::Idle,
-                    };
-                    let q = sim.q();
-                    let qd = sim.last_step().map(|s| s.qd).unwrap_or_default();
-                    let mut st = ArmState {
-                        seq,
-                        time_ns: now_ns,
-                        tcp_position: reported.translation.vector.into(),
-                        tcp_orientation: quat(&reported.rotation),
-                        gripper_width: sim.gripper().width,
-                        motion: motion.code(),
-                        last_command_stamp: last_cmd_stamp,
-                        last_command_stages: last_cmd_stages,
-                        ..ArmState::default()
-                    };
-                    st.joints.copy_from_slice(q.as_slice());
-                    st.joint_velocities.copy_from_slice(qd.as_slice());
+                    let mut st = state_of(&sim, moving, seq, now_ns);
+                    st.last_command_stamp = last_cmd_stamp;
+                    st.last_command_stages = last_cmd_stages;
                     state_pub.send(st)?;
                     let truth = sim.true_tcp_pose();
                     truth_pub.send(SimToolPose {

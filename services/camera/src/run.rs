@@ -151,6 +151,117 @@ fn iso(p: &SimToolPose) -> Isometry3<f64> {
     )
 }
 
+/// Where one image of a pair comes from.
+enum Image<'a> {
+    /// The scene rendered through camera `pose`, the hand where the arm really is.
+    Render {
+        scene: &'a scene::Scene,
+        renderer: &'a mut scene::Renderer,
+        tool: Option<&'a Isometry3<f64>>,
+        pose: Isometry3<f64>,
+        seed: u64,
+    },
+    /// A PNG of a recorded sequence.
+    File(&'a Path),
+}
+
+impl Image<'_> {
+    /// Writes the image into `out` (a frame loan: RGB, rows of 3 × width bytes).
+    fn fill(self, cfg: &CameraConfig, out: &mut [u8]) -> Result<()> {
+        let (w, h) = (cfg.intrinsics.width, cfg.intrinsics.height);
+        match self {
+            Image::Render {
+                scene,
+                renderer,
+                tool,
+                pose,
+                seed,
+            } => renderer.render(
+                scene,
+                tool,
+                &pose,
+                &cfg.intrinsics,
+                seed,
+                out,
+                w as usize * 3,
+            )?,
+            Image::File(p) => load_rgb(p, out, w, h)?,
+        }
+        Ok(())
+    }
+}
+
+/// The head state announced with pair `seq`: its joints at capture.
+fn head_state(seq: u64, capture_ns: u64, joints: &[f64; 4], moving: bool) -> HeadState {
+    let mut hs = HeadState {
+        seq,
+        time_ns: capture_ns,
+        joint_count: 4,
+        moving: moving as u32,
+        ..HeadState::default()
+    };
+    hs.joints[..4].copy_from_slice(joints);
+    hs
+}
+
+/// Where the head starts: the configured angles, or fixating the scene's target.
+fn initial_joints(cfg: &CameraConfig) -> Result<[f64; 4]> {
+    Ok(match (&cfg.initial, &cfg.source) {
+        (Initial::Joints(j), _) => *j,
+        (Initial::FixateTarget, Source::Sim { scene }) => {
+            let t = scene
+                .target_truth()
+                .context("scene has no target to fixate")?;
+            let sol = cfg.head.fixate(&t.centre, &[0.0; 4])?;
+            let mut j = [0.0; 4];
+            j.copy_from_slice(&sol.joints.as_slice()[..4]);
+            j
+        }
+        (Initial::FixateTarget, _) => bail!("fixate-target needs the simulator"),
+    })
+}
+
+/// The joint target a head command asks for, clamped to the units' limits; none (and
+/// a warning) for a command this head cannot follow.
+fn head_target(cfg: &CameraConfig, c: &messages::HeadCommand) -> Option<[f64; 4]> {
+    let n = c.joint_count as usize;
+    if n != 4 || !c.joints[..4].iter().all(|v| v.is_finite()) {
+        tracing::warn!(
+            joint_count = n,
+            "head command refused: this head has 4 finite joints"
+        );
+        return None;
+    }
+    let mut t = [0.0; 4];
+    for (i, (lo, hi)) in cfg.head.joint_limits().enumerate().take(4) {
+        t[i] = c.joints[i].clamp(lo, hi);
+    }
+    Some(t)
+}
+
+/// The simulator's ground truth of pair `seq`: the target's and the hand's true axes.
+fn truth(
+    scene: &scene::Scene,
+    seq: u64,
+    capture_ns: u64,
+    tool_pose: Option<&Isometry3<f64>>,
+) -> GroundTruth {
+    let mut gt = GroundTruth {
+        seq,
+        time_ns: capture_ns,
+        ..GroundTruth::default()
+    };
+    if let Some(t) = scene.target_truth() {
+        gt.target_position = t.centre.coords.into();
+        gt.target_axis = t.axis.into_inner().into();
+    }
+    if let Some(hand) = tool_pose.and_then(|tp| scene.hand_truth(tp)) {
+        gt.hand_position = hand.centre.coords.into();
+        gt.hand_axis = hand.axis.into_inner().into();
+    }
+    gt
+}
+
 pub fn run(a: &Args, mut cfg: CameraConfig) -> Result<()> {
     if let Some(r) = a.rate_hz {
         if !(r.is_finite() && r > 0.0 && r <= 1000.0) {
@@ -176,21 +287,9 @@ pub fn run(a: &Args, mut cfg: CameraConfig) -> Result<()> {
     let truth_pub = bus.publisher::<GroundTruth>(topics::GROUND_TRUTH)?;
     let control = bus.control()?;
 
-    let mut joints = match (&cfg.initial, &cfg.source) {
-        (Initial::Joints(j), _) => *j,
-        (Initial::FixateTarget, Source::Sim { scene }) => {
-            let t = scene
-                .target_truth()
-                .context("scene has no target to fixate")?;
-            let sol = cfg.head.fixate(&t.centre, &[0.0; 4])?;
-            let mut j = [0.0; 4];
-            j.copy_from_slice(&sol.joints.as_slice()[..4]);
-            j
-        }
-        (Initial::FixateTarget, _) => bail!("fixate-target needs the simulator"),
-    };
+    let mut joints = initial_joints(&cfg)?;
     let mut target = joints;
-    let mut files = match &cfg.source {
+    let files = match &cfg.source {
         Source::Files { dir, repeat } => Some(FileSeq::open(dir, *repeat)?),
         Source::Sim { .. } => None,
     };
@@ -215,19 +314,7 @@ pub fn run(a: &Args, mut cfg: CameraConfig) -> Result<()> {
             match wake {
                 Wake::Input(0) => {
                     if let Some(c) = head_cmd.latest()? {
-                        let n = c.joint_count as usize;
-                        if n != 4 || !c.joints[..4].iter().all(|v| v.is_finite()) {
-                            tracing::warn!(
-                                joint_count = n,
-                                "head command refused: this head has 4 finite joints"
-                            );
-                        } else {
-                            let mut t = [0.0; 4];
-                            for (i, (lo, hi)) in cfg.head.joint_limits().enumerate().take(4) {
-                                t[i] = c.joints[i].clamp(lo, hi);
-                            }
-                            target = t;
-                        }
+                        target = head_target(&cfg, &c).unwrap_or(target);
                     }
                 }
                 Wake::Input(_) => {
@@ -263,25 +350,20 @@ pub fn run(a: &Args, mut cfg: CameraConfig) -> Result<()> {
                     let mut wakes = Vec::with_capacity(CAMS.len());
                     for (k, (gcam, mcam)) in CAMS.iter().enumerate() {
                         let mut loan = pubs[k].loan(len)?;
-                        match (&cfg.source, &mut files, frame_idx) {
-                            (Source::Sim { scene }, _, _) => {
-                                let pose = cfg.head.camera_pose(*gcam, &joints)?;
-                                renderer.render(
-                                    scene,
-                                    tool_pose.as_ref(),
-                                    &pose,
-                                    &cfg.intrinsics,
-                                    scene::frame_seed(cfg.seed, 2 * seq + k as u64),
-                                    loan.payload_mut(),
-                                    stride as usize,
-                                )?;
-                            }
+                        let image = match (&cfg.source, &files, frame_idx) {
+                            (Source::Sim { scene }, _, _) => Image::Render {
+                                scene,
+                                renderer: &mut renderer,
+                                tool: tool_pose.as_ref(),
+                                pose: cfg.head.camera_pose(*gcam, &joints)?,
+                                seed: scene::frame_seed(cfg.seed, 2 * seq + k as u64),
+                            },
                             (_, Some(fs), Some(i)) => {
-                                let p = if k == 0 { &fs.left[i] } else { &fs.right[i] };
-                                load_rgb(p, loan.payload_mut(), w, h)?;
+                                Image::File(if k == 0 { &fs.left[i] } else { &fs.right[i] })
                             }
                             _ => bail!("no frame source"),
-                        }
+                        };
+                        image.fill(&cfg, loan.payload_mut())?;
                         *loan.header_mut() = FrameHeader::rgb8(
                             *mcam,
                             seq,
@@ -297,30 +379,9 @@ pub fn run(a: &Args, mut cfg: CameraConfig) -> Result<()> {
                     for w in wakes {
                         w.wake()?;
                     }
-                    let mut hs = HeadState {
-                        seq,
-                        time_ns: capture_ns,
-                        joint_count: 4,
-                        moving: moving as u32,
-                        ..HeadState::default()
-                    };
-                    hs.joints[..4].copy_from_slice(&joints);
-                    head_pub.send(hs)?;
+                    head_pub.send(head_state(seq, capture_ns, &joints, moving))?;
                     if let Source::Sim { scene } = &cfg.source {
-                        let mut gt = GroundTruth {
-                            seq,
-                            time_ns: capture_ns,
-                            ..GroundTruth::default()
-                        };
-                        if let Some(t) = scene.target_truth() {
-                            gt.target_position = t.centre.coords.into();
-                            gt.target_axis = t.axis.into_inner().into();
-                        }
-                        if let Some(hand) = tool_pose.as_ref().and_then(|tp| scene.hand_truth(tp)) {
-                            gt.hand_position = hand.centre.coords.into();
-                            gt.hand_axis = hand.axis.into_inner().into();
-                        }
-                        truth_pub.send(gt)?;
+                        truth_pub.send(truth(scene, seq, capture_ns, tool_pose.as_ref()))?;
                     }
                     seq += 1;
                 }

@@ -29,31 +29,7 @@ struct Cli {
 enum Cmd {
     /// Start every process of a run config under supervision until Ctrl-C, the
     /// config's `run_for_s`, or a process marked `ends_run` exits.
-    Run {
-        /// Run config (TOML), e.g. config/demo.toml.
-        config: PathBuf,
-        /// Override the config's iceoryx2 prefix (isolates parallel runs).
-        #[arg(long)]
-        bus_prefix: Option<String>,
-        /// Write the run summary (JSON) here; it replaces `{summary}` in process args
-        /// (the monitor's). Without it the summary goes to a temporary file and is
-        /// printed at the end.
-        #[arg(long)]
-        summary: Option<PathBuf>,
-        /// Set a `{NAME}` placeholder of the config's process args (declared with its
-        /// default in the config's [vars]), e.g. --var recording=bench.mcap. Repeatable.
-        #[arg(long = "var", value_name = "NAME=VALUE")]
-        vars: Vec<String>,
-        /// Write one Chrome/Perfetto trace (JSON) of every process's spans here, a
-        /// track per process on the shared monotonic clock.
-        #[arg(long, value_name = "FILE")]
-        trace: Option<PathBuf>,
-        /// Override the config's `supervisor.liveness_timeout_ms`: a child with no
-        /// heartbeat for this long is killed and restarted; 0 turns the check off (while
-        /// a debugger holds a process at a breakpoint).
-        #[arg(long, value_name = "MS", allow_negative_numbers = true)]
-        liveness_timeout_ms: Option<i64>,
-    },
+    Run(RunArgs),
     /// List nodes and topics with their publishers and subscribers.
     Topics(#[command(flatten)] bus::cli::BusArgs),
     /// Print messages of a topic as they arrive.
@@ -104,6 +80,33 @@ enum Cmd {
     BenchPeer(bench::transport::PeerArgs),
 }
 
+#[derive(clap::Args, Debug)]
+struct RunArgs {
+    /// Run config (TOML), e.g. config/demo.toml.
+    config: PathBuf,
+    /// Override the config's iceoryx2 prefix (isolates parallel runs).
+    #[arg(long)]
+    bus_prefix: Option<String>,
+    /// Write the run summary (JSON) here; it replaces `{summary}` in process args
+    /// (the monitor's). Without it the summary goes to a temporary file and is
+    /// printed at the end.
+    #[arg(long)]
+    summary: Option<PathBuf>,
+    /// Set a `{NAME}` placeholder of the config's process args (declared with its
+    /// default in the config's [vars]), e.g. --var recording=bench.mcap. Repeatable.
+    #[arg(long = "var", value_name = "NAME=VALUE")]
+    vars: Vec<String>,
+    /// Write one Chrome/Perfetto trace (JSON) of every process's spans here, a
+    /// track per process on the shared monotonic clock.
+    #[arg(long, value_name = "FILE")]
+    trace: Option<PathBuf>,
+    /// Override the config's `supervisor.liveness_timeout_ms`: a child with no
+    /// heartbeat for this long is killed and restarted; 0 turns the check off (while
+    /// a debugger holds a process at a breakpoint).
+    #[arg(long, value_name = "MS", allow_negative_numbers = true)]
+    liveness_timeout_ms: Option<i64>,
+}
+
 #[derive(Subcommand, Debug)]
 enum BenchCmd {
     /// Zero-copy iceoryx2 frames vs a copying Unix-socket baseline, process to process.
@@ -147,71 +150,76 @@ fn main() -> ExitCode {
     }
 }
 
+/// `grasp run`: the config checked and completed, the supervisor's run, the trace
+/// merged, the usage table and the run summary's closing lines.
+fn run_config(r: RunArgs) -> Result<ExitCode> {
+    let RunArgs {
+        config,
+        bus_prefix,
+        summary,
+        vars,
+        trace,
+        liveness_timeout_ms,
+    } = r;
+    let mut cfg = supervisor::load_for_this_host(&config)?;
+    if let Some(ms) = liveness_timeout_ms {
+        cfg.set_liveness_timeout_ms(ms)?;
+    }
+    if let Some(p) = bus_prefix {
+        bus::validate_prefix(&p)?;
+        cfg.prefix = p;
+    }
+    let wants_summary = cfg
+        .processes
+        .iter()
+        .any(|p| p.args.iter().any(|a| a.contains("{summary}")));
+    // Without --summary, the monitor writes into a temporary file that goes
+    // once the summary is printed.
+    let temp = if summary.is_none() && wants_summary {
+        let t = tempfile::Builder::new()
+            .prefix("stereograsp-summary-")
+            .suffix(".json")
+            .tempfile()
+            .context("cannot create a temporary file for the run summary")?;
+        Some(t)
+    } else {
+        None
+    };
+    let summary_path = summary
+        .clone()
+        .or_else(|| temp.as_ref().map(|t| t.path().to_path_buf()))
+        .unwrap_or_default();
+    cfg.substitute(&summary_path.display().to_string(), &vars)?;
+    if let Some(t) = &trace {
+        let dir = supervisor::trace_merge::parts_dir(t);
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("--trace: cannot create {}", dir.display()))?;
+        cfg.trace_dir = Some(dir);
+    }
+    let outcome = supervisor::run(&cfg)?;
+    if let (Some(t), Some(dir)) = (&trace, &cfg.trace_dir) {
+        let (files, events, bad) = supervisor::trace_merge::merge(dir, t)?;
+        supervisor::log(format!(
+            "trace: {events} events from {files} processes in {} ({bad} torn lines dropped)",
+            t.display()
+        ));
+    }
+    eprint!("{}", supervisor::usage_table(&outcome.usage));
+    let mut ok = outcome.ending.success();
+    if wants_summary {
+        summary::add_processes(&summary_path, &outcome.usage);
+        ok &= summary::report(&summary_path, summary.is_none())?;
+    }
+    Ok(if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
+
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.cmd {
-        Cmd::Run {
-            config,
-            bus_prefix,
-            summary,
-            vars,
-            trace,
-            liveness_timeout_ms,
-        } => {
-            let mut cfg = supervisor::load_for_this_host(&config)?;
-            if let Some(ms) = liveness_timeout_ms {
-                cfg.set_liveness_timeout_ms(ms)?;
-            }
-            if let Some(p) = bus_prefix {
-                bus::validate_prefix(&p)?;
-                cfg.prefix = p;
-            }
-            let wants_summary = cfg
-                .processes
-                .iter()
-                .any(|p| p.args.iter().any(|a| a.contains("{summary}")));
-            // Without --summary, the monitor writes into a temporary file that goes
-            // once the summary is printed.
-            let temp = if summary.is_none() && wants_summary {
-                let t = tempfile::Builder::new()
-                    .prefix("stereograsp-summary-")
-                    .suffix(".json")
-                    .tempfile()
-                    .context("cannot create a temporary file for the run summary")?;
-                Some(t)
-            } else {
-                None
-            };
-            let summary_path = summary
-                .clone()
-                .or_else(|| temp.as_ref().map(|t| t.path().to_path_buf()))
-                .unwrap_or_default();
-            cfg.substitute(&summary_path.display().to_string(), &vars)?;
-            if let Some(t) = &trace {
-                let dir = supervisor::trace_merge::parts_dir(t);
-                std::fs::create_dir_all(&dir)
-                    .with_context(|| format!("--trace: cannot create {}", dir.display()))?;
-                cfg.trace_dir = Some(dir);
-            }
-            let outcome = supervisor::run(&cfg)?;
-            if let (Some(t), Some(dir)) = (&trace, &cfg.trace_dir) {
-                let (files, events, bad) = supervisor::trace_merge::merge(dir, t)?;
-                supervisor::log(format!(
-                    "trace: {events} events from {files} processes in {} ({bad} torn lines dropped)",
-                    t.display()
-                ));
-            }
-            eprint!("{}", supervisor::usage_table(&outcome.usage));
-            let mut ok = outcome.ending.success();
-            if wants_summary {
-                summary::add_processes(&summary_path, &outcome.usage);
-                ok &= summary::report(&summary_path, summary.is_none())?;
-            }
-            Ok(if ok {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::FAILURE
-            })
-        }
+        Cmd::Run(r) => run_config(r),
         Cmd::Profile(p) => {
             let d = secs(p.duration, "duration")?;
             tools::with_tool_bus(&p.bus.options(), tools::PROFILE_NODE, |b| {

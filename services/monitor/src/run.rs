@@ -62,6 +62,99 @@ fn angle_deg(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
         .to_degrees()
 }
 
+/// What the monitor saw of the run.
+#[derive(Default)]
+struct Seen {
+    truth: Option<GroundTruth>,
+    status: Option<ServoStatus>,
+    last_valid: [Option<Pose3d>; 2],
+    pose_flow: [Flowmeter; 2],
+    track_flow: [Flowmeter; 4],
+    lost: [u64; 4],
+    camera_flow: Flowmeter,
+    commands: u64,
+    latency: profile::LatencyProfile,
+    /// How the servo said the run ended (none while it runs).
+    outcome: Option<ServoOutcome>,
+    last_law: Option<ServoStatus>,
+}
+
+impl Seen {
+    /// The run summary: the outcome judged on the simulator's ground truth, what the
+    /// system believed beside it.
+    fn summary(&self, elapsed_s: f64, track_names: &[&str; 4]) -> RunSummary {
+        let v3 = |a: [f64; 3]| Vector3::new(a[0], a[1], a[2]);
+        let goal = self
+            .status
+            .map(|s| v3(s.goal_offset))
+            .unwrap_or_else(Vector3::zeros);
+        let (pos_err, ang_err) = match &self.truth {
+            Some(t) => (
+                (v3(t.hand_position) - (v3(t.target_position) + goal)).norm(),
+                angle_deg(&v3(t.hand_axis), &v3(t.target_axis)),
+            ),
+            None => (f64::NAN, f64::NAN),
+        };
+        let est = self.last_valid[0];
+        RunSummary {
+            outcome: match self.outcome.unwrap_or(ServoOutcome::Running) {
+                ServoOutcome::Converged => RunOutcome::Converged,
+                ServoOutcome::Reached => RunOutcome::ReachedOpenLoop,
+                ServoOutcome::Timeout => RunOutcome::Timeout,
+                _ => RunOutcome::Failed,
+            },
+            elapsed_s,
+            final_position_error_m: finite(pos_err),
+            final_angle_error_deg: finite(ang_err),
+            goal_offset_m: goal.into(),
+            target: TargetSummary {
+                estimated_position_m: est.map(|p| p.position),
+                estimated_axis: est.map(|p| p.axis),
+                true_position_m: self.truth.map(|t| t.target_position),
+                true_axis: self.truth.map(|t| t.target_axis),
+                position_error_m: match (&est, &self.truth) {
+                    (Some(p), Some(t)) => finite((v3(p.position) - v3(t.target_position)).norm()),
+                    _ => None,
+                },
+                axis_error_deg: match (&est, &self.truth) {
+                    (Some(p), Some(t)) => finite(angle_deg(&v3(p.axis), &v3(t.target_axis))),
+                    _ => None,
+                },
+            },
+            initial_theta_deg: self.status.and_then(|s| finite(s.initial_theta_deg)),
+            initial_u: self.status.and_then(|s| finite3(s.initial_u)),
+            watchdog_holds: self.status.map(|s| s.holds),
+            final_servo_estimate: self.last_law.map(|s| ServoEstimate {
+                position_error_m: finite(s.position_error_m),
+                theta_deg: finite(s.theta_deg),
+            }),
+            frames: FramesSummary {
+                camera_pairs: self.camera_flow.flow(),
+                arm_velocity_commands: self.commands,
+                tracks: track_names
+                    .iter()
+                    .zip(self.track_flow.iter())
+                    .zip(self.lost.iter())
+                    .map(|((n, f), l)| {
+                        let t = TrackFlow {
+                            received: f.received,
+                            dropped: f.dropped,
+                            lost: *l,
+                        };
+                        (n.to_string(), t)
+                    })
+                    .collect(),
+                poses: PoseFlows {
+                    object: self.pose_flow[0].flow(),
+                    hand: self.pose_flow[1].flow(),
+                },
+            },
+            latency: self.latency.report().summary(),
+            processes: None,
+        }
+    }
+}
+
 pub fn run(a: &Args) -> Result<()> {
     let bus = Bus::open(&a.bus.options(), "monitor")?;
     let truth_sub = bus.subscriber::<GroundTruth>(topics::GROUND_TRUTH)?;
@@ -83,17 +176,7 @@ pub fn run(a: &Args) -> Result<()> {
     let control = bus.control()?;
     let start = bus::monotonic_ns();
 
-    let mut truth: Option<GroundTruth> = None;
-    let mut status: Option<ServoStatus> = None;
-    let mut last_valid: [Option<Pose3d>; 2] = [None, None];
-    let mut pose_flow = [Flowmeter::default(), Flowmeter::default()];
-    let mut track_flow: [Flowmeter; 4] = Default::default();
-    let mut lost = [0u64; 4];
-    let mut camera_flow = Flowmeter::default();
-    let mut commands = 0u64;
-    let mut latency = profile::LatencyProfile::new();
-    let mut outcome = ServoOutcome::Running;
-    let mut last_law: Option<ServoStatus> = None;
+    let mut seen = Seen::default();
 
     let mut lp = EventLoop::new()
         .control(&control)
@@ -111,16 +194,17 @@ pub fn run(a: &Args) -> Result<()> {
     let exit = lp.tick(Duration::from_secs(1)).run(|w| -> Result<Flow> {
         let _span = tracing::trace_span!("monitor", wake = ?w).entered();
         match w {
-            Wake::Input(0) => truth = truth_sub.latest()?.or(truth),
+            Wake::Input(0) => seen.truth = truth_sub.latest()?.or(seen.truth),
             Wake::Input(1) => {
                 while let Some(s) = status_sub.receive()? {
-                    status = Some(s);
+                    seen.status = Some(s);
                     if s.theta_deg.is_finite() {
-                        last_law = Some(s);
+                        seen.last_law = Some(s);
                     }
                     if s.outcome != ServoOutcome::Running.code() {
-                        outcome =
-                            ServoOutcome::from_code(s.outcome).unwrap_or(ServoOutcome::Failed);
+                        seen.outcome = Some(
+                            ServoOutcome::from_code(s.outcome).unwrap_or(ServoOutcome::Failed),
+                        );
                         return Ok(Flow::Stop);
                     }
                 }
@@ -128,30 +212,30 @@ pub fn run(a: &Args) -> Result<()> {
             Wake::Input(i @ 2..=3) => {
                 let k = i - 2;
                 while let Some(p) = pose_subs[k].receive()? {
-                    pose_flow[k].see(p.stamp.seq);
+                    seen.pose_flow[k].see(p.stamp.seq);
                     if p.status == PoseStatus::Valid.code() {
-                        last_valid[k] = Some(p);
+                        seen.last_valid[k] = Some(p);
                     }
                 }
             }
             Wake::Input(4) => {
                 while let Some(c) = cmd_sub.receive()? {
-                    commands += 1;
+                    seen.commands += 1;
                     // Counts each frame's first command only (see LatencyProfile).
-                    latency.record_command(c.stamp, &c.stages);
+                    seen.latency.record_command(c.stamp, &c.stages);
                 }
             }
             Wake::Input(9) => {
                 while let Some(h) = head_sub.receive()? {
-                    camera_flow.see(h.seq);
+                    seen.camera_flow.see(h.seq);
                 }
             }
             Wake::Input(i) => {
                 let k = i - 5;
                 while let Some(t) = track_subs[k].receive()? {
-                    track_flow[k].see(t.stamp.seq);
+                    seen.track_flow[k].see(t.stamp.seq);
                     if t.status == TrackStatus::Lost.code() {
-                        lost[k] += 1;
+                        seen.lost[k] += 1;
                     }
                 }
             }
@@ -161,77 +245,16 @@ pub fn run(a: &Args) -> Result<()> {
     })?;
     if exit != Exit::Finished {
         // Stopped from outside (Ctrl-C, run_for_s) before the servo finished.
-        outcome = ServoOutcome::Timeout;
+        seen.outcome = Some(ServoOutcome::Timeout);
     }
 
-    let v3 = |a: [f64; 3]| Vector3::new(a[0], a[1], a[2]);
-    let goal = status
-        .map(|s| v3(s.goal_offset))
-        .unwrap_or_else(Vector3::zeros);
-    let (pos_err, ang_err) = match &truth {
-        Some(t) => (
-            (v3(t.hand_position) - (v3(t.target_position) + goal)).norm(),
-            angle_deg(&v3(t.hand_axis), &v3(t.target_axis)),
-        ),
-        None => (f64::NAN, f64::NAN),
-    };
-    let est = last_valid[0];
-    let summary = RunSummary {
-        outcome: match outcome {
-            ServoOutcome::Converged => RunOutcome::Converged,
-            ServoOutcome::Reached => RunOutcome::ReachedOpenLoop,
-            ServoOutcome::Timeout => RunOutcome::Timeout,
-            _ => RunOutcome::Failed,
-        },
-        elapsed_s: (bus::monotonic_ns() - start) as f64 * 1e-9,
-        final_position_error_m: finite(pos_err),
-        final_angle_error_deg: finite(ang_err),
-        goal_offset_m: goal.into(),
-        target: TargetSummary {
-            estimated_position_m: est.map(|p| p.position),
-            estimated_axis: est.map(|p| p.axis),
-            true_position_m: truth.map(|t| t.target_position),
-            true_axis: truth.map(|t| t.target_axis),
-            position_error_m: match (&est, &truth) {
-                (Some(p), Some(t)) => finite((v3(p.position) - v3(t.target_position)).norm()),
-                _ => None,
-            },
-            axis_error_deg: match (&est, &truth) {
-                (Some(p), Some(t)) => finite(angle_deg(&v3(p.axis), &v3(t.target_axis))),
-                _ => None,
-            },
-        },
-        initial_theta_deg: status.and_then(|s| finite(s.initial_theta_deg)),
-        initial_u: status.and_then(|s| finite3(s.initial_u)),
-        watchdog_holds: status.map(|s| s.holds),
-        final_servo_estimate: last_law.map(|s| ServoEstimate {
-            position_error_m: finite(s.position_error_m),
-            theta_deg: finite(s.theta_deg),
-        }),
-        frames: FramesSummary {
-            camera_pairs: camera_flow.flow(),
-            arm_velocity_commands: commands,
-            tracks: track_names
-                .iter()
-                .zip(track_flow.iter())
-                .zip(lost.iter())
-                .map(|((n, f), l)| {
-                    let t = TrackFlow {
-                        received: f.received,
-                        dropped: f.dropped,
-                        lost: *l,
-                    };
-                    (n.to_string(), t)
-                })
-                .collect(),
-            poses: PoseFlows {
-                object: pose_flow[0].flow(),
-                hand: pose_flow[1].flow(),
-            },
-        },
-        latency: latency.report().summary(),
-        processes: None,
-    };
+    let elapsed_s = (bus::monotonic_ns() - start) as f64 * 1e-9;
+    let summary = seen.summary(elapsed_s, &track_names);
+    let (pos_err, ang_err) = (
+        summary.final_position_error_m.unwrap_or(f64::NAN),
+        summary.final_angle_error_deg.unwrap_or(f64::NAN),
+    );
+    let outcome = seen.outcome.unwrap_or(ServoOutcome::Running);
     let text = serde_json::to_string_pretty(&summary)?;
     std::fs::write(&a.summary, &text)
         .with_context(|| format!("cannot write the summary to {}", a.summary.display()))?;

@@ -293,6 +293,31 @@ impl ServoStage {
             close: 1,
             _pad: 0,
         });
+        let status = self.status(&out, now_ns, stamp, outcome);
+        self.seq += 1;
+        Step {
+            out,
+            phase_changed,
+            hold,
+            velocity,
+            pose_target,
+            gripper,
+            closing,
+            status,
+        }
+    }
+
+    /// The step's report: phase, outcome, the law's error and θu (and the first ones,
+    /// at the start of grasp preparation), dwell, holds.
+    fn status(
+        &mut self,
+        out: &StepOutput,
+        now_ns: u64,
+        stamp: Stamp,
+        outcome: ServoOutcome,
+    ) -> ServoStatus {
+        let cfg = &self.cfg;
+        let seq = self.seq;
         if let Some(l) = &out.law
             && self.initial.is_none()
         {
@@ -302,7 +327,7 @@ impl ServoStage {
             .law
             .map(|l| (l.theta.to_degrees(), l.u.into(), l.position_error.norm()))
             .unwrap_or((f64::NAN, [f64::NAN; 3], f64::NAN));
-        let status = ServoStatus {
+        ServoStatus {
             seq,
             time_ns: now_ns,
             stamp,
@@ -316,17 +341,6 @@ impl ServoStage {
             goal_offset: cfg.goal_offset.into(),
             dwell: out.dwell,
             holds: u32::try_from(self.holds.faults()).unwrap_or(u32::MAX),
-        };
-        self.seq += 1;
-        Step {
-            out,
-            phase_changed,
-            hold,
-            velocity,
-            pose_target,
-            gripper,
-            closing,
-            status,
         }
     }
 

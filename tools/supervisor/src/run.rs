@@ -6,42 +6,28 @@ use std::os::unix::process::ExitStatusExt;
 use std::process::ExitStatus;
 use std::time::{Duration, Instant};
 
-pub fn run(cfg: &RunConfig) -> Result<Outcome> {
-    let opts = bus::BusOptions {
-        config_file: cfg.iceoryx_config.clone(),
-        prefix: Some(cfg.prefix.clone()),
-        ..Default::default()
+/// The CPU wake-up latency request of `[supervisor] cpu_dma_latency_us`, held for the
+/// run.
+fn hold_latency(cfg: &RunConfig) -> Result<Option<crate::pmqos::LatencyRequest>> {
+    let Some(us) = cfg.cpu_dma_latency_us else {
+        return Ok(None);
     };
-    // Before anything starts: a refused request ends the run with nothing running.
-    let _latency = match cfg.cpu_dma_latency_us {
-        Some(us) => {
-            let r = crate::pmqos::hold(us).with_context(|| {
-                format!(
-                    "{}: supervisor.cpu_dma_latency_us = {us}",
-                    cfg.file.display()
-                )
-            })?;
-            log(format!(
-                "holding CPU wake-up latency at {} µs for the run",
-                r.us
-            ));
-            Some(r)
-        }
-        None => None,
-    };
-    let icfg = bus::load_config(&opts)?;
-    crate::clean_domain(&icfg, true)?;
+    let r = crate::pmqos::hold(us).with_context(|| {
+        format!(
+            "{}: supervisor.cpu_dma_latency_us = {us}",
+            cfg.file.display()
+        )
+    })?;
+    log(format!(
+        "holding CPU wake-up latency at {} µs for the run",
+        r.us
+    ));
+    Ok(Some(r))
+}
 
-    let signals = signal_channel()?;
-    let (tx, rx) = crossbeam_channel::unbounded::<Event>();
-    let supervisor_bus = bus::Bus::with_config_no_signals(&icfg, "grasp-supervisor")
-        .context("cannot join the bus")?;
-    let control = supervisor_bus.control_notifier()?;
-
-    let mut procs: Vec<Proc> = cfg
-        .processes
-        .iter()
-        .map(|spec| Proc {
+impl Proc {
+    fn new(spec: &ProcessSpec) -> Proc {
+        Proc {
             spec: spec.clone(),
             state: State::Waiting {
                 until: Instant::now(),
@@ -53,8 +39,43 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
             last_beat: None,
             killed_hung: false,
             hung_kills: 0,
-        })
-        .collect();
+        }
+    }
+
+    /// What this process used over the run, all its instances together.
+    fn usage(&self) -> ProcessUsage {
+        ProcessUsage {
+            name: self.spec.name.clone(),
+            pinned_core: self.spec.core,
+            starts: self.generation,
+            cpu_s: self.usage.cpu_s,
+            wall_s: self.usage.wall_s,
+            cpu_percent: self.usage.percent(),
+            cores_seen: self.usage.cores_seen.clone(),
+            failed_exits: self.failed_exits,
+            hung_kills: self.hung_kills,
+        }
+    }
+}
+
+pub fn run(cfg: &RunConfig) -> Result<Outcome> {
+    let opts = bus::BusOptions {
+        config_file: cfg.iceoryx_config.clone(),
+        prefix: Some(cfg.prefix.clone()),
+        ..Default::default()
+    };
+    // Before anything starts: a refused request ends the run with nothing running.
+    let _latency = hold_latency(cfg)?;
+    let icfg = bus::load_config(&opts)?;
+    crate::clean_domain(&icfg, true)?;
+
+    let signals = signal_channel()?;
+    let (tx, rx) = crossbeam_channel::unbounded::<Event>();
+    let supervisor_bus = bus::Bus::with_config_no_signals(&icfg, "grasp-supervisor")
+        .context("cannot join the bus")?;
+    let control = supervisor_bus.control_notifier()?;
+
+    let mut procs: Vec<Proc> = cfg.processes.iter().map(Proc::new).collect();
     let health = match cfg.liveness_timeout {
         Some(_) => Some(watch_health(&icfg, tx.clone())?),
         None => None,
@@ -170,20 +191,7 @@ pub fn run(cfg: &RunConfig) -> Result<Outcome> {
     crate::clean_domain(&icfg, false)?;
     let ending = ending.unwrap_or(Ending::Timer);
     log(format!("run ended: {ending:?}"));
-    let usage = procs
-        .iter()
-        .map(|p| ProcessUsage {
-            name: p.spec.name.clone(),
-            pinned_core: p.spec.core,
-            starts: p.generation,
-            cpu_s: p.usage.cpu_s,
-            wall_s: p.usage.wall_s,
-            cpu_percent: p.usage.percent(),
-            cores_seen: p.usage.cores_seen.clone(),
-            failed_exits: p.failed_exits,
-            hung_kills: p.hung_kills,
-        })
-        .collect();
+    let usage = procs.iter().map(Proc::usage).collect();
     Ok(Outcome { ending, usage })
 }
 

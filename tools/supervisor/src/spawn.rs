@@ -6,16 +6,16 @@ use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::Instant;
 
-pub(crate) fn spawn(
-    p: &mut Proc,
+/// The command line of process `idx`'s next instance, with everything that runs
+/// between fork and exec: its own process group, SIGTERM when the supervisor dies,
+/// SCHED_FIFO and the pinning its spec asks for.
+fn command(
+    p: &Proc,
     idx: usize,
     bus_args: &[String],
     heartbeat: bool,
     trace_dir: Option<&std::path::Path>,
-    tx: &Sender<Event>,
-) -> Result<()> {
-    p.last_beat = None;
-    p.killed_hung = false;
+) -> Command {
     let spec = &p.spec;
     let mut cmd = Command::new(&spec.binary);
     cmd.args(&spec.args).args(bus_args);
@@ -64,6 +64,21 @@ pub(crate) fn spawn(
             pin_to(core)
         });
     }
+    cmd
+}
+
+pub(crate) fn spawn(
+    p: &mut Proc,
+    idx: usize,
+    bus_args: &[String],
+    heartbeat: bool,
+    trace_dir: Option<&std::path::Path>,
+    tx: &Sender<Event>,
+) -> Result<()> {
+    p.last_beat = None;
+    p.killed_hung = false;
+    let spec = &p.spec;
+    let mut cmd = command(p, idx, bus_args, heartbeat, trace_dir);
     let mut child: Child = cmd.spawn().with_context(|| {
         format!(
             "cannot start {} ({}){}",
@@ -84,7 +99,9 @@ pub(crate) fn spawn(
     log(format!(
         "started {} pid {pid}{}",
         spec.name,
-        core.map(|c| format!(" on core {c}")).unwrap_or_default()
+        spec.core
+            .map(|c| format!(" on core {c}"))
+            .unwrap_or_default()
     ));
     // Both pipes are forwarded all along (a child whose pipe fills blocks); the exit
     // is reported once both reached their end, so a child's last lines come before
