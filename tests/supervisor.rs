@@ -150,8 +150,8 @@ fn after_kill9_of_everything_the_next_grasp_command_leaves_nothing() {
 }
 
 /// Ctrl-Z and `fg`, a debugger or `strace -p` attaching: a stop and continue makes a
-/// blocked wait fail with EINTR, which once ended every service as if it was told to
-/// stop (found by attaching strace to a tracker).
+/// blocked wait fail with EINTR, which must not end a service as if it was told to
+/// stop.
 #[test]
 fn a_stopped_and_continued_child_goes_on_where_it_was() {
     let (d, mut run, p, s) = streaming_pair("sc");

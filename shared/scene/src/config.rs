@@ -254,6 +254,79 @@ fn shape(s: RawShape) -> Shape {
     }
 }
 
+/// `planes[i]`, checked: its axes made orthonormal, its stripes and patches in range.
+fn plane(i: usize, p: RawPlane) -> Result<Plane, Invalid> {
+    let root: &[Seg] = &[];
+    let pp = index(&key(root, "planes"), i);
+    finite(&p.point, &pp, "point")?;
+    let normal = unit(&p.normal, &pp, "normal")?;
+    let u_raw = unit(&p.u_axis, &pp, "u_axis")?;
+    // Project u into the plane so users need not make it exactly orthogonal.
+    let u_in = u_raw.into_inner() - normal.into_inner() * u_raw.dot(&normal);
+    if u_in.norm() < 1e-3 {
+        return Err(invalid(
+            key(&pp, "u_axis"),
+            "must not be parallel to `normal`",
+        ));
+    }
+    let u_axis = Unit::new_normalize(u_in);
+    let v_axis = Unit::new_normalize(normal.cross(&u_axis));
+    if let Some(s) = &p.size {
+        positive(s, &pp, "size")?;
+    }
+    let stripes = match p.stripes {
+        None => None,
+        Some(s) => {
+            let sp = key(&pp, "stripes");
+            if !(s.width.is_finite() && s.width > 0.0) {
+                return Err(invalid(key(&sp, "width"), "must be > 0 (metres)"));
+            }
+            if s.colors.is_empty() || s.colors.len() > crate::render::MAX_STRIPES {
+                return Err(invalid(
+                    key(&sp, "colors"),
+                    format!("needs 1 to {} colours", crate::render::MAX_STRIPES),
+                ));
+            }
+            Some(Stripes {
+                along: match s.along {
+                    RawAxis::U => StripeAxis::U,
+                    RawAxis::V => StripeAxis::V,
+                },
+                width: s.width,
+                colors: s.colors,
+            })
+        }
+    };
+    if p.patches.len() > crate::render::MAX_PATCHES {
+        return Err(invalid(
+            key(&pp, "patches"),
+            format!("at most {} patches per plane", crate::render::MAX_PATCHES),
+        ));
+    }
+    let mut patches = Vec::with_capacity(p.patches.len());
+    for (j, q) in p.patches.iter().enumerate() {
+        let qp = index(&key(&pp, "patches"), j);
+        finite(&q.center, &qp, "center")?;
+        positive(&q.size, &qp, "size")?;
+        patches.push(Patch {
+            center: q.center,
+            size: q.size,
+            color: q.color,
+        });
+    }
+    Ok(Plane {
+        name: p.name.unwrap_or_else(|| format!("plane{i}")),
+        point: Point3::from(p.point),
+        normal,
+        u_axis,
+        v_axis,
+        size: p.size,
+        color: p.color,
+        stripes,
+        patches,
+    })
+}
+
 fn validate(raw: RawScene) -> Result<Scene, Invalid> {
     let root: &[Seg] = &[];
     let lp = key(root, "lighting");
@@ -279,74 +352,7 @@ fn validate(raw: RawScene) -> Result<Scene, Invalid> {
     }
     let mut planes = Vec::with_capacity(raw.planes.len());
     for (i, p) in raw.planes.into_iter().enumerate() {
-        let pp = index(&key(root, "planes"), i);
-        finite(&p.point, &pp, "point")?;
-        let normal = unit(&p.normal, &pp, "normal")?;
-        let u_raw = unit(&p.u_axis, &pp, "u_axis")?;
-        // Project u into the plane so users need not make it exactly orthogonal.
-        let u_in = u_raw.into_inner() - normal.into_inner() * u_raw.dot(&normal);
-        if u_in.norm() < 1e-3 {
-            return Err(invalid(
-                key(&pp, "u_axis"),
-                "must not be parallel to `normal`",
-            ));
-        }
-        let u_axis = Unit::new_normalize(u_in);
-        let v_axis = Unit::new_normalize(normal.cross(&u_axis));
-        if let Some(s) = &p.size {
-            positive(s, &pp, "size")?;
-        }
-        let stripes = match p.stripes {
-            None => None,
-            Some(s) => {
-                let sp = key(&pp, "stripes");
-                if !(s.width.is_finite() && s.width > 0.0) {
-                    return Err(invalid(key(&sp, "width"), "must be > 0 (metres)"));
-                }
-                if s.colors.is_empty() || s.colors.len() > crate::render::MAX_STRIPES {
-                    return Err(invalid(
-                        key(&sp, "colors"),
-                        format!("needs 1 to {} colours", crate::render::MAX_STRIPES),
-                    ));
-                }
-                Some(Stripes {
-                    along: match s.along {
-                        RawAxis::U => StripeAxis::U,
-                        RawAxis::V => StripeAxis::V,
-                    },
-                    width: s.width,
-                    colors: s.colors,
-                })
-            }
-        };
-        if p.patches.len() > crate::render::MAX_PATCHES {
-            return Err(invalid(
-                key(&pp, "patches"),
-                format!("at most {} patches per plane", crate::render::MAX_PATCHES),
-            ));
-        }
-        let mut patches = Vec::with_capacity(p.patches.len());
-        for (j, q) in p.patches.iter().enumerate() {
-            let qp = index(&key(&pp, "patches"), j);
-            finite(&q.center, &qp, "center")?;
-            positive(&q.size, &qp, "size")?;
-            patches.push(Patch {
-                center: q.center,
-                size: q.size,
-                color: q.color,
-            });
-        }
-        planes.push(Plane {
-            name: p.name.unwrap_or_else(|| format!("plane{i}")),
-            point: Point3::from(p.point),
-            normal,
-            u_axis,
-            v_axis,
-            size: p.size,
-            color: p.color,
-            stripes,
-            patches,
-        });
+        planes.push(plane(i, p)?);
     }
 
     let mut objects = Vec::with_capacity(raw.objects.len());

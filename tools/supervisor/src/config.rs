@@ -270,100 +270,16 @@ pub fn parse(text: &str, path: &Path, host: &Host<'_>) -> Result<RunConfig> {
     }
     let mut processes = Vec::with_capacity(raw.process.len());
     for (i, p) in raw.process.into_iter().enumerate() {
-        let key = |k: &str| format!("{file}: process[{i}].{k}");
-        if p.name.is_empty()
-            || !p
-                .name
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
-        {
-            bail!(
-                "{} = {:?}: use letters, digits, '-' and '_'",
-                key("name"),
-                p.name
-            );
-        }
-        if processes.iter().any(|q: &ProcessSpec| q.name == p.name) {
-            bail!(
-                "{} = {:?}: another process has this name",
-                key("name"),
-                p.name
-            );
-        }
-        let binary = resolve_binary(base, &p.binary, host.search_dirs).ok_or_else(|| {
-            anyhow::anyhow!(
-                "{} = {:?}: no such executable (searched {}{})",
-                key("binary"),
-                p.binary,
-                host.search_dirs
-                    .iter()
-                    .map(|d| d.display().to_string())
-                    .collect::<Vec<_>>()
-                    .join(", "),
-                if p.binary.contains('/') {
-                    ""
-                } else {
-                    " and PATH"
-                }
-            )
-        })?;
-        let core = match p.core {
-            None => None,
-            Some(c) if c >= 0 && host.cores.contains(&(c as usize)) => Some(c as usize),
-            Some(c) => bail!(
-                "{} = {c}: this process may run on cores {:?} only",
-                key("core"),
-                host.cores
-            ),
-        };
-        let rt_priority = match p.rt_priority {
-            None => None,
-            Some(v @ 1..=99) => Some(v as i32),
-            Some(v) => bail!(
-                "{} = {v}: SCHED_FIFO priorities are 1..=99",
-                key("rt_priority")
-            ),
-        };
-        let restart = match p.restart.as_deref() {
-            None | Some("on-failure") => Restart::OnFailure,
-            Some("never") => Restart::Never,
-            Some("always") => Restart::Always,
-            Some(other) => bail!(
-                "{} = {other:?}: expected \"never\", \"on-failure\" or \"always\"",
-                key("restart")
-            ),
-        };
-        let backoff = ms(p.backoff_ms, 200);
-        let backoff_max = ms(p.backoff_max_ms, 5000);
-        if backoff.is_zero() || backoff_max < backoff {
-            bail!(
-                "{}: backoff_ms ({}) must be > 0 and <= backoff_max_ms ({})",
-                key("backoff_ms"),
-                backoff.as_millis(),
-                backoff_max.as_millis()
-            );
-        }
-        let (startup_timeout, startup_key) = match p.startup_timeout_ms {
-            Some(v) => (
-                startup(v, &key("startup_timeout_ms"))?,
-                format!("process[{i}].startup_timeout_ms"),
-            ),
-            None => (startup_default, "supervisor.startup_timeout_ms".to_string()),
-        };
-        processes.push(ProcessSpec {
-            startup_timeout,
-            startup_key,
-            rt_priority,
-            name: p.name,
-            binary,
-            args: p.args,
-            core,
-            restart,
-            max_restarts: p.max_restarts.unwrap_or(5),
-            backoff,
-            backoff_max,
-            ends_run: p.ends_run,
-        });
+        let spec = process(
+            i,
+            p,
+            &file.to_string(),
+            base,
+            host,
+            startup_default,
+            &processes,
+        )?;
+        processes.push(spec);
     }
     let cfg = RunConfig {
         file: path.to_path_buf(),
@@ -380,6 +296,114 @@ pub fn parse(text: &str, path: &Path, host: &Host<'_>) -> Result<RunConfig> {
     };
     cfg.check_slots("supervisor.liveness_timeout_ms")?;
     Ok(cfg)
+}
+
+/// `[[process]]` number `i` of `file`, checked: its name unique among `earlier`, its
+/// binary found, its core one this process may run on.
+fn process(
+    i: usize,
+    p: RawProcess,
+    file: &str,
+    base: &Path,
+    host: &Host<'_>,
+    startup_default: Option<Duration>,
+    earlier: &[ProcessSpec],
+) -> Result<ProcessSpec> {
+    let ms = |v: Option<u64>, d: u64| Duration::from_millis(v.unwrap_or(d));
+    let key = |k: &str| format!("{file}: process[{i}].{k}");
+    if p.name.is_empty()
+        || !p
+            .name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+    {
+        bail!(
+            "{} = {:?}: use letters, digits, '-' and '_'",
+            key("name"),
+            p.name
+        );
+    }
+    if earlier.iter().any(|q: &ProcessSpec| q.name == p.name) {
+        bail!(
+            "{} = {:?}: another process has this name",
+            key("name"),
+            p.name
+        );
+    }
+    let binary = resolve_binary(base, &p.binary, host.search_dirs).ok_or_else(|| {
+        anyhow::anyhow!(
+            "{} = {:?}: no such executable (searched {}{})",
+            key("binary"),
+            p.binary,
+            host.search_dirs
+                .iter()
+                .map(|d| d.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+            if p.binary.contains('/') {
+                ""
+            } else {
+                " and PATH"
+            }
+        )
+    })?;
+    let core = match p.core {
+        None => None,
+        Some(c) if c >= 0 && host.cores.contains(&(c as usize)) => Some(c as usize),
+        Some(c) => bail!(
+            "{} = {c}: this process may run on cores {:?} only",
+            key("core"),
+            host.cores
+        ),
+    };
+    let rt_priority = match p.rt_priority {
+        None => None,
+        Some(v @ 1..=99) => Some(v as i32),
+        Some(v) => bail!(
+            "{} = {v}: SCHED_FIFO priorities are 1..=99",
+            key("rt_priority")
+        ),
+    };
+    let restart = match p.restart.as_deref() {
+        None | Some("on-failure") => Restart::OnFailure,
+        Some("never") => Restart::Never,
+        Some("always") => Restart::Always,
+        Some(other) => bail!(
+            "{} = {other:?}: expected \"never\", \"on-failure\" or \"always\"",
+            key("restart")
+        ),
+    };
+    let backoff = ms(p.backoff_ms, 200);
+    let backoff_max = ms(p.backoff_max_ms, 5000);
+    if backoff.is_zero() || backoff_max < backoff {
+        bail!(
+            "{}: backoff_ms ({}) must be > 0 and <= backoff_max_ms ({})",
+            key("backoff_ms"),
+            backoff.as_millis(),
+            backoff_max.as_millis()
+        );
+    }
+    let (startup_timeout, startup_key) = match p.startup_timeout_ms {
+        Some(v) => (
+            startup(v, &key("startup_timeout_ms"))?,
+            format!("process[{i}].startup_timeout_ms"),
+        ),
+        None => (startup_default, "supervisor.startup_timeout_ms".to_string()),
+    };
+    Ok(ProcessSpec {
+        startup_timeout,
+        startup_key,
+        rt_priority,
+        name: p.name,
+        binary,
+        args: p.args,
+        core,
+        restart,
+        max_restarts: p.max_restarts.unwrap_or(5),
+        backoff,
+        backoff_max,
+        ends_run: p.ends_run,
+    })
 }
 
 /// A liveness timeout of `v` ms, as `what` (the key or flag that set it) gave it: 0 is
