@@ -201,3 +201,41 @@ fn a_reconstructor_paused_mid_grasp_holds_the_arm_and_the_grasp_still_converges(
     // One more than before the pause, unless the pause only extended a hold under way.
     assert!(holds as usize >= held + usize::from(held == freed), "{out}");
 }
+
+/// `grasp eval` runs each scene as a whole closed loop (its `grasp run` started through
+/// the supervisor library) and judges it on the simulator's ground truth, from the run
+/// summary the monitor wrote.
+#[test]
+fn eval_runs_a_scene_and_judges_it_on_the_truth() {
+    let d = Domain::new("eval");
+    let json = d.dir.join("eval.json");
+    let base = repo_root().join("config/grasp.toml");
+    let mut run = Run::grasp([
+        std::ffi::OsStr::new("eval"),
+        "--scenes".as_ref(),
+        "1".as_ref(),
+        "--seed".as_ref(),
+        "3".as_ref(),
+        "--base".as_ref(),
+        base.as_os_str(),
+        "--json".as_ref(),
+        json.as_os_str(),
+        "--bus-prefix".as_ref(),
+        d.prefix.as_ref(),
+    ]);
+    let status = run.wait(Duration::from_secs(150));
+    let out = run.output();
+    assert!(status.success(), "{out}");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let r = &v["runs"][0];
+    assert_eq!(r["outcome"], "converged", "{v}\n{out}");
+    assert_eq!(r["success"], true, "{v}");
+    // Judged on the truth: the final errors are the simulator's, within the eval's bar.
+    assert!(r["final_position_error_m"].as_f64().unwrap() <= 0.01, "{r}");
+    assert!(r["final_angle_error_deg"].as_f64().unwrap() <= 3.0, "{r}");
+    assert!(
+        r["target_position_error_m"].as_f64().unwrap().is_finite(),
+        "{r}"
+    );
+}

@@ -90,7 +90,22 @@ fn prepare(base: &Path, dir: &Path, p: &SceneParams, prefix: &str) -> Result<Pat
         .unwrap_or_else(|| Path::new("."))
         .to_path_buf();
     let cfg_dir = repo.join("config");
-    // Scene: the default one with the target changed.
+    let scene_path = scene_file(&cfg_dir, dir, p)?;
+    let cam_path = camera_file(&cfg_dir, dir, p, &scene_path)?;
+    let arm_path = arm_file(&cfg_dir, dir, p)?;
+    let servo_path = servo_file(&cfg_dir, dir)?;
+    let files = Files {
+        repo: &repo,
+        cfg_dir: &cfg_dir,
+        camera: &cam_path,
+        arm: &arm_path,
+        servo: &servo_path,
+    };
+    run_file(base, dir, prefix, &files)
+}
+
+/// The scene: the default one with the target changed.
+fn scene_file(cfg_dir: &Path, dir: &Path, p: &SceneParams) -> Result<PathBuf> {
     let scene_src = cfg_dir.join("scenes/default.toml");
     let mut scene = read_toml(&scene_src)?;
     let objects = scene
@@ -115,7 +130,11 @@ fn prepare(base: &Path, dir: &Path, p: &SceneParams, prefix: &str) -> Result<Pat
     let scene_path = dir.join("scene.toml");
     write_toml(&scene_path, &scene)?;
 
-    // Camera: this scene, and a head start a few degrees off the target.
+    Ok(scene_path)
+}
+
+/// The camera: this scene, and a head start a few degrees off the target.
+fn camera_file(cfg_dir: &Path, dir: &Path, p: &SceneParams, scene_path: &Path) -> Result<PathBuf> {
     let cam_src = cfg_dir.join("camera.toml");
     let mut cam = read_toml(&cam_src)?;
     cam.as_table_mut().context("camera.toml")?.insert(
@@ -145,7 +164,11 @@ fn prepare(base: &Path, dir: &Path, p: &SceneParams, prefix: &str) -> Result<Pat
     let cam_path = dir.join("camera.toml");
     write_toml(&cam_path, &cam)?;
 
-    // Arm: the believed base off by this scene's error.
+    Ok(cam_path)
+}
+
+/// The arm: the believed base off by this scene's error.
+fn arm_file(cfg_dir: &Path, dir: &Path, p: &SceneParams) -> Result<PathBuf> {
     let arm_src = cfg_dir.join("arm.toml");
     let mut arm = read_toml(&arm_src)?;
     let base_t = arm.get("base").cloned().context("arm.toml: no [base]")?;
@@ -181,19 +204,36 @@ fn prepare(base: &Path, dir: &Path, p: &SceneParams, prefix: &str) -> Result<Pat
     let arm_path = dir.join("arm.toml");
     write_toml(&arm_path, &arm)?;
 
-    // Servo: a shorter timeout than interactive runs (convergence takes seconds).
+    Ok(arm_path)
+}
+
+/// The servo: a shorter timeout than interactive runs (convergence takes seconds).
+fn servo_file(cfg_dir: &Path, dir: &Path) -> Result<PathBuf> {
     let mut servo = read_toml(&cfg_dir.join("servo.toml"))?;
     table(&mut servo, "watchdog", "servo.toml")?.insert("timeout_s".into(), Value::Float(30.0));
     let servo_path = dir.join("servo.toml");
     write_toml(&servo_path, &servo)?;
 
-    // Run config: the base one pointed at these files, on the eval's prefix.
+    Ok(servo_path)
+}
+
+/// The files of one scene's run, for the run config to point at.
+struct Files<'a> {
+    repo: &'a Path,
+    cfg_dir: &'a Path,
+    camera: &'a Path,
+    arm: &'a Path,
+    servo: &'a Path,
+}
+
+/// The run config: the base one pointed at this scene's files, on the eval's prefix.
+fn run_file(base: &Path, dir: &Path, prefix: &str, f: &Files<'_>) -> Result<PathBuf> {
     let mut run = read_toml(base)?;
     let bus = table(&mut run, "bus", "run config")?;
     bus.insert("prefix".into(), Value::String(prefix.to_string()));
     bus.insert(
         "iceoryx_config".into(),
-        Value::String(cfg_dir.join("iceoryx2.toml").display().to_string()),
+        Value::String(f.cfg_dir.join("iceoryx2.toml").display().to_string()),
     );
     let procs = run
         .get_mut("process")
@@ -206,12 +246,10 @@ fn prepare(base: &Path, dir: &Path, p: &SceneParams, prefix: &str) -> Result<Pat
         for a in args.iter_mut() {
             let Some(s) = a.as_str() else { continue };
             let new = match s {
-                "config/camera.toml" => cam_path.display().to_string(),
-                "config/arm-miscalibrated.toml" | "config/arm.toml" => {
-                    arm_path.display().to_string()
-                }
-                "config/servo.toml" => servo_path.display().to_string(),
-                s if s.starts_with("config/") => repo.join(s).display().to_string(),
+                "config/camera.toml" => f.camera.display().to_string(),
+                "config/arm-miscalibrated.toml" | "config/arm.toml" => f.arm.display().to_string(),
+                "config/servo.toml" => f.servo.display().to_string(),
+                s if s.starts_with("config/") => f.repo.join(s).display().to_string(),
                 s => s.to_string(),
             };
             *a = Value::String(new);
