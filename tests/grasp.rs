@@ -161,7 +161,7 @@ fn a_tracker_hung_mid_grasp_is_killed_and_restarted_and_the_grasp_still_converge
     assert_eq!((row[2], row[3]), ("2", "1"), "{row:?}\n{out}");
 }
 
-/// Fault fixture: the reconstructor paused (SIGSTOP) for a second in the middle of grasp
+/// Fault fixture: the reconstructor paused (SIGSTOP) past the pose deadline in the middle of grasp
 /// preparation, as a hung process or a debugger would hold it. The servo's watchdog
 /// holds the arm and says so; continued, the reconstructor goes on where it was (no
 /// restart) and the grasp still converges.

@@ -291,13 +291,19 @@ startup_timeout_ms = 1000
 #[test]
 fn a_supervisor_stopped_longer_than_the_liveness_timeout_kills_no_child() {
     let (_d, mut run, p, s) = streaming_pair_with("ss", "liveness_timeout_ms = 1000", &[]);
+    // A starved supervisor says so too: only a line after this stop counts.
+    let gaps = run
+        .output()
+        .lines()
+        .filter(|l| l.contains("beats read again after a"))
+        .count();
     run.signal(libc::SIGSTOP);
     wait_stopped(run.child.id() as i32, LONG);
     // Stopped for longer than the liveness timeout, the children beating meanwhile.
     std::thread::sleep(Duration::from_millis(2500));
     run.signal(libc::SIGCONT);
     // The supervisor read the beats again and judged the children on them.
-    run.wait_line("beats read again after a", 0, LONG);
+    run.wait_line("beats read again after a", gaps, LONG);
     let out = run.output();
     assert!(!out.contains("is hung"), "{out}");
     assert!(!out.contains("exited"), "{out}");

@@ -115,10 +115,11 @@ impl Domain {
         .unwrap();
         let end = Instant::now() + timeout;
         loop {
-            if let Some(n) = bus::list_nodes(&domain)
-                .unwrap()
-                .into_iter()
-                .find(|n| n.alive && n.name.starts_with(name))
+            // A node half created may not list yet: another turn, not a failure.
+            if let Ok(nodes) = bus::list_nodes(&domain)
+                && let Some(n) = nodes
+                    .into_iter()
+                    .find(|n| n.alive && n.name.starts_with(name))
             {
                 return n;
             }
@@ -150,6 +151,12 @@ impl Drop for Domain {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.dir);
     }
+}
+
+/// The lock, poisoned or not: a test that failed holding it must still let its `Run`
+/// stop its child and report.
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 /// What the reader threads of a [`Run`] collected, and how many pipes are still open.
@@ -205,12 +212,12 @@ impl Run {
                     }
                     let line = String::from_utf8_lossy(buf.strip_suffix(b"\n").unwrap_or(&buf));
                     let (m, cv) = &*out;
-                    m.lock().unwrap().lines.push(line.into_owned());
+                    lock(m).lines.push(line.into_owned());
                     cv.notify_all();
                     buf.clear();
                 }
                 let (m, cv) = &*out;
-                m.lock().unwrap().open -= 1;
+                lock(m).open -= 1;
                 cv.notify_all();
             }));
         }
@@ -222,7 +229,7 @@ impl Run {
     }
 
     pub fn output(&self) -> String {
-        self.out.0.lock().unwrap().lines.join("\n")
+        lock(&self.out.0).lines.join("\n")
     }
 
     /// Waits for a line containing `needle`, after skipping `skip` earlier matches;
@@ -230,23 +237,28 @@ impl Run {
     pub fn wait_line(&self, needle: &str, skip: usize, timeout: Duration) -> String {
         let end = Instant::now() + timeout;
         let (m, cv) = &*self.out;
-        let mut g = m.lock().unwrap();
+        let mut g = lock(m);
         loop {
             if let Some(l) = g.lines.iter().filter(|l| l.contains(needle)).nth(skip) {
                 return l.clone();
             }
             let left = end.saturating_duration_since(Instant::now());
-            assert!(
-                g.open > 0 && !left.is_zero(),
-                "no line containing {needle:?} (match #{skip}) {}; output:\n{}",
-                if g.open == 0 {
+            if g.open == 0 || left.is_zero() {
+                let why = if g.open == 0 {
                     "before the output ended".to_string()
                 } else {
                     format!("within {timeout:?}")
-                },
-                g.lines.join("\n")
-            );
-            g = cv.wait_timeout(g, left).unwrap().0;
+                };
+                let all = g.lines.join("\n");
+                // The lock is let go first: a panic holding it would poison it for the
+                // readers and for `Drop`.
+                drop(g);
+                panic!("no line containing {needle:?} (match #{skip}) {why}; output:\n{all}");
+            }
+            g = cv
+                .wait_timeout(g, left)
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .0;
         }
     }
 
@@ -273,8 +285,10 @@ impl Run {
     pub fn finish(&mut self, timeout: Duration) -> Result<ExitStatus, String> {
         let end = Instant::now() + timeout;
         let status = loop {
-            if let Some(s) = self.child.try_wait().unwrap() {
-                break s;
+            match self.child.try_wait() {
+                Ok(Some(s)) => break s,
+                Ok(None) => {}
+                Err(e) => return Err(format!("cannot wait for it: {e}")),
             }
             if Instant::now() >= end {
                 let _ = self.child.kill();
@@ -284,17 +298,20 @@ impl Run {
             std::thread::sleep(Duration::from_millis(20));
         };
         let (m, cv) = &*self.out;
-        let mut g = m.lock().unwrap();
+        let mut g = lock(m);
         while g.open > 0 {
             let left = end.saturating_duration_since(Instant::now());
             if left.is_zero() {
                 return Err("exited, but a process it started still holds its output".into());
             }
-            g = cv.wait_timeout(g, left).unwrap().0;
+            g = cv
+                .wait_timeout(g, left)
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .0;
         }
         drop(g);
         for h in self.readers.drain(..) {
-            h.join().unwrap();
+            let _ = h.join();
         }
         Ok(status)
     }

@@ -162,9 +162,9 @@ impl BusOptions {
     }
 }
 
-/// iceoryx2 logs at its info level by default (and at whatever `IOX2_LOG_LEVEL` says),
-/// which puts its start-up lines ("Using config file at …") in every service's output:
-/// only its warnings and errors are ours to show. Set once, before any iceoryx2 call.
+/// iceoryx2 logs at its info level by default, which puts its start-up lines ("Using
+/// config file at …") in every service's output: only its warnings and errors are ours
+/// to show. Set once, before any iceoryx2 call.
 pub(crate) fn quiet_iceoryx2() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| set_log_level(LogLevel::Warn));

@@ -221,8 +221,6 @@ fn drop_leading_orphans(items: &mut Vec<Item>) -> Result<usize> {
     Ok(dropped)
 }
 
-/// The stereo pairs of a recording in order, decoded (for the one-process baseline of
-/// `grasp bench pipeline`): frames whose partner is missing are left out.
 /// The largest record a reader accepts: a damaged length field must be an error, not
 /// an allocation of its value (a recording's chunks are a few MiB).
 const RECORD_LIMIT: usize = 1 << 30;
@@ -306,8 +304,9 @@ impl Loaded {
 }
 
 impl Images {
-    /// Opens the images numbered `wanted` of the recording at `path` (the same file
-    /// [`load`] indexed: it is opened once, here, and rewound for each pass).
+    /// Opens the images numbered `wanted` of the recording at `path` (the one [`load`]
+    /// indexed; opened once here and rewound for each pass, and every image's length
+    /// is checked against its header when it is sent).
     pub fn open(
         path: &Path,
         wanted: HashSet<u64>,
@@ -329,11 +328,17 @@ impl Images {
                     return Err(stopped(path));
                 }
                 let n = n as u64;
+                // A read error ends the stream wherever it falls: said, not skipped.
+                let m = m.with_context(|| format!("{}: message {n}", path.display()))?;
                 if wanted.contains(&n) {
-                    let px = decode_image(m, n, path)?;
+                    let px = decode_image(Ok(m), n, path)?;
                     images.early.insert((0, n), px);
                 }
             }
+            return Ok(images);
+        }
+        // No frame selected: no reader, and nothing to wait for.
+        if wanted.is_empty() {
             return Ok(images);
         }
         let (tx, rx) = crossbeam_channel::bounded(IMAGES_AHEAD);
@@ -356,7 +361,9 @@ impl Images {
                     let mut reader = reader;
                     for (n, m) in reader.by_ref().enumerate() {
                         let n = n as u64;
-                        if !wanted.contains(&n) {
+                        // A read error ends the stream wherever it falls: said, not
+                        // skipped (the rest of the pass would silently be missing).
+                        if m.is_ok() && !wanted.contains(&n) {
                             continue;
                         }
                         let sent = match decode_image(m, n, &p) {
@@ -486,12 +493,15 @@ pub fn load_pairs(path: &Path) -> Result<Vec<[Image; 2]>> {
     ];
     let loaded = load(path, &want, &mut || true)?;
     let wanted = loaded.images();
-    let mut images = Images::open(path, wanted, 1, ImageMode::Preload, &mut || true)?;
+    // Streamed: taken in capture order, about the file's, so only the maps below hold
+    // the pixels.
+    let mut images = Images::open(path, wanted, 1, ImageMode::Stream, &mut || true)?;
     let mut left: HashMap<u64, Image> = HashMap::new();
     let mut right: HashMap<u64, Image> = HashMap::new();
     for it in loaded.items {
         if let Payload::Frame { header, image } = it.payload {
-            let pixels = images.take(0, image, &mut || true)?.to_vec();
+            let px = images.take(0, image, &mut || true)?;
+            let pixels = std::sync::Arc::try_unwrap(px).unwrap_or_else(|shared| shared.to_vec());
             let side = if it.topic.name == topics::CAMERA_LEFT {
                 &mut left
             } else {

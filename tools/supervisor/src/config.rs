@@ -351,7 +351,7 @@ fn process(
         None => None,
         Some(c) if c >= 0 && host.cores.contains(&(c as usize)) => Some(c as usize),
         Some(c) => bail!(
-            "{} = {c}: this process may run on cores {:?} only",
+            "{} = {c}: this process may run on cores {:?} only (its CPU affinity)",
             key("core"),
             host.cores
         ),
@@ -487,19 +487,24 @@ fn resolve_binary(base: &Path, name: &str, search_dirs: &[PathBuf]) -> Option<Pa
 }
 
 /// The cores this process may run on: its affinity mask (what `taskset`, a cgroup's
-/// cpuset or a container leaves it), not every online CPU. Empty if it cannot be read.
+/// cpuset or a container leaves it), not every online CPU. Where the mask cannot be
+/// read (more CPUs than a `cpu_set_t` holds), every CPU up to the available count.
 pub fn allowed_cores() -> Vec<usize> {
     // SAFETY: a zeroed cpu_set_t is an empty set for sched_getaffinity to fill; pid 0
     // is the calling thread.
-    unsafe {
+    let mask = unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();
-        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
-            return Vec::new();
-        }
-        (0..libc::CPU_SETSIZE as usize)
-            .filter(|&c| libc::CPU_ISSET(c, &set))
-            .collect()
-    }
+        (libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) == 0).then(
+            || {
+                (0..libc::CPU_SETSIZE as usize)
+                    .filter(|&c| libc::CPU_ISSET(c, &set))
+                    .collect::<Vec<_>>()
+            },
+        )
+    };
+    mask.filter(|m| !m.is_empty()).unwrap_or_else(|| {
+        (0..std::thread::available_parallelism().map_or(1, |n| n.get())).collect()
+    })
 }
 
 #[cfg(test)]

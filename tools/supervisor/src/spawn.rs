@@ -129,8 +129,7 @@ pub(crate) fn spawn(
                 Ok(h) => forwarded.push(h),
                 Err(e) => {
                     // Nobody would read that pipe: the child would block once it fills.
-                    // SAFETY: kill(2) on the group of the child just started.
-                    unsafe { libc::kill(-pid, libc::SIGKILL) };
+                    kill_and_reap(pid);
                     return Err(anyhow::Error::from(e)
                         .context(format!("cannot forward the output of {}", spec.name)));
                 }
@@ -139,7 +138,8 @@ pub(crate) fn spawn(
     }
     drop(done_tx);
     let tx = tx.clone();
-    std::thread::Builder::new()
+    let name = spec.name.clone();
+    let waiter = std::thread::Builder::new()
         .name(format!("wait-{}", spec.name))
         .spawn(move || {
             // wait4() reaps the child, so it never lingers as a zombie that iceoryx2
@@ -159,7 +159,13 @@ pub(crate) fn spawn(
             };
             // Every sender gone: both pipes at their end. A process the child left
             // behind may hold them open: its output is not waited for longer.
-            let _ = done_rx.recv_timeout(FORWARD_GRACE);
+            if let Err(crossbeam_channel::RecvTimeoutError::Timeout) =
+                done_rx.recv_timeout(FORWARD_GRACE)
+            {
+                log(format!(
+                    "{name} exited; a process it started still holds its output, not waited for"
+                ));
+            }
             for h in forwarded {
                 if h.is_finished() {
                     let _ = h.join();
@@ -174,7 +180,12 @@ pub(crate) fn spawn(
                     cpu_s: tv(ru.ru_utime) + tv(ru.ru_stime),
                 });
             }
-        })?;
+        });
+    if let Err(e) = waiter {
+        // Untracked, it would run on beside the instance the restart starts.
+        kill_and_reap(pid);
+        return Err(anyhow::Error::from(e).context(format!("cannot watch {}", spec.name)));
+    }
     p.state = State::Running {
         pid,
         generation,
@@ -184,8 +195,20 @@ pub(crate) fn spawn(
 }
 
 /// How long an exited child's output is waited for: its pipes reach their end at once
-/// unless a process it started holds them.
-const FORWARD_GRACE: Duration = Duration::from_secs(2);
+/// unless a process it started holds them. Shorter than the shortest liveness timeout,
+/// so a child that exited is not judged hung meanwhile.
+const FORWARD_GRACE: Duration = Duration::from_millis(500);
+
+/// A child that cannot be looked after, killed with its group and reaped (a zombie
+/// still counts as alive to iceoryx2 and would hold its ports).
+fn kill_and_reap(pid: i32) {
+    // SAFETY: kill(2) on the group of a child just started (its own group, set before
+    // exec), then waitpid(2) on that child.
+    unsafe {
+        libc::kill(-pid, libc::SIGKILL);
+        libc::waitpid(pid, std::ptr::null_mut(), 0);
+    }
+}
 
 /// Forwards `stream` line by line behind `[name]` until its end; `done` is dropped then.
 pub(crate) fn forward(

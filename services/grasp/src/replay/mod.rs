@@ -425,9 +425,18 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
     } else {
         ImageMode::Stream
     };
+    // Called once per message while preloading: the stop event is looked at ten times
+    // a second, as while indexing (a system call each time).
+    let mut looked = Instant::now();
     let mut go_on = || {
         waiter.beat();
-        !control.stop_requested() && !bus::termination_requested()
+        if looked.elapsed() >= Duration::from_millis(100) {
+            looked = Instant::now();
+            if control.stop_requested() {
+                return false;
+            }
+        }
+        !bus::termination_requested()
     };
     let mut images = Images::open(&a.input, wanted, a.repeat, mode, &mut go_on)?;
     // The clock starts once the reader is ahead.
