@@ -210,19 +210,13 @@ fn eval_runs_a_scene_and_judges_it_on_the_truth() {
     let d = Domain::new("eval");
     let json = d.dir.join("eval.json");
     let base = repo_root().join("config/grasp.toml");
-    let mut run = Run::grasp([
-        std::ffi::OsStr::new("eval"),
-        "--scenes".as_ref(),
-        "1".as_ref(),
-        "--seed".as_ref(),
-        "3".as_ref(),
-        "--base".as_ref(),
-        base.as_os_str(),
-        "--json".as_ref(),
-        json.as_os_str(),
-        "--bus-prefix".as_ref(),
-        d.prefix.as_ref(),
-    ]);
+    let (base, json_arg) = (base.display().to_string(), json.display().to_string());
+    let args = ["eval", "--scenes", "1", "--seed", "3", "--base", &base];
+    let mut run =
+        Run::grasp(
+            args.into_iter()
+                .chain(["--json", &json_arg, "--bus-prefix", &d.prefix]),
+        );
     let status = run.wait(Duration::from_secs(150));
     let out = run.output();
     assert!(status.success(), "{out}");

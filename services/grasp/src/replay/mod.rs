@@ -121,14 +121,13 @@ fn check(a: &ReplayArgs) -> Result<Pacing> {
     })
 }
 
-/// The recording's index, read while beating and watching for a stop: a recording of
-/// gigabytes takes a while, and under the supervisor the replay must not be taken for
-/// stuck starting.
-fn read_index(a: &ReplayArgs, want: &[&'static Topic], control: &bus::Control) -> Result<Loaded> {
+/// For long work before the loop (reading a recording): beats, and says whether to go
+/// on — false once a signal came or the supervisor asked for a stop. Called once per
+/// message; the stop event costs a system call to look at, so ten times a second.
+fn going_on(control: &bus::Control) -> impl FnMut() -> bool + '_ {
     let mut looked = Instant::now();
-    let loaded = load(&a.input, want, &mut || {
+    move || {
         control.beat();
-        // The stop event costs a system call to look at: ten times a second is enough.
         if looked.elapsed() >= Duration::from_millis(100) {
             looked = Instant::now();
             if control.stop_requested() {
@@ -136,7 +135,14 @@ fn read_index(a: &ReplayArgs, want: &[&'static Topic], control: &bus::Control) -
             }
         }
         !bus::termination_requested()
-    })?;
+    }
+}
+
+/// The recording's index, read while beating and watching for a stop: a recording of
+/// gigabytes takes a while, and under the supervisor the replay must not be taken for
+/// stuck starting.
+fn read_index(a: &ReplayArgs, want: &[&'static Topic], control: &bus::Control) -> Result<Loaded> {
+    let loaded = load(&a.input, want, &mut going_on(control))?;
     if loaded.items.is_empty() {
         bail!(
             "{}: none of the selected topics ({}) is in the recording",
@@ -425,19 +431,7 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
     } else {
         ImageMode::Stream
     };
-    // Called once per message while preloading: the stop event is looked at ten times
-    // a second, as while indexing (a system call each time).
-    let mut looked = Instant::now();
-    let mut go_on = || {
-        waiter.beat();
-        if looked.elapsed() >= Duration::from_millis(100) {
-            looked = Instant::now();
-            if control.stop_requested() {
-                return false;
-            }
-        }
-        !bus::termination_requested()
-    };
+    let mut go_on = going_on(&control);
     let mut images = Images::open(&a.input, wanted, a.repeat, mode, &mut go_on)?;
     // The clock starts once the reader is ahead.
     images.prime(&mut go_on)?;
