@@ -47,14 +47,6 @@ use std::path::{Path, PathBuf};
 pub trait Payload: ZeroCopySend + std::fmt::Debug + Copy + 'static {}
 impl<T: ZeroCopySend + std::fmt::Debug + Copy + 'static> Payload for T {}
 
-/// The type name a payload declares (`#[type_name]`), which iceoryx2 matches across
-/// processes and a recording's schema carries.
-pub fn type_name<T: Payload>() -> &'static str {
-    // SAFETY: only reads the name the type declares; the layout promise is the
-    // messages crate's, whose derives checked it.
-    unsafe { <T as ZeroCopySend>::type_name() }
-}
-
 /// An iceoryx2 domain: the config file and prefix every process of a run shares.
 /// Opaque: the supervisor and the tools hand it back to this crate (nodes, clean-up,
 /// introspection) and read only its prefix.

@@ -124,10 +124,6 @@ impl ServoStage {
         })
     }
 
-    pub fn config(&self) -> &Config {
-        &self.cfg
-    }
-
     /// The newest object and hand poses read on one wake-up; true when the frame they
     /// complete warrants a step (one step per frame, on both of its poses; open loop
     /// never looks at the hand, so it steps on the object alone).
