@@ -40,13 +40,13 @@ fn the_closed_loop_converges_where_the_open_loop_misses() {
         f(&closed, "/final_angle_error_deg"),
         f(&closed, "/elapsed_s")
     );
-    assert_eq!(open["outcome"], "reached-open-loop", "{open}");
+    assert_eq!(open["servo_outcome"], "reached-open-loop", "{open}");
     assert!(
         f(&open, "/final_position_error_m") > 0.02,
         "the calibration error should make the open loop miss: {open}"
     );
 
-    assert_eq!(closed["outcome"], "converged", "{closed}");
+    assert_eq!(closed["servo_outcome"], "converged", "{closed}");
     assert!(f(&closed, "/final_position_error_m") <= 0.01, "{closed}");
     assert!(f(&closed, "/final_angle_error_deg") <= 3.0, "{closed}");
     // The last single-frame estimate: 3–5 mm run to run at 1.3 m (5.08 mm seen once);
@@ -84,12 +84,18 @@ fn grasp_in_preparation(tag: &str) -> (Domain, Run) {
     (d, run)
 }
 
+/// The servo converged and, on the simulator's truth, the grasp succeeded.
 fn assert_converged(out: &str) {
-    let line = out
-        .lines()
-        .find(|l| l.starts_with("outcome"))
-        .unwrap_or_else(|| panic!("{out}"));
-    assert!(line.contains("converged"), "{line}\n{out}");
+    let line = |k: &str| {
+        out.lines()
+            .find(|l| l.starts_with(k))
+            .unwrap_or_else(|| panic!("no `{k}` line in:\n{out}"))
+    };
+    assert!(line("servo outcome").contains("converged"), "{out}");
+    assert!(
+        line("success").starts_with("success            yes"),
+        "{out}"
+    );
 }
 
 /// Fault fixture: a tracker killed with SIGKILL in the middle of grasp preparation.
@@ -223,7 +229,7 @@ fn eval_runs_a_scene_and_judges_it_on_the_truth() {
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let r = &v["runs"][0];
-    assert_eq!(r["outcome"], "converged", "{v}\n{out}");
+    assert_eq!(r["servo_outcome"], "converged", "{v}\n{out}");
     assert_eq!(r["success"], true, "{v}");
     // Judged on the truth: the final errors are the simulator's, within the eval's bar.
     assert!(r["final_position_error_m"].as_f64().unwrap() <= 0.01, "{r}");

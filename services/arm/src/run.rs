@@ -1,7 +1,7 @@
 use anyhow::{Result, bail};
-use arm::{ArmConfig, ArmSim, GripperCommand, MoveLimits, MoveStatus, Twist};
+use arm::{ArmConfig, ArmSim, GripperCommand, MoveLimits, MoveStatus, Twist, UnreachableReason};
 use bus::{Bus, EventLoop, Flow, Wake};
-use messages::{ArmMotion, ArmState, SimToolPose, StageTimes, Stamp, topics};
+use messages::{ArmMotion, ArmState, SimToolPose, StageTimes, Stamp, Unreachability, topics};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -73,8 +73,13 @@ fn limits_of(p: &messages::ArmPoseTarget) -> MoveLimits {
 }
 
 /// The arm as it reports itself (through its believed base) at `now_ns`.
-fn state_of(sim: &ArmSim, moving: bool, seq: u64, now_ns: u64) -> ArmState {
+fn state_of(sim: &ArmSim, moving: bool, seq: u64, now_ns: u64, target_seq: u64) -> ArmState {
     let reported = sim.reported_tcp_pose();
+    let unreachable = match sim.move_status() {
+        Some(MoveStatus::Unreachable(UnreachableReason::OutOfReach)) => Unreachability::OutOfReach,
+        Some(MoveStatus::Unreachable(_)) => Unreachability::Stalled,
+        _ => Unreachability::None,
+    };
     let motion = match sim.move_status() {
         Some(MoveStatus::InProgress) if moving => ArmMotion::MovingToTarget,
         Some(MoveStatus::Reached) => ArmMotion::Reached,
@@ -91,6 +96,8 @@ fn state_of(sim: &ArmSim, moving: bool, seq: u64, now_ns: u64) -> ArmState {
         tcp_orientation: quat(&reported.rotation),
         gripper_width: sim.gripper().width,
         motion: motion.code(),
+        unreachable: unreachable.code(),
+        pose_target_seq: target_seq,
         ..ArmState::default()
     };
     st.joints.copy_from_slice(q.as_slice());
@@ -117,6 +124,7 @@ pub fn run(a: &Args, mut sim: ArmSim) -> Result<()> {
     let mut last_cmd_stamp = Stamp::default();
     let mut last_cmd_stages = StageTimes::default();
     let mut moving = false;
+    let mut target_seq = u64::MAX;
     tracing::info!(rate_hz = a.rate_hz, tcp = ?sim.reported_tcp_pose().translation.vector, "arm ready");
     let exit = EventLoop::new()
         .control(&control)
@@ -149,6 +157,7 @@ pub fn run(a: &Args, mut sim: ArmSim) -> Result<()> {
                         {
                             Some(Ok(())) => {
                                 moving = true;
+                                target_seq = p.seq;
                                 tracing::info!(target = ?p.position, "moving to pose target");
                             }
                             Some(Err(e)) => tracing::warn!(error = %e, "pose target refused"),
@@ -188,7 +197,7 @@ pub fn run(a: &Args, mut sim: ArmSim) -> Result<()> {
                         );
                     }
                     let now_ns = bus::monotonic_ns();
-                    let mut st = state_of(&sim, moving, seq, now_ns);
+                    let mut st = state_of(&sim, moving, seq, now_ns, target_seq);
                     st.last_command_stamp = last_cmd_stamp;
                     st.last_command_stages = last_cmd_stages;
                     state_pub.send(st)?;

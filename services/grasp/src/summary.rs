@@ -29,7 +29,8 @@ pub fn add_processes(path: &Path, usage: &[supervisor::ProcessUsage]) {
     }
 }
 
-/// Prints the summary; returns whether the servo converged (or, open loop, arrived).
+/// Prints the summary; returns whether the run succeeded: on the truth when there is
+/// one, else as the servo believes (converged, or open loop arrived).
 /// `temporary` removes the file afterwards (no `--summary` was given).
 pub fn report(path: &Path, temporary: bool) -> Result<bool> {
     // A temporary file exists, empty, before the monitor writes it.
@@ -47,19 +48,41 @@ pub fn report(path: &Path, temporary: bool) -> Result<bool> {
         .flatten();
     println!("== run summary");
     println!(
-        "outcome            {} after {:.1} s",
-        s.outcome.name(),
+        "servo outcome      {} after {:.1} s (what the servo believed)",
+        s.servo_outcome.name(),
         s.elapsed_s
     );
     println!(
-        "final error        {:.1} mm, {:.2} deg (true hand vs true goal)",
+        "success            {}{}",
+        match s.success {
+            Some(true) => "yes (on the simulator's truth)",
+            Some(false) => "NO (on the simulator's truth)",
+            None => "unknown (no ground truth)",
+        },
+        s.failure
+            .as_deref()
+            .map_or(String::new(), |f| format!(": {f}"))
+    );
+    println!(
+        "grasp              {} (the true pose allows: {})",
+        s.grasp_class.as_deref().unwrap_or("none"),
+        if s.true_grasp_classes.is_empty() {
+            "unknown".to_string()
+        } else {
+            s.true_grasp_classes.join(", ")
+        }
+    );
+    println!(
+        "final error        {:.1} mm, {:.2} deg (true hand vs the true grasp)",
         or_nan(s.final_position_error_m) * 1e3,
         or_nan(s.final_angle_error_deg)
     );
     println!(
-        "target estimate    {:.1} mm, {:.2} deg from the truth",
+        "target estimate    {:.1} mm, {:.2} deg from the truth (believed axis std {:.2} deg, constraint {})",
         or_nan(s.target.position_error_m) * 1e3,
-        or_nan(s.target.axis_error_deg)
+        or_nan(s.target.axis_error_deg),
+        or_nan(s.target.axis_std_deg),
+        s.target.axis_constraint.as_deref().unwrap_or("none")
     );
     println!(
         "initial theta      {:.2} deg (eq. 2 at the first grasp-preparation step)",
@@ -80,5 +103,5 @@ pub fn report(path: &Path, temporary: bool) -> Result<bool> {
     } else {
         println!("summary            {}", path.display());
     }
-    Ok(s.outcome.succeeded())
+    Ok(s.success.unwrap_or(s.servo_outcome.succeeded()))
 }

@@ -1,14 +1,15 @@
 use anyhow::{Context, Result};
 use bus::{Bus, EventLoop, Exit, Flow, Wake};
 use messages::summary::{
-    FramesSummary, PoseFlows, RunOutcome, RunSummary, ServoEstimate, TargetSummary, TrackFlow,
-    finite, finite3,
+    FramesSummary, PoseFlows, RunOutcome, RunSummary, SUCCESS_ANGLE_DEG, SUCCESS_POSITION_M,
+    ServoEstimate, TargetSummary, TrackFlow, finite, finite3,
 };
 use messages::{
-    ArmVelocityCommand, EllipseTrack, GroundTruth, HeadState, Pose3d, PoseStatus, ServoOutcome,
-    ServoStatus, TrackStatus, topics,
+    ArmVelocityCommand, AxisConstraint, EllipseTrack, GroundTruth, HeadState, Pose3d, PoseStatus,
+    ServoOutcome, ServoPhase, ServoStatus, TrackStatus, Unreachability, topics,
 };
-use nalgebra::Vector3;
+use nalgebra::{Point3, Unit, Vector3};
+use servo::{AxisPose, GraspClass, GraspRule};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -18,6 +19,9 @@ pub struct Args {
     /// Write the summary (JSON) here.
     #[arg(long)]
     pub summary: PathBuf,
+    /// The servo's config: the true grasp is its grasp rule applied to the true pose.
+    #[arg(long, default_value = "config/servo.toml")]
+    pub servo_config: PathBuf,
     #[arg(long, default_value = "info")]
     pub log: String,
     #[command(flatten)]
@@ -79,34 +83,130 @@ struct Seen {
     last_law: Option<ServoStatus>,
 }
 
+fn v3(a: [f64; 3]) -> Vector3<f64> {
+    Vector3::new(a[0], a[1], a[2])
+}
+
+/// The true hand against the true grasp: the grasp rule applied to the true target,
+/// in the class the servo chose when the true pose allows it (near a class boundary
+/// either grasp is valid), else in the true pose's own class.
+struct Judged {
+    position_error: f64,
+    angle_error: f64,
+    true_classes: Vec<GraspClass>,
+    class_admissible: bool,
+}
+
+fn judge(rule: &GraspRule, t: &GroundTruth, servo_class: Option<GraspClass>) -> Option<Judged> {
+    let axis = Unit::try_new(v3(t.target_axis), 1e-9)?;
+    let target = AxisPose {
+        position: Point3::from(v3(t.target_position)),
+        axis,
+    };
+    let true_classes = rule.admissible(&axis, CLASS_MARGIN);
+    let class_admissible = servo_class.is_some_and(|c| true_classes.contains(&c));
+    let class = match servo_class {
+        Some(c) if class_admissible => c,
+        _ => rule.classify(&axis),
+    };
+    let g = servo::grasp::plan_as(&target, rule, class);
+    Some(Judged {
+        position_error: (v3(t.hand_position) - g.goal.position.coords).norm(),
+        angle_error: angle_deg(&v3(t.hand_axis), &g.goal.axis.into_inner()),
+        true_classes,
+        class_admissible,
+    })
+}
+
+/// Either class is a valid grasp within this of a class boundary (rad).
+const CLASS_MARGIN: f64 = 0.052; // 3 degrees
+
+fn run_outcome(o: ServoOutcome) -> RunOutcome {
+    match o {
+        ServoOutcome::Converged => RunOutcome::Converged,
+        ServoOutcome::Reached => RunOutcome::ReachedOpenLoop,
+        ServoOutcome::Timeout => RunOutcome::Timeout,
+        ServoOutcome::Unreachable => RunOutcome::Unreachable,
+        _ => RunOutcome::Failed,
+    }
+}
+
 impl Seen {
+    /// Whether the run succeeded on the truth, and why not in words.
+    fn verdict(&self, outcome: RunOutcome, j: Option<&Judged>) -> (Option<bool>, Option<String>) {
+        let reason = match (outcome, self.status.map(|s| s.unreachable)) {
+            (RunOutcome::Unreachable, Some(u)) => Some(format!(
+                "unreachable: the arm refused the reach pose ({})",
+                match Unreachability::from_code(u) {
+                    Ok(Unreachability::OutOfReach) => "beyond its reach",
+                    _ => "the move stalled: joint limits or a singularity",
+                }
+            )),
+            (RunOutcome::Timeout, _) => Some(format!(
+                "timeout in {}",
+                self.status
+                    .and_then(|s| ServoPhase::from_code(s.phase).ok())
+                    .map_or("an unknown phase".to_string(), |p| format!("{p:?}"))
+            )),
+            (RunOutcome::Converged | RunOutcome::ReachedOpenLoop, _) => None,
+            (o, _) => Some(format!("the servo ended {}", o.name())),
+        };
+        let Some(j) = j else {
+            return (None, reason);
+        };
+        if let Some(r) = reason {
+            return (Some(false), Some(r));
+        }
+        if !j.class_admissible {
+            return (
+                Some(false),
+                Some("the servo grasped the target as the wrong class".to_string()),
+            );
+        }
+        let ok = j.position_error <= SUCCESS_POSITION_M && j.angle_error <= SUCCESS_ANGLE_DEG;
+        let why = (!ok).then(|| {
+            format!(
+                "converged {:.1} mm and {:.2} deg off the true grasp (bounds {} mm, {} deg)",
+                j.position_error * 1e3,
+                j.angle_error,
+                SUCCESS_POSITION_M * 1e3,
+                SUCCESS_ANGLE_DEG
+            )
+        });
+        (Some(ok), why)
+    }
+
     /// The run summary: the outcome judged on the simulator's ground truth, what the
     /// system believed beside it.
-    fn summary(&self, elapsed_s: f64, track_names: &[&str; 4]) -> RunSummary {
-        let v3 = |a: [f64; 3]| Vector3::new(a[0], a[1], a[2]);
-        let goal = self
+    fn summary(&self, elapsed_s: f64, track_names: &[&str; 4], rule: &GraspRule) -> RunSummary {
+        let servo_class = self
             .status
-            .map(|s| v3(s.goal_offset))
-            .unwrap_or_else(Vector3::zeros);
-        let (pos_err, ang_err) = match &self.truth {
-            Some(t) => (
-                (v3(t.hand_position) - (v3(t.target_position) + goal)).norm(),
-                angle_deg(&v3(t.hand_axis), &v3(t.target_axis)),
-            ),
-            None => (f64::NAN, f64::NAN),
-        };
+            .and_then(|s| GraspClass::from_code(s.grasp_class));
+        let judged = self
+            .truth
+            .as_ref()
+            .and_then(|t| judge(rule, t, servo_class));
+        let servo_outcome = run_outcome(self.outcome.unwrap_or(ServoOutcome::Running));
+        let (success, failure) = self.verdict(servo_outcome, judged.as_ref());
         let est = self.last_valid[0];
         RunSummary {
-            outcome: match self.outcome.unwrap_or(ServoOutcome::Running) {
-                ServoOutcome::Converged => RunOutcome::Converged,
-                ServoOutcome::Reached => RunOutcome::ReachedOpenLoop,
-                ServoOutcome::Timeout => RunOutcome::Timeout,
-                _ => RunOutcome::Failed,
-            },
+            servo_outcome,
+            success,
+            failure,
             elapsed_s,
-            final_position_error_m: finite(pos_err),
-            final_angle_error_deg: finite(ang_err),
-            goal_offset_m: goal.into(),
+            final_position_error_m: judged.as_ref().and_then(|j| finite(j.position_error)),
+            final_angle_error_deg: judged.as_ref().and_then(|j| finite(j.angle_error)),
+            grasp_class: servo_class.map(|c| c.name().to_string()),
+            true_grasp_classes: judged
+                .as_ref()
+                .map(|j| {
+                    j.true_classes
+                        .iter()
+                        .map(|c| c.name().to_string())
+                        .collect()
+                })
+                .unwrap_or_default(),
+            goal_offset_m: self.status.and_then(|s| finite3(s.goal_offset)),
             target: TargetSummary {
                 estimated_position_m: est.map(|p| p.position),
                 estimated_axis: est.map(|p| p.axis),
@@ -120,6 +220,15 @@ impl Seen {
                     (Some(p), Some(t)) => finite(angle_deg(&v3(p.axis), &v3(t.target_axis))),
                     _ => None,
                 },
+                axis_std_deg: est.and_then(|p| finite(p.axis_std_deg)),
+                axis_constraint: est.map(|p| {
+                    match AxisConstraint::from_code(p.axis_constraint) {
+                        Ok(AxisConstraint::Lying) => "lying",
+                        Ok(AxisConstraint::Upright) => "upright",
+                        _ => "none",
+                    }
+                    .to_string()
+                }),
             },
             initial_theta_deg: self.status.and_then(|s| finite(s.initial_theta_deg)),
             initial_u: self.status.and_then(|s| finite3(s.initial_u)),
@@ -156,6 +265,9 @@ impl Seen {
 }
 
 pub fn run(a: &Args) -> Result<()> {
+    let text = std::fs::read_to_string(&a.servo_config)
+        .with_context(|| format!("cannot read the servo config {}", a.servo_config.display()))?;
+    let rule = stages::servo_config::parse(&text, &a.servo_config)?.grasp;
     let bus = Bus::open(&a.bus.options(), "monitor")?;
     let truth_sub = bus.subscriber::<GroundTruth>(topics::GROUND_TRUTH)?;
     let status_sub = bus.subscriber::<ServoStatus>(topics::SERVO_STATUS)?;
@@ -249,7 +361,7 @@ pub fn run(a: &Args) -> Result<()> {
     }
 
     let elapsed_s = (bus::monotonic_ns() - start) as f64 * 1e-9;
-    let summary = seen.summary(elapsed_s, &track_names);
+    let summary = seen.summary(elapsed_s, &track_names, &rule);
     let (pos_err, ang_err) = (
         summary.final_position_error_m.unwrap_or(f64::NAN),
         summary.final_angle_error_deg.unwrap_or(f64::NAN),
@@ -258,6 +370,6 @@ pub fn run(a: &Args) -> Result<()> {
     let text = serde_json::to_string_pretty(&summary)?;
     std::fs::write(&a.summary, &text)
         .with_context(|| format!("cannot write the summary to {}", a.summary.display()))?;
-    tracing::info!(outcome = ?outcome, position_error_mm = format!("{:.1}", pos_err * 1e3), angle_error_deg = format!("{ang_err:.2}"), "summary written to {}", a.summary.display());
+    tracing::info!(outcome = ?outcome, success = ?summary.success, failure = summary.failure.as_deref().unwrap_or(""), position_error_mm = format!("{:.1}", pos_err * 1e3), angle_error_deg = format!("{ang_err:.2}"), "summary written to {}", a.summary.display());
     Ok(())
 }

@@ -36,7 +36,12 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
     let grip_pub = bus.publisher::<GripperCommand>(topics::ARM_GRIPPER)?;
     let status_pub = bus.publisher::<ServoStatus>(topics::SERVO_STATUS)?;
     let control = bus.control()?;
-    tracing::info!(lambda = cfg.servo.gains.lambda, goal_offset = ?cfg.goal_offset.as_slice(), "servo ready");
+    tracing::info!(
+        lambda = cfg.servo.gains.lambda,
+        top_standoff_m = cfg.grasp.top_standoff,
+        side_standoff_m = cfg.grasp.side_standoff,
+        "servo ready"
+    );
     let mut stage = ServoStage::new(
         cfg,
         Options {

@@ -198,6 +198,16 @@ code_enum!(
     /// What the arm is doing.
     ArmMotion, "arm_motion" { Idle = 0, Velocity = 1, MovingToTarget = 2, Reached = 3, Unreachable = 4 }
 );
+code_enum!(
+    /// Why a pose target (or a grasp) cannot be reached: `OutOfReach` beyond the arm's
+    /// reach sphere, `Stalled` the move stopped short (joint limits, a singularity).
+    Unreachability, "unreachability" { None = 0, OutOfReach = 1, Stalled = 2 }
+);
+code_enum!(
+    /// Which constraint fixed a reconstructed axis: none (the two views alone), the
+    /// support plane (an object lying on it), the support normal (standing on it).
+    AxisConstraint, "axis_constraint" { None = 0, Lying = 1, Upright = 2 }
+);
 
 /// User header of every camera frame; the payload is `height * stride` bytes.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
@@ -342,6 +352,15 @@ pub struct Pose3d {
     /// Angle between the planes back-projected from the two image axes (deg): how well
     /// the axis direction is conditioned (small = axis near the epipolar plane).
     pub plane_angle_deg: f64,
+    /// Standard deviation of the axis direction (deg, its worst direction) after the
+    /// fusion over frames; infinite when the axis is not measured.
+    pub axis_std_deg: f64,
+    /// Standard deviation of the position (m, its worst direction).
+    pub position_std_m: f64,
+    /// [`AxisConstraint`] code.
+    pub axis_constraint: u32,
+    /// Frames fused into this estimate.
+    pub fused_frames: u32,
 }
 
 /// Cartesian velocity for the arm: `linear` is the velocity of the tool centre point and
@@ -404,11 +423,15 @@ pub struct ArmState {
     pub gripper_width: f64,
     /// [`ArmMotion`] code.
     pub motion: u32,
-    pub _pad: u32,
+    /// [`Unreachability`] code of the pose target `pose_target_seq` (0 unless
+    /// `motion` is `Unreachable`).
+    pub unreachable: u32,
     /// Stamp and stage record of the last velocity command applied, so the latency
     /// from capture to arm command is visible at the arm.
     pub last_command_stamp: Stamp,
     pub last_command_stages: StageTimes,
+    /// `seq` of the last pose target accepted (`u64::MAX`: none yet).
+    pub pose_target_seq: u64,
 }
 
 /// Position command for the head joints (rad).
@@ -469,7 +492,7 @@ code_enum!(
 code_enum!(
     /// How a servo run ended; `Running` until it has. `Reached`: an open-loop-only run's
     /// move finished (nothing was servoed).
-    ServoOutcome, "servo_outcome" { Running = 0, Converged = 1, Timeout = 2, Failed = 3, Reached = 4 }
+    ServoOutcome, "servo_outcome" { Running = 0, Converged = 1, Timeout = 2, Failed = 3, Reached = 4, Unreachable = 5 }
 );
 
 /// What the servo is doing, published every step (for the monitor and the tools).
@@ -495,6 +518,12 @@ pub struct ServoStatus {
     pub initial_u: [f64; 3],
     /// The hand's goal relative to the target's centre (world frame, m).
     pub goal_offset: [f64; 3],
+    /// The hand's goal axis (the grasp rule's, world frame).
+    pub goal_axis: [f64; 3],
+    /// `servo::GraspClass` code of the grasp being made (0: none yet).
+    pub grasp_class: u32,
+    /// [`Unreachability`] code when the outcome is `Unreachable`.
+    pub unreachable: u32,
     pub dwell: u32,
     /// Watchdog holds since this servo process started that began after the arm had
     /// been driven: zero velocity on lost or stale poses (a paused or restarting stage,

@@ -17,11 +17,14 @@ pub enum RunOutcome {
     /// Open loop only: the arm arrived where it was sent.
     ReachedOpenLoop,
     Timeout,
+    /// The arm refused the grasp's reach pose (see `failure`).
+    Unreachable,
     Failed,
 }
 
 impl RunOutcome {
-    /// The grasp did what it was asked (closed loop converged, or open loop arrived).
+    /// The servo believes it did what it was asked (closed loop converged, or open loop
+    /// arrived). Not the truth: see [`RunSummary::success`].
     pub fn succeeded(self) -> bool {
         matches!(self, RunOutcome::Converged | RunOutcome::ReachedOpenLoop)
     }
@@ -31,20 +34,38 @@ impl RunOutcome {
             RunOutcome::Converged => "converged",
             RunOutcome::ReachedOpenLoop => "reached-open-loop",
             RunOutcome::Timeout => "timeout",
+            RunOutcome::Unreachable => "unreachable",
             RunOutcome::Failed => "failed",
         }
     }
 }
 
+/// A simulated grasp succeeds when the true hand is within these of the true grasp (the
+/// grasp rule applied to the true target pose) and the gripper closed.
+pub const SUCCESS_POSITION_M: f64 = 0.01;
+pub const SUCCESS_ANGLE_DEG: f64 = 3.0;
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunSummary {
-    pub outcome: RunOutcome,
+    /// How the servo said the run ended: what it believed.
+    pub servo_outcome: RunOutcome,
+    /// Judged on the simulator's truth: the servo converged (so the gripper closed) with
+    /// the true hand within [`SUCCESS_POSITION_M`] and [`SUCCESS_ANGLE_DEG`] of the true
+    /// grasp. `None` without ground truth.
+    pub success: Option<bool>,
+    /// Why the run did not succeed, in words (none when it did).
+    pub failure: Option<String>,
     pub elapsed_s: f64,
-    /// True hand centre vs true goal (target centre + goal offset), metres.
+    /// True hand centre vs the true grasp's hand centre, metres.
     pub final_position_error_m: Option<f64>,
-    /// True hand axis vs true target axis, degrees.
+    /// True hand axis vs the true grasp's hand axis, degrees.
     pub final_angle_error_deg: Option<f64>,
-    pub goal_offset_m: [f64; 3],
+    /// The grasp class the servo chose (`upright`, `leaning`, `lying`) and the ones the
+    /// true pose allows.
+    pub grasp_class: Option<String>,
+    pub true_grasp_classes: Vec<String>,
+    /// The servo's last goal relative to its target estimate (m).
+    pub goal_offset_m: Option<[f64; 3]>,
     pub target: TargetSummary,
     /// θ of eq. 2 at the first grasp-preparation step.
     pub initial_theta_deg: Option<f64>,
@@ -70,6 +91,10 @@ pub struct TargetSummary {
     pub true_axis: Option<[f64; 3]>,
     pub position_error_m: Option<f64>,
     pub axis_error_deg: Option<f64>,
+    /// The estimator's own axis uncertainty (deg) and the constraint it used
+    /// (`none`, `lying`, `upright`): what it believed beside the error.
+    pub axis_std_deg: Option<f64>,
+    pub axis_constraint: Option<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -161,11 +186,15 @@ mod tests {
 
     fn summary() -> RunSummary {
         RunSummary {
-            outcome: RunOutcome::ReachedOpenLoop,
+            servo_outcome: RunOutcome::ReachedOpenLoop,
+            success: Some(false),
+            failure: Some("open loop".into()),
             elapsed_s: 6.5,
             final_position_error_m: Some(0.003),
             final_angle_error_deg: None,
-            goal_offset_m: [0.0, 0.0, 0.06],
+            grasp_class: Some("lying".into()),
+            true_grasp_classes: vec!["lying".into()],
+            goal_offset_m: Some([0.0, 0.0, 0.06]),
             target: TargetSummary::default(),
             initial_theta_deg: finite(f64::NAN),
             initial_u: finite3([1.0, f64::NAN, 0.0]),
@@ -197,7 +226,8 @@ mod tests {
     fn a_summary_round_trips_through_json_with_its_layout() {
         let s = summary();
         let v = serde_json::to_value(&s).unwrap();
-        assert_eq!(v["outcome"], "reached-open-loop");
+        assert_eq!(v["servo_outcome"], "reached-open-loop");
+        assert_eq!(v["success"], false);
         assert_eq!(v["latency"]["frames"], 10);
         assert_eq!(v["latency"]["capture_to_arm_command"]["p50_ms"], 0.4);
         assert!(v["initial_theta_deg"].is_null() && v["initial_u"].is_null());

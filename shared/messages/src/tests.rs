@@ -9,16 +9,16 @@ fn sizes_and_alignment_are_pinned() {
     assert_eq!(size_of::<StageTimes>(), 64);
     assert_eq!(size_of::<FrameHeader>(), 96);
     assert_eq!(size_of::<EllipseTrack>(), 328);
-    assert_eq!(size_of::<Pose3d>(), 200);
+    assert_eq!(size_of::<Pose3d>(), 224);
     assert_eq!(size_of::<ArmVelocityCommand>(), 168);
     assert_eq!(size_of::<ArmPoseTarget>(), 96);
     assert_eq!(size_of::<GripperCommand>(), 24);
-    assert_eq!(size_of::<ArmState>(), 264);
+    assert_eq!(size_of::<ArmState>(), 272);
     assert_eq!(size_of::<HeadCommand>(), 72);
     assert_eq!(size_of::<HeadState>(), 120);
     assert_eq!(size_of::<GroundTruth>(), 112);
     assert_eq!(size_of::<SimToolPose>(), 72);
-    assert_eq!(size_of::<ServoStatus>(), 144);
+    assert_eq!(size_of::<ServoStatus>(), 176);
     for a in [
         align_of::<FrameHeader>(),
         align_of::<EllipseTrack>(),

@@ -32,9 +32,11 @@
 //! `atan2(‖u‖, o_t·o_h)`, identical in that range and accurate near π/2). `ω = −λθû`
 //! turns `o_h` toward `o_t` (rotation about `−û` = `o_h × o_t`).
 
+pub mod grasp;
 pub mod law;
 pub mod machine;
 
+pub use grasp::{Grasp, GraspClass, GraspRule, SupportPlane};
 pub use law::{AxisPose, Convergence, PbvsGains, PbvsOutput, Twist, pbvs_law, saturate};
 pub use machine::{
     ApproachRule, Outcome, Phase, SafeOffset, Servo, ServoCommand, ServoConfig, ServoInput,

@@ -23,6 +23,9 @@ pub struct TrackedPose {
     pub stamp_ns: u64,
     /// The tracker reports it lost (pose may be stale or garbage).
     pub lost: bool,
+    /// Standard deviation of the axis direction (rad) as the estimator reports it;
+    /// infinite when the axis is not measured, 0 when it is known (a support normal).
+    pub axis_std: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -32,6 +35,9 @@ pub struct ServoInput {
     pub hand: Option<TrackedPose>,
     /// `world_from_ee` as the arm reports it (kinematics, not vision).
     pub arm_ee: Option<Isometry3<f64>>,
+    /// The direction of the final approach to `target` (the grasp rule's), which the
+    /// reach preparation backs off against; `None`: `SafeOffset::rule` decides.
+    pub approach: Option<Unit<Vector3<f64>>>,
 }
 
 /// How the reach-preparation pose backs off from the target.
@@ -69,6 +75,9 @@ pub struct ServoConfig {
     pub retarget_distance: f64,
     /// … or turned more than this (rad): keeps tracker noise from jittering the arm.
     pub retarget_angle: f64,
+    /// Convergence is not declared while the goal's or the hand's axis is less certain
+    /// than this (rad): an axis the cameras cannot measure is not "aligned".
+    pub max_axis_std: f64,
     /// Refer the velocity command to the arm's reported EE point (`v_ee = v_h + ω ×
     /// (t_ee − t_h)`) instead of the visual hand point, when the arm pose is available.
     pub velocity_at_arm_ee: bool,
@@ -91,6 +100,7 @@ impl Default for ServoConfig {
             hand_axis_in_ee: Vector3::z_axis(),
             retarget_distance: 0.02,
             retarget_angle: 5f64.to_radians(),
+            max_axis_std: 1.5f64.to_radians(),
             velocity_at_arm_ee: true,
         }
     }
@@ -112,6 +122,9 @@ impl ServoConfig {
         }
         if !(self.retarget_distance >= 0.0 && self.retarget_angle >= 0.0) {
             return bad("retarget thresholds");
+        }
+        if !(self.max_axis_std > 0.0) {
+            return bad("max axis std");
         }
         Ok(())
     }
@@ -237,16 +250,22 @@ impl Servo {
     }
 
     /// The open-loop reach-preparation pose for a target (`world_from_ee`).
-    pub fn reach_pose(&self, target: &AxisPose, arm_ee: Option<&Isometry3<f64>>) -> Isometry3<f64> {
+    pub fn reach_pose(
+        &self,
+        target: &AxisPose,
+        arm_ee: Option<&Isometry3<f64>>,
+        given: Option<Unit<Vector3<f64>>>,
+    ) -> Isometry3<f64> {
         let so = &self.config.safe_offset;
         let a = target.axis;
-        let approach = match (so.rule, arm_ee) {
-            (ApproachRule::Fixed(d), _) => d,
-            (ApproachRule::FromEndEffector, Some(ee)) => {
+        let approach = match (given, so.rule, arm_ee) {
+            (Some(d), _, _) => d,
+            (None, ApproachRule::Fixed(d), _) => d,
+            (None, ApproachRule::FromEndEffector, Some(ee)) => {
                 let d = target.position - Point3::from(ee.translation.vector);
                 Unit::try_new(d - a.into_inner() * a.dot(&d), 1e-6).unwrap_or(so.fallback)
             }
-            (ApproachRule::FromEndEffector, None) => so.fallback,
+            (None, ApproachRule::FromEndEffector, None) => so.fallback,
         };
         let position = target.position - approach.into_inner() * so.distance;
         let current = arm_ee.map_or(UnitQuaternion::identity(), |ee| ee.rotation);
@@ -288,6 +307,9 @@ impl Servo {
         let deadline = self.config.pose_deadline_ns;
         let target = freshness(&input.target, now, deadline, true);
         let hand = freshness(&input.hand, now, deadline, false);
+        let measured = |p: &Option<TrackedPose>| p.map_or(f64::INFINITY, |p| p.axis_std);
+        let axes_measured =
+            measured(&input.target).max(measured(&input.hand)) <= self.config.max_axis_std;
         let target = match target {
             Fresh::Yes(t) => t,
             Fresh::No(reason) => {
@@ -308,11 +330,11 @@ impl Servo {
         match hand {
             Some(hand) => {
                 self.phase = Phase::GraspPreparation;
-                self.grasp_preparation(&target, &hand, input.arm_ee.as_ref())
+                self.grasp_preparation(&target, &hand, input.arm_ee.as_ref(), axes_measured)
             }
             None => {
                 self.phase = Phase::ReachPreparation;
-                let pose = self.reach_target(&target, input.arm_ee.as_ref());
+                let pose = self.reach_target(&target, input.arm_ee.as_ref(), input.approach);
                 self.out(ServoCommand::PoseTarget(pose), None)
             }
         }
@@ -322,6 +344,7 @@ impl Servo {
         &mut self,
         target: &AxisPose,
         arm_ee: Option<&Isometry3<f64>>,
+        approach: Option<Unit<Vector3<f64>>>,
     ) -> Isometry3<f64> {
         if let Some((pose, used)) = &self.reach {
             let moved = (target.position - used.position).norm();
@@ -330,7 +353,7 @@ impl Servo {
                 return *pose;
             }
         }
-        let pose = self.reach_pose(target, arm_ee);
+        let pose = self.reach_pose(target, arm_ee, approach);
         self.reach = Some((pose, *target));
         pose
     }
@@ -340,6 +363,7 @@ impl Servo {
         target: &AxisPose,
         hand: &AxisPose,
         arm_ee: Option<&Isometry3<f64>>,
+        axes_measured: bool,
     ) -> StepOutput {
         let law = match pbvs_law(target, hand, &self.config.gains) {
             Ok(l) => l,
@@ -354,7 +378,7 @@ impl Servo {
                 );
             }
         };
-        if law.within(&self.config.convergence) {
+        if law.within(&self.config.convergence) && axes_measured {
             self.dwell += 1;
             if self.dwell >= self.config.convergence.dwell_steps {
                 self.phase = Phase::Grasp;

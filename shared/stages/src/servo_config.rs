@@ -2,16 +2,19 @@
 //! service's own settings. Errors name the file and the key.
 
 use crate::ConfigError;
+use nalgebra::Point3;
 use nalgebra::{Unit, Vector3};
 use serde::Deserialize;
-use servo::{ApproachRule, Convergence, PbvsGains, SafeOffset, ServoConfig};
+use servo::{
+    ApproachRule, Convergence, GraspRule, PbvsGains, SafeOffset, ServoConfig, SupportPlane,
+};
 use std::path::Path;
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct Raw {
     law: RawLaw,
-    goal: RawGoal,
+    grasp: RawGrasp,
     convergence: RawConvergence,
     reach: RawReach,
     watchdog: RawWatchdog,
@@ -23,6 +26,9 @@ struct Raw {
 struct RawHand {
     /// The tracked hand's centre in the arm's tool frame (the scene's [hand] position).
     centre_in_tool_m: [f64; 3],
+    /// The tracked hand's length along its axis and its diameter (m).
+    length_m: f64,
+    diameter_m: f64,
 }
 
 #[derive(Deserialize)]
@@ -35,8 +41,16 @@ struct RawLaw {
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
-struct RawGoal {
-    offset_m: [f64; 3],
+struct RawGrasp {
+    support_point_m: [f64; 3],
+    support_normal: [f64; 3],
+    top_standoff_m: f64,
+    side_standoff_m: f64,
+    clearance_m: f64,
+    upright_within_deg: f64,
+    lying_within_deg: f64,
+    viewer_m: [f64; 3],
+    side_toward_m: [f64; 3],
 }
 
 #[derive(Deserialize)]
@@ -45,6 +59,7 @@ struct RawConvergence {
     position_m: f64,
     angle_deg: f64,
     dwell_steps: u32,
+    max_axis_std_deg: f64,
 }
 
 #[derive(Deserialize)]
@@ -65,8 +80,8 @@ struct RawWatchdog {
 
 pub struct Config {
     pub servo: ServoConfig,
-    /// Where the hand's centre should end up relative to the target's (world frame).
-    pub goal_offset: Vector3<f64>,
+    /// Where the hand goes for a target pose (the monitor judges with the same rule).
+    pub grasp: GraspRule,
     pub command_valid_ns: u64,
     pub hand_in_tool: Vector3<f64>,
 }
@@ -92,17 +107,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
         max_linear: pos("law.max_linear_m_s", raw.law.max_linear_m_s)?,
         max_angular: pos("law.max_angular_deg_s", raw.law.max_angular_deg_s)?.to_radians(),
     };
-    if !raw
-        .goal
-        .offset_m
-        .iter()
-        .all(|v| v.is_finite() && v.abs() < 1.0)
-    {
-        bail!(
-            "{f}: goal.offset_m = {:?}: must be finite, under 1 m",
-            raw.goal.offset_m
-        );
-    }
+    let grasp = grasp_rule(&raw.grasp, &raw.hand, &f.to_string())?;
     let rule = match &raw.reach.approach {
         toml::Value::String(s) if s == "from-end-effector" => ApproachRule::FromEndEffector,
         toml::Value::Array(a) if a.len() == 3 => {
@@ -140,6 +145,11 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
             angle: pos("convergence.angle_deg", raw.convergence.angle_deg)?.to_radians(),
             dwell_steps: raw.convergence.dwell_steps.max(1),
         },
+        max_axis_std: pos(
+            "convergence.max_axis_std_deg",
+            raw.convergence.max_axis_std_deg,
+        )?
+        .to_radians(),
         timeout_ns: (pos("watchdog.timeout_s", w.timeout_s)? * 1e9) as u64,
         ..d
     };
@@ -148,7 +158,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
         .map_err(|e| ConfigError(format!("{f}: {e}")))?;
     Ok(Config {
         servo,
-        goal_offset: Vector3::from(raw.goal.offset_m),
+        grasp,
         command_valid_ns: w.command_valid_ms * 1_000_000,
         hand_in_tool: {
             let h = raw.hand.centre_in_tool_m;
@@ -158,4 +168,59 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
             Vector3::from(h)
         },
     })
+}
+
+/// The `[grasp]` table and the hand's size, validated.
+fn grasp_rule(g: &RawGrasp, h: &RawHand, f: &str) -> Result<GraspRule, ConfigError> {
+    let point = |k: &str, v: [f64; 3]| -> Result<Point3<f64>, ConfigError> {
+        if v.iter().all(|x| x.is_finite() && x.abs() < 100.0) {
+            Ok(Point3::from(v))
+        } else {
+            Err(ConfigError(format!(
+                "{f}: {k} = {v:?}: must be finite, under 100 m"
+            )))
+        }
+    };
+    let length = |k: &str, v: f64, max: f64| -> Result<f64, ConfigError> {
+        if v.is_finite() && v >= 0.0 && v <= max {
+            Ok(v)
+        } else {
+            Err(ConfigError(format!("{f}: {k} = {v}: must be 0..={max}")))
+        }
+    };
+    let angle = |k: &str, v: f64| -> Result<f64, ConfigError> {
+        if v.is_finite() && v > 0.0 && v < 45.0 {
+            Ok(v.to_radians())
+        } else {
+            Err(ConfigError(format!(
+                "{f}: {k} = {v}: must be in (0, 45) degrees"
+            )))
+        }
+    };
+    let normal = Unit::try_new(Vector3::from(g.support_normal), 1e-9)
+        .filter(|_| g.support_normal.iter().all(|x| x.is_finite()))
+        .ok_or_else(|| {
+            ConfigError(format!(
+                "{f}: grasp.support_normal = {:?}: needs a non-zero finite [x, y, z]",
+                g.support_normal
+            ))
+        })?;
+    let rule = GraspRule {
+        support: SupportPlane {
+            point: point("grasp.support_point_m", g.support_point_m)?,
+            normal,
+        },
+        top_standoff: length("grasp.top_standoff_m", g.top_standoff_m, 0.5)?,
+        side_standoff: length("grasp.side_standoff_m", g.side_standoff_m, 0.5)?,
+        clearance: length("grasp.clearance_m", g.clearance_m, 0.2)?,
+        hand_half_length: length("hand.length_m", h.length_m, 1.0)? / 2.0,
+        hand_radius: length("hand.diameter_m", h.diameter_m, 0.5)? / 2.0,
+        upright_within: angle("grasp.upright_within_deg", g.upright_within_deg)?,
+        lying_within: angle("grasp.lying_within_deg", g.lying_within_deg)?,
+        viewer: point("grasp.viewer_m", g.viewer_m)?,
+        side_toward: point("grasp.side_toward_m", g.side_toward_m)?,
+    };
+    rule.validate()
+        .map_err(|e| ConfigError(format!("{f}: [grasp]: {e}")))?;
+    Ok(rule)
 }

@@ -4,9 +4,8 @@ use messages::{ArmState, Pose3d, PoseStatus, ServoPhase};
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, Unit, UnitQuaternion, Vector3};
 use servo::{AxisPose, Phase, TrackedPose};
 
-/// A pose message as the servo uses it: the goal offset is applied to the target, so
-/// the law drives the hand's centre to `t_t + offset`.
-pub fn tracked(p: &Pose3d, offset: &Vector3<f64>) -> Option<TrackedPose> {
+/// A pose message as the servo uses it (the grasp rule turns a target's into the goal).
+pub fn tracked(p: &Pose3d) -> Option<TrackedPose> {
     let axis = Vector3::from(p.axis);
     let valid = p.status == PoseStatus::Valid.code()
         && axis.norm() > 0.5
@@ -16,7 +15,7 @@ pub fn tracked(p: &Pose3d, offset: &Vector3<f64>) -> Option<TrackedPose> {
     }
     Some(TrackedPose {
         pose: AxisPose {
-            position: Point3::from(Vector3::from(p.position) + offset),
+            position: Point3::from(Vector3::from(p.position)),
             axis: if valid {
                 Unit::new_normalize(axis)
             } else {
@@ -25,6 +24,12 @@ pub fn tracked(p: &Pose3d, offset: &Vector3<f64>) -> Option<TrackedPose> {
         },
         stamp_ns: p.stamp.capture_ns,
         lost: !valid,
+        // A pose that does not say (NaN, negative) has an unmeasured axis.
+        axis_std: if p.axis_std_deg >= 0.0 {
+            p.axis_std_deg.to_radians()
+        } else {
+            f64::INFINITY
+        },
     })
 }
 

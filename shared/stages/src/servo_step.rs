@@ -8,12 +8,14 @@ use crate::servo_config::Config;
 use crate::servo_hold::{HoldEvent, Holds};
 use crate::servo_io::{arm_pose, phase_code, tracked};
 use crate::servo_sync::PoseSync;
+use messages::{ArmMotion, Unreachability};
 use messages::{
-    ArmMotion, ArmPoseTarget, ArmState, ArmVelocityCommand, GripperCommand, Pose3d, ServoOutcome,
-    ServoStatus, Stage, StageTimes, Stamp,
+    ArmPoseTarget, ArmState, ArmVelocityCommand, GripperCommand, Pose3d, ServoOutcome, ServoStatus,
+    Stage, StageTimes, Stamp,
 };
 use nalgebra::{Isometry3, Translation3, Vector3};
-use servo::{Outcome, Phase, Servo, ServoCommand, ServoError, ServoInput, StepOutput};
+use servo::grasp::{Grasp, GraspClass, plan_as};
+use servo::{Outcome, Phase, Servo, ServoCommand, ServoError, ServoInput, StepOutput, TrackedPose};
 use std::time::Duration;
 
 /// The watchdog's step rate when no pose arrives (the service's `--watchdog-hz`).
@@ -23,6 +25,10 @@ pub const DEFAULT_WATCHDOG_HZ: f64 = 20.0;
 pub fn watchdog_period(hz: f64) -> Duration {
     Duration::from_secs_f64(1.0 / hz.clamp(1.0, 1000.0))
 }
+
+/// A grasp class once chosen is kept while the estimate stays this close (rad) to its
+/// band, so tracker noise at a boundary does not switch the grasp back and forth.
+const CLASS_HYSTERESIS: f64 = 0.052; // 3 degrees
 
 /// Speed limits of the open-loop reach (m/s, rad/s).
 const REACH_LINEAR_SPEED: f64 = 0.25;
@@ -92,6 +98,12 @@ pub struct ServoStage {
     /// A gripper command is asked for once by the machine: one lost to a transient bus
     /// failure is offered again on every step until it goes out.
     gripper_pending: bool,
+    /// The grasp being made (its class is kept, see `CLASS_HYSTERESIS`).
+    grasp: Option<Grasp>,
+    /// `seq` of the last pose target that went out (`u64::MAX`: none).
+    sent_target_seq: u64,
+    /// The arm refused the reach target as unreachable: the run is over.
+    unreachable: Option<Unreachability>,
 }
 
 impl ServoStage {
@@ -121,6 +133,9 @@ impl ServoStage {
             initial: None,
             announced: None,
             gripper_pending: false,
+            grasp: None,
+            sent_target_seq: u64::MAX,
+            unreachable: None,
         })
     }
 
@@ -154,6 +169,15 @@ impl ServoStage {
     /// warrant a step: it comes at 200 Hz.
     pub fn on_arm(&mut self, s: Option<ArmState>) {
         self.arm = s.or(self.arm);
+        if let Some(a) = self.arm
+            && a.motion == ArmMotion::Unreachable.code()
+            && a.pose_target_seq == self.sent_target_seq
+            && !self.open_loop_only
+        {
+            self.unreachable.get_or_insert(
+                Unreachability::from_code(a.unreachable).unwrap_or(Unreachability::Stalled),
+            );
+        }
         if self
             .arm
             .is_some_and(|s| s.motion == ArmMotion::MovingToTarget.code())
@@ -179,25 +203,41 @@ impl ServoStage {
         self.last_step_ns = now_ns;
         // Only this step's target may be acknowledged.
         self.offered_target = None;
+        let target = self.target.as_ref().and_then(tracked);
+        let grasp = target.filter(|t| !t.lost).map(|t| self.grasp_for(&t));
         let cfg = &self.cfg;
         let input = ServoInput {
             now_ns,
-            target: self
-                .target
-                .as_ref()
-                .and_then(|p| tracked(p, &cfg.goal_offset)),
+            // The machine drives the hand to the grasp rule's goal; the goal's axis is
+            // as uncertain as the target's unless it is the support normal.
+            target: target.map(|t| match &self.grasp {
+                Some(g) => TrackedPose {
+                    pose: g.goal,
+                    axis_std: if g.class == GraspClass::Lying {
+                        0.0
+                    } else {
+                        t.axis_std
+                    },
+                    ..t
+                },
+                None => t,
+            }),
+            approach: grasp.map(|g| g.approach),
             // Open loop: the hand is never "seen", so the servo stays in reach
             // preparation (configured with no safe distance: straight to the goal).
             hand: if self.open_loop_only {
                 None
             } else {
-                self.hand
-                    .as_ref()
-                    .and_then(|p| tracked(p, &Vector3::zeros()))
+                self.hand.as_ref().and_then(tracked)
             },
             arm_ee: self.arm.as_ref().map(arm_pose),
         };
-        let out = self.servo.step(&input);
+        let mut out = self.servo.step(&input);
+        if self.unreachable.is_some() {
+            out.command = ServoCommand::Zero {
+                reason: servo::ZeroReason::NoTarget,
+            };
+        }
         let hold = self.holds.observe(&out.command, now_ns);
         let phase_changed = (self.announced != Some(out.phase)).then_some(out.phase);
         self.announced = Some(out.phase);
@@ -223,6 +263,9 @@ impl ServoStage {
             ..Default::default()
         };
         let mut outcome = ServoOutcome::Running;
+        if self.unreachable.is_some() {
+            outcome = ServoOutcome::Unreachable;
+        }
         if self.open_loop_only
             && self.last_pose_target.is_some()
             && self.seen_moving
@@ -312,7 +355,6 @@ impl ServoStage {
         stamp: Stamp,
         outcome: ServoOutcome,
     ) -> ServoStatus {
-        let cfg = &self.cfg;
         let seq = self.seq;
         if let Some(l) = &out.law
             && self.initial.is_none()
@@ -334,7 +376,17 @@ impl ServoStage {
             u,
             initial_theta_deg: self.initial.map_or(f64::NAN, |i| i.0),
             initial_u: self.initial.map_or([f64::NAN; 3], |i| i.1),
-            goal_offset: cfg.goal_offset.into(),
+            goal_offset: self
+                .grasp
+                .zip(self.target.as_ref())
+                .map_or([f64::NAN; 3], |(g, t)| {
+                    (g.goal.position.coords - Vector3::from(t.position)).into()
+                }),
+            goal_axis: self
+                .grasp
+                .map_or([f64::NAN; 3], |g| g.goal.axis.into_inner().into()),
+            grasp_class: self.grasp.map_or(0, |g| g.class.code()),
+            unreachable: self.unreachable.map_or(0, |u| u.code()),
             dwell: out.dwell,
             holds: u32::try_from(self.holds.faults()).unwrap_or(u32::MAX),
         }
@@ -346,7 +398,28 @@ impl ServoStage {
         if let Some(p) = self.offered_target.take() {
             self.last_pose_target = Some(p);
             self.seen_moving = false;
+            // The step that offered it has already counted itself.
+            self.sent_target_seq = self.seq.saturating_sub(1);
         }
+    }
+
+    /// The grasp for this step's target: the class chosen before is kept while the
+    /// estimate stays admissible for it.
+    fn grasp_for(&mut self, t: &TrackedPose) -> Grasp {
+        let rule = &self.cfg.grasp;
+        let class = match self.grasp {
+            Some(g)
+                if rule
+                    .admissible(&t.pose.axis, CLASS_HYSTERESIS)
+                    .contains(&g.class) =>
+            {
+                g.class
+            }
+            _ => rule.classify(&t.pose.axis),
+        };
+        let g = plan_as(&t.pose, rule, class);
+        self.grasp = Some(g);
+        g
     }
 
     /// The gripper command went out.

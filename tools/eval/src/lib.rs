@@ -9,7 +9,7 @@
 //! convergence and the TRUE hand is within 1 cm and 3° of the TRUE goal.
 
 use anyhow::{Context, Result, bail};
-use messages::summary::{RunOutcome, RunSummary};
+use messages::summary::RunSummary;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use toml::Value;
@@ -368,15 +368,12 @@ pub fn run(a: &EvalArgs) -> Result<bool> {
         let nan = |x: Option<f64>| x.unwrap_or(f64::NAN);
         let outcome = s
             .as_ref()
-            .map_or("no-summary", |s| s.outcome.name())
+            .map_or("no-summary", |s| s.servo_outcome.name())
             .to_string();
         let pe = nan(s.as_ref().and_then(|s| s.final_position_error_m));
         let ae = nan(s.as_ref().and_then(|s| s.final_angle_error_deg));
-        let success = s
-            .as_ref()
-            .is_some_and(|s| s.outcome == RunOutcome::Converged)
-            && pe <= 0.01
-            && ae <= 3.0;
+        let success =
+            s.as_ref().is_some_and(|s| s.success == Some(true)) && pe <= 0.01 && ae <= 3.0;
         eprintln!(
             "[eval] scene {i:>3}: {outcome:<10} {:>6.1} mm {:>5.2} deg  (yaw {:>5.1}, base error {:.1} cm / {:.1} deg) {}",
             pe * 1e3,

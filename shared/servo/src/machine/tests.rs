@@ -8,6 +8,7 @@ fn tracked(p: AxisPose, stamp_ns: u64) -> Option<TrackedPose> {
         pose: p,
         stamp_ns,
         lost: false,
+        axis_std: 0.0,
     })
 }
 
@@ -24,6 +25,7 @@ fn input(now: u64, target: Option<TrackedPose>, hand: Option<TrackedPose>) -> Se
         target,
         hand,
         arm_ee: None,
+        approach: None,
     }
 }
 
@@ -43,6 +45,7 @@ fn acquire_waits_for_a_target() {
         pose: target,
         stamp_ns: 0,
         lost: true,
+        axis_std: 0.0,
     });
     let o = s.step(&input(10 * MS, lost, None));
     assert_eq!(
@@ -116,7 +119,7 @@ fn reach_preparation_pose_backs_off_and_aligns() {
         ..ServoConfig::default()
     };
     let Ok(s2) = Servo::new(cfg) else { panic!() };
-    let p = s2.reach_pose(&target, None);
+    let p = s2.reach_pose(&target, None, None);
     assert!(
         (p.translation.vector - (target.position.coords + Vector3::new(0.0, 0.0, 0.2))).norm()
             < 1e-12
@@ -147,6 +150,7 @@ fn two_phase_run_with_watchdog() {
                 pose: hand,
                 stamp_ns: now,
                 lost: true,
+                axis_std: 0.0,
             })
         } else if (310..330).contains(&k) {
             tracked(hand, now - (k - 300) as u64 * dt)
