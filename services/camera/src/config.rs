@@ -46,8 +46,11 @@ pub enum Source {
 }
 
 pub enum Initial {
+    /// Simulator convenience: both cameras on the scene's true target.
     FixateTarget,
     Joints([f64; 4]),
+    /// A home pose given as the workspace point both cameras look at.
+    Fixate(nalgebra::Point3<f64>),
 }
 
 pub struct CameraConfig {
@@ -101,7 +104,32 @@ pub fn parse(text: &str, path: &Path) -> Result<CameraConfig> {
             }
             Initial::Joints(j)
         }
-        v => bail!("{f}: motion.initial = {v}: expected \"fixate-target\" or 4 angles in degrees"),
+        toml::Value::Table(t) if t.len() == 1 && t.contains_key("fixate_m") => {
+            let p: Vec<f64> = t["fixate_m"]
+                .as_array()
+                .map(|a| {
+                    a.iter()
+                        .filter_map(|x| x.as_float().or_else(|| x.as_integer().map(|i| i as f64)))
+                        .collect()
+                })
+                .unwrap_or_default();
+            if p.len() != 3 || !p.iter().all(|x| x.is_finite()) {
+                bail!(
+                    "{f}: motion.initial.fixate_m = {}: expected [x, y, z] in metres",
+                    t["fixate_m"]
+                );
+            }
+            let p = nalgebra::Point3::new(p[0], p[1], p[2]);
+            if head.fixate(&p, &[0.0; 4]).map_or(true, |s| s.clamped) {
+                bail!(
+                    "{f}: motion.initial.fixate_m = {p:?}: the head cannot look there within its joint limits"
+                );
+            }
+            Initial::Fixate(p)
+        }
+        v => bail!(
+            "{f}: motion.initial = {v}: expected \"fixate-target\", {{ fixate_m = [x, y, z] }} or 4 angles in degrees"
+        ),
     };
     let source = match raw.source.as_str() {
         "sim" => {

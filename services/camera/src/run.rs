@@ -208,6 +208,12 @@ fn head_state(seq: u64, capture_ns: u64, joints: &[f64; 4], moving: bool) -> Hea
 fn initial_joints(cfg: &CameraConfig) -> Result<[f64; 4]> {
     Ok(match (&cfg.initial, &cfg.source) {
         (Initial::Joints(j), _) => *j,
+        (Initial::Fixate(p), _) => {
+            let sol = cfg.head.fixate(p, &[0.0; 4])?;
+            let mut j = [0.0; 4];
+            j.copy_from_slice(&sol.joints.as_slice()[..4]);
+            j
+        }
         (Initial::FixateTarget, Source::Sim { scene }) => {
             let t = scene
                 .target_truth()

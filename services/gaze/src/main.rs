@@ -9,5 +9,6 @@ fn main() -> anyhow::Result<()> {
     let args = run::Args::parse();
     let _trace = bus::cli::init_service(&args.log, &args.bus);
     let head = run::load_head(&args.head_config)?;
-    run::run(&args, head)
+    let search = run::load_search(&args.config)?;
+    run::run(&args, head, search)
 }

@@ -4,6 +4,7 @@ use geometry::head::PtuHeadConfig;
 use geometry::{CameraId, HeadModel};
 use messages::{HeadCommand, HeadState, MAX_HEAD_JOINTS, Pose3d, PoseStatus, topics};
 use nalgebra::{Point3, Vector3};
+use stages::gaze_search::{Search, SearchConfig};
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Parser, Debug)]
@@ -12,6 +13,9 @@ pub struct Args {
     /// Any TOML file with the head's calibrated [head] table (the reconstructor's).
     #[arg(long, default_value = "config/reconstructor.toml")]
     pub head_config: PathBuf,
+    /// The search for a target out of view ([search]).
+    #[arg(long, default_value = "config/gaze.toml")]
+    pub config: PathBuf,
     /// Re-aim only when the fixation point is this far off the optical axes (deg).
     #[arg(long, default_value_t = 3.0)]
     pub deadband_deg: f64,
@@ -66,7 +70,34 @@ fn fresh(p: &Option<Pose3d>, now: u64, deadline_ns: u64) -> Option<Point3<f64>> 
     .map(|p| Point3::from(Vector3::from(p.position)))
 }
 
-pub fn run(a: &Args, head: HeadModel) -> Result<()> {
+pub fn load_search(path: &Path) -> Result<SearchConfig> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read the gaze config {}", path.display()))?;
+    Ok(SearchConfig::parse(&text, path)?)
+}
+
+/// A head command fixating `point` from the state `st`.
+fn fixate_command(
+    head: &HeadModel,
+    st: &HeadState,
+    point: &Point3<f64>,
+    seq: u64,
+    now: u64,
+) -> Result<HeadCommand> {
+    let joints = &st.joints[..(st.joint_count as usize).min(MAX_HEAD_JOINTS)];
+    let sol = head.fixate(point, joints)?;
+    let mut c = HeadCommand {
+        seq,
+        time_ns: now,
+        joint_count: st.joint_count,
+        ..HeadCommand::default()
+    };
+    let n = (st.joint_count as usize).min(MAX_HEAD_JOINTS);
+    c.joints[..n].copy_from_slice(&sol.joints.as_slice()[..n]);
+    Ok(c)
+}
+
+pub fn run(a: &Args, head: HeadModel, search: SearchConfig) -> Result<()> {
     let bus = Bus::open(&a.bus.options(), "gaze")?;
     let obj = bus.subscriber::<Pose3d>(topics::POSE_OBJECT)?;
     let hand = bus.subscriber::<Pose3d>(topics::POSE_HAND)?;
@@ -78,12 +109,14 @@ pub fn run(a: &Args, head: HeadModel) -> Result<()> {
     let mut last_cmd_ns = 0u64;
     let mut seq = 0u64;
     let deadline = a.pose_deadline_ms * 1_000_000;
+    let mut search = Search::new(search, bus::monotonic_ns());
     tracing::info!(deadband_deg = a.deadband_deg, "gaze ready");
     let exit = EventLoop::new()
         .control(&control)
         .input(obj.listener(), None)
         .input(hand.listener(), None)
         .input(state.listener(), None)
+        .tick(std::time::Duration::from_millis(100))
         .run(|w| -> Result<Flow> {
             let _span = tracing::trace_span!("gaze", wake = ?w).entered();
             match w {
@@ -93,14 +126,30 @@ pub fn run(a: &Args, head: HeadModel) -> Result<()> {
                     s = state.latest()?.or(s);
                     return Ok(Flow::Continue);
                 }
+                Wake::Tick => {}
                 _ => return Ok(Flow::Continue),
             }
             let now = bus::monotonic_ns();
-            let Some(st) = s else { return Ok(Flow::Continue) };
+            let Some(st) = s else {
+                return Ok(Flow::Continue);
+            };
+            let Some(target) = fresh(&o, now, deadline) else {
+                // Not in view (of both cameras): scan the table.
+                if let Some(p) = search.next(now) {
+                    cmd.send(fixate_command(&head, &st, &p, seq, now)?)?;
+                    tracing::info!(point = ?p.coords.as_slice(), "target not in view: searching");
+                    last_cmd_ns = now;
+                    seq += 1;
+                }
+                return Ok(Flow::Continue);
+            };
+            if search.searching() {
+                tracing::info!("target found");
+            }
+            search.seen(now);
             if st.moving != 0 || now.saturating_sub(last_cmd_ns) < a.min_interval_ms * 1_000_000 {
                 return Ok(Flow::Continue);
             }
-            let Some(target) = fresh(&o, now, deadline) else { return Ok(Flow::Continue) };
             // Both in view: look between them; the target alone otherwise.
             let point = match fresh(&h, now, deadline) {
                 Some(hp) => Point3::from((target.coords + hp.coords) * 0.5),
@@ -110,12 +159,8 @@ pub fn run(a: &Args, head: HeadModel) -> Result<()> {
             if off_axis(&head, joints, &point)? < a.deadband_deg.to_radians() {
                 return Ok(Flow::Continue);
             }
-            let sol = head.fixate(&point, joints)?;
-            let mut c = HeadCommand { seq, time_ns: now, joint_count: st.joint_count, ..HeadCommand::default() };
-            let n = (st.joint_count as usize).min(MAX_HEAD_JOINTS);
-            c.joints[..n].copy_from_slice(&sol.joints.as_slice()[..n]);
-            cmd.send(c)?;
-            tracing::debug!(point = ?point.coords.as_slice(), clamped = sol.clamped, "re-aiming the head");
+            cmd.send(fixate_command(&head, &st, &point, seq, now)?)?;
+            tracing::debug!(point = ?point.coords.as_slice(), "re-aiming the head");
             last_cmd_ns = now;
             seq += 1;
             Ok(Flow::Continue)

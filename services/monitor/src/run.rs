@@ -71,6 +71,8 @@ fn angle_deg(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
 struct Seen {
     truth: Option<GroundTruth>,
     status: Option<ServoStatus>,
+    /// The servo's phase on its last step before it ended.
+    last_running_phase: Option<ServoPhase>,
     last_valid: [Option<Pose3d>; 2],
     pose_flow: [Flowmeter; 2],
     track_flow: [Flowmeter; 4],
@@ -144,8 +146,7 @@ impl Seen {
             )),
             (RunOutcome::Timeout, _) => Some(format!(
                 "timeout in {}",
-                self.status
-                    .and_then(|s| ServoPhase::from_code(s.phase).ok())
+                self.last_running_phase
                     .map_or("an unknown phase".to_string(), |p| format!("{p:?}"))
             )),
             (RunOutcome::Converged | RunOutcome::ReachedOpenLoop, _) => None,
@@ -310,6 +311,9 @@ pub fn run(a: &Args) -> Result<()> {
             Wake::Input(1) => {
                 while let Some(s) = status_sub.receive()? {
                     seen.status = Some(s);
+                    if s.outcome == ServoOutcome::Running.code() {
+                        seen.last_running_phase = ServoPhase::from_code(s.phase).ok();
+                    }
                     if s.theta_deg.is_finite() {
                         seen.last_law = Some(s);
                     }

@@ -12,6 +12,7 @@
 //! integers); poses named `a_from_b`; metres and radians.
 
 pub mod axis;
+pub mod axis_fusion;
 pub mod camera;
 pub mod head;
 pub mod line_axis;

@@ -36,7 +36,9 @@ pub struct LineAxis {
     pub residual_px: f64,
 }
 
-fn plane_normal(view: &crate::CameraView, o: &LineObservation) -> Option<Vector3<f64>> {
+/// The unit normal of the plane through `view`'s centre that projects to the image
+/// line `o` (world frame).
+pub fn plane_normal(view: &crate::CameraView, o: &LineObservation) -> Option<Vector3<f64>> {
     let d = o.direction;
     // NaN too: a direction that is not a number fixes no plane.
     if d.norm().is_nan() || d.norm() <= 1e-9 {

@@ -9,6 +9,7 @@
 //! boundary. What it is not: no bus, no clock, no file reads (a tracker model's
 //! reference image is read by the caller's loader), no logging.
 
+pub mod gaze_search;
 pub mod reconstruct;
 pub mod servo_config;
 pub mod servo_hold;

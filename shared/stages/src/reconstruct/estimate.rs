@@ -8,7 +8,8 @@
 //! triangulated centroid-based endpoints, which are biased for bodies whose ends look
 //! different from the two cameras, and the pose says so through `plane_angle`.
 
-use geometry::line_axis::{LineObservation, reconstruct_line_axis};
+use geometry::axis_fusion::PlaneObservation;
+use geometry::line_axis::{LineObservation, plane_normal, reconstruct_line_axis};
 use geometry::{AxisConfig, EllipseObservation, GeometryError, StereoViews, reconstruct_axis};
 use messages::EllipseTrack;
 use nalgebra::{Point2, Point3, Unit, Vector2, Vector3};
@@ -23,6 +24,21 @@ pub struct Estimate {
     pub from_planes: bool,
     pub residual_px: f64,
     pub pairing_margin_px: f64,
+    /// Each view's back-projected axis plane with its uncertainty (for the fusion).
+    pub planes: [Option<PlaneObservation>; 2],
+}
+
+/// The angular uncertainty (rad) of a blob's axis line: `base` for a thin blob, growing
+/// as the blob rounds (its axis is undefined for a disc): `base / (1 − minor/major)`.
+pub fn line_std(t: &EllipseTrack, base: f64) -> f64 {
+    let (a, b) = (
+        t.size[0].abs().max(t.size[1].abs()),
+        t.size[0].abs().min(t.size[1].abs()),
+    );
+    if !(a > 0.0) {
+        return f64::INFINITY;
+    }
+    base / (1.0 - b / a).max(0.02)
 }
 
 /// Below this plane angle the endpoint estimate is used for the axis.
@@ -33,6 +49,7 @@ pub fn estimate(
     l: &EllipseTrack,
     r: &EllipseTrack,
     sign_reference: &Vector3<f64>,
+    line_std_base: f64,
 ) -> Result<Estimate, GeometryError> {
     let line = |t: &EllipseTrack| LineObservation {
         centroid: Point2::new(t.centroid[0], t.centroid[1]),
@@ -63,7 +80,14 @@ pub fn estimate(
     } else {
         ep.as_ref().map_err(|e| e.clone())?.axis
     };
+    let plane = |v: &geometry::CameraView, t: &EllipseTrack| {
+        plane_normal(v, &line(t)).map(|n| PlaneObservation {
+            normal: Unit::new_normalize(n),
+            std: line_std(t, line_std_base),
+        })
+    };
     Ok(Estimate {
+        planes: [plane(&views.left, l), plane(&views.right, r)],
         position: la.position,
         axis,
         plane_angle: la.plane_angle,

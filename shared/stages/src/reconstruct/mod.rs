@@ -9,10 +9,11 @@ pub use stage::ReconstructStage;
 
 use crate::ConfigError;
 use estimate::estimate;
+use geometry::axis_fusion::{AxisFilter, Constraint, FusionConfig, PlaneObservation, SupportPrior};
 use geometry::head::PtuHeadConfig;
 use geometry::{HeadModel, StereoViews};
-use messages::{EllipseTrack, Pose3d, PoseStatus, TargetId, TrackStatus};
-use nalgebra::Vector3;
+use messages::{AxisConstraint, EllipseTrack, Pose3d, PoseStatus, TargetId, TrackStatus};
+use nalgebra::{Point3, Unit, Vector3};
 use pairing::{Paired, Pairer};
 use serde::Deserialize;
 use std::path::Path;
@@ -22,6 +23,28 @@ use std::path::Path;
 struct Raw {
     head: PtuHeadConfig,
     pairing: RawPairing,
+    support: RawSupport,
+    fusion: RawFusion,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSupport {
+    point_m: [f64; 3],
+    normal: [f64; 3],
+    flatness_std_deg: f64,
+    lying_max_height_m: f64,
+    upright_snap_deg: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFusion {
+    object_time_constant_ms: u64,
+    hand_time_constant_ms: u64,
+    line_angle_std_deg: f64,
+    gate_chi2: f64,
+    reset_chi2: f64,
 }
 
 #[derive(Deserialize)]
@@ -34,6 +57,12 @@ pub struct Config {
     pub head: HeadModel,
     /// A side still missing this long after the other arrived is reported missing.
     pub timeout_ns: u64,
+    /// The surface the object rests on (the hand rests on nothing).
+    pub support: SupportPrior,
+    /// The object's and the hand's axis fusion.
+    pub fusion: [FusionConfig; 2],
+    /// A thin blob's axis line uncertainty (rad), see `estimate::line_std`.
+    pub line_std: f64,
 }
 
 impl Config {
@@ -50,11 +79,88 @@ impl Config {
                 raw.pairing.timeout_ms
             )));
         }
+        let (support, fusion, line_std) = fusion_config(&raw.support, &raw.fusion, &f.to_string())?;
         Ok(Config {
             head,
             timeout_ns: raw.pairing.timeout_ms * 1_000_000,
+            support,
+            fusion,
+            line_std,
         })
     }
+}
+
+/// `[support]` and `[fusion]`, validated.
+fn fusion_config(
+    s: &RawSupport,
+    f: &RawFusion,
+    file: &str,
+) -> Result<(SupportPrior, [FusionConfig; 2], f64), ConfigError> {
+    let bad = |k: &str, v: String, m: &str| ConfigError(format!("{file}: {k} = {v}: {m}"));
+    let normal = Unit::try_new(Vector3::from(s.normal), 1e-9)
+        .filter(|_| s.normal.iter().all(|x| x.is_finite()))
+        .ok_or_else(|| {
+            bad(
+                "support.normal",
+                format!("{:?}", s.normal),
+                "needs a non-zero finite [x, y, z]",
+            )
+        })?;
+    if !s.point_m.iter().all(|x| x.is_finite()) {
+        return Err(bad(
+            "support.point_m",
+            format!("{:?}", s.point_m),
+            "must be finite",
+        ));
+    }
+    let angle = |k: &str, v: f64, max: f64| {
+        if v.is_finite() && v > 0.0 && v <= max {
+            Ok(v.to_radians())
+        } else {
+            Err(bad(
+                k,
+                v.to_string(),
+                &format!("must be in (0, {max}] degrees"),
+            ))
+        }
+    };
+    let positive = |k: &str, v: f64| {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(bad(k, v.to_string(), "must be a positive number"))
+        }
+    };
+    let support = SupportPrior {
+        point: Point3::from(s.point_m),
+        normal,
+        std: angle("support.flatness_std_deg", s.flatness_std_deg, 10.0)?,
+        lying_max_height: positive("support.lying_max_height_m", s.lying_max_height_m)?,
+        upright_snap: angle("support.upright_snap_deg", s.upright_snap_deg, 10.0)?,
+    };
+    let tc = |k: &str, ms: u64| {
+        if ms <= 60_000 {
+            Ok(ms * 1_000_000)
+        } else {
+            Err(bad(k, ms.to_string(), "must be 0..=60000"))
+        }
+    };
+    let fc = |t: u64| FusionConfig {
+        time_constant_ns: t,
+        gate_chi2: f.gate_chi2,
+        reset_chi2: f.reset_chi2,
+    };
+    positive("fusion.gate_chi2", f.gate_chi2)?;
+    positive("fusion.reset_chi2", f.reset_chi2)?;
+    let fusion = [
+        fc(tc(
+            "fusion.object_time_constant_ms",
+            f.object_time_constant_ms,
+        )?),
+        fc(tc("fusion.hand_time_constant_ms", f.hand_time_constant_ms)?),
+    ];
+    let line = angle("fusion.line_angle_std_deg", f.line_angle_std_deg, 10.0)?;
+    Ok((support, fusion, line))
 }
 
 /// One target's reconstruction state: the pairer and the previous axis, which orients
@@ -63,6 +169,7 @@ pub struct Target {
     pub id: TargetId,
     pub pairer: Pairer,
     last_axis: Option<Vector3<f64>>,
+    filter: AxisFilter,
 }
 
 impl Target {
@@ -71,6 +178,7 @@ impl Target {
             id,
             pairer: Pairer::default(),
             last_axis: None,
+            filter: AxisFilter::new(),
         }
     }
 
@@ -94,19 +202,63 @@ impl Target {
             return pose;
         };
         let reference = self.last_axis.unwrap_or_else(Vector3::z);
-        match estimate(&views, &l, &r, &reference) {
+        match estimate(&views, &l, &r, &reference, cfg.line_std) {
             Ok(e) => {
-                self.last_axis = Some(e.axis.into_inner());
+                let (axis, std, constraint, frames) =
+                    self.fuse(cfg, &e, l.stamp.capture_ns, &reference);
+                self.last_axis = Some(axis.into_inner());
                 pose.status = PoseStatus::Valid.code();
                 pose.position = e.position.coords.into();
-                pose.axis = e.axis.into_inner().into();
+                pose.axis = axis.into_inner().into();
                 pose.residual_px = e.residual_px;
                 pose.pairing_margin_px = e.pairing_margin_px;
                 pose.plane_angle_deg = e.plane_angle.to_degrees();
+                pose.axis_std_deg = std.to_degrees();
+                pose.position_std_m = position_std(&views, &e.position);
+                pose.axis_constraint = constraint.code();
+                pose.fused_frames = frames;
             }
             Err(_) => pose.status = PoseStatus::IllConditioned.code(),
         }
         pose
+    }
+
+    /// The frame's planes into the target's fusion: the published axis, its std (rad),
+    /// the constraint that fixed it and the frames fused. Unconstrained and
+    /// ill-conditioned, the per-frame endpoint axis is published (it is the better
+    /// guess), with the fusion's honest std.
+    fn fuse(
+        &mut self,
+        cfg: &Config,
+        e: &estimate::Estimate,
+        now_ns: u64,
+        reference: &Vector3<f64>,
+    ) -> (Unit<Vector3<f64>>, f64, AxisConstraint, u32) {
+        let planes: Vec<PlaneObservation> = e.planes.iter().flatten().copied().collect();
+        let object = self.id == TargetId::Object;
+        let support = object.then_some(&cfg.support);
+        let k = usize::from(!object);
+        let Some(f) = self.filter.update(
+            now_ns,
+            &planes,
+            &e.position,
+            support,
+            &cfg.fusion[k],
+            reference,
+        ) else {
+            return (e.axis, f64::INFINITY, AxisConstraint::None, 0);
+        };
+        let constraint = match f.constraint {
+            Constraint::None => AxisConstraint::None,
+            Constraint::Lying => AxisConstraint::Lying,
+            Constraint::Upright => AxisConstraint::Upright,
+        };
+        let axis = if f.constraint == Constraint::None && !e.from_planes {
+            e.axis
+        } else {
+            f.axis
+        };
+        (axis, f.std, constraint, f.frames.round() as u32)
     }
 }
 
@@ -117,5 +269,51 @@ fn status_only(id: TargetId, t: &EllipseTrack, status: PoseStatus) -> Pose3d {
         target: id.code(),
         status: status.code(),
         ..Pose3d::default()
+    }
+}
+
+/// Standard deviation (m) of a triangulated point along the worst (depth) direction for
+/// half a pixel of disparity noise: `z² σ_d / (f b)`.
+fn position_std(views: &StereoViews, p: &Point3<f64>) -> f64 {
+    let (cl, cr) = (views.left.centre(), views.right.centre());
+    let baseline = (cl - cr).norm();
+    let z = (p - nalgebra::center(&cl, &cr)).norm();
+    let f = views.left.intrinsics.fx;
+    if baseline > 0.0 && f > 0.0 {
+        z * z * 0.5 / (f * baseline)
+    } else {
+        f64::INFINITY
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod config_tests {
+    use super::*;
+
+    /// The servo's grasp rule and the reconstructor's prior describe one table.
+    #[test]
+    fn the_shipped_configs_agree_on_the_support_plane() {
+        let r = Config::parse(
+            include_str!("../../../../config/reconstructor.toml"),
+            Path::new("config/reconstructor.toml"),
+        )
+        .unwrap();
+        let s = crate::servo_config::parse(
+            include_str!("../../../../config/servo.toml"),
+            Path::new("config/servo.toml"),
+        )
+        .unwrap();
+        let g = s.grasp.support;
+        assert!((g.normal.into_inner() - r.support.normal.into_inner()).norm() < 1e-12);
+        assert!(g.normal.dot(&(g.point - r.support.point)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_bad_support_is_refused_naming_the_key() {
+        let text = include_str!("../../../../config/reconstructor.toml")
+            .replace("normal = [0.0, 0.0, 1.0]", "normal = [0.0, 0.0, 0.0]");
+        let e = Config::parse(&text, Path::new("r.toml")).err().unwrap();
+        assert!(e.0.contains("r.toml: support.normal"), "{}", e.0);
     }
 }
