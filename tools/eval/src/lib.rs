@@ -1,12 +1,18 @@
 //! `grasp eval`: N randomized scenes, each a full multi-process closed-loop run under
-//! the supervisor, with success rate and error distributions.
+//! the supervisor, judged on the simulator's ground truth, reported per class.
 //!
-//! Per scene, from `--seed` and the scene index: the target's position on the table,
-//! yaw, length, thickness and colour (within the orange family the object tracker is
-//! configured for), the head's starting pan/tilt (a few degrees off the target), and
-//! the arm's believed base (0–3 cm and 0–5° from the true one). Everything else is the
-//! default run (`config/grasp.toml`). A scene succeeds when the servo reports
-//! convergence and the TRUE hand is within 1 cm and 3° of the TRUE goal.
+//! The scenes (`sample.rs`) come from the whole space of everyday poses by default —
+//! standing, leaning, lying at any yaw, cylinders and boxes, anywhere in the arm's
+//! reach, a distractor near the target, the head starting at its home pose — with the
+//! arm's believed base 0–3 cm and 0–5° off. A scene succeeds when the run summary says
+//! `success` (the servo converged and the TRUE hand is within 1 cm and 3° of the
+//! grasp rule applied to the TRUE pose); what the servo believed is reported beside it.
+
+mod report;
+mod sample;
+
+use sample::SceneParams;
+pub use sample::{Class, Space};
 
 use anyhow::{Context, Result, bail};
 use messages::summary::RunSummary;
@@ -34,32 +40,27 @@ pub struct EvalArgs {
     /// iceoryx2 prefix for the runs (each scene runs after the previous has ended).
     #[arg(long, default_value = "sgeval_")]
     bus_prefix: String,
+    /// Where the scenes are drawn from.
+    #[arg(long, value_enum, default_value_t = Space::Whole)]
+    space: Space,
+    /// Only scenes of this class (whole space).
+    #[arg(long, value_enum)]
+    class: Option<Class>,
 }
 
 #[derive(Debug, Serialize)]
-struct SceneParams {
-    index: u32,
-    target_position_m: [f64; 3],
-    target_yaw_deg: f64,
-    target_length_m: f64,
-    target_diameter_m: f64,
-    target_color: [i64; 3],
-    head_offset_deg: [f64; 4],
-    base_error_m: [f64; 3],
-    base_error_yaw_deg: f64,
-}
-
-#[derive(Debug, Serialize)]
-struct SceneResult {
-    params: SceneParams,
-    outcome: String,
-    success: bool,
-    elapsed_s: f64,
-    final_position_error_m: f64,
-    final_angle_error_deg: f64,
-    target_position_error_m: f64,
-    target_axis_error_deg: f64,
-    initial_theta_deg: f64,
+pub(crate) struct SceneResult {
+    pub(crate) params: SceneParams,
+    pub(crate) servo_outcome: String,
+    pub(crate) success: bool,
+    pub(crate) failure: Option<String>,
+    pub(crate) grasp_class: Option<String>,
+    pub(crate) elapsed_s: f64,
+    pub(crate) final_position_error_m: f64,
+    pub(crate) final_angle_error_deg: f64,
+    pub(crate) target_position_error_m: f64,
+    pub(crate) target_axis_error_deg: f64,
+    pub(crate) initial_theta_deg: f64,
 }
 
 fn read_toml(p: &Path) -> Result<Value> {
@@ -80,6 +81,10 @@ fn table<'a>(v: &'a mut Value, key: &str, file: &str) -> Result<&'a mut toml::Ta
 
 fn arr(xs: &[f64]) -> Value {
     Value::Array(xs.iter().map(|x| Value::Float(*x)).collect())
+}
+
+fn color(c: &[i64; 3]) -> Value {
+    Value::Array(c.iter().map(|x| Value::Integer(*x)).collect())
 }
 
 /// Writes one scene's configs into `dir` and returns its run config.
@@ -117,23 +122,29 @@ fn scene_file(cfg_dir: &Path, dir: &Path, p: &SceneParams) -> Result<PathBuf> {
         .find(|o| o.get("role").and_then(|r| r.as_str()) == Some("target"))
         .and_then(|o| o.as_table_mut())
         .context("default scene: no target object")?;
-    target.insert(
-        "size".into(),
-        arr(&[p.target_diameter_m, p.target_diameter_m, p.target_length_m]),
-    );
-    target.insert("position".into(), arr(&p.target_position_m));
-    target.insert("rpy_deg".into(), arr(&[0.0, 90.0, p.target_yaw_deg]));
-    target.insert(
-        "color".into(),
-        Value::Array(p.target_color.iter().map(|c| Value::Integer(*c)).collect()),
-    );
+    target.insert("shape".into(), Value::String(p.shape.to_string()));
+    target.insert("size".into(), arr(&p.size_m));
+    target.insert("position".into(), arr(&p.position_m));
+    target.insert("rpy_deg".into(), arr(&p.rpy_deg));
+    target.insert("color".into(), color(&p.color));
+    if let Some(d) = &p.distractor {
+        let mut t = toml::Table::new();
+        t.insert("name".into(), Value::String("near-distractor".into()));
+        t.insert("role".into(), Value::String("distractor".into()));
+        t.insert("shape".into(), Value::String("ellipsoid".into()));
+        t.insert("size".into(), arr(&[0.05, 0.05, 0.05]));
+        t.insert("position".into(), arr(&d.position_m));
+        t.insert("color".into(), color(&d.color));
+        objects.push(Value::Table(t));
+    }
     let scene_path = dir.join("scene.toml");
     write_toml(&scene_path, &scene)?;
 
     Ok(scene_path)
 }
 
-/// The camera: this scene, and a head start a few degrees off the target.
+/// The camera: this scene; the head at the camera config's home pose, or (the
+/// lying-across preset) a few degrees off the TRUE target.
 fn camera_file(cfg_dir: &Path, dir: &Path, p: &SceneParams, scene_path: &Path) -> Result<PathBuf> {
     let cam_src = cfg_dir.join("camera.toml");
     let mut cam = read_toml(&cam_src)?;
@@ -141,23 +152,24 @@ fn camera_file(cfg_dir: &Path, dir: &Path, p: &SceneParams, scene_path: &Path) -
         "scene".into(),
         Value::String(scene_path.display().to_string()),
     );
+    let Some(offsets) = p.head_offset_deg else {
+        let cam_path = dir.join("camera.toml");
+        write_toml(&cam_path, &cam)?;
+        return Ok(cam_path);
+    };
     let head_cfg: geometry::head::PtuHeadConfig = cam
         .get("head")
         .cloned()
         .context("camera.toml: no [head]")?
         .try_into()?;
     let head = head_cfg.build()?;
-    let centre = nalgebra::Point3::new(
-        p.target_position_m[0],
-        p.target_position_m[1],
-        p.target_position_m[2],
-    );
+    let centre = nalgebra::Point3::from(p.position_m);
     let fix = head.fixate(&centre, &[0.0; 4])?;
     let initial: Vec<f64> = fix
         .joints
         .as_slice()
         .iter()
-        .zip(p.head_offset_deg)
+        .zip(offsets)
         .map(|(j, o)| j.to_degrees() + o)
         .collect();
     table(&mut cam, "motion", "camera.toml")?.insert("initial".into(), arr(&initial));
@@ -260,65 +272,63 @@ fn run_file(base: &Path, dir: &Path, prefix: &str, f: &Files<'_>) -> Result<Path
     Ok(run_path)
 }
 
-fn params(seed: u64, index: u32) -> SceneParams {
-    // The scenes' own generator: the same seed gives the same scenes.
-    let mut r = scene::SplitMix64::new(
-        seed.wrapping_mul(0x9E37_79B9)
-            .wrapping_add(u64::from(index) * 7919 + 1),
-    );
-    // Table region in the arm's reach and both cameras' view; yaw away from the
-    // baseline direction by at least 50 deg (an axis near the epipolar plane is not
-    // measurable by stereo: see ARCHITECTURE.md / the scene file).
-    let yaw = if r.uniform(0.0, 1.0) < 0.5 {
-        r.uniform(50.0, 90.0)
-    } else {
-        r.uniform(90.0, 130.0)
-    };
-    let length = r.uniform(0.10, 0.18);
-    let diameter = r.uniform(0.028, 0.045);
-    // Orange family (hue 22–27 deg), varied brightness.
-    let v = r.uniform(0.8, 1.0);
-    let g = r.uniform(95.0, 120.0);
-    let color = [
-        (255.0 * v).round() as i64,
-        (g * v).round() as i64,
-        (10.0 * v).round() as i64,
+/// One scene's run: its configs written, `grasp run` under the supervisor, its
+/// summary read (none: the run wrote none, why is in its run.log).
+fn run_scene(
+    a: &EvalArgs,
+    base: &Path,
+    root: &Path,
+    exe: &Path,
+    p: &SceneParams,
+) -> Result<Option<RunSummary>> {
+    let i = p.index;
+    let dir = root.join(format!("scene-{i:03}"));
+    std::fs::create_dir_all(&dir)?;
+    let run_cfg = prepare(base, &dir, p, &a.bus_prefix)?;
+    let summary = dir.join("summary.json");
+    let args = [
+        "run".to_string(),
+        run_cfg.display().to_string(),
+        "--summary".to_string(),
+        summary.display().to_string(),
     ];
-    let err_dir = r.uniform(0.0, std::f64::consts::TAU);
-    let err_mag = r.uniform(0.0, 0.03);
-    SceneParams {
-        index,
-        target_position_m: [
-            r.uniform(-0.15, 0.05),
-            r.uniform(1.22, 1.38),
-            -0.35 + diameter / 2.0,
-        ],
-        target_yaw_deg: yaw,
-        target_length_m: length,
-        target_diameter_m: diameter,
-        target_color: color,
-        head_offset_deg: [
-            r.uniform(-4.0, 4.0),
-            r.uniform(-3.0, 3.0),
-            r.uniform(-4.0, 4.0),
-            r.uniform(-3.0, 3.0),
-        ],
-        base_error_m: [
-            err_mag * err_dir.cos(),
-            err_mag * err_dir.sin(),
-            r.uniform(-0.01, 0.01),
-        ],
-        base_error_yaw_deg: r.uniform(-5.0, 5.0),
-    }
+    let out = supervisor::spawn_helper(exe, &args, None, true)
+        .context("cannot start grasp run")?
+        .wait_with_output()
+        .context("grasp run")?;
+    std::fs::write(dir.join("run.log"), [out.stdout, out.stderr].concat())?;
+    Ok(match std::fs::read_to_string(&summary) {
+        Ok(t) => match serde_json::from_str(&t) {
+            Ok(s) => Some(s),
+            Err(e) => {
+                eprintln!("[eval] scene {i}: {}: {e}", summary.display());
+                None
+            }
+        },
+        Err(_) => None,
+    })
 }
 
-fn percentile(v: &[f64], q: f64) -> f64 {
-    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
-    if s.is_empty() {
-        return f64::NAN;
+fn result_of(p: SceneParams, s: Option<RunSummary>) -> SceneResult {
+    let nan = |x: Option<f64>| x.unwrap_or(f64::NAN);
+    SceneResult {
+        servo_outcome: s
+            .as_ref()
+            .map_or("no-summary", |s| s.servo_outcome.name())
+            .to_string(),
+        success: s.as_ref().is_some_and(|s| s.success == Some(true)),
+        failure: s
+            .as_ref()
+            .map_or(Some("no run summary".to_string()), |s| s.failure.clone()),
+        grasp_class: s.as_ref().and_then(|s| s.grasp_class.clone()),
+        elapsed_s: nan(s.as_ref().map(|s| s.elapsed_s)),
+        final_position_error_m: nan(s.as_ref().and_then(|s| s.final_position_error_m)),
+        final_angle_error_deg: nan(s.as_ref().and_then(|s| s.final_angle_error_deg)),
+        target_position_error_m: nan(s.as_ref().and_then(|s| s.target.position_error_m)),
+        target_axis_error_deg: nan(s.as_ref().and_then(|s| s.target.axis_error_deg)),
+        initial_theta_deg: nan(s.as_ref().and_then(|s| s.initial_theta_deg)),
+        params: p,
     }
-    s.sort_by(|a, b| a.total_cmp(b));
-    s[((s.len() - 1) as f64 * q).round() as usize]
 }
 
 pub fn run(a: &EvalArgs) -> Result<bool> {
@@ -337,111 +347,34 @@ pub fn run(a: &EvalArgs) -> Result<bool> {
     let exe = std::env::current_exe()?;
     let mut results = Vec::new();
     for i in 0..a.scenes {
-        let p = params(a.seed, i);
-        let dir = root.join(format!("scene-{i:03}"));
-        std::fs::create_dir_all(&dir)?;
-        let run_cfg = prepare(&base, &dir, &p, &a.bus_prefix)?;
-        let summary = dir.join("summary.json");
-        let args = [
-            "run".to_string(),
-            run_cfg.display().to_string(),
-            "--summary".to_string(),
-            summary.display().to_string(),
-        ];
-        let out = supervisor::spawn_helper(&exe, &args, None, true)
-            .context("cannot start grasp run")?
-            .wait_with_output()
-            .context("grasp run")?;
-        std::fs::write(dir.join("run.log"), [out.stdout, out.stderr].concat())?;
-        // A run that wrote no summary (or one that does not read) failed; why is in
-        // its run.log, and said here.
-        let s: Option<RunSummary> = match std::fs::read_to_string(&summary) {
-            Ok(t) => match serde_json::from_str(&t) {
-                Ok(s) => Some(s),
-                Err(e) => {
-                    eprintln!("[eval] scene {i}: {}: {e}", summary.display());
-                    None
-                }
-            },
-            Err(_) => None,
-        };
-        let nan = |x: Option<f64>| x.unwrap_or(f64::NAN);
-        let outcome = s
-            .as_ref()
-            .map_or("no-summary", |s| s.servo_outcome.name())
-            .to_string();
-        let pe = nan(s.as_ref().and_then(|s| s.final_position_error_m));
-        let ae = nan(s.as_ref().and_then(|s| s.final_angle_error_deg));
-        let success =
-            s.as_ref().is_some_and(|s| s.success == Some(true)) && pe <= 0.01 && ae <= 3.0;
+        let p = sample::params(a.space, a.seed, i, a.class);
+        let s = run_scene(a, &base, &root, &exe, &p)?;
+        let r = result_of(p, s);
         eprintln!(
-            "[eval] scene {i:>3}: {outcome:<10} {:>6.1} mm {:>5.2} deg  (yaw {:>5.1}, base error {:.1} cm / {:.1} deg) {}",
-            pe * 1e3,
-            ae,
-            p.target_yaw_deg,
-            (p.base_error_m[0].powi(2) + p.base_error_m[1].powi(2) + p.base_error_m[2].powi(2))
-                .sqrt()
-                * 100.0,
-            p.base_error_yaw_deg,
-            if success { "ok" } else { "FAIL" }
+            "[eval] scene {i:>3}: {:<20} {:<10} {:>6.1} mm {:>5.2} deg  target axis {:>5.2} deg  {}{}",
+            r.params.class.name(),
+            r.servo_outcome,
+            r.final_position_error_m * 1e3,
+            r.final_angle_error_deg,
+            r.target_axis_error_deg,
+            if r.success { "ok" } else { "FAIL" },
+            r.failure
+                .as_deref()
+                .map_or(String::new(), |f| format!(" ({f})")),
         );
-        results.push(SceneResult {
-            params: p,
-            outcome,
-            success,
-            elapsed_s: nan(s.as_ref().map(|s| s.elapsed_s)),
-            final_position_error_m: pe,
-            final_angle_error_deg: ae,
-            target_position_error_m: nan(s.as_ref().and_then(|s| s.target.position_error_m)),
-            target_axis_error_deg: nan(s.as_ref().and_then(|s| s.target.axis_error_deg)),
-            initial_theta_deg: nan(s.as_ref().and_then(|s| s.initial_theta_deg)),
-        });
+        results.push(r);
     }
-    let n = results.len() as f64;
-    let ok = results.iter().filter(|r| r.success).count();
-    let col = |g: fn(&SceneResult) -> f64| results.iter().map(g).collect::<Vec<_>>();
-    let dist = |v: Vec<f64>| serde_json::json!({ "p50": percentile(&v, 0.5), "p90": percentile(&v, 0.9), "max": percentile(&v, 1.0) });
-    let pe = col(|r| r.final_position_error_m * 1e3);
-    let ae = col(|r| r.final_angle_error_deg);
-    let te = col(|r| r.target_position_error_m * 1e3);
-    let ta = col(|r| r.target_axis_error_deg);
-    let el = col(|r| r.elapsed_s);
-    println!(
-        "scenes {}, succeeded {ok} ({:.1} %), seed {}",
-        results.len(),
-        100.0 * ok as f64 / n,
-        a.seed
-    );
-    println!("{:<34} {:>8} {:>8} {:>8}", "", "p50", "p90", "max");
-    for (name, v) in [
-        ("final hand position error (mm)", &pe),
-        ("final hand angle error (deg)", &ae),
-        ("target position error (mm)", &te),
-        ("target axis error (deg)", &ta),
-        ("time to converge (s)", &el),
-    ] {
-        println!(
-            "{name:<34} {:>8.2} {:>8.2} {:>8.2}",
-            percentile(v, 0.5),
-            percentile(v, 0.9),
-            percentile(v, 1.0)
-        );
-    }
+    let report = report::Report::new(&results);
+    report.print(a.seed, a.space);
     if let Some(path) = &a.json {
-        let report = serde_json::json!({
-            "scenes": results.len(),
-            "succeeded": ok,
-            "success_rate": ok as f64 / n,
+        let v = serde_json::json!({
             "seed": a.seed,
-            "final_position_error_mm": dist(pe),
-            "final_angle_error_deg": dist(ae),
-            "target_position_error_mm": dist(te),
-            "target_axis_error_deg": dist(ta),
-            "elapsed_s": dist(el),
+            "space": a.space,
+            "summary": report.json(),
             "runs": results,
         });
-        std::fs::write(path, serde_json::to_string_pretty(&report)?)
+        std::fs::write(path, serde_json::to_string_pretty(&v)?)
             .with_context(|| format!("cannot write {}", path.display()))?;
     }
-    Ok(ok as f64 / n >= 0.95)
+    Ok(report.meets_goal())
 }
