@@ -239,3 +239,135 @@ fn eval_runs_a_scene_and_judges_it_on_the_truth() {
         "{r}"
     );
 }
+
+/// One scene of `grasp eval` in `class` (whole space: head at home, distractor near,
+/// believed base off), judged on the truth; returns the scene's result.
+fn eval_one(tag: &str, class: &str, seed: &str) -> serde_json::Value {
+    let d = Domain::new(tag);
+    let json = d.dir.join("eval.json");
+    let base = repo_root().join("config/grasp.toml").display().to_string();
+    let json_arg = json.display().to_string();
+    let args = [
+        "eval",
+        "--scenes",
+        "1",
+        "--seed",
+        seed,
+        "--class",
+        class,
+        "--base",
+        &base,
+        "--json",
+        &json_arg,
+        "--bus-prefix",
+        &d.prefix,
+    ];
+    let mut run = Run::grasp(args);
+    let status = run.wait(Duration::from_secs(150));
+    let out = run.output();
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let r = v["runs"][0].clone();
+    assert_eq!(r["params"]["class"], class, "{r}");
+    assert_eq!(r["success"], true, "{r}\n{out}");
+    assert!(status.success(), "{out}");
+    assert!(r["final_position_error_m"].as_f64().unwrap() <= 0.01, "{r}");
+    assert!(r["final_angle_error_deg"].as_f64().unwrap() <= 3.0, "{r}");
+    r
+}
+
+#[test]
+fn an_upright_cylinder_is_grasped_from_the_side() {
+    let r = eval_one("upr", "upright", "3");
+    assert_eq!(r["grasp_class"], "upright", "{r}");
+}
+
+#[test]
+fn a_box_is_grasped() {
+    eval_one("box", "box", "3");
+}
+
+#[test]
+fn a_cylinder_lying_along_the_baseline_is_grasped_from_above() {
+    let r = eval_one("lyb", "lying-near-baseline", "4");
+    assert_eq!(r["grasp_class"], "lying", "{r}");
+}
+
+/// The default run with its camera (and, given, its scene) changed: the camera's home
+/// pose and the target's position.
+fn variant_run(d: &Domain, initial: &str, target_at: Option<&str>) -> std::path::PathBuf {
+    let root = repo_root();
+    let mut scene_path = root.join("config/scenes/default.toml");
+    if let Some(at) = target_at {
+        let text = std::fs::read_to_string(&scene_path).unwrap();
+        let from = "position = [-0.05, 1.30, -0.3325]";
+        assert!(text.contains(from), "the default scene's target moved");
+        scene_path = d.dir.join("scene.toml");
+        std::fs::write(&scene_path, text.replace(from, &format!("position = {at}"))).unwrap();
+    }
+    let cam = std::fs::read_to_string(root.join("config/camera.toml")).unwrap();
+    let home = "initial = { fixate_m = [0.05, 1.35, -0.35] }";
+    assert!(cam.contains(home), "the camera's home moved");
+    let cam = cam.replace(home, initial).replace(
+        "scene = \"scenes/default.toml\"",
+        &format!("scene = {:?}", scene_path.display().to_string()),
+    );
+    let cam_path = d.dir.join("camera.toml");
+    std::fs::write(&cam_path, cam).unwrap();
+    let cam_arg = format!("\"{}\"", cam_path.display());
+    d.repo_run_config("grasp.toml", |t| {
+        t.replace(
+            &format!("\"{}/config/camera.toml\"", root.display()),
+            &cam_arg,
+        )
+    })
+}
+
+/// The head starts looking far to the left of the table: the target is in neither
+/// image. Gaze scans the table, both trackers acquire, and the grasp succeeds.
+#[test]
+fn a_target_out_of_view_at_start_is_found_by_the_head_and_grasped() {
+    let d = Domain::new("oov");
+    let cfg = variant_run(&d, "initial = { fixate_m = [-1.2, 0.9, -0.35] }", None);
+    let out = grasp_run_ok(
+        &[cfg.to_str().unwrap()],
+        "out-of-view grasp",
+        Duration::from_secs(120),
+    );
+    assert!(out.contains("target not in view: searching"), "{out}");
+    assert!(out.contains("target found"), "{out}");
+    assert_converged(&out);
+}
+
+/// A target in view but a metre from the arm's base: the arm refuses the reach pose
+/// and the run ends at once with that reason, never `success`.
+#[test]
+fn an_unreachable_target_ends_the_run_with_a_named_reason() {
+    let d = Domain::new("unr");
+    let cfg = variant_run(
+        &d,
+        "initial = { fixate_m = [-0.6, 1.2, -0.35] }",
+        Some("[-0.75, 1.15, -0.3325]"),
+    );
+    let summary = d.dir.join("run.json");
+    let mut run = Run::grasp([
+        "run",
+        cfg.to_str().unwrap(),
+        "--summary",
+        summary.to_str().unwrap(),
+    ]);
+    let status = run.wait(Duration::from_secs(90));
+    let out = run.output();
+    assert!(
+        !status.success(),
+        "an unreachable grasp is not a success:\n{out}"
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    assert_eq!(v["servo_outcome"], "unreachable", "{v}\n{out}");
+    assert_eq!(v["success"], false, "{v}");
+    assert!(
+        v["failure"].as_str().unwrap().starts_with("unreachable: "),
+        "{v}"
+    );
+}

@@ -102,6 +102,7 @@ fn perceive(
         &to_message(&last[0].unwrap()),
         &to_message(&last[1].unwrap()),
         &Vector3::z(),
+        0.4f64.to_radians(),
     )
     .unwrap()
 }

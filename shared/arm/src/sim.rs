@@ -139,6 +139,10 @@ enum Mode {
 /// Lever arm that makes rotation errors comparable with translation errors in the stall test.
 const STALL_RADIUS_M: f64 = 0.1;
 
+/// The pre-move check's horizon and step (s).
+const DRY_RUN_S: f64 = 20.0;
+const DRY_RUN_STEP_S: f64 = 0.02;
+
 /// The simulated arm. Joint positions `q` are physical; the TRUE model turns them into the
 /// hand's real pose (what the renderer draws), the BELIEVED model is the controller's view:
 /// it interprets every Cartesian command and produces every reported pose.
@@ -288,7 +292,30 @@ impl ArmSim {
             best_error: f64::INFINITY,
             best_time: self.time,
         };
+        // Checked before moving: the same move run on a copy (the believed model, the
+        // same solver), so a target the arm would stall short of (joint limits, the edge
+        // of the workspace) is refused at once rather than after the stall time.
+        if status == MoveStatus::InProgress
+            && let Some(MoveStatus::Unreachable(r)) = self.dry_run()
+            && let Mode::Move { status, .. } = &mut self.mode
+        {
+            *status = MoveStatus::Unreachable(r);
+        }
         Ok(())
+    }
+
+    /// How the current move would end (at most `DRY_RUN_S` of simulated time).
+    fn dry_run(&self) -> Option<MoveStatus> {
+        let mut dry = self.clone();
+        let dt = DRY_RUN_STEP_S;
+        for _ in 0..(DRY_RUN_S / dt) as usize {
+            dry.step(dt).ok()?;
+            match dry.move_status() {
+                Some(MoveStatus::InProgress) => {}
+                s => return s,
+            }
+        }
+        None
     }
 
     /// Stop immediately (zero velocity from the next step on).
