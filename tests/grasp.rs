@@ -5,18 +5,22 @@
 use std::time::Duration;
 use stereograsp_tests::*;
 
-fn run_with_summary(d: &Domain, name: &str) -> serde_json::Value {
+/// `grasp run NAME` to its end; its exit says whether the grasp succeeded on the truth
+/// (`expect_success`: the open loop is expected to miss).
+fn run_with_summary(d: &Domain, name: &str, expect_success: bool) -> serde_json::Value {
     let summary = d.dir.join(format!("{name}.json"));
     let cfg = d.repo_run_config(name, |t| t);
-    let log = grasp_run_ok(
-        &[
-            cfg.to_str().unwrap(),
-            "--summary",
-            summary.to_str().unwrap(),
-        ],
-        name,
-        Duration::from_secs(150),
-    );
+    let mut run = Run::grasp([
+        "run",
+        cfg.to_str().unwrap(),
+        "--summary",
+        summary.to_str().unwrap(),
+    ]);
+    let status = run
+        .finish(Duration::from_secs(150))
+        .unwrap_or_else(|e| panic!("{name}: grasp {e}; output:\n{}", run.output()));
+    let log = run.output();
+    assert_eq!(status.success(), expect_success, "{name}:\n{log}");
     let text = std::fs::read_to_string(&summary).unwrap_or_else(|_| panic!("no summary:\n{log}"));
     serde_json::from_str(&text).unwrap()
 }
@@ -25,8 +29,8 @@ fn run_with_summary(d: &Domain, name: &str) -> serde_json::Value {
 fn the_closed_loop_converges_where_the_open_loop_misses() {
     let d = Domain::new("grasp");
     // One after the other: each run is eleven processes on this machine's cores.
-    let open = run_with_summary(&d, "grasp-open-loop.toml");
-    let closed = run_with_summary(&d, "grasp.toml");
+    let open = run_with_summary(&d, "grasp-open-loop.toml", false);
+    let closed = run_with_summary(&d, "grasp.toml", true);
     let f = |v: &serde_json::Value, p: &str| {
         v.pointer(p)
             .and_then(|x| x.as_f64())
