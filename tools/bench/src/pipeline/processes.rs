@@ -107,7 +107,12 @@ fn processes(a: &PipelineArgs, rate: f64, dir: &Path, out: &Path) -> Result<Vec<
                 restart_never: true,
                 ..p("camera", "sg-camera", with_quiet(args), Some(0))
             });
-            let args = vec!["--head-config".to_string(), c("reconstructor.toml")];
+            let args = vec![
+                "--head-config".to_string(),
+                c("reconstructor.toml"),
+                "--config".to_string(),
+                c("gaze.toml"),
+            ];
             procs.push(p("gaze", "sg-gaze", with_quiet(args), Some(1)));
             // The simulator draws the hand where the arm really is.
             let args = vec![
