@@ -51,8 +51,9 @@ pub const MAX_GAIN: f64 = 4.0;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FusionConfig {
-    /// Forgetting time constant (ns); 0 = no fusion (each frame alone: a moving hand).
-    pub time_constant_ns: u64,
+    /// Forgetting time constant in frames (sequence numbers, not clock time, so a
+    /// replay reconstructs exactly as the run did); 0 = each frame alone.
+    pub memory_frames: u64,
     /// χ² (1 dof) below which a constrained fit is accepted.
     pub gate_chi2: f64,
     /// χ² of a new frame against the fused axis above which the fusion restarts.
@@ -81,7 +82,7 @@ pub struct FusedAxis {
 pub struct AxisFilter {
     info: Matrix3<f64>,
     frames: f64,
-    last_ns: Option<u64>,
+    last_seq: Option<u64>,
 }
 
 /// Smallest eigenpair and the gap to the next: (vector, λ₁, λ₂ − λ₁).
@@ -131,11 +132,11 @@ impl AxisFilter {
         *self = AxisFilter::default();
     }
 
-    /// Adds one frame's planes at `now_ns`, with the object's centre `centre` (for the
+    /// Adds the planes of frame `seq`, with the object's centre `centre` (for the
     /// support test) and returns the fused axis; `None` when nothing is measured yet.
     pub fn update(
         &mut self,
-        now_ns: u64,
+        seq: u64,
         planes: &[PlaneObservation],
         centre: &Point3<f64>,
         support: Option<&SupportPrior>,
@@ -146,9 +147,11 @@ impl AxisFilter {
         for p in planes.iter().filter(|p| p.std > 0.0 && p.std.is_finite()) {
             add(&mut frame, &p.normal, 1.0 / (p.std * p.std));
         }
-        let decay = match (self.last_ns, cfg.time_constant_ns) {
+        // A source that numbers again from below (a restarted camera) starts afresh.
+        let decay = match (self.last_seq, cfg.memory_frames) {
             (_, 0) | (None, _) => 0.0,
-            (Some(t), tau) => (-(now_ns.saturating_sub(t) as f64) / tau as f64).exp(),
+            (Some(last), _) if seq <= last => 0.0,
+            (Some(last), tau) => (-((seq - last) as f64) / tau as f64).exp(),
         };
         // A frame that contradicts the fused axis restarts the fusion.
         if decay > 0.0 && self.frames > 0.0 {
@@ -160,7 +163,7 @@ impl AxisFilter {
         }
         self.info = self.info * decay + frame;
         self.frames = self.frames * decay + 1.0;
-        self.last_ns = Some(now_ns);
+        self.last_seq = Some(seq);
         let m = self.info;
         if !m.iter().all(|x| x.is_finite()) || m.norm() == 0.0 {
             self.reset();
@@ -242,7 +245,7 @@ mod tests {
     }
 
     const CFG: FusionConfig = FusionConfig {
-        time_constant_ns: 500_000_000,
+        memory_frames: 15,
         gate_chi2: 9.0,
         reset_chi2: 25.0,
     };
@@ -266,7 +269,7 @@ mod tests {
             let noise = if k % 2 == 0 { 0.2f64 } else { -0.2 }.to_radians();
             let planes = cams().map(|c| plane_through(c, centre, truth, noise));
             out = f.update(
-                k * 33_000_000,
+                k,
                 &planes,
                 &centre,
                 Some(&support()),
@@ -274,7 +277,7 @@ mod tests {
                 &Vector3::x(),
             );
             unconstrained =
-                free.update(k * 33_000_000, &planes, &centre, None, &CFG, &Vector3::x());
+                free.update(k, &planes, &centre, None, &CFG, &Vector3::x());
         }
         let out = out.unwrap();
         assert_eq!(out.constraint, Constraint::Lying);
@@ -314,11 +317,11 @@ mod tests {
         let b = Vector3::new(0.5, 0.0, 0.866).normalize();
         for k in 0..5u64 {
             let planes = cams().map(|c| plane_through(c, centre, a, 0.0));
-            f.update(k * 33_000_000, &planes, &centre, None, &CFG, &Vector3::z());
+            f.update(k, &planes, &centre, None, &CFG, &Vector3::z());
         }
         let planes = cams().map(|c| plane_through(c, centre, b, 0.0));
         let o = f
-            .update(6 * 33_000_000, &planes, &centre, None, &CFG, &Vector3::z())
+            .update(6, &planes, &centre, None, &CFG, &Vector3::z())
             .unwrap();
         assert!(o.axis.dot(&b) > 1.0 - 1e-9);
         assert_eq!(o.frames, 1.0);

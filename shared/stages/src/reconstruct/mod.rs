@@ -40,8 +40,8 @@ struct RawSupport {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawFusion {
-    object_time_constant_ms: u64,
-    hand_time_constant_ms: u64,
+    object_memory_frames: u64,
+    hand_memory_frames: u64,
     line_angle_std_deg: f64,
     gate_chi2: f64,
     reset_chi2: f64,
@@ -138,26 +138,23 @@ fn fusion_config(
         lying_max_height: positive("support.lying_max_height_m", s.lying_max_height_m)?,
         upright_snap: angle("support.upright_snap_deg", s.upright_snap_deg, 10.0)?,
     };
-    let tc = |k: &str, ms: u64| {
-        if ms <= 60_000 {
-            Ok(ms * 1_000_000)
+    let tc = |k: &str, n: u64| {
+        if n <= 10_000 {
+            Ok(n)
         } else {
-            Err(bad(k, ms.to_string(), "must be 0..=60000"))
+            Err(bad(k, n.to_string(), "must be 0..=10000"))
         }
     };
     let fc = |t: u64| FusionConfig {
-        time_constant_ns: t,
+        memory_frames: t,
         gate_chi2: f.gate_chi2,
         reset_chi2: f.reset_chi2,
     };
     positive("fusion.gate_chi2", f.gate_chi2)?;
     positive("fusion.reset_chi2", f.reset_chi2)?;
     let fusion = [
-        fc(tc(
-            "fusion.object_time_constant_ms",
-            f.object_time_constant_ms,
-        )?),
-        fc(tc("fusion.hand_time_constant_ms", f.hand_time_constant_ms)?),
+        fc(tc("fusion.object_memory_frames", f.object_memory_frames)?),
+        fc(tc("fusion.hand_memory_frames", f.hand_memory_frames)?),
     ];
     let line = angle("fusion.line_angle_std_deg", f.line_angle_std_deg, 10.0)?;
     Ok((support, fusion, line))
@@ -205,7 +202,7 @@ impl Target {
         match estimate(&views, &l, &r, &reference, cfg.line_std) {
             Ok(e) => {
                 let (axis, std, constraint, frames) =
-                    self.fuse(cfg, &e, l.stamp.capture_ns, &reference);
+                    self.fuse(cfg, &e, l.stamp.seq, &reference);
                 self.last_axis = Some(axis.into_inner());
                 pose.status = PoseStatus::Valid.code();
                 pose.position = e.position.coords.into();
@@ -231,7 +228,7 @@ impl Target {
         &mut self,
         cfg: &Config,
         e: &estimate::Estimate,
-        now_ns: u64,
+        seq: u64,
         reference: &Vector3<f64>,
     ) -> (Unit<Vector3<f64>>, f64, AxisConstraint, u32) {
         let planes: Vec<PlaneObservation> = e.planes.iter().flatten().copied().collect();
@@ -239,7 +236,7 @@ impl Target {
         let support = object.then_some(&cfg.support);
         let k = usize::from(!object);
         let Some(f) = self.filter.update(
-            now_ns,
+            seq,
             &planes,
             &e.position,
             support,
