@@ -9,6 +9,7 @@ use messages::{
     ServoOutcome, ServoPhase, ServoStatus, TrackStatus, Unreachability, topics,
 };
 use nalgebra::{Point3, Unit, Vector3};
+use servo::grasp::CLASS_MARGIN;
 use servo::{AxisPose, GraspClass, GraspRule};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -119,9 +120,6 @@ fn judge(rule: &GraspRule, t: &GroundTruth, servo_class: Option<GraspClass>) -> 
         class_admissible,
     })
 }
-
-/// Either class is a valid grasp within this of a class boundary (rad).
-const CLASS_MARGIN: f64 = 0.052; // 3 degrees
 
 fn run_outcome(o: ServoOutcome) -> RunOutcome {
     match o {

@@ -18,6 +18,12 @@
 use crate::law::AxisPose;
 use nalgebra::{Point3, Unit, Vector3};
 
+/// Within this of a class boundary (rad) either class is a valid grasp: the servo
+/// keeps a class once chosen while its estimate stays this close to the class's band
+/// (so noise at a boundary does not switch the grasp back and forth), and the monitor
+/// accepts either class for a true pose this close to the boundary.
+pub const CLASS_MARGIN: f64 = 0.052; // 3 degrees
+
 /// The surface objects rest on (a table top).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SupportPlane {
@@ -152,6 +158,8 @@ impl GraspRule {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Grasp {
     pub class: GraspClass,
+    /// The target's centre the grasp was planned for.
+    pub target: Point3<f64>,
     /// The hand's centre and axis at the grasp (the PBVS goal).
     pub goal: AxisPose,
     /// Unit direction the hand moves in on its final approach; the reach preparation
@@ -184,6 +192,7 @@ pub fn plan_as(target: &AxisPose, rule: &GraspRule, class: GraspClass) -> Grasp 
     lift_clear(&mut centre, &axis, rule);
     Grasp {
         class,
+        target: c,
         goal: AxisPose {
             position: centre,
             axis,
@@ -293,7 +302,9 @@ mod tests {
         let g = plan(&pose([0.0, 1.3, -0.25], a.into()), &r);
         assert_eq!(g.class, GraspClass::Leaning);
         let off = g.goal.position - Point3::new(0.0, 1.3, -0.25);
-        assert!(off.dot(&a).abs() < 1e-9 || g.goal.position.z > -0.25);
+        // Well clear of the table, so not lifted: the offset is perpendicular.
+        assert!(off.dot(&a).abs() < 1e-9, "{off:?}");
+        assert!((off.norm() - 0.07).abs() < 1e-9, "{off:?}");
         assert!(off.z > 0.0, "above the object: {off:?}");
         assert!((g.goal.axis.into_inner() - a).norm() < 1e-12);
     }

@@ -49,6 +49,7 @@ pub fn arm_at_rest(tcp: &Isometry3<f64>) -> ArmState {
         tcp_position: tcp.translation.vector.into(),
         tcp_orientation: [q.i, q.j, q.k, q.w],
         motion: messages::ArmMotion::Idle.code(),
+        pose_target_seq: u64::MAX,
         ..ArmState::default()
     }
 }

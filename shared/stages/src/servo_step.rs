@@ -13,8 +13,8 @@ use messages::{
     ArmPoseTarget, ArmState, ArmVelocityCommand, GripperCommand, Pose3d, ServoOutcome, ServoStatus,
     Stage, StageTimes, Stamp,
 };
-use nalgebra::{Isometry3, Translation3, Vector3};
-use servo::grasp::{Grasp, GraspClass, plan_as};
+use nalgebra::{Isometry3, Translation3};
+use servo::grasp::{CLASS_MARGIN, Grasp, plan_as};
 use servo::{Outcome, Phase, Servo, ServoCommand, ServoError, ServoInput, StepOutput, TrackedPose};
 use std::time::Duration;
 
@@ -25,10 +25,6 @@ pub const DEFAULT_WATCHDOG_HZ: f64 = 20.0;
 pub fn watchdog_period(hz: f64) -> Duration {
     Duration::from_secs_f64(1.0 / hz.clamp(1.0, 1000.0))
 }
-
-/// A grasp class once chosen is kept while the estimate stays this close (rad) to its
-/// band, so tracker noise at a boundary does not switch the grasp back and forth.
-const CLASS_HYSTERESIS: f64 = 0.052; // 3 degrees
 
 /// Speed limits of the open-loop reach (m/s, rad/s).
 const REACH_LINEAR_SPEED: f64 = 0.25;
@@ -89,7 +85,7 @@ pub struct ServoStage {
     /// zero command ends the open-loop move.
     last_pose_target: Option<Isometry3<f64>>,
     /// The reach target offered by the last step, until acknowledged.
-    offered_target: Option<Isometry3<f64>>,
+    offered_target: Option<(Isometry3<f64>, u64)>,
     /// Open loop: the arm has reported moving toward the target sent last, so a later
     /// "reached" is about that target and not the previous state.
     seen_moving: bool,
@@ -98,7 +94,7 @@ pub struct ServoStage {
     /// A gripper command is asked for once by the machine: one lost to a transient bus
     /// failure is offered again on every step until it goes out.
     gripper_pending: bool,
-    /// The grasp being made (its class is kept, see `CLASS_HYSTERESIS`).
+    /// The grasp being made (its class is kept, see `servo::grasp::CLASS_MARGIN`).
     grasp: Option<Grasp>,
     /// `seq` of the last pose target that went out (`u64::MAX`: none).
     sent_target_seq: u64,
@@ -208,18 +204,12 @@ impl ServoStage {
         let cfg = &self.cfg;
         let input = ServoInput {
             now_ns,
-            // The machine drives the hand to the grasp rule's goal; the goal's axis is
-            // as uncertain as the target's unless it is the support normal.
-            target: target.map(|t| match &self.grasp {
-                Some(g) => TrackedPose {
-                    pose: g.goal,
-                    axis_std: if g.class == GraspClass::Lying {
-                        0.0
-                    } else {
-                        t.axis_std
-                    },
-                    ..t
-                },
+            // The machine drives the hand to the grasp rule's goal of this step's
+            // target (a lost target: the machine holds).
+            // The class (even "lying", whose goal axis is the support normal) was
+            // chosen from the target's axis, so the goal is as uncertain as that axis.
+            target: target.map(|t| match grasp {
+                Some(g) => TrackedPose { pose: g.goal, ..t },
                 None => t,
             }),
             approach: grasp.map(|g| g.approach),
@@ -238,7 +228,13 @@ impl ServoStage {
                 reason: servo::ZeroReason::NoTarget,
             };
         }
-        let hold = self.holds.observe(&out.command, now_ns);
+        // After the arm refused the grasp, the zero commands are the end of the run,
+        // not a hold on lost poses.
+        let hold = if self.unreachable.is_some() {
+            None
+        } else {
+            self.holds.observe(&out.command, now_ns)
+        };
         let phase_changed = (self.announced != Some(out.phase)).then_some(out.phase);
         self.announced = Some(out.phase);
         let (stamp, mut stages) = match &self.hand {
@@ -282,7 +278,7 @@ impl ServoStage {
                 // centre point, which sits `hand_in_tool` away from it.
                 let p = p * Translation3::from(-cfg.hand_in_tool);
                 if self.last_pose_target != Some(p) {
-                    self.offered_target = Some(p);
+                    self.offered_target = Some((p, seq));
                     let q = p.rotation;
                     pose_target = Some(ArmPoseTarget {
                         stamp,
@@ -378,10 +374,7 @@ impl ServoStage {
             initial_u: self.initial.map_or([f64::NAN; 3], |i| i.1),
             goal_offset: self
                 .grasp
-                .zip(self.target.as_ref())
-                .map_or([f64::NAN; 3], |(g, t)| {
-                    (g.goal.position.coords - Vector3::from(t.position)).into()
-                }),
+                .map_or([f64::NAN; 3], |g| (g.goal.position - g.target).into()),
             goal_axis: self
                 .grasp
                 .map_or([f64::NAN; 3], |g| g.goal.axis.into_inner().into()),
@@ -395,11 +388,10 @@ impl ServoStage {
     /// The step's pose target went out: it is not offered again until it changes, and
     /// the arm must report moving toward it before a "reached" counts.
     pub fn pose_target_sent(&mut self) {
-        if let Some(p) = self.offered_target.take() {
+        if let Some((p, seq)) = self.offered_target.take() {
             self.last_pose_target = Some(p);
             self.seen_moving = false;
-            // The step that offered it has already counted itself.
-            self.sent_target_seq = self.seq.saturating_sub(1);
+            self.sent_target_seq = seq;
         }
     }
 
@@ -410,7 +402,7 @@ impl ServoStage {
         let class = match self.grasp {
             Some(g)
                 if rule
-                    .admissible(&t.pose.axis, CLASS_HYSTERESIS)
+                    .admissible(&t.pose.axis, CLASS_MARGIN)
                     .contains(&g.class) =>
             {
                 g.class

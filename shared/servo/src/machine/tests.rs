@@ -281,3 +281,41 @@ fn invalid_config_is_rejected() {
     c.convergence.dwell_steps = 0;
     assert!(Servo::new(c).is_err());
 }
+
+/// A hand exactly on the goal does not count as converged while either axis is
+/// measured worse than `max_axis_std`: only once both are measured does the dwell run.
+#[test]
+fn no_convergence_on_an_axis_the_cameras_cannot_measure() {
+    let mut s = servo();
+    let target = pose([0.0, 1.3, -0.2], unit(1.0, 0.0, 0.0));
+    let vague = |p: AxisPose, t: u64| {
+        tracked(p, t).map(|mut x| {
+            x.axis_std = 10f64.to_radians();
+            x
+        })
+    };
+    let dwell = ServoConfig::default().convergence.dwell_steps as u64;
+    for k in 0..3 * dwell {
+        let o = s.step(&input(
+            k * MS,
+            tracked(target, k * MS),
+            vague(target, k * MS),
+        ));
+        assert_eq!(o.dwell, 0, "step {k}");
+        assert!(matches!(o.command, ServoCommand::Velocity(_)), "step {k}");
+    }
+    for k in 0..3 * dwell {
+        let t = (3 * dwell + k) * MS;
+        let o = s.step(&input(t, vague(target, t), tracked(target, t)));
+        assert_eq!(o.dwell, 0, "step {k}");
+    }
+    let mut closed = false;
+    for k in 0..=dwell {
+        let t = (6 * dwell + k) * MS;
+        closed |= s
+            .step(&input(t, tracked(target, t), tracked(target, t)))
+            .command
+            == ServoCommand::CloseGripper;
+    }
+    assert!(closed, "both axes measured: it converges");
+}
