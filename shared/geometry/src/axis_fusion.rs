@@ -144,8 +144,14 @@ impl AxisFilter {
         sign_reference: &Vector3<f64>,
     ) -> Option<FusedAxis> {
         let mut frame = Matrix3::zeros();
+        let mut used = 0;
         for p in planes.iter().filter(|p| p.std > 0.0 && p.std.is_finite()) {
             add(&mut frame, &p.normal, 1.0 / (p.std * p.std));
+            used += 1;
+        }
+        // A frame with no usable plane adds nothing, not even a frame to the count.
+        if used == 0 {
+            return None;
         }
         // A source that numbers again from below (a restarted camera) starts afresh.
         let decay = match (self.last_seq, cfg.memory_frames) {
@@ -268,16 +274,8 @@ mod tests {
         for k in 0..10u64 {
             let noise = if k % 2 == 0 { 0.2f64 } else { -0.2 }.to_radians();
             let planes = cams().map(|c| plane_through(c, centre, truth, noise));
-            out = f.update(
-                k,
-                &planes,
-                &centre,
-                Some(&support()),
-                &CFG,
-                &Vector3::x(),
-            );
-            unconstrained =
-                free.update(k, &planes, &centre, None, &CFG, &Vector3::x());
+            out = f.update(k, &planes, &centre, Some(&support()), &CFG, &Vector3::x());
+            unconstrained = free.update(k, &planes, &centre, None, &CFG, &Vector3::x());
         }
         let out = out.unwrap();
         assert_eq!(out.constraint, Constraint::Lying);
