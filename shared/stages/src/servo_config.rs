@@ -188,6 +188,16 @@ fn grasp_rule(g: &RawGrasp, h: &RawHand, f: &str) -> Result<GraspRule, ConfigErr
             Err(ConfigError(format!("{f}: {k} = {v}: must be 0..={max}")))
         }
     };
+    // A standoff or a size: as `length`, and not zero.
+    let size = |k: &str, v: f64, max: f64| -> Result<f64, ConfigError> {
+        if v.is_finite() && v > 0.0 && v <= max {
+            Ok(v)
+        } else {
+            Err(ConfigError(format!(
+                "{f}: {k} = {v}: must be in (0, {max}]"
+            )))
+        }
+    };
     let angle = |k: &str, v: f64| -> Result<f64, ConfigError> {
         if v.is_finite() && v > 0.0 && v < 45.0 {
             Ok(v.to_radians())
@@ -210,11 +220,11 @@ fn grasp_rule(g: &RawGrasp, h: &RawHand, f: &str) -> Result<GraspRule, ConfigErr
             point: point("grasp.support_point_m", g.support_point_m)?,
             normal,
         },
-        top_standoff: length("grasp.top_standoff_m", g.top_standoff_m, 0.5)?,
-        side_standoff: length("grasp.side_standoff_m", g.side_standoff_m, 0.5)?,
+        top_standoff: size("grasp.top_standoff_m", g.top_standoff_m, 0.5)?,
+        side_standoff: size("grasp.side_standoff_m", g.side_standoff_m, 0.5)?,
+        hand_half_length: size("hand.length_m", h.length_m, 1.0)? / 2.0,
+        hand_radius: size("hand.diameter_m", h.diameter_m, 0.5)? / 2.0,
         clearance: length("grasp.clearance_m", g.clearance_m, 0.2)?,
-        hand_half_length: length("hand.length_m", h.length_m, 1.0)? / 2.0,
-        hand_radius: length("hand.diameter_m", h.diameter_m, 0.5)? / 2.0,
         upright_within: angle("grasp.upright_within_deg", g.upright_within_deg)?,
         lying_within: angle("grasp.lying_within_deg", g.lying_within_deg)?,
         viewer: point("grasp.viewer_m", g.viewer_m)?,
