@@ -1,7 +1,9 @@
 //! The gaze controller's search: when the target has not been seen (a valid stereo
-//! pose: both trackers have it) for `after`, the head scans a grid of points on the
-//! support plane, row by row in a serpentine, dwelling on each long enough for the
-//! trackers to acquire; seeing the target ends the scan. Pure: time is passed in.
+//! pose: both trackers have it) for `after` — or, once it had been seen, for the longer
+//! `after_lost`, since the hand hides it for a while in every grasp and the head must
+//! not swing away then — the head scans a grid of points on the support plane, row by
+//! row in a serpentine, dwelling on each long enough for the trackers to acquire;
+//! seeing the target ends the scan. Pure: time is passed in.
 
 use crate::ConfigError;
 use nalgebra::Point3;
@@ -24,6 +26,7 @@ struct RawSearch {
     /// Points per row and rows.
     grid: [u32; 2],
     after_ms: u64,
+    after_lost_ms: u64,
     dwell_ms: u64,
 }
 
@@ -31,6 +34,7 @@ struct RawSearch {
 pub struct SearchConfig {
     pub points: Vec<Point3<f64>>,
     pub after_ns: u64,
+    pub after_lost_ns: u64,
     pub dwell_ns: u64,
 }
 
@@ -58,11 +62,18 @@ impl SearchConfig {
                 s.grid
             )));
         }
-        if s.dwell_ms == 0 || s.dwell_ms > 60_000 || s.after_ms > 600_000 {
+        if s.dwell_ms == 0 || s.dwell_ms > 60_000 {
             return Err(ConfigError(format!(
-                "{f}: search.dwell_ms = {} / after_ms = {}: dwell 1..=60000, after at most 600000",
-                s.dwell_ms, s.after_ms
+                "{f}: search.dwell_ms = {}: must be 1..=60000",
+                s.dwell_ms
             )));
+        }
+        for (k, v) in [("after_ms", s.after_ms), ("after_lost_ms", s.after_lost_ms)] {
+            if v > 600_000 {
+                return Err(ConfigError(format!(
+                    "{f}: search.{k} = {v}: at most 600000"
+                )));
+            }
         }
         let at = |i: u32, n: u32, lo: f64, hi: f64| {
             if n == 1 {
@@ -86,6 +97,7 @@ impl SearchConfig {
         Ok(SearchConfig {
             points,
             after_ns: s.after_ms * 1_000_000,
+            after_lost_ns: s.after_lost_ms * 1_000_000,
             dwell_ns: s.dwell_ms * 1_000_000,
         })
     }
@@ -97,6 +109,8 @@ pub struct Search {
     seen_ns: u64,
     /// The point being looked at and since when.
     current: Option<(usize, u64)>,
+    /// The target has been seen since the start.
+    ever_seen: bool,
 }
 
 impl Search {
@@ -105,6 +119,7 @@ impl Search {
             cfg,
             seen_ns: now_ns,
             current: None,
+            ever_seen: false,
         }
     }
 
@@ -112,6 +127,7 @@ impl Search {
     pub fn seen(&mut self, now_ns: u64) {
         self.seen_ns = now_ns;
         self.current = None;
+        self.ever_seen = true;
     }
 
     pub fn searching(&self) -> bool {
@@ -121,7 +137,12 @@ impl Search {
     /// At `now_ns`: a new point to look at, when the search starts or the dwell on the
     /// current point is over (`None`: keep looking where the head looks).
     pub fn next(&mut self, now_ns: u64) -> Option<Point3<f64>> {
-        if now_ns.saturating_sub(self.seen_ns) < self.cfg.after_ns {
+        let after = if self.ever_seen {
+            self.cfg.after_lost_ns
+        } else {
+            self.cfg.after_ns
+        };
+        if now_ns.saturating_sub(self.seen_ns) < after {
             return None;
         }
         let n = self.cfg.points.len();
@@ -160,11 +181,14 @@ mod tests {
         assert_eq!(s.next(after), Some(c.points[0]));
         assert_eq!(s.next(after + dwell - MS), None);
         assert_eq!(s.next(after + dwell), Some(c.points[1]));
-        // Seen: no more points until it is unseen for `after` again.
+        // Seen: no more points until it has been unseen for `after_lost`, longer than
+        // `after` (the hand hides it in a grasp).
+        let lost = c.after_lost_ns;
+        assert!(lost > after);
         s.seen(after + dwell + MS);
         assert!(!s.searching());
-        assert_eq!(s.next(after + dwell + 2 * MS), None);
-        let t = 2 * after + dwell + MS;
+        assert_eq!(s.next(after + dwell + MS + after), None);
+        let t = after + dwell + MS + lost;
         assert_eq!(s.next(t), Some(c.points[0]));
         // The scan wraps around.
         let mut t = t;
@@ -176,11 +200,16 @@ mod tests {
 
     #[test]
     fn a_bad_region_is_refused_naming_the_key() {
-        let text =
-            include_str!("../../../config/gaze.toml").replace("region_m = [", "region_m = [9.0, ");
+        // x_min > x_max.
+        let text = include_str!("../../../config/gaze.toml")
+            .replace("region_m = [-0.45, 0.55,", "region_m = [0.55, -0.45,");
         let e = SearchConfig::parse(&text, Path::new("g.toml"))
             .err()
             .unwrap();
-        assert!(e.0.contains("g.toml"), "{}", e.0);
+        assert!(
+            e.0.contains("g.toml: search.region_m = [0.55, -0.45"),
+            "{}",
+            e.0
+        );
     }
 }
