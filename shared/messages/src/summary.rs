@@ -49,9 +49,11 @@ pub const SUCCESS_ANGLE_DEG: f64 = 3.0;
 pub struct RunSummary {
     /// How the servo said the run ended: what it believed.
     pub servo_outcome: RunOutcome,
-    /// Judged on the simulator's truth: the servo converged (so the gripper closed) with
-    /// the true hand within [`SUCCESS_POSITION_M`] and [`SUCCESS_ANGLE_DEG`] of the true
-    /// grasp. `None` without ground truth.
+    /// Judged on the simulator's truth: the servo converged (and with that commanded
+    /// the gripper closed; the gripper's own state is not checked) with the true hand
+    /// within [`SUCCESS_POSITION_M`] and [`SUCCESS_ANGLE_DEG`] of the true grasp: the
+    /// hand's centre and axis, not its roll about the axis (the tracked hand is a
+    /// cylinder, whose roll no camera sees). `None` without ground truth.
     pub success: Option<bool>,
     /// Why the run did not succeed, in words (none when it did).
     pub failure: Option<String>,

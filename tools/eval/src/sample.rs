@@ -113,22 +113,16 @@ fn position(r: &mut Rng) -> [f64; 2] {
     }
 }
 
-/// The unit major axis of an object placed with `rpy_deg` (R = Rz·Ry·Rx on local z).
+/// The rotation of an object placed with `rpy_deg` (the scene format's
+/// R = Rz(yaw)·Ry(pitch)·Rx(roll), which is nalgebra's Euler-angle order).
+fn rotation(rpy: [f64; 3]) -> nalgebra::Rotation3<f64> {
+    let r = rpy.map(f64::to_radians);
+    nalgebra::Rotation3::from_euler_angles(r[0], r[1], r[2])
+}
+
+/// The unit major axis (local z) of an object placed with `rpy_deg`.
 fn axis_of(rpy: [f64; 3]) -> [f64; 3] {
-    let (p, y) = (rpy[1].to_radians(), rpy[2].to_radians());
-    let r = rpy[0].to_radians();
-    // Rx(r) z = (0, -sin r, cos r); then Ry(p); then Rz(y).
-    let v = [0.0, -r.sin(), r.cos()];
-    let v = [
-        v[0] * p.cos() + v[2] * p.sin(),
-        v[1],
-        -v[0] * p.sin() + v[2] * p.cos(),
-    ];
-    [
-        v[0] * y.cos() - v[1] * y.sin(),
-        v[0] * y.sin() + v[1] * y.cos(),
-        v[2],
-    ]
+    (rotation(rpy) * nalgebra::Vector3::z()).into()
 }
 
 /// A confusable object 10–20 cm from the target's axis: red-orange or amber, hues just
@@ -278,14 +272,18 @@ mod tests {
             let a = axis_of(p.rpy_deg);
             let n = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
             assert!((n - 1.0).abs() < 1e-9);
-            // The lowest point of the object is on the table (within a millimetre).
-            let half = 0.5 * p.size_m[2];
-            let r = 0.5 * p.size_m[0];
-            let lowest = p.position_m[2] - half * a[2].abs() - r * (1.0 - a[2] * a[2]).sqrt();
-            assert!(
-                (lowest - TABLE_Z).abs() < 1e-3 || p.shape == "box",
-                "{p:?}: lowest {lowest}"
-            );
+            // The lowest point of the object is on the table (within a millimetre): a
+            // cylinder's rim, or a box's lowest corner.
+            let rot = rotation(p.rpy_deg);
+            let below = if p.shape == "box" {
+                (0..3)
+                    .map(|i| 0.5 * p.size_m[i] * rot[(2, i)].abs())
+                    .sum::<f64>()
+            } else {
+                0.5 * p.size_m[2] * a[2].abs() + 0.5 * p.size_m[0] * (1.0 - a[2] * a[2]).sqrt()
+            };
+            let lowest = p.position_m[2] - below;
+            assert!((lowest - TABLE_Z).abs() < 1e-3, "{p:?}: lowest {lowest}");
             let d = (p.position_m[0].powi(2) + p.position_m[1].powi(2)).sqrt();
             assert!((0.99..=1.61).contains(&d), "{d}");
             if p.class == Class::LyingNearBaseline {

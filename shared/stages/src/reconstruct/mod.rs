@@ -201,8 +201,7 @@ impl Target {
         let reference = self.last_axis.unwrap_or_else(Vector3::z);
         match estimate(&views, &l, &r, &reference, cfg.line_std) {
             Ok(e) => {
-                let (axis, std, constraint, frames) =
-                    self.fuse(cfg, &e, l.stamp.seq, &reference);
+                let (axis, std, constraint, frames) = self.fuse(cfg, &e, l.stamp.seq, &reference);
                 self.last_axis = Some(axis.into_inner());
                 pose.status = PoseStatus::Valid.code();
                 pose.position = e.position.coords.into();
