@@ -7,12 +7,15 @@
 //! generous deadline so a loaded CI machine is slow but not flaky.
 #![allow(clippy::unwrap_used)]
 
-use std::io::{BufRead, BufReader};
+use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
+
+/// How long a short `grasp` tool command (`echo --count`, `hz`, `topics`) may take.
+pub const SHORT_COMMAND: Duration = Duration::from_secs(120);
 
 /// The directory holding the workspace binaries of this profile (target/debug).
 pub fn bin_dir() -> PathBuf {
@@ -90,17 +93,43 @@ impl Domain {
     }
 
     /// Runs a short `grasp` command in this domain and returns (status, stdout, stderr).
+    /// One that has not ended within `SHORT_COMMAND` is killed and the test fails (a
+    /// tool waiting for messages that never come must not hang the suite).
     pub fn grasp(&self, args: &[&str]) -> (ExitStatus, String, String) {
-        let out = Command::new(bin("grasp"))
+        let mut child = Command::new(bin("grasp"))
             .args(args)
             .args(self.bus_args())
-            .output()
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
             .unwrap();
-        (
-            out.status,
-            String::from_utf8_lossy(&out.stdout).into_owned(),
-            String::from_utf8_lossy(&out.stderr).into_owned(),
-        )
+        let drain = |r: Option<Box<dyn std::io::Read + Send>>| {
+            std::thread::spawn(move || {
+                let mut s = String::new();
+                if let Some(mut r) = r {
+                    let _ = r.read_to_string(&mut s);
+                }
+                s
+            })
+        };
+        let out = drain(child.stdout.take().map(|r| Box::new(r) as _));
+        let err = drain(child.stderr.take().map(|r| Box::new(r) as _));
+        let end = Instant::now() + SHORT_COMMAND;
+        let status = loop {
+            if let Some(st) = child.try_wait().unwrap() {
+                break st;
+            }
+            if Instant::now() >= end {
+                let _ = child.kill();
+                let _ = child.wait();
+                panic!(
+                    "grasp {args:?} did not end within {SHORT_COMMAND:?}; stderr:\n{}",
+                    err.join().unwrap_or_default()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        (status, out.join().unwrap(), err.join().unwrap())
     }
 }
 

@@ -73,13 +73,27 @@ fn limits_of(p: &messages::ArmPoseTarget) -> MoveLimits {
 }
 
 /// The arm as it reports itself (through its believed base) at `now_ns`.
-fn state_of(sim: &ArmSim, moving: bool, seq: u64, now_ns: u64, target_seq: u64) -> ArmState {
-    let reported = sim.reported_tcp_pose();
-    let unreachable = match sim.move_status() {
+/// The pose targets the arm has taken and answered.
+#[derive(Debug, Clone, Copy)]
+struct Targets {
+    /// `seq` of the last pose target accepted (`u64::MAX`: none).
+    moved_to: u64,
+    /// `seq` of the last check answered (`u64::MAX`: none) and its answer.
+    checked: u64,
+    check: Unreachability,
+}
+
+fn unreachability(s: Option<MoveStatus>) -> Unreachability {
+    match s {
         Some(MoveStatus::Unreachable(UnreachableReason::OutOfReach)) => Unreachability::OutOfReach,
         Some(MoveStatus::Unreachable(_)) => Unreachability::Stalled,
         _ => Unreachability::None,
-    };
+    }
+}
+
+fn state_of(sim: &ArmSim, moving: bool, seq: u64, now_ns: u64, targets: Targets) -> ArmState {
+    let reported = sim.reported_tcp_pose();
+    let unreachable = unreachability(sim.move_status());
     let motion = match sim.move_status() {
         Some(MoveStatus::InProgress) if moving => ArmMotion::MovingToTarget,
         Some(MoveStatus::Reached) => ArmMotion::Reached,
@@ -97,7 +111,9 @@ fn state_of(sim: &ArmSim, moving: bool, seq: u64, now_ns: u64, target_seq: u64) 
         gripper_width: sim.gripper().width,
         motion: motion.code(),
         unreachable: unreachable.code(),
-        pose_target_seq: target_seq,
+        pose_target_seq: targets.moved_to,
+        checked_seq: targets.checked,
+        check: targets.check.code(),
         ..ArmState::default()
     };
     st.joints.copy_from_slice(q.as_slice());
@@ -124,7 +140,11 @@ pub fn run(a: &Args, mut sim: ArmSim) -> Result<()> {
     let mut last_cmd_stamp = Stamp::default();
     let mut last_cmd_stages = StageTimes::default();
     let mut moving = false;
-    let mut target_seq = u64::MAX;
+    let mut targets = Targets {
+        moved_to: u64::MAX,
+        checked: u64::MAX,
+        check: Unreachability::None,
+    };
     tracing::info!(rate_hz = a.rate_hz, tcp = ?sim.reported_tcp_pose().translation.vector, "arm ready");
     let exit = EventLoop::new()
         .control(&control)
@@ -152,12 +172,36 @@ pub fn run(a: &Args, mut sim: ArmSim) -> Result<()> {
                 }
                 Wake::Input(1) => {
                     if let Some(p) = pose.latest()? {
-                        match iso_from(p.position, p.orientation)
-                            .map(|t| sim.command_pose(t, limits_of(&p)))
-                        {
+                        let then = nalgebra::Vector3::from(p.approach);
+                        let free = nalgebra::Unit::try_new(nalgebra::Vector3::from(p.free_axis), 1e-9);
+                        let pose = iso_from(p.position, p.orientation);
+                        if p.check_only != 0 {
+                            // A check that cannot be run is answered too (as a move
+                            // the arm cannot make), so the servo never waits on it.
+                            targets.checked = p.seq;
+                            targets.check = match pose
+                                .map(|t| sim.check_pose(t, then, free, limits_of(&p)))
+                            {
+                                Some(Ok(verdict)) => unreachability(Some(verdict)),
+                                Some(Err(e)) => {
+                                    tracing::warn!(error = %e, seq = p.seq, "pose check refused");
+                                    Unreachability::Stalled
+                                }
+                                None => {
+                                    tracing::warn!(
+                                        seq = p.seq,
+                                        "pose check with a non-finite or zero quaternion refused"
+                                    );
+                                    Unreachability::Stalled
+                                }
+                            };
+                            tracing::info!(target = ?p.position, approach = ?p.approach, verdict = ?targets.check, "pose target checked");
+                            return Ok(Flow::Continue);
+                        }
+                        match pose.map(|t| sim.command_pose(t, then, free, limits_of(&p))) {
                             Some(Ok(())) => {
                                 moving = true;
-                                target_seq = p.seq;
+                                targets.moved_to = p.seq;
                                 tracing::info!(target = ?p.position, "moving to pose target");
                             }
                             Some(Err(e)) => tracing::warn!(error = %e, "pose target refused"),
@@ -197,7 +241,7 @@ pub fn run(a: &Args, mut sim: ArmSim) -> Result<()> {
                         );
                     }
                     let now_ns = bus::monotonic_ns();
-                    let mut st = state_of(&sim, moving, seq, now_ns, target_seq);
+                    let mut st = state_of(&sim, moving, seq, now_ns, targets);
                     st.last_command_stamp = last_cmd_stamp;
                     st.last_command_stages = last_cmd_stages;
                     state_pub.send(st)?;

@@ -92,7 +92,8 @@ fn v3(a: [f64; 3]) -> Vector3<f64> {
 
 /// The true hand against the true grasp: the grasp rule applied to the true target,
 /// in the class the servo chose when the true pose allows it (near a class boundary
-/// either grasp is valid), else in the true pose's own class.
+/// either grasp is valid), else in the true pose's own class; on the nearer side when
+/// the rule ties between the object's two sides.
 struct Judged {
     position_error: f64,
     angle_error: f64,
@@ -112,10 +113,19 @@ fn judge(rule: &GraspRule, t: &GroundTruth, servo_class: Option<GraspClass>) -> 
         Some(c) if class_admissible => c,
         _ => rule.classify(&axis),
     };
-    let g = servo::grasp::plan_as(&target, rule, class);
+    // Near a tie between the object's two sides either is valid: the nearer counts.
+    let (position_error, angle_error) = servo::grasp::alternatives(&target, rule, class)
+        .iter()
+        .map(|g| {
+            (
+                (v3(t.hand_position) - g.goal.position.coords).norm(),
+                angle_deg(&v3(t.hand_axis), &g.goal.axis.into_inner()),
+            )
+        })
+        .min_by(|a, b| a.0.total_cmp(&b.0))?;
     Some(Judged {
-        position_error: (v3(t.hand_position) - g.goal.position.coords).norm(),
-        angle_error: angle_deg(&v3(t.hand_axis), &g.goal.axis.into_inner()),
+        position_error,
+        angle_error,
         true_classes,
         class_admissible,
     })

@@ -228,3 +228,57 @@ fn paper_table_theta_parallel_45_and_orthogonal_within_1_degree() {
         );
     }
 }
+
+/// The default scene with its target moved, turned and resized.
+fn scene_with_target(pos: [f64; 3], rpy: [f64; 3], size: [f64; 3]) -> scene::Scene {
+    let mut v: toml::Value = toml::from_str(&scene_text()).unwrap();
+    let objs = v.get_mut("objects").unwrap().as_array_mut().unwrap();
+    let t = objs
+        .iter_mut()
+        .find(|o| o["role"].as_str() == Some("target"))
+        .unwrap()
+        .as_table_mut()
+        .unwrap();
+    let arr = |x: [f64; 3]| toml::Value::Array(x.iter().map(|f| toml::Value::Float(*f)).collect());
+    t.insert("position".into(), arr(pos));
+    t.insert("rpy_deg".into(), arr(rpy));
+    t.insert("size".into(), arr(size));
+    scene_of(&toml::to_string(&v).unwrap())
+}
+
+/// Leaning cylinders (14 × 4 cm, resting on the table) tilted 25° and 55° toward
+/// eight directions, the head fixated on each: the axis from the back-projected planes
+/// holds in every direction (measured 2026-12-18: at most 1.0°, position at most
+/// 7.8 mm — the silhouette's centroid is not the image of the centre when the object
+/// leans toward the head and its top shows).
+#[test]
+fn a_leaning_cylinder_axis_within_2_degrees_whichever_way_it_leans() {
+    let head = true_head();
+    let (len, d) = (0.14, 0.04);
+    let mut worst = (0.0f64, 0.0f64);
+    for tilt in [25.0f64, 55.0] {
+        for az in (0..360).step_by(45) {
+            let t = tilt.to_radians();
+            let z = -0.35 + 0.5 * len * t.cos() + 0.5 * d * t.sin();
+            let sc = scene_with_target([-0.05, 1.30, z], [0.0, tilt, az as f64], [d, d, len]);
+            let truth = sc.target_truth().unwrap();
+            let joints = head.fixate(&truth.centre, &[0.0; 4]).unwrap().joints;
+            let e = perceive(&sc, None, &head, joints.as_slice(), &model("object"));
+            let ax = angle_deg(&e.axis, &truth.axis);
+            let pos = (e.position - truth.centre).norm();
+            eprintln!(
+                "tilt {tilt:>2} toward {az:>3} deg: axis {ax:.2} deg (planes {:.1} deg apart), position {:.1} mm",
+                e.plane_angle.to_degrees(),
+                pos * 1e3
+            );
+            assert!(e.from_planes, "tilt {tilt} az {az}: planes too close");
+            worst = (worst.0.max(ax), worst.1.max(pos));
+        }
+    }
+    assert!(worst.0 <= 2.0, "axis error up to {:.2} deg", worst.0);
+    assert!(
+        worst.1 <= 0.012,
+        "position error up to {:.1} mm",
+        worst.1 * 1e3
+    );
+}

@@ -85,7 +85,11 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
             if let Some(t) = step.pose_target {
                 pose_pub.send(t)?;
                 stage.pose_target_sent();
-                tracing::info!(target = ?t.position, "open-loop reach to the safe offset");
+                if t.check_only != 0 {
+                    tracing::info!(target = ?t.position, approach = ?t.approach, "asking the arm whether it can make the grasp");
+                } else {
+                    tracing::info!(target = ?t.position, "open-loop reach to the safe offset");
+                }
             }
             if let Some(mut c) = step.velocity {
                 // Every command carries the servo's publish time, so capture → command

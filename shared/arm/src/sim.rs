@@ -129,6 +129,8 @@ enum Mode {
     Move {
         /// Believed `world_from_tool` target.
         target: Isometry3<f64>,
+        /// Rotation about this world axis is left free (and not part of the error).
+        free_axis: Option<nalgebra::Unit<Vector3<f64>>>,
         limits: MoveLimits,
         status: MoveStatus,
         best_error: f64,
@@ -268,18 +270,29 @@ impl ArmSim {
     }
 
     /// Open-loop move of the TCP to `target` (`world_from_tool` in the believed world).
+    /// `then`: where the tool must be able to go on from there, in the world (the
+    /// final approach of a grasp; zero for none). Both legs are checked before the arm
+    /// moves, and the move is refused as unreachable when either would not arrive.
+    /// `free_axis`: a world axis the tool's rotation about is left free, as a line
+    /// alignment leaves it (the closed-loop servo's commands do).
     pub fn command_pose(
         &mut self,
         target: Isometry3<f64>,
+        then: Vector3<f64>,
+        free_axis: Option<nalgebra::Unit<Vector3<f64>>>,
         limits: MoveLimits,
     ) -> Result<(), ArmError> {
         limits.validate()?;
         let finite = target.translation.vector.iter().all(|v| v.is_finite())
+            && then.iter().all(|v| v.is_finite())
             && target.rotation.coords.iter().all(|v| v.is_finite());
         if !finite {
             return Err(ArmError::BadCommand);
         }
-        let reach = (target.translation.vector - self.model_believed.shoulder()).norm();
+        let shoulder = self.model_believed.shoulder();
+        let reach = (target.translation.vector - shoulder)
+            .norm()
+            .max((target.translation.vector + then - shoulder).norm());
         let status = if reach > self.model_believed.reach_bound() {
             MoveStatus::Unreachable(UnreachableReason::OutOfReach)
         } else {
@@ -287,6 +300,7 @@ impl ArmSim {
         };
         self.mode = Mode::Move {
             target,
+            free_axis,
             limits,
             status,
             best_error: f64::INFINITY,
@@ -296,7 +310,7 @@ impl ArmSim {
         // same solver), so a target the arm would stall short of (joint limits, the edge
         // of the workspace) is refused at once rather than after the stall time.
         if status == MoveStatus::InProgress
-            && let Some(MoveStatus::Unreachable(r)) = self.dry_run()
+            && let Some(MoveStatus::Unreachable(r)) = self.dry_run(then)
             && let Mode::Move { status, .. } = &mut self.mode
         {
             *status = MoveStatus::Unreachable(r);
@@ -304,13 +318,51 @@ impl ArmSim {
         Ok(())
     }
 
-    /// How the current move would end (at most `DRY_RUN_S` of simulated time).
-    fn dry_run(&self) -> Option<MoveStatus> {
+    /// How [`ArmSim::command_pose`] with these arguments would start, from where the
+    /// arm is now, without moving it: `InProgress` (it would go and arrive) or
+    /// `Unreachable`.
+    pub fn check_pose(
+        &self,
+        target: Isometry3<f64>,
+        then: Vector3<f64>,
+        free_axis: Option<nalgebra::Unit<Vector3<f64>>>,
+        limits: MoveLimits,
+    ) -> Result<MoveStatus, ArmError> {
         let mut dry = self.clone();
+        dry.command_pose(target, then, free_axis, limits)?;
+        Ok(dry.move_status().unwrap_or(MoveStatus::InProgress))
+    }
+
+    /// How the current move, then a move on by `then`, would end (at most `DRY_RUN_S`
+    /// of simulated time each).
+    fn dry_run(&self, then: Vector3<f64>) -> Option<MoveStatus> {
+        let mut dry = self.clone();
+        let first = dry.run_out()?;
+        if first != MoveStatus::Reached || then == Vector3::zeros() {
+            return Some(first);
+        }
+        if let Mode::Move {
+            target,
+            status,
+            best_error,
+            best_time,
+            ..
+        } = &mut dry.mode
+        {
+            target.translation.vector += then;
+            *status = MoveStatus::InProgress;
+            *best_error = f64::INFINITY;
+            *best_time = dry.time;
+        }
+        dry.run_out()
+    }
+
+    /// Steps this (copy's) move to its end.
+    fn run_out(&mut self) -> Option<MoveStatus> {
         let dt = DRY_RUN_STEP_S;
         for _ in 0..(DRY_RUN_S / dt) as usize {
-            dry.step(dt).ok()?;
-            match dry.move_status() {
+            self.step(dt).ok()?;
+            match self.move_status() {
                 Some(MoveStatus::InProgress) => {}
                 s => return s,
             }
@@ -340,8 +392,8 @@ impl ArmSim {
         }
         let xdot = self.desired_twist(dt);
         let free_axis = match self.mode {
-            Mode::Velocity { free_axis, .. } => free_axis,
-            _ => None,
+            Mode::Velocity { free_axis, .. } | Mode::Move { free_axis, .. } => free_axis,
+            Mode::Idle => None,
         };
         // The believed base rotates world directions into the arm's own frame; the
         // Jacobian already works in (believed) world coordinates.
@@ -361,11 +413,19 @@ impl ArmSim {
         Ok(())
     }
 
-    fn pose_error(&self, target: &Isometry3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    fn pose_error(
+        &self,
+        target: &Isometry3<f64>,
+        free_axis: Option<nalgebra::Unit<Vector3<f64>>>,
+    ) -> (Vector3<f64>, Vector3<f64>) {
         let now = self.reported_tcp_pose();
         let ep = target.translation.vector - now.translation.vector;
         // World-frame rotation that takes the current orientation onto the target.
         let er = (target.rotation * now.rotation.inverse()).scaled_axis();
+        let er = match free_axis {
+            Some(f) => er - f.into_inner() * er.dot(&f),
+            None => er,
+        };
         (ep, er)
     }
 
@@ -385,6 +445,7 @@ impl ArmSim {
             }
             Mode::Move {
                 target,
+                free_axis,
                 limits,
                 status,
                 ..
@@ -392,7 +453,7 @@ impl ArmSim {
                 if status != MoveStatus::InProgress {
                     return Vector6::zeros();
                 }
-                let (ep, er) = self.pose_error(&target);
+                let (ep, er) = self.pose_error(&target, free_axis);
                 // The gain is capped at 1/dt so one step never overshoots the target.
                 let k = limits.gain.min(1.0 / dt);
                 let v = clip(ep * k, limits.max_linear_speed);
@@ -403,10 +464,16 @@ impl ArmSim {
     }
 
     fn update_move_status(&mut self) {
-        let Mode::Move { target, limits, .. } = self.mode else {
+        let Mode::Move {
+            target,
+            free_axis,
+            limits,
+            ..
+        } = self.mode
+        else {
             return;
         };
-        let (ep, er) = self.pose_error(&target);
+        let (ep, er) = self.pose_error(&target, free_axis);
         let time = self.time;
         let Mode::Move {
             status,

@@ -65,6 +65,10 @@ pub fn cleanup_dead_nodes(cfg: &crate::Domain) -> crate::Result<CleanupReport> {
     Node::<ipc::Service>::list(&cfg.0, |state| {
         match state {
             NodeState::Alive(_) => report.alive += 1,
+            // A node being created looks dead until it holds its monitor lock: one
+            // whose process still runs (or that has no details yet) is left alone, or
+            // two tools starting at once would delete each other's ports.
+            NodeState::Dead(view) if !process_gone(details_of(&view).1) => report.alive += 1,
             NodeState::Dead(view) => match view.try_remove_stale_resources() {
                 Ok(()) => report.removed += 1,
                 Err(_) => report.failed += 1,
@@ -78,6 +82,21 @@ pub fn cleanup_dead_nodes(cfg: &crate::Domain) -> crate::Result<CleanupReport> {
         reason: format!("{e:?}"),
     })?;
     Ok(report)
+}
+
+/// Whether the process of a dead-looking node is really gone: no such process, or a
+/// zombie (the supervisor reaps its children before it cleans up). Unknown: not gone.
+fn process_gone(pid: Option<i32>) -> bool {
+    let Some(pid) = pid else {
+        return false;
+    };
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        // The state follows the command name, which is in parentheses.
+        Ok(stat) => stat
+            .rsplit_once(')')
+            .is_some_and(|(_, rest)| rest.trim_start().starts_with(['Z', 'X'])),
+        Err(_) => true,
+    }
 }
 
 /// After the last node of a domain is gone, removes the few files iceoryx2 keeps by
@@ -125,5 +144,21 @@ fn remove_prefixed(dir: &std::path::Path, prefix: &str, removed: &mut Vec<std::p
         if name.to_string_lossy().starts_with(prefix) && std::fs::remove_file(&path).is_ok() {
             removed.push(path);
         }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::process_gone;
+
+    #[test]
+    fn a_running_process_or_an_unknown_one_is_not_gone_a_reaped_one_is() {
+        assert!(!process_gone(Some(std::process::id() as i32)));
+        assert!(!process_gone(None));
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let pid = child.id() as i32;
+        child.wait().unwrap();
+        assert!(process_gone(Some(pid)));
     }
 }

@@ -394,6 +394,17 @@ pub struct ArmPoseTarget {
     pub orientation: [f64; 4],
     pub max_linear_speed: f64,
     pub max_angular_speed: f64,
+    /// Where the tool must be able to go on from the target, in the world (m): a
+    /// grasp's final approach. Zero: nowhere. The arm checks both legs before it moves
+    /// and refuses the target as unreachable when either would not arrive.
+    pub approach: [f64; 3],
+    /// A world axis the tool's rotation about is left free on the way (a line
+    /// alignment, as the closed-loop servo's commands leave it); zero: none.
+    pub free_axis: [f64; 3],
+    /// 1: only check the move (both legs, from where the arm is now) and answer in
+    /// [`ArmState::checked_seq`] / [`ArmState::check`], without moving.
+    pub check_only: u32,
+    pub _pad: u32,
 }
 
 /// Open or close the gripper.
@@ -432,6 +443,11 @@ pub struct ArmState {
     pub last_command_stages: StageTimes,
     /// `seq` of the last pose target accepted (`u64::MAX`: none yet).
     pub pose_target_seq: u64,
+    /// `seq` of the last check-only pose target answered (`u64::MAX`: none yet).
+    pub checked_seq: u64,
+    /// Its answer: an [`Unreachability`] code (0: the arm can make that move).
+    pub check: u32,
+    pub _pad: u32,
 }
 
 /// Position command for the head joints (rad).

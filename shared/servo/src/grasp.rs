@@ -1,9 +1,14 @@
 //! Where the hand should go for a target lying, leaning or standing: the grasp rule.
 //!
 //! The stereo-ellipses paper aligns the hand's axis with the object's. That is kept for
-//! objects that stand or lean, with the hand beside the object (upright: on the arm's
-//! side as seen from the head, so neither hides the other; leaning: on the upper side,
-//! perpendicular to the axis, as one takes a leaning bottle). A lying object is taken
+//! objects that stand or lean, with the hand beside the object, offset perpendicular to
+//! both the object's axis and the line of sight from the head, so that neither hides
+//! the other in either camera (a hand on a leaning object's upper side would sit in
+//! front of it whenever it leans away from the head). Of the two sides, the upper one
+//! (a leaning object) or the one facing the arm (an upright object) — one score, see
+//! [`side_score`]; near a tie the servo keeps the side it chose, and it takes the other
+//! side when the arm cannot reach the preferred one. Either side is a valid grasp
+//! ([`alternatives`]). A lying object is taken
 //! from above: the hand's axis along the support normal, its centre above the object's.
 //! Two reasons for not aligning with a lying object: the hand would be in the air
 //! beside nothing it could rest on, and for an object lying along the baseline the
@@ -167,32 +172,77 @@ pub struct Grasp {
     pub approach: Unit<Vector3<f64>>,
 }
 
+/// Within this of a tie in [`side_score`] either side of the object is a valid grasp.
+pub const SIDE_MARGIN: f64 = 0.1;
+
 /// The grasp of `target` in its own class.
 pub fn plan(target: &AxisPose, rule: &GraspRule) -> Grasp {
     plan_as(target, rule, rule.classify(&target.axis))
 }
 
-/// The grasp of `target` taken as `class` (the servo keeps a class once chosen while
-/// the estimate stays admissible for it).
+/// The grasp of `target` taken as `class`, on the side the rule prefers.
 pub fn plan_as(target: &AxisPose, rule: &GraspRule, class: GraspClass) -> Grasp {
+    plan_keeping(target, rule, class, None)
+}
+
+/// As [`plan_as`], but near a tie between the two sides the side closest to `keep`
+/// (the side of the grasp planned before) is kept, so noise does not swap sides.
+pub fn plan_keeping(
+    target: &AxisPose,
+    rule: &GraspRule,
+    class: GraspClass,
+    keep: Option<Unit<Vector3<f64>>>,
+) -> Grasp {
+    let side = beside(target, rule);
+    match keep {
+        Some(k) if side_score(target, rule, &side) < SIDE_MARGIN => {
+            plan_on_side(target, rule, class, k)
+        }
+        _ => grasp_on(target, rule, class, side),
+    }
+}
+
+/// As [`plan_as`], on the side of the object closest to `side` whatever the rule
+/// prefers (the servo's choice once the arm has refused the other side).
+pub fn plan_on_side(
+    target: &AxisPose,
+    rule: &GraspRule,
+    class: GraspClass,
+    side: Unit<Vector3<f64>>,
+) -> Grasp {
+    let b = beside(target, rule);
+    grasp_on(target, rule, class, if b.dot(&side) < 0.0 { -b } else { b })
+}
+
+/// Every valid grasp of `target` as `class`, the rule's preferred first: for a
+/// standing or leaning object both sides across the line of sight (the servo takes the
+/// other side when the arm cannot reach the preferred one, or near a tie), for a lying
+/// one the one from above. The monitor judges against the nearest.
+pub fn alternatives(target: &AxisPose, rule: &GraspRule, class: GraspClass) -> Vec<Grasp> {
+    let side = beside(target, rule);
+    let mut v = vec![grasp_on(target, rule, class, side)];
+    if class != GraspClass::Lying {
+        v.push(grasp_on(target, rule, class, -side));
+    }
+    v
+}
+
+fn grasp_on(
+    target: &AxisPose,
+    rule: &GraspRule,
+    class: GraspClass,
+    beside: Unit<Vector3<f64>>,
+) -> Grasp {
     let n = rule.support.normal;
-    let a = target.axis;
-    let c = target.position;
     let (axis, side, standoff) = match class {
         GraspClass::Lying => (n, n, rule.top_standoff),
-        GraspClass::Upright => (a, upright_side(target, rule), rule.side_standoff),
-        GraspClass::Leaning => {
-            // The upper side, perpendicular to the axis.
-            let up = n.into_inner() - a.into_inner() * a.dot(&n);
-            let side = Unit::try_new(up, 1e-9).unwrap_or_else(|| upright_side(target, rule));
-            (a, side, rule.side_standoff)
-        }
+        GraspClass::Upright | GraspClass::Leaning => (target.axis, beside, rule.side_standoff),
     };
-    let mut centre = c + side.into_inner() * standoff;
+    let mut centre = target.position + side.into_inner() * standoff;
     lift_clear(&mut centre, &axis, rule);
     Grasp {
         class,
-        target: c,
+        target: target.position,
         goal: AxisPose {
             position: centre,
             axis,
@@ -201,18 +251,29 @@ pub fn plan_as(target: &AxisPose, rule: &GraspRule, class: GraspClass) -> Grasp 
     }
 }
 
-/// Beside an upright object: horizontal, perpendicular to the line of sight from the
-/// viewer, on the side facing `side_toward`.
-fn upright_side(target: &AxisPose, rule: &GraspRule) -> Unit<Vector3<f64>> {
+/// How much the rule prefers `side` (a unit vector perpendicular to the object's axis):
+/// its upward component, plus half its component toward `side_toward` in the support
+/// plane. Upright objects have no upper side, so there the arm's side decides.
+pub fn side_score(target: &AxisPose, rule: &GraspRule, side: &Unit<Vector3<f64>>) -> f64 {
+    let n = rule.support.normal.into_inner();
+    let toward = rule.side_toward - target.position;
+    let toward = toward - n * toward.dot(&n);
+    let toward = toward.try_normalize(1e-9).unwrap_or_else(Vector3::zeros);
+    side.dot(&n) + 0.5 * side.dot(&toward)
+}
+
+/// Beside a standing or leaning object: perpendicular to its axis and to the line of
+/// sight from the viewer, on the side [`side_score`] prefers.
+fn beside(target: &AxisPose, rule: &GraspRule) -> Unit<Vector3<f64>> {
     let n = rule.support.normal.into_inner();
     let a = target.axis.into_inner();
     let sight = target.position - rule.viewer;
-    let across = a.cross(&sight);
-    let across = Unit::try_new(across, 1e-9)
+    // An axis along the line of sight: its upper side, else across the sight line.
+    let across = Unit::try_new(a.cross(&sight), 1e-6 * sight.norm())
+        .or_else(|| Unit::try_new(n - a * a.dot(&n), 1e-9))
         .or_else(|| Unit::try_new(n.cross(&sight), 1e-9))
         .unwrap_or_else(Vector3::x_axis);
-    let toward = rule.side_toward - target.position;
-    if across.dot(&toward) < 0.0 {
+    if side_score(target, rule, &across) < 0.0 {
         -across
     } else {
         across
@@ -296,17 +357,63 @@ mod tests {
     }
 
     #[test]
-    fn a_leaning_object_is_taken_parallel_on_its_upper_side() {
+    fn a_leaning_object_is_taken_parallel_beside_it_on_its_upper_side() {
         let r = rule();
+        // Leaning sideways (in the image plane): the hand on its upper side.
         let a = Vector3::new(60f64.to_radians().sin(), 0.0, 60f64.to_radians().cos());
-        let g = plan(&pose([0.0, 1.3, -0.25], a.into()), &r);
+        let c = Point3::new(0.0, 1.3, -0.25);
+        let g = plan(&pose(c.into(), a.into()), &r);
         assert_eq!(g.class, GraspClass::Leaning);
-        let off = g.goal.position - Point3::new(0.0, 1.3, -0.25);
+        let off = g.goal.position - c;
         // Well clear of the table, so not lifted: the offset is perpendicular.
         assert!(off.dot(&a).abs() < 1e-9, "{off:?}");
         assert!((off.norm() - 0.07).abs() < 1e-9, "{off:?}");
         assert!(off.z > 0.0, "above the object: {off:?}");
         assert!((g.goal.axis.into_inner() - a).norm() < 1e-12);
+        assert!(
+            off.dot(&(c - r.viewer)).abs() < 1e-9,
+            "across the sight line"
+        );
+        assert_eq!(alternatives(&pose(c.into(), a.into()), &r, g.class)[0], g);
+    }
+
+    #[test]
+    fn a_hand_never_waits_in_front_of_an_object_leaning_away_from_the_head() {
+        let r = rule();
+        // Leaning 30 deg away from the head: its upper side faces the cameras, so
+        // the hand goes beside it (across the sight line), toward the arm (+x).
+        let a = Vector3::new(0.0, 30f64.to_radians().sin(), 30f64.to_radians().cos());
+        // (High enough above the table that the hand is not lifted.)
+        let c = Point3::new(0.0, 1.3, -0.20);
+        let g = plan(&pose(c.into(), a.into()), &r);
+        let off = (g.goal.position - c).normalize();
+        let sight = (c - r.viewer).normalize();
+        assert!(off.dot(&sight).abs() < 1e-9, "{off:?}");
+        assert!(off.x > 0.9, "toward the arm: {off:?}");
+    }
+
+    #[test]
+    fn near_a_tie_between_the_sides_both_are_valid_and_the_servo_keeps_its_own() {
+        let mut r = rule();
+        // Arm straight behind the upright object as seen from the head: no side is
+        // preferred.
+        r.side_toward = Point3::new(0.0, 2.0, -0.35);
+        let t = pose([0.0, 1.3, -0.28], [0.0, 0.0, 1.0]);
+        let both = alternatives(&t, &r, GraspClass::Upright);
+        assert_eq!(both.len(), 2);
+        let dx = |g: &Grasp| g.goal.position.x;
+        assert!(dx(&both[0]) * dx(&both[1]) < 0.0);
+        for keep in [Vector3::x_axis(), -Vector3::x_axis()] {
+            let g = plan_keeping(&t, &r, GraspClass::Upright, Some(keep));
+            assert!(dx(&g) * keep.x > 0.0);
+        }
+        // Far from a tie the rule's side wins over the one kept ...
+        let r = rule();
+        let g = plan_keeping(&t, &r, GraspClass::Upright, Some(-Vector3::x_axis()));
+        assert!(dx(&g) > 0.0);
+        // ... unless the side is forced.
+        let g = plan_on_side(&t, &r, GraspClass::Upright, -Vector3::x_axis());
+        assert!(dx(&g) < 0.0);
     }
 
     #[test]

@@ -50,6 +50,7 @@ pub fn arm_at_rest(tcp: &Isometry3<f64>) -> ArmState {
         tcp_orientation: [q.i, q.j, q.k, q.w],
         motion: messages::ArmMotion::Idle.code(),
         pose_target_seq: u64::MAX,
+        checked_seq: u64::MAX,
         ..ArmState::default()
     }
 }

@@ -14,9 +14,12 @@ use messages::{
     Stage, StageTimes, Stamp,
 };
 use nalgebra::{Isometry3, Translation3};
-use servo::grasp::{CLASS_MARGIN, Grasp, plan_as};
+use servo::grasp::{CLASS_MARGIN, Grasp, GraspClass, plan_keeping, plan_on_side};
 use servo::{Outcome, Phase, Servo, ServoCommand, ServoError, ServoInput, StepOutput, TrackedPose};
 use std::time::Duration;
+
+mod reach_check;
+use reach_check::{ReachCheck, Verdict};
 
 /// The watchdog's step rate when no pose arrives (the service's `--watchdog-hz`).
 pub const DEFAULT_WATCHDOG_HZ: f64 = 20.0;
@@ -100,6 +103,8 @@ pub struct ServoStage {
     sent_target_seq: u64,
     /// The arm refused the reach target as unreachable: the run is over.
     unreachable: Option<Unreachability>,
+    /// Whether the arm can make the grasp, asked before the servo drives toward it.
+    reach: ReachCheck,
 }
 
 impl ServoStage {
@@ -132,6 +137,7 @@ impl ServoStage {
             grasp: None,
             sent_target_seq: u64::MAX,
             unreachable: None,
+            reach: ReachCheck::default(),
         })
     }
 
@@ -165,6 +171,9 @@ impl ServoStage {
     /// warrant a step: it comes at 200 Hz.
     pub fn on_arm(&mut self, s: Option<ArmState>) {
         self.arm = s.or(self.arm);
+        if let Some(a) = &s {
+            self.reach.on_arm(a);
+        }
         if let Some(a) = self.arm
             && a.motion == ArmMotion::Unreachable.code()
             && a.pose_target_seq == self.sent_target_seq
@@ -201,7 +210,6 @@ impl ServoStage {
         self.offered_target = None;
         let target = self.target.as_ref().and_then(tracked);
         let grasp = target.filter(|t| !t.lost).map(|t| self.grasp_for(&t));
-        let cfg = &self.cfg;
         let input = ServoInput {
             now_ns,
             // The machine drives the hand to the grasp rule's goal of this step's
@@ -223,6 +231,12 @@ impl ServoStage {
             arm_ee: self.arm.as_ref().map(arm_pose),
         };
         let mut out = self.servo.step(&input);
+        let (checking, check_target) = self.check_reach(grasp, &out, now_ns);
+        if checking {
+            out.command = ServoCommand::Zero {
+                reason: servo::ZeroReason::NoTarget,
+            };
+        }
         if self.unreachable.is_some() {
             out.command = ServoCommand::Zero {
                 reason: servo::ZeroReason::NoTarget,
@@ -230,7 +244,7 @@ impl ServoStage {
         }
         // After the arm refused the grasp, the zero commands are the end of the run,
         // not a hold on lost poses.
-        let hold = if self.unreachable.is_some() {
+        let hold = if self.unreachable.is_some() || checking {
             None
         } else {
             self.holds.observe(&out.command, now_ns)
@@ -255,7 +269,7 @@ impl ServoStage {
             stamp,
             stages,
             seq,
-            valid_for_ns: cfg.command_valid_ns,
+            valid_for_ns: self.cfg.command_valid_ns,
             ..Default::default()
         };
         let mut outcome = ServoOutcome::Running;
@@ -271,12 +285,12 @@ impl ServoStage {
         {
             outcome = ServoOutcome::Reached;
         }
-        let (mut velocity, mut pose_target, mut closing) = (None, None, false);
+        let (mut velocity, mut pose_target, mut closing) = (None, check_target, false);
         match out.command {
             ServoCommand::PoseTarget(p) => {
                 // The servo plans where the hand's centre goes; the arm moves its tool
                 // centre point, which sits `hand_in_tool` away from it.
-                let p = p * Translation3::from(-cfg.hand_in_tool);
+                let p = p * Translation3::from(-self.cfg.hand_in_tool);
                 if self.last_pose_target != Some(p) {
                     self.offered_target = Some((p, seq));
                     let q = p.rotation;
@@ -287,6 +301,12 @@ impl ServoStage {
                         orientation: [q.i, q.j, q.k, q.w],
                         max_linear_speed: REACH_LINEAR_SPEED,
                         max_angular_speed: REACH_ANGULAR_SPEED,
+                        // The arm checks the final approach from the safe offset too.
+                        approach: grasp.map_or([0.0; 3], |g| {
+                            (g.approach.into_inner() * self.servo.config().safe_offset.distance)
+                                .into()
+                        }),
+                        ..ArmPoseTarget::default()
                     });
                 }
             }
@@ -395,8 +415,66 @@ impl ServoStage {
         }
     }
 
+    /// Whether this step holds the arm while the arm is asked (or has not yet
+    /// answered) whether it can make `grasp`, and the check-only pose target to send.
+    /// Open loop is not checked here: its one pose target is the grasp, and the arm
+    /// checks that itself. Without an arm state (a replay) there is no one to ask.
+    fn check_reach(
+        &mut self,
+        grasp: Option<Grasp>,
+        out: &StepOutput,
+        now_ns: u64,
+    ) -> (bool, Option<ArmPoseTarget>) {
+        let driving = matches!(
+            out.command,
+            ServoCommand::Velocity(_) | ServoCommand::PoseTarget(_)
+        );
+        let (Some(g), Some(arm)) = (grasp, self.arm) else {
+            return (false, None);
+        };
+        if self.open_loop_only || self.unreachable.is_some() || !driving {
+            return (false, None);
+        }
+        match self.reach.verdict(&g, now_ns) {
+            Verdict::Go => (false, None),
+            Verdict::Waiting => (true, None),
+            Verdict::TryOtherSide => {
+                // The next step plans the other side, and asks about it.
+                self.reach.refuse_side();
+                (true, None)
+            }
+            Verdict::Unreachable(u) => {
+                self.unreachable = Some(u);
+                (true, None)
+            }
+            Verdict::Ask => {
+                let ee = arm_pose(&arm);
+                let reach = self.servo.reach_pose(&g.goal, Some(&ee), Some(g.approach))
+                    * Translation3::from(-self.cfg.hand_in_tool);
+                let distance = self.servo.config().safe_offset.distance;
+                let q = reach.rotation;
+                self.reach.asked(self.seq, now_ns, g);
+                (
+                    true,
+                    Some(ArmPoseTarget {
+                        seq: self.seq,
+                        position: reach.translation.vector.into(),
+                        orientation: [q.i, q.j, q.k, q.w],
+                        max_linear_speed: REACH_LINEAR_SPEED,
+                        max_angular_speed: REACH_ANGULAR_SPEED,
+                        approach: (g.approach.into_inner() * distance).into(),
+                        // The closed loop leaves the roll about the hand's axis free.
+                        free_axis: g.goal.axis.into_inner().into(),
+                        check_only: 1,
+                        ..ArmPoseTarget::default()
+                    }),
+                )
+            }
+        }
+    }
+
     /// The grasp for this step's target: the class chosen before is kept while the
-    /// estimate stays admissible for it.
+    /// estimate stays admissible for it, and so is the side.
     fn grasp_for(&mut self, t: &TrackedPose) -> Grasp {
         let rule = &self.cfg.grasp;
         let class = match self.grasp {
@@ -409,7 +487,16 @@ impl ServoStage {
             }
             _ => rule.classify(&t.pose.axis),
         };
-        let g = plan_as(&t.pose, rule, class);
+        // Near a tie between the object's two sides, the side chosen before is kept.
+        let keep = self
+            .grasp
+            .filter(|g| g.class == class && class != GraspClass::Lying)
+            .map(|g| -g.approach);
+        let g = match self.reach.forced_side() {
+            // The arm refused the rule's side: the other one.
+            Some(side) if class != GraspClass::Lying => plan_on_side(&t.pose, rule, class, side),
+            _ => plan_keeping(&t.pose, rule, class, keep),
+        };
         self.grasp = Some(g);
         g
     }

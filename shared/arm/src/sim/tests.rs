@@ -107,7 +107,8 @@ fn long_random_command_sequence_respects_limits() {
 }
 
 fn run_move(s: &mut ArmSim, target: Isometry3<f64>) -> MoveStatus {
-    s.command_pose(target, MoveLimits::default()).expect("ok");
+    s.command_pose(target, Vector3::zeros(), None, MoveLimits::default())
+        .expect("ok");
     for _ in 0..5_000 {
         s.step(0.005).expect("ok");
         match s.move_status() {
@@ -149,7 +150,8 @@ fn pose_target_in_workspace_is_reached() {
 fn far_target_is_reported_unreachable() {
     let mut s = sim();
     let far = Isometry3::translation(0.3, 3.5, -0.3);
-    s.command_pose(far, MoveLimits::default()).expect("ok");
+    s.command_pose(far, Vector3::zeros(), None, MoveLimits::default())
+        .expect("ok");
     assert_eq!(
         s.move_status(),
         Some(MoveStatus::Unreachable(UnreachableReason::OutOfReach))
@@ -227,9 +229,44 @@ fn rejects_bad_inputs() {
         gain: -1.0,
         ..MoveLimits::default()
     };
-    assert!(s.command_pose(Isometry3::identity(), bad).is_err());
+    assert!(
+        s.command_pose(Isometry3::identity(), Vector3::zeros(), None, bad)
+            .is_err()
+    );
     let m = ArmModel::ur5_default(base());
     let mut outside = home();
     outside[1] = 0.5;
     assert!(ArmSim::new(m.clone(), m, outside, 0.0).is_err());
+}
+
+#[test]
+fn a_target_whose_final_approach_folds_the_arm_past_its_limits_is_refused_unmoved() {
+    let mut s = sim();
+    // A leaning object's grasp close to the base, as an eval run met it: the reach
+    // pose is within the arm's limits, the grasp 10 cm on from it is not (the elbow
+    // is at its limit at the reach pose already).
+    let rot =
+        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(0.008, 0.231, 0.948, -0.218));
+    let goal = Vector3::new(0.273, 1.287, -0.317);
+    let then = Vector3::new(0.09, -0.047, -0.051);
+    let target = Isometry3::from_parts(Translation3::from(goal - then), rot);
+    let check = s.check_pose(target, then, None, MoveLimits::default());
+    assert_eq!(
+        check.expect("ok"),
+        MoveStatus::Unreachable(UnreachableReason::Stalled)
+    );
+    assert_eq!(s.move_status(), None, "a check leaves the arm as it was");
+    s.command_pose(target, then, None, MoveLimits::default())
+        .expect("ok");
+    assert_eq!(
+        s.move_status(),
+        Some(MoveStatus::Unreachable(UnreachableReason::Stalled))
+    );
+    let q0 = *s.q();
+    s.step(0.005).expect("ok");
+    assert_eq!(*s.q(), q0, "a refused move does not start");
+    // Without the final approach the same target is accepted.
+    s.command_pose(target, Vector3::zeros(), None, MoveLimits::default())
+        .expect("ok");
+    assert_eq!(s.move_status(), Some(MoveStatus::InProgress));
 }

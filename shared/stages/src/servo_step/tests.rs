@@ -1,5 +1,6 @@
 use super::*;
 use messages::PoseStatus;
+use nalgebra::Vector3;
 
 const MS: u64 = 1_000_000;
 
@@ -27,7 +28,18 @@ fn arm_at(p: [f64; 3], motion: ArmMotion) -> ArmState {
         tcp_position: p,
         tcp_orientation: [0.0, 0.0, 0.0, 1.0],
         motion: motion.code(),
+        pose_target_seq: u64::MAX,
+        checked_seq: u64::MAX,
         ..ArmState::default()
+    }
+}
+
+/// The arm's answer to the check `asked`.
+fn answering(asked: &ArmPoseTarget, u: Unreachability) -> ArmState {
+    ArmState {
+        checked_seq: asked.seq,
+        check: u.code(),
+        ..arm_at([0.3, 0.0, 0.4], ArmMotion::Idle)
     }
 }
 
@@ -60,12 +72,22 @@ fn the_reach_target_is_the_tool_centre_and_goes_out_once_acknowledged() {
     let hand_in_tool = cfg.hand_in_tool;
     let mut s = ServoStage::new(cfg, Options::default()).unwrap();
     s.on_arm(Some(arm_at([0.3, 0.0, 0.4], ArmMotion::Idle)));
+    // First the arm is asked whether it can make the grasp, and the arm held.
+    s.on_poses(Some(pose(1, MS / 2, [0.5, 0.0, 0.0])), None);
+    let q = s.step(MS, Some(MS));
+    let check = q.pose_target.expect("a check");
+    assert_eq!(check.check_only, 1);
+    assert_eq!(q.phase_changed, Some(Phase::ReachPreparation));
+    assert!(matches!(q.out.command, ServoCommand::Zero { .. }));
+    assert!(q.hold.is_none(), "a check is not a hold on lost poses");
+    s.pose_target_sent();
+    s.on_arm(Some(answering(&check, Unreachability::None)));
     s.on_poses(Some(pose(1, MS, [0.5, 0.0, 0.0])), None);
     let a = s.step(2 * MS, Some(2 * MS));
     let t = a
         .pose_target
         .expect("reach preparation sends a pose target");
-    assert_eq!(a.phase_changed, Some(Phase::ReachPreparation));
+    assert_eq!(t.check_only, 0);
     assert!(a.velocity.is_none());
     // The target is the hand's centre moved by -hand_in_tool in the target's frame.
     let ServoCommand::PoseTarget(p) = a.out.command else {
@@ -82,7 +104,11 @@ fn the_reach_target_is_the_tool_centre_and_goes_out_once_acknowledged() {
     s.on_poses(Some(pose(3, 5 * MS, [0.5, 0.0, 0.0])), None);
     let c = s.step(6 * MS, Some(6 * MS));
     assert!(c.pose_target.is_none(), "the same target is not sent twice");
-    assert_eq!([a.status.seq, b.status.seq, c.status.seq], [0, 1, 2]);
+    assert_eq!([a.status.seq, b.status.seq, c.status.seq], [1, 2, 3]);
+    // The reach target names where the hand goes on to, for the arm to check too.
+    assert!(
+        (Vector3::from(t.approach).norm() - s.servo.config().safe_offset.distance).abs() < 1e-9
+    );
 }
 
 #[test]
@@ -141,4 +167,42 @@ fn open_loop_reaches_only_after_the_arm_moved_toward_the_target_sent() {
         s.step(6 * MS, Some(6 * MS)).status.outcome,
         ServoOutcome::Reached.code()
     );
+}
+
+/// An upright target straight ahead, on the table: its grasp is beside it.
+fn upright(seq: u64) -> Pose3d {
+    Pose3d {
+        axis: [0.0, 0.0, 1.0],
+        ..pose(seq, seq * MS, [0.1, 1.3, -0.28])
+    }
+}
+
+#[test]
+fn a_refused_side_is_swapped_for_the_other_and_two_refusals_end_the_run_unreachable() {
+    let mut s = ServoStage::new(config(), Options::default()).unwrap();
+    s.on_arm(Some(arm_at([0.3, 1.2, 0.0], ArmMotion::Idle)));
+    s.on_poses(Some(upright(1)), Some(pose(1, MS, [0.3, 1.2, -0.1])));
+    let first = s.step(MS, Some(MS)).pose_target.expect("a check");
+    s.pose_target_sent();
+    s.on_arm(Some(answering(&first, Unreachability::Stalled)));
+    // Refused: the next steps ask about the other side, holding the arm meanwhile.
+    s.on_poses(Some(upright(2)), Some(pose(2, 2 * MS, [0.3, 1.2, -0.1])));
+    let swap = s.step(2 * MS, Some(2 * MS));
+    assert!(swap.pose_target.is_none());
+    assert_eq!(swap.status.outcome, ServoOutcome::Running.code());
+    s.on_poses(Some(upright(3)), Some(pose(3, 3 * MS, [0.3, 1.2, -0.1])));
+    let second = s
+        .step(3 * MS, Some(3 * MS))
+        .pose_target
+        .expect("a second check");
+    s.pose_target_sent();
+    let side = |t: &ArmPoseTarget| Vector3::from(t.approach).normalize();
+    assert!(side(&first).dot(&side(&second)) < -0.99, "the other side");
+    s.on_arm(Some(answering(&second, Unreachability::OutOfReach)));
+    s.on_poses(Some(upright(4)), Some(pose(4, 4 * MS, [0.3, 1.2, -0.1])));
+    let end = s.step(4 * MS, Some(4 * MS));
+    assert_eq!(end.status.outcome, ServoOutcome::Unreachable.code());
+    assert_eq!(end.status.unreachable, Unreachability::OutOfReach.code());
+    let v = end.velocity.expect("zero");
+    assert_eq!((v.linear, v.angular), ([0.0; 3], [0.0; 3]));
 }

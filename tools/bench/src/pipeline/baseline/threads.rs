@@ -6,7 +6,7 @@ use super::{Affinity, Frame, set_thread_fifo, thread_cpu_s};
 use crate::pipeline::measure::Tally;
 use anyhow::Result;
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender};
-use messages::{CameraId, EllipseTrack, Pose3d, Stage, TargetId};
+use messages::{ArmState, CameraId, EllipseTrack, Pose3d, Stage, TargetId};
 use stages::reconstruct::ReconstructStage;
 use stages::servo_step::{Options, ServoStage};
 use std::collections::HashSet;
@@ -194,8 +194,16 @@ pub(crate) fn servo(
                 }
                 let step = stage.step(bus::monotonic_ns(), received_ns);
                 tally.servo_step(step.status.stamp.seq, warmup);
-                if step.pose_target.is_some() {
+                if let Some(t) = step.pose_target {
                     stage.pose_target_sent();
+                    if t.check_only != 0 {
+                        // The arm at rest can make the grasp: answered at once, as the
+                        // arm process answers the services' check.
+                        stage.on_arm(arm_ee.map(|e| ArmState {
+                            checked_seq: t.seq,
+                            ..stages::servo_io::arm_at_rest(&e)
+                        }));
+                    }
                 }
                 if step.gripper.is_some() {
                     stage.gripper_sent();
