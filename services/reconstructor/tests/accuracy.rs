@@ -9,7 +9,7 @@ use geometry::head::PtuHeadConfig;
 use geometry::{HeadModel, StereoViews};
 use messages::EllipseTrack;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
-use stages::reconstruct::estimate::{Estimate, estimate};
+use stages::reconstruct::estimate::{Estimate, estimate, refine_position};
 use std::path::PathBuf;
 use vision::{HueModel, MaskParams, RgbView, TrackOutcome, Tracker, TrackerConfig};
 
@@ -56,8 +56,23 @@ fn to_message(t: &vision::Track) -> EllipseTrack {
         centroid: [t.centroid.x, t.centroid.y],
         axis_p1: [t.major_at_centroid.0.x, t.major_at_centroid.0.y],
         axis_p2: [t.major_at_centroid.1.x, t.major_at_centroid.1.y],
+        size: [f64::from(t.rect.size.width), f64::from(t.rect.size.height)],
         ..EllipseTrack::default()
     }
+}
+
+/// The estimate and the position corrected for the silhouette's centroid (the
+/// reconstructor's `shape = "cylinder"`).
+fn perceive_refined(
+    scene: &scene::Scene,
+    head: &HeadModel,
+    joints: &[f64],
+    model: &HueModel,
+) -> (Estimate, Point3<f64>) {
+    let (e, l, r) = perceive_tracks(scene, None, head, joints, model);
+    let views = StereoViews::from_head(head, joints).unwrap();
+    let refined = refine_position(&views, &l, &r, &e.position, &e.axis);
+    (e, refined)
 }
 
 /// Renders `frames` stereo pairs, tracks `model` in both and estimates from the last.
@@ -68,6 +83,16 @@ fn perceive(
     joints: &[f64],
     model: &HueModel,
 ) -> Estimate {
+    perceive_tracks(scene, tool, head, joints, model).0
+}
+
+fn perceive_tracks(
+    scene: &scene::Scene,
+    tool: Option<&Isometry3<f64>>,
+    head: &HeadModel,
+    joints: &[f64],
+    model: &HueModel,
+) -> (Estimate, EllipseTrack, EllipseTrack) {
     let views = StereoViews::from_head(head, joints).unwrap();
     let k = views.left.intrinsics;
     let stride = k.width as usize * 3;
@@ -97,14 +122,9 @@ fn perceive(
             }
         }
     }
-    estimate(
-        &views,
-        &to_message(&last[0].unwrap()),
-        &to_message(&last[1].unwrap()),
-        &Vector3::z(),
-        0.4f64.to_radians(),
-    )
-    .unwrap()
+    let (l, r) = (to_message(&last[0].unwrap()), to_message(&last[1].unwrap()));
+    let e = estimate(&views, &l, &r, &Vector3::z(), 0.4f64.to_radians()).unwrap();
+    (e, l, r)
 }
 
 fn angle_deg(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
@@ -248,11 +268,11 @@ fn scene_with_target(pos: [f64; 3], rpy: [f64; 3], size: [f64; 3]) -> scene::Sce
 
 /// Leaning cylinders (14 × 4 cm, resting on the table) tilted 25° and 55° toward
 /// eight directions, the head fixated on each: the axis from the back-projected planes
-/// holds in every direction (measured 2026-12-18: at most 1.0°, position at most
-/// 7.8 mm — the silhouette's centroid is not the image of the centre when the object
-/// leans toward the head and its top shows).
+/// holds in every direction, and the centre corrected for where the silhouette has its
+/// centroid (measured 2026-12-18: axis at most 0.6°, centre at most 1.5 mm; from the
+/// raw centroids up to 7.8 mm, when the object leans toward the head and its top shows).
 #[test]
-fn a_leaning_cylinder_axis_within_2_degrees_whichever_way_it_leans() {
+fn a_leaning_cylinder_axis_within_2_degrees_and_centre_within_3_mm_whichever_way_it_leans() {
     let head = true_head();
     let (len, d) = (0.14, 0.04);
     let mut worst = (0.0f64, 0.0f64);
@@ -263,13 +283,14 @@ fn a_leaning_cylinder_axis_within_2_degrees_whichever_way_it_leans() {
             let sc = scene_with_target([-0.05, 1.30, z], [0.0, tilt, az as f64], [d, d, len]);
             let truth = sc.target_truth().unwrap();
             let joints = head.fixate(&truth.centre, &[0.0; 4]).unwrap().joints;
-            let e = perceive(&sc, None, &head, joints.as_slice(), &model("object"));
+            let (e, refined) = perceive_refined(&sc, &head, joints.as_slice(), &model("object"));
             let ax = angle_deg(&e.axis, &truth.axis);
-            let pos = (e.position - truth.centre).norm();
+            let pos = (refined - truth.centre).norm();
             eprintln!(
-                "tilt {tilt:>2} toward {az:>3} deg: axis {ax:.2} deg (planes {:.1} deg apart), position {:.1} mm",
+                "tilt {tilt:>2} toward {az:>3} deg: axis {ax:.2} deg (planes {:.1} deg apart), position {:.1} mm ({:.1} mm from the raw centroids)",
                 e.plane_angle.to_degrees(),
-                pos * 1e3
+                pos * 1e3,
+                (e.position - truth.centre).norm() * 1e3
             );
             assert!(e.from_planes, "tilt {tilt} az {az}: planes too close");
             worst = (worst.0.max(ax), worst.1.max(pos));
@@ -277,7 +298,7 @@ fn a_leaning_cylinder_axis_within_2_degrees_whichever_way_it_leans() {
     }
     assert!(worst.0 <= 2.0, "axis error up to {:.2} deg", worst.0);
     assert!(
-        worst.1 <= 0.012,
+        worst.1 <= 0.003,
         "position error up to {:.1} mm",
         worst.1 * 1e3
     );

@@ -17,6 +17,7 @@ pub mod camera;
 pub mod head;
 pub mod line_axis;
 pub mod rng;
+pub mod silhouette;
 pub mod triangulate;
 
 pub use axis::{

@@ -10,6 +10,7 @@
 
 use geometry::axis_fusion::PlaneObservation;
 use geometry::line_axis::{LineObservation, plane_normal, reconstruct_line_axis};
+use geometry::silhouette::{Cylinder, corrected_centre, length_for_major_std};
 use geometry::{AxisConfig, EllipseObservation, GeometryError, StereoViews, reconstruct_axis};
 use messages::EllipseTrack;
 use nalgebra::{Point2, Point3, Unit, Vector2, Vector3};
@@ -95,4 +96,77 @@ pub fn estimate(
         residual_px: la.residual_px,
         pairing_margin_px: ep.map_or(f64::NAN, |e| e.pairing_margin_px),
     })
+}
+
+/// A uniform rectangle's width over its blob's minor axis (OpenCV's box is 4σ, and a
+/// width w has σ = w / √12).
+const EXTENT_PER_BOX: f64 = 0.866;
+
+/// The object's length and diameter (m) read from its blobs at `position`, as a
+/// cylinder: the diameter from the minor axes, the length that gives the model's
+/// silhouette the measured major-axis spread (in the views that see it side-on enough
+/// to tell; the diameter when neither does).
+pub fn cylinder_size(
+    views: &StereoViews,
+    l: &EllipseTrack,
+    r: &EllipseTrack,
+    position: &Point3<f64>,
+    axis: &Unit<Vector3<f64>>,
+) -> Option<(f64, f64)> {
+    let axes = |t: &EllipseTrack| {
+        (
+            t.size[0].abs().max(t.size[1].abs()),
+            t.size[0].abs().min(t.size[1].abs()),
+        )
+    };
+    let mut dia = 0.0;
+    for (v, t) in [(&views.left, l), (&views.right, r)] {
+        let z = (position - v.centre()).norm();
+        dia += 0.5 * EXTENT_PER_BOX * axes(t).1 * z / v.intrinsics.fx;
+    }
+    if !(dia.is_finite() && dia > 0.0) {
+        return None;
+    }
+    let model = Cylinder {
+        centre: *position,
+        axis: *axis,
+        length: dia,
+        diameter: dia,
+    };
+    let lengths: Vec<f64> = [(&views.left, l), (&views.right, r)]
+        .into_iter()
+        .filter_map(|(v, t)| length_for_major_std(v, &model, axes(t).0 / 4.0))
+        .collect();
+    let len = if lengths.is_empty() {
+        dia
+    } else {
+        lengths.iter().sum::<f64>() / lengths.len() as f64
+    };
+    Some((len, dia))
+}
+
+/// The position from the blob centroids corrected for where a cylinder's silhouette
+/// has its centroid (see `geometry::silhouette`), or `position` unchanged when the
+/// model cannot be made.
+pub fn refine_position(
+    views: &StereoViews,
+    l: &EllipseTrack,
+    r: &EllipseTrack,
+    position: &Point3<f64>,
+    axis: &Unit<Vector3<f64>>,
+) -> Point3<f64> {
+    let Some((length, diameter)) = cylinder_size(views, l, r, position, axis) else {
+        return *position;
+    };
+    let c = Cylinder {
+        centre: *position,
+        axis: *axis,
+        length,
+        diameter,
+    };
+    let px = |t: &EllipseTrack| Point2::new(t.centroid[0], t.centroid[1]);
+    corrected_centre([&views.left, &views.right], [px(l), px(r)], &c)
+        // A correction is a small change: a large one means the model does not fit.
+        .filter(|p| (p - position).norm() <= 0.03)
+        .unwrap_or(*position)
 }

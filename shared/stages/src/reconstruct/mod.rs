@@ -25,6 +25,27 @@ struct Raw {
     pairing: RawPairing,
     support: RawSupport,
     fusion: RawFusion,
+    shape: RawShape,
+}
+
+/// What each target's silhouette is modelled as, for its centroid's bias.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawShape {
+    object: Shape,
+    hand: Shape,
+}
+
+/// The body a blob is the image of, for where its centroid falls (see
+/// `geometry::silhouette`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Shape {
+    /// A solid cylinder of the size the blobs show: the centroids are corrected for
+    /// the nearer end showing larger and the end cap showing on one side.
+    Cylinder,
+    /// No model: the blob centroids are triangulated as they are.
+    None,
 }
 
 #[derive(Deserialize)]
@@ -63,6 +84,8 @@ pub struct Config {
     pub fusion: [FusionConfig; 2],
     /// A thin blob's axis line uncertainty (rad), see `estimate::line_std`.
     pub line_std: f64,
+    /// The object's and the hand's silhouette model.
+    pub shape: [Shape; 2],
 }
 
 impl Config {
@@ -86,6 +109,7 @@ impl Config {
             support,
             fusion,
             line_std,
+            shape: [raw.shape.object, raw.shape.hand],
         })
     }
 }
@@ -203,8 +227,15 @@ impl Target {
             Ok(e) => {
                 let (axis, std, constraint, frames) = self.fuse(cfg, &e, l.stamp.seq, &reference);
                 self.last_axis = Some(axis.into_inner());
+                let k = usize::from(self.id != TargetId::Object);
+                let position = match cfg.shape[k] {
+                    Shape::Cylinder => {
+                        estimate::refine_position(&views, &l, &r, &e.position, &axis)
+                    }
+                    Shape::None => e.position,
+                };
                 pose.status = PoseStatus::Valid.code();
-                pose.position = e.position.coords.into();
+                pose.position = position.coords.into();
                 pose.axis = axis.into_inner().into();
                 pose.residual_px = e.residual_px;
                 pose.pairing_margin_px = e.pairing_margin_px;
@@ -311,5 +342,20 @@ mod config_tests {
             .replace("normal = [0.0, 0.0, 1.0]", "normal = [0.0, 0.0, 0.0]");
         let e = Config::parse(&text, Path::new("r.toml")).err().unwrap();
         assert!(e.0.contains("r.toml: support.normal"), "{}", e.0);
+    }
+
+    #[test]
+    fn a_silhouette_model_the_reconstructor_does_not_know_is_refused_naming_it() {
+        let shipped = include_str!("../../../../config/reconstructor.toml");
+        let r = Config::parse(shipped, Path::new("r.toml")).unwrap();
+        assert_eq!(r.shape, [Shape::Cylinder, Shape::Cylinder]);
+        let text = shipped.replace("object = \"cylinder\"", "object = \"sphere\"");
+        let e = Config::parse(&text, Path::new("r.toml")).err().unwrap();
+        assert!(e.0.contains("r.toml") && e.0.contains("sphere"), "{}", e.0);
+        assert!(
+            e.0.contains("object = \"sphere\""),
+            "the line is shown: {}",
+            e.0
+        );
     }
 }
