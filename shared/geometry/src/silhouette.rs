@@ -12,11 +12,11 @@
 //! is taken off each measured centroid before triangulating again.
 
 use crate::camera::CameraView;
-use crate::triangulate::{Observation, triangulate_linear};
+use crate::triangulate::{Observation, project, triangulate_linear};
 use nalgebra::{Point2, Point3, Unit, Vector3};
 
 /// Points per end circle.
-const CIRCLE_POINTS: usize = 48;
+const CIRCLE_POINTS: usize = 32;
 
 /// A solid cylinder: centre, unit axis, full length and diameter (m).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -47,23 +47,39 @@ pub fn image_moments(view: &CameraView, c: &Cylinder) -> Option<ImageMoments> {
 }
 
 /// The length whose image in `view` has the major-axis std `major_std` (px), the rest
-/// of `c` kept: bisection over 1 mm to 1 m (the std grows with the length). `None` when
-/// no length in that range matches (the view sees the cylinder end-on, or the blob is
-/// not of this cylinder).
+/// of `c` kept, between 1 mm and 1 m (the std grows with the length): regula falsi
+/// with the Illinois step, to 0.01 px or 0.1 mm (a handful of evaluations, where
+/// bisection takes twenty). `None` when no length in that range matches (the view sees
+/// the cylinder end-on, or the blob is not of this cylinder).
 pub fn length_for_major_std(view: &CameraView, c: &Cylinder, major_std: f64) -> Option<f64> {
-    let std_at = |l: f64| image_moments(view, &Cylinder { length: l, ..*c }).map(|m| m.major_std);
+    let f = |l: f64| {
+        image_moments(view, &Cylinder { length: l, ..*c }).map(|m| m.major_std - major_std)
+    };
     let (mut lo, mut hi) = (0.001, 1.0);
-    let (slo, shi) = (std_at(lo)?, std_at(hi)?);
+    let (mut flo, mut fhi) = (f(lo)?, f(hi)?);
     // Too little growth over the range: end-on, the length is not seen.
-    if !(major_std > slo && major_std < shi) || shi < 2.0 * slo {
+    if !(flo < 0.0 && fhi > 0.0) || fhi - flo < (flo + major_std) {
         return None;
     }
-    for _ in 0..40 {
-        let mid = 0.5 * (lo + hi);
-        if std_at(mid)? < major_std {
-            lo = mid;
+    let mut last_side = 0i8;
+    for _ in 0..30 {
+        let l = hi - fhi * (hi - lo) / (fhi - flo);
+        let fl = f(l)?;
+        if fl.abs() < 0.01 || hi - lo < 1e-4 {
+            return Some(l);
+        }
+        if fl < 0.0 {
+            (lo, flo) = (l, fl);
+            if last_side == -1 {
+                fhi *= 0.5;
+            }
+            last_side = -1;
         } else {
-            hi = mid;
+            (hi, fhi) = (l, fl);
+            if last_side == 1 {
+                flo *= 0.5;
+            }
+            last_side = 1;
         }
     }
     Some(0.5 * (lo + hi))
@@ -78,12 +94,13 @@ fn outline(view: &CameraView, c: &Cylinder) -> Option<Vec<Point2<f64>>> {
         .or_else(|| a.cross(&Vector3::y()).try_normalize(1e-6))?;
     let e2 = a.cross(&e1);
     let r = 0.5 * c.diameter;
+    let proj = view.projection();
     let mut pts = Vec::with_capacity(2 * CIRCLE_POINTS);
     for end in [-0.5, 0.5] {
         let o = c.centre + a * (end * c.length);
         for k in 0..CIRCLE_POINTS {
             let t = std::f64::consts::TAU * k as f64 / CIRCLE_POINTS as f64;
-            pts.push(view.project(&(o + (e1 * t.cos() + e2 * t.sin()) * r))?);
+            pts.push(project(&proj, &(o + (e1 * t.cos() + e2 * t.sin()) * r))?);
         }
     }
     Some(pts)
