@@ -27,6 +27,10 @@ pub struct EvalArgs {
     scenes: u32,
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// The first scene's index: `--first 18 --scenes 1` runs scene 18 of the seed's
+    /// sequence again, as a full evaluation printed it.
+    #[arg(long, default_value_t = 0)]
+    first: u32,
     /// The run config every scene starts from.
     #[arg(long, default_value = "config/grasp.toml")]
     base: PathBuf,
@@ -346,7 +350,11 @@ pub fn run(a: &EvalArgs) -> Result<bool> {
     let root = a.keep.clone().unwrap_or_else(|| tmp.path().to_path_buf());
     let exe = std::env::current_exe()?;
     let mut results = Vec::new();
-    for i in 0..a.scenes {
+    let last = a
+        .first
+        .checked_add(a.scenes)
+        .context("--first + --scenes is past the last scene index")?;
+    for i in a.first..last {
         let p = sample::params(a.space, a.seed, i, a.class);
         let s = run_scene(a, &base, &root, &exe, &p)?;
         let r = result_of(p, s);
@@ -369,6 +377,7 @@ pub fn run(a: &EvalArgs) -> Result<bool> {
     if let Some(path) = &a.json {
         let v = serde_json::json!({
             "seed": a.seed,
+            "first": a.first,
             "space": a.space,
             "summary": report.json(),
             "runs": results,
