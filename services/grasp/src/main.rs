@@ -69,6 +69,9 @@ enum Cmd {
     Track(track::TrackArgs),
     /// Randomized scenes, each a full closed-loop run: success rate and errors.
     Eval(eval::EvalArgs),
+    /// Calibrate the head (per camera: lens, T_wp, encoder offsets, T_gc) and T_wm from
+    /// marker sightings, and write the calibration file.
+    Calibrate(calibrate::CalibrateArgs),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCmd),
@@ -273,6 +276,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
         } else {
             ExitCode::FAILURE
         }),
+        Cmd::Calibrate(a) => {
+            calibrate::run(&a)?;
+            Ok(ExitCode::SUCCESS)
+        }
         Cmd::Track(a) => {
             track::run(&a)?;
             Ok(ExitCode::SUCCESS)

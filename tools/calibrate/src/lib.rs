@@ -1,0 +1,195 @@
+//! `grasp calibrate`: the head's chain (per camera: lens with k1/k2, T_wp, pan/tilt
+//! encoder offsets, T_gc) and T_wm solved from marker sightings (`shared/calib`), and
+//! the calibration file written.
+//!
+//! Offline from a sightings file (`--sightings FILE.json`): what a rig run collects —
+//! the head's joints, the marker where the arm says it is, and its pixel in each
+//! camera — so a bench that collected once solves anywhere.
+
+use anyhow::{Context, Result, bail};
+use calib::ptu::{CameraCalibration, CameraFit, HeadCalibration, Nominal, Sighting};
+use nalgebra::{Isometry3, Point2, Point3};
+use serde::Deserialize;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+mod file;
+pub use file::{CALIBRATION_FORMAT, CALIBRATION_VERSION};
+
+#[derive(clap::Args, Debug)]
+pub struct CalibrateArgs {
+    /// Marker sightings to solve from (JSON: `{"version": 1, "sightings": [{"joints":
+    /// [lp, lt, rp, rt], "marker_m": [x, y, z], "left_px": [u, v] | null, "right_px":
+    /// [u, v] | null}, …]}`; joints in radians, the marker in the arm's base frame).
+    #[arg(long)]
+    pub sightings: PathBuf,
+    /// The head's design values the solve starts from (its `[head]` table).
+    #[arg(long, default_value = "config/camera.toml")]
+    pub nominal: PathBuf,
+    /// Where the calibration goes (TOML); an existing file is never overwritten.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSightings {
+    version: u32,
+    sightings: Vec<RawSighting>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSighting {
+    joints: [f64; 4],
+    marker_m: [f64; 3],
+    left_px: Option<[f64; 2]>,
+    right_px: Option<[f64; 2]>,
+}
+
+/// The sightings of a file, validated: each bad entry named by its index and key.
+pub fn read_sightings(path: &Path) -> Result<Vec<Sighting>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let raw: RawSightings = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a sightings file", path.display()))?;
+    if raw.version != 1 {
+        bail!(
+            "{}: version = {}: this build reads version 1",
+            path.display(),
+            raw.version
+        );
+    }
+    let mut out = Vec::with_capacity(raw.sightings.len());
+    for (i, s) in raw.sightings.iter().enumerate() {
+        let bad = |k: &str, v: String| {
+            anyhow::anyhow!(
+                "{}: sightings[{i}].{k} = {v}: must be finite",
+                path.display()
+            )
+        };
+        if !s.joints.iter().all(|v| v.is_finite()) {
+            return Err(bad("joints", format!("{:?}", s.joints)));
+        }
+        if !s.marker_m.iter().all(|v| v.is_finite()) {
+            return Err(bad("marker_m", format!("{:?}", s.marker_m)));
+        }
+        for (k, p) in [("left_px", s.left_px), ("right_px", s.right_px)] {
+            if let Some(p) = p.filter(|p| !p.iter().all(|v| v.is_finite())) {
+                return Err(bad(k, format!("{p:?}")));
+            }
+        }
+        out.push(Sighting {
+            joints: s.joints,
+            marker: Point3::from(s.marker_m),
+            pixels: [s.left_px, s.right_px].map(|p| p.map(|p| Point2::new(p[0], p[1]))),
+        });
+    }
+    Ok(out)
+}
+
+/// The nominal head: the `[head]` table's optical offset.
+fn read_nominal(path: &Path) -> Result<Nominal> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let v: toml::Value =
+        toml::from_str(&text).with_context(|| format!("{}: not TOML", path.display()))?;
+    let cfg: geometry::head::PtuHeadConfig = v
+        .get("head")
+        .cloned()
+        .with_context(|| format!("{}: no [head] table", path.display()))?
+        .try_into()
+        .with_context(|| format!("{}: [head]", path.display()))?;
+    // Validated as the services validate it (a bad table named here, not mid-solve).
+    cfg.build()
+        .map_err(|e| anyhow::anyhow!("{}: head.{e}", path.display()))?;
+    Ok(Nominal {
+        optical_offset: cfg.optical_offset_m,
+    })
+}
+
+pub fn run(a: &CalibrateArgs) -> Result<()> {
+    if a.out.exists() {
+        bail!(
+            "--out {}: exists; a calibration is never overwritten (move it away or name another file)",
+            a.out.display()
+        );
+    }
+    let sightings = read_sightings(&a.sightings)?;
+    let nominal = read_nominal(&a.nominal)?;
+    let started = std::time::Instant::now();
+    let cal = calib::ptu::calibrate(&sightings, &nominal).with_context(|| {
+        format!(
+            "{}: cannot calibrate from these sightings",
+            a.sightings.display()
+        )
+    })?;
+    let solve_s = started.elapsed().as_secs_f64();
+    print_summary(&cal, solve_s);
+    let text = file::render(&cal, &a.sightings, std::time::SystemTime::now());
+    write_new(&a.out, &text)?;
+    println!("calibration written to {}", a.out.display());
+    Ok(())
+}
+
+fn print_summary(cal: &HeadCalibration, solve_s: f64) {
+    for (name, (c, f)) in ["left", "right"]
+        .iter()
+        .zip(cal.cameras.iter().zip(&cal.fits))
+    {
+        println!("{}", camera_line(name, c, f));
+    }
+    let (t, r) = pose_parts(&cal.world_from_arm);
+    println!(
+        "T_wm: translation [{:.4}, {:.4}, {:.4}] m, rotation vector [{:.5}, {:.5}, {:.5}] rad",
+        t[0], t[1], t[2], r[0], r[1], r[2]
+    );
+    println!("solved in {solve_s:.2} s");
+}
+
+fn camera_line(name: &str, c: &CameraCalibration, f: &CameraFit) -> String {
+    let l = c.lens;
+    format!(
+        "{name}: {} sightings at {} head poses, reprojection rms {:.3} px, max {:.3} px{}; fx {:.2}±{:.2} fy {:.2}±{:.2} cx {:.2}±{:.2} cy {:.2}±{:.2} px, k1 {:.4} k2 {:.4}, pan offset {:.3}° tilt offset {:.3}°",
+        f.sightings,
+        f.head_poses,
+        f.rms_px,
+        f.max_px,
+        if f.converged { "" } else { " (NOT converged)" },
+        l.fx,
+        f.std[0],
+        l.fy,
+        f.std[1],
+        l.cx,
+        f.std[2],
+        l.cy,
+        f.std[3],
+        l.k1,
+        l.k2,
+        c.pan_offset.to_degrees(),
+        c.tilt_offset.to_degrees(),
+    )
+}
+
+pub(crate) fn pose_parts(p: &Isometry3<f64>) -> ([f64; 3], [f64; 3]) {
+    (p.translation.vector.into(), p.rotation.scaled_axis().into())
+}
+
+/// Writes a new file whole or not at all (a temp file beside it, then a link that
+/// fails if the name was taken meanwhile).
+fn write_new(path: &Path, text: &str) -> Result<()> {
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let mut tmp = tempfile::NamedTempFile::new_in(dir)
+        .with_context(|| format!("cannot write in {}", dir.display()))?;
+    tmp.write_all(text.as_bytes())?;
+    tmp.as_file().sync_all()?;
+    tmp.persist_noclobber(path)
+        .map_err(|e| anyhow::anyhow!("cannot write {}: {}", path.display(), e.error))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests;

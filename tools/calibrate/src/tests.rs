@@ -1,0 +1,141 @@
+//! Bad input is refused naming what was wrong, and nothing is written then.
+#![allow(clippy::unwrap_used)]
+
+use super::*;
+use calib::ptu::Lens;
+use nalgebra::{Translation3, UnitQuaternion, Vector3};
+use serde_json::json;
+
+fn nominal_head() -> CameraCalibration {
+    CameraCalibration {
+        lens: Lens {
+            fx: 600.0,
+            fy: 600.0,
+            cx: 319.5,
+            cy: 239.5,
+            k1: 0.0,
+            k2: 0.0,
+        },
+        world_from_ptu: Isometry3::identity(),
+        pan_offset: 0.0,
+        tilt_offset: 0.0,
+        gaze_from_camera: Isometry3::from_parts(
+            Translation3::new(0.0, 0.04, 0.03),
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), -std::f64::consts::FRAC_PI_2),
+        ),
+    }
+}
+
+/// Sightings of a noise-free head (the arm frame is the world) at `poses` (deg,
+/// [lp, lt, rp, rt]), markers on a grid, flattened to z = -0.2 when `flat`.
+fn sightings(poses: &[[f64; 4]], flat: bool) -> serde_json::Value {
+    let cam = |s: f64| CameraCalibration {
+        world_from_ptu: Isometry3::translation(s * 0.16, 0.0, 0.0),
+        ..nominal_head()
+    };
+    let cams = [cam(-1.0), cam(1.0)];
+    let mut out = Vec::new();
+    for p in poses {
+        let j = p.map(f64::to_radians);
+        for i in 0..60 {
+            let z = if flat {
+                -0.2
+            } else {
+                -0.3 + 0.05 * f64::from(i % 7)
+            };
+            let w = Point3::new(
+                -0.3 + 0.1 * f64::from(i % 6),
+                1.0 + 0.06 * f64::from(i / 6),
+                z,
+            );
+            let px: Vec<Option<[f64; 2]>> = (0..2)
+                .map(|c| {
+                    let q = cams[c].world_from_camera(j[2 * c], j[2 * c + 1]).inverse() * w;
+                    cams[c].lens.project(&q).map(|p| [p.x, p.y])
+                })
+                .collect();
+            out.push(json!({"joints": j, "marker_m": [w.x, w.y, w.z], "left_px": px[0], "right_px": px[1]}));
+        }
+    }
+    json!({"version": 1, "sightings": out})
+}
+
+const POSES: [[f64; 4]; 4] = [
+    [5.0, -15.0, -5.0, -15.0],
+    [-8.0, -25.0, -16.0, -24.0],
+    [15.0, -8.0, 6.0, -6.0],
+    [0.0, -30.0, -10.0, -32.0],
+];
+
+fn attempt(dir: &Path, data: &serde_json::Value) -> (Result<()>, PathBuf) {
+    let src = dir.join("sightings.json");
+    std::fs::write(&src, data.to_string()).unwrap();
+    let out = dir.join("head.toml");
+    let a = CalibrateArgs {
+        sightings: src,
+        nominal: PathBuf::from(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/camera.toml"
+        )),
+        out: out.clone(),
+    };
+    (run(&a), out)
+}
+
+#[test]
+fn good_sightings_give_a_versioned_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let (r, out) = attempt(dir.path(), &sightings(&POSES, false));
+    r.unwrap();
+    let v: toml::Value = toml::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(v["format"].as_str(), Some(CALIBRATION_FORMAT));
+    assert_eq!(
+        v["version"].as_integer(),
+        Some(i64::from(CALIBRATION_VERSION))
+    );
+    assert!(v["left"]["residuals"]["rms_px"].as_float().unwrap() < 1e-3);
+    assert!((v["right"]["fx"].as_float().unwrap() - 600.0).abs() < 0.01);
+}
+
+#[test]
+fn too_few_head_poses_and_coplanar_points_are_refused_and_nothing_is_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let (r, out) = attempt(dir.path(), &sightings(&POSES[..2], false));
+    let e = format!("{:#}", r.unwrap_err());
+    assert!(
+        e.contains("sightings.json") && e.contains("need at least 3, got 2"),
+        "{e}"
+    );
+    assert!(!out.exists());
+    let (r, out) = attempt(dir.path(), &sightings(&POSES, true));
+    let e = format!("{:#}", r.unwrap_err());
+    assert!(e.contains("non-coplanar") && e.contains("got 0"), "{e}");
+    assert!(!out.exists());
+}
+
+#[test]
+fn a_malformed_entry_is_named_and_an_existing_calibration_is_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut bad = sightings(&POSES, false);
+    bad["sightings"][3]["joints"] = json!([0.1, 0.2, 0.3]);
+    let e = format!("{:#}", attempt(dir.path(), &bad).0.unwrap_err());
+    assert!(
+        e.contains("not a sightings file") && e.contains("length 3"),
+        "{e}"
+    );
+    let mut v2 = sightings(&POSES, false);
+    v2["version"] = json!(2);
+    let e = format!("{:#}", attempt(dir.path(), &v2).0.unwrap_err());
+    assert!(e.contains("version = 2"), "{e}");
+    std::fs::write(dir.path().join("head.toml"), "# the bench's calibration\n").unwrap();
+    let (r, out) = attempt(dir.path(), &sightings(&POSES, false));
+    let e = format!("{:#}", r.unwrap_err());
+    assert!(
+        e.contains("exists") && e.contains("never overwritten"),
+        "{e}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(out).unwrap(),
+        "# the bench's calibration\n"
+    );
+}
