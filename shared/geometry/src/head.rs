@@ -27,7 +27,9 @@ use crate::camera::{CameraView, Intrinsics};
 use nalgebra::{Isometry3, Matrix3x4, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+mod calibrated;
 mod params;
+pub use calibrated::*;
 pub use params::*;
 
 /// Largest supported head joint vector (fixed by the message layout).

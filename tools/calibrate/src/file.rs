@@ -3,87 +3,19 @@
 
 use crate::pose_parts;
 use calib::ptu::{CameraCalibration, CameraFit, HeadCalibration};
-use serde::Serialize;
+use geometry::head::{
+    CALIBRATION_FORMAT, CALIBRATION_VERSION, CalibratedArm, CalibratedCamera, CalibrationFile,
+    CalibrationResiduals, CalibrationStd,
+};
 use std::path::Path;
 use std::time::SystemTime;
 
-/// The `format` key every calibration file carries.
-pub const CALIBRATION_FORMAT: &str = "stereograsp-head-calibration";
-/// Its layout's version; a reader refuses others.
-pub const CALIBRATION_VERSION: u32 = 1;
-
-#[derive(Serialize)]
-struct FileOut {
-    format: &'static str,
-    version: u32,
-    /// UTC, ISO 8601.
-    created: String,
-    source: String,
-    left: CameraOut,
-    right: CameraOut,
-    arm: ArmOut,
-}
-
-#[derive(Serialize)]
-struct CameraOut {
-    fx: f64,
-    fy: f64,
-    cx: f64,
-    cy: f64,
-    k1: f64,
-    k2: f64,
-    /// T_wp.
-    ptu_translation_m: [f64; 3],
-    ptu_rotation_vector: [f64; 3],
-    pan_offset_deg: f64,
-    tilt_offset_deg: f64,
-    /// T_gc.
-    camera_translation_m: [f64; 3],
-    camera_rotation_vector: [f64; 3],
-    residuals: ResidualsOut,
-    std: StdOut,
-}
-
-#[derive(Serialize)]
-struct ResidualsOut {
-    rms_px: f64,
-    max_px: f64,
-    sightings: usize,
-    head_poses: usize,
-    iterations: usize,
-    converged: bool,
-}
-
-/// One standard deviation of each solved value (px, m, degrees).
-#[derive(Serialize)]
-struct StdOut {
-    fx: f64,
-    fy: f64,
-    cx: f64,
-    cy: f64,
-    k1: f64,
-    k2: f64,
-    ptu_translation_m: [f64; 3],
-    ptu_tilt_deg: [f64; 2],
-    pan_offset_deg: f64,
-    tilt_offset_deg: f64,
-    camera_translation_m: [f64; 3],
-    camera_tilt_deg: [f64; 2],
-}
-
-#[derive(Serialize)]
-struct ArmOut {
-    /// T_wm: the arm's base frame in the world.
-    world_from_arm_translation_m: [f64; 3],
-    world_from_arm_rotation_vector: [f64; 3],
-}
-
-fn camera(c: &CameraCalibration, f: &CameraFit) -> CameraOut {
+fn camera(c: &CameraCalibration, f: &CameraFit) -> CalibratedCamera {
     let (pt, pr) = pose_parts(&c.world_from_ptu);
     let (ct, cr) = pose_parts(&c.gaze_from_camera);
     let s = &f.std;
     let deg = |v: f64| v.to_degrees();
-    CameraOut {
+    CalibratedCamera {
         fx: c.lens.fx,
         fy: c.lens.fy,
         cx: c.lens.cx,
@@ -96,7 +28,7 @@ fn camera(c: &CameraCalibration, f: &CameraFit) -> CameraOut {
         tilt_offset_deg: c.tilt_offset.to_degrees(),
         camera_translation_m: ct,
         camera_rotation_vector: cr,
-        residuals: ResidualsOut {
+        residuals: CalibrationResiduals {
             rms_px: f.rms_px,
             max_px: f.max_px,
             sightings: f.sightings,
@@ -104,7 +36,7 @@ fn camera(c: &CameraCalibration, f: &CameraFit) -> CameraOut {
             iterations: f.iterations,
             converged: f.converged,
         },
-        std: StdOut {
+        std: CalibrationStd {
             fx: s[0],
             fy: s[1],
             cx: s[2],
@@ -124,14 +56,14 @@ fn camera(c: &CameraCalibration, f: &CameraFit) -> CameraOut {
 /// The file's text.
 pub fn render(cal: &HeadCalibration, source: &Path, now: SystemTime) -> String {
     let (t, r) = pose_parts(&cal.world_from_arm);
-    let out = FileOut {
-        format: CALIBRATION_FORMAT,
+    let out = CalibrationFile {
+        format: CALIBRATION_FORMAT.to_string(),
         version: CALIBRATION_VERSION,
         created: iso_utc(now),
         source: source.display().to_string(),
         left: camera(&cal.cameras[0], &cal.fits[0]),
         right: camera(&cal.cameras[1], &cal.fits[1]),
-        arm: ArmOut {
+        arm: CalibratedArm {
             world_from_arm_translation_m: t,
             world_from_arm_rotation_vector: r,
         },

@@ -14,7 +14,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 mod file;
-pub use file::{CALIBRATION_FORMAT, CALIBRATION_VERSION};
+pub use geometry::head::{CALIBRATION_FORMAT, CALIBRATION_VERSION};
 
 #[derive(clap::Args, Debug)]
 pub struct CalibrateArgs {

@@ -95,6 +95,50 @@ fn good_sightings_give_a_versioned_file() {
     );
     assert!(v["left"]["residuals"]["rms_px"].as_float().unwrap() < 1e-3);
     assert!((v["right"]["fx"].as_float().unwrap() - 600.0).abs() < 0.01);
+    // Read back as the services read it, the file is the head that made the sightings.
+    let file: geometry::head::CalibrationFile =
+        toml::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let design: toml::Value = toml::from_str(include_str!("../../../config/camera.toml")).unwrap();
+    let design: geometry::head::PtuHeadConfig = design["head"].clone().try_into().unwrap();
+    let head = file.build(&design).unwrap();
+    let truth = design.build().unwrap();
+    let joints = [0.1, -0.3, -0.05, -0.28];
+    for cam in geometry::CameraId::BOTH {
+        let (a, b) = (
+            head.model.camera_pose(cam, &joints).unwrap(),
+            truth.camera_pose(cam, &joints).unwrap(),
+        );
+        assert!((a.translation.vector - b.translation.vector).norm() < 1e-6);
+        assert!(a.rotation.angle_to(&b.rotation) < 1e-6);
+    }
+    assert!(
+        head.world_from_arm.translation.vector.norm() < 1e-6,
+        "the arm frame was the world"
+    );
+}
+
+#[test]
+fn a_calibration_file_of_another_version_or_unconverged_is_refused_naming_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let (r, out) = attempt(dir.path(), &sightings(&POSES, false));
+    r.unwrap();
+    let text = std::fs::read_to_string(&out).unwrap();
+    let design: toml::Value = toml::from_str(include_str!("../../../config/camera.toml")).unwrap();
+    let design: geometry::head::PtuHeadConfig = design["head"].clone().try_into().unwrap();
+    let build = |t: &str| {
+        let f: geometry::head::CalibrationFile = toml::from_str(t).unwrap();
+        f.build(&design).err().unwrap()
+    };
+    let e = build(&text.replacen("version = 1", "version = 2", 1));
+    assert_eq!(e.key, "version");
+    let e = build(&text.replacen("converged = true", "converged = false", 1));
+    assert_eq!(e.key, "left.residuals.converged");
+    let e = build(&text.replacen(
+        "format = \"stereograsp-head-calibration\"",
+        "format = \"other\"",
+        1,
+    ));
+    assert_eq!(e.key, "format");
 }
 
 #[test]
