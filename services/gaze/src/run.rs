@@ -31,6 +31,9 @@ pub struct Args {
     pub bus: bus::cli::BusArgs,
 }
 
+/// The believed head of a config with the head's `[head]` table (the
+/// reconstructor's), or its `head_calibration` file built on it. The lens's distortion
+/// is not needed here: fixation centres a point, where distortion vanishes.
 pub fn load_head(path: &Path) -> Result<HeadModel> {
     let f = path.display();
     let text =
@@ -43,7 +46,15 @@ pub fn load_head(path: &Path) -> Result<HeadModel> {
         .clone()
         .try_into()
         .map_err(|e| anyhow::anyhow!("{f}: head: {e}"))?;
-    cfg.build().map_err(|e| anyhow::anyhow!("{f}: head.{e}"))
+    let calibration = match v.get("head_calibration") {
+        None => None,
+        Some(toml::Value::String(s)) => Some(s.as_str()),
+        Some(other) => bail!("{f}: head_calibration = {other}: must be a file name"),
+    };
+    let believed = stages::head_source::believed_head(&cfg, calibration, path, &|p| {
+        std::fs::read_to_string(p)
+    })?;
+    Ok(believed.model)
 }
 
 /// Largest angle between a camera's optical axis and the ray to `p` (rad).

@@ -10,6 +10,7 @@
 //! reference image is read by the caller's loader), no logging.
 
 pub mod gaze_search;
+pub mod head_source;
 pub mod reconstruct;
 pub mod servo_config;
 pub mod servo_hold;

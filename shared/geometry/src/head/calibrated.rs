@@ -299,7 +299,10 @@ mod tests {
     #[test]
     fn undistorting_a_distorted_pixel_gives_back_the_pinhole_one() {
         let k = Intrinsics::DEFAULT_VGA;
-        let r = Radial { k1: -0.12, k2: 0.05 };
+        let r = Radial {
+            k1: -0.12,
+            k2: 0.05,
+        };
         for (x, y) in [(0.0, 0.0), (-0.45, 0.3), (0.5, -0.38), (0.1, 0.2)] {
             let f = r.factor(x * x + y * y);
             let distorted = Point2::new(k.fx * x * f + k.cx, k.fy * y * f + k.cy);
@@ -308,6 +311,9 @@ mod tests {
             assert!((p - want).norm() < 1e-6, "{p} {want}");
         }
         let none = Radial::default();
-        assert_eq!(none.undistort(&k, Point2::new(3.0, 4.0)), Point2::new(3.0, 4.0));
+        assert_eq!(
+            none.undistort(&k, Point2::new(3.0, 4.0)),
+            Point2::new(3.0, 4.0)
+        );
     }
 }

@@ -10,7 +10,7 @@ pub use stage::ReconstructStage;
 use crate::ConfigError;
 use estimate::estimate;
 use geometry::axis_fusion::{AxisFilter, Constraint, FusionConfig, PlaneObservation, SupportPrior};
-use geometry::head::PtuHeadConfig;
+use geometry::head::{PtuHeadConfig, Radial};
 use geometry::{HeadModel, StereoViews};
 use messages::{AxisConstraint, EllipseTrack, Pose3d, PoseStatus, TargetId, TrackStatus};
 use nalgebra::{Point3, Unit, Vector3};
@@ -21,6 +21,9 @@ use std::path::Path;
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct Raw {
+    /// A calibration file (relative to this config) that replaces `[head]`'s design
+    /// values; see `crate::head_source`.
+    head_calibration: Option<String>,
     head: PtuHeadConfig,
     pairing: RawPairing,
     support: RawSupport,
@@ -76,6 +79,10 @@ struct RawPairing {
 
 pub struct Config {
     pub head: HeadModel,
+    /// Each camera's lens distortion: tracks are undistorted before they are solved.
+    pub distortion: [Radial; 2],
+    /// The calibration file the head came from, if any.
+    pub calibration: Option<std::path::PathBuf>,
     /// A side still missing this long after the other arrived is reported missing.
     pub timeout_ns: u64,
     /// The surface the object rests on (the hand rests on nothing).
@@ -89,13 +96,31 @@ pub struct Config {
 }
 
 impl Config {
+    /// A config without `head_calibration` (nothing else to read).
     pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
+        Self::parse_with(text, path, &|p| {
+            Err(std::io::Error::other(format!(
+                "{} is not read here (Config::parse_with reads calibrations)",
+                p.display()
+            )))
+        })
+    }
+
+    /// The config, its `head_calibration` file read by `read`.
+    pub fn parse_with(
+        text: &str,
+        path: &Path,
+        read: &dyn Fn(&Path) -> std::io::Result<String>,
+    ) -> Result<Config, ConfigError> {
         let f = path.display();
         let raw: Raw = toml::from_str(text).map_err(|e| ConfigError(format!("{f}: {e}")))?;
-        let head = raw
-            .head
-            .build()
-            .map_err(|e| ConfigError(format!("{f}: head.{e}")))?;
+        let believed = crate::head_source::believed_head(
+            &raw.head,
+            raw.head_calibration.as_deref(),
+            path,
+            read,
+        )?;
+        let head = believed.model;
         if !(1..=10_000).contains(&raw.pairing.timeout_ms) {
             return Err(ConfigError(format!(
                 "{f}: pairing.timeout_ms = {}: must be 1..=10000",
@@ -105,6 +130,8 @@ impl Config {
         let (support, fusion, line_std) = fusion_config(&raw.support, &raw.fusion, &f.to_string())?;
         Ok(Config {
             head,
+            distortion: believed.distortion,
+            calibration: believed.calibration,
             timeout_ns: raw.pairing.timeout_ms * 1_000_000,
             support,
             fusion,
@@ -222,6 +249,10 @@ impl Target {
             pose.status = PoseStatus::IllConditioned.code();
             return pose;
         };
+        let (l, r) = (
+            undistorted(&l, &views.left.intrinsics, &cfg.distortion[0]),
+            undistorted(&r, &views.right.intrinsics, &cfg.distortion[1]),
+        );
         let reference = self.last_axis.unwrap_or_else(Vector3::z);
         match estimate(&views, &l, &r, &reference, cfg.line_std) {
             Ok(e) => {
@@ -289,6 +320,34 @@ impl Target {
     }
 }
 
+/// A track in the pinhole image: its points undistorted, its box scaled by the lens's
+/// local magnification at the centroid (to first order: a blob is small against the
+/// distortion's scale).
+fn undistorted(t: &EllipseTrack, k: &geometry::Intrinsics, d: &Radial) -> EllipseTrack {
+    if d.is_none() {
+        return *t;
+    }
+    let u = |p: [f64; 2]| {
+        let q = d.undistort(k, nalgebra::Point2::new(p[0], p[1]));
+        [q.x, q.y]
+    };
+    let c = u(t.centroid);
+    let (x, y) = ((c[0] - k.cx) / k.fx, (c[1] - k.cy) / k.fy);
+    let m = d.factor(x * x + y * y);
+    EllipseTrack {
+        center: u(t.center),
+        centroid: c,
+        p1: u(t.p1),
+        p2: u(t.p2),
+        q1: u(t.q1),
+        q2: u(t.q2),
+        axis_p1: u(t.axis_p1),
+        axis_p2: u(t.axis_p2),
+        size: [t.size[0] / m, t.size[1] / m],
+        ..*t
+    }
+}
+
 fn status_only(id: TargetId, t: &EllipseTrack, status: PoseStatus) -> Pose3d {
     Pose3d {
         stamp: t.stamp,
@@ -334,6 +393,134 @@ mod config_tests {
         let g = s.grasp.support;
         assert!((g.normal.into_inner() - r.support.normal.into_inner()).norm() < 1e-12);
         assert!(g.normal.dot(&(g.point - r.support.point)).abs() < 1e-12);
+    }
+
+    /// A calibration of the shipped design head with a 1° pan offset on the left unit
+    /// and barrel distortion, as `grasp calibrate` would write it.
+    fn calibration_text(version: u32) -> String {
+        use geometry::head::*;
+        let cam = |s: f64, pan: f64| CalibratedCamera {
+            fx: 600.0,
+            fy: 600.0,
+            cx: 319.5,
+            cy: 239.5,
+            k1: -0.1,
+            k2: 0.02,
+            ptu_translation_m: [s * 0.16, 0.0, 0.0],
+            ptu_rotation_vector: [0.0; 3],
+            pan_offset_deg: pan,
+            tilt_offset_deg: 0.0,
+            camera_translation_m: [0.0, 0.04, 0.03],
+            camera_rotation_vector: [-std::f64::consts::FRAC_PI_2, 0.0, 0.0],
+            residuals: CalibrationResiduals {
+                rms_px: 0.1,
+                max_px: 0.3,
+                sightings: 400,
+                head_poses: 8,
+                iterations: 6,
+                converged: true,
+            },
+            std: CalibrationStd {
+                fx: 0.1,
+                fy: 0.1,
+                cx: 0.2,
+                cy: 0.2,
+                k1: 0.001,
+                k2: 0.001,
+                ptu_translation_m: [1e-4; 3],
+                ptu_tilt_deg: [0.01; 2],
+                pan_offset_deg: 0.01,
+                tilt_offset_deg: 0.01,
+                camera_translation_m: [1e-4; 3],
+                camera_tilt_deg: [0.01; 2],
+            },
+        };
+        toml::to_string(&CalibrationFile {
+            format: CALIBRATION_FORMAT.into(),
+            version,
+            created: "2026-12-18T14:00:00Z".into(),
+            source: "sightings.json".into(),
+            left: cam(-1.0, 1.0),
+            right: cam(1.0, 0.0),
+            arm: CalibratedArm {
+                world_from_arm_translation_m: [0.28, 1.6, -0.35],
+                world_from_arm_rotation_vector: [0.0, 0.0, 1.0],
+            },
+        })
+        .unwrap()
+    }
+
+    fn with_calibration(file_text: Option<String>) -> Result<Config, ConfigError> {
+        let text = format!(
+            "head_calibration = \"calibration/head.toml\"\n{}",
+            include_str!("../../../../config/reconstructor.toml")
+        );
+        Config::parse_with(&text, Path::new("/bench/config/reconstructor.toml"), &|p| {
+            assert_eq!(p, Path::new("/bench/config/calibration/head.toml"));
+            file_text
+                .clone()
+                .ok_or_else(|| std::io::Error::from(std::io::ErrorKind::NotFound))
+        })
+    }
+
+    #[test]
+    fn a_head_calibration_replaces_the_design_values() {
+        let cfg = with_calibration(Some(calibration_text(1))).unwrap();
+        let design = Config::parse(
+            include_str!("../../../../config/reconstructor.toml"),
+            Path::new("r.toml"),
+        )
+        .unwrap();
+        let j = [0.0; 4];
+        let (a, b) = (
+            cfg.head.camera_pose(geometry::CameraId::Left, &j).unwrap(),
+            design
+                .head
+                .camera_pose(geometry::CameraId::Left, &j)
+                .unwrap(),
+        );
+        // The left unit's 1 deg pan offset turns its camera.
+        assert!((a.rotation.angle_to(&b.rotation).to_degrees() - 1.0).abs() < 1e-9);
+        assert_eq!(cfg.distortion[0].k1, -0.1);
+        assert_eq!(design.distortion[0], Radial::default());
+        assert!(cfg.calibration.is_some() && design.calibration.is_none());
+    }
+
+    #[test]
+    fn a_missing_or_stale_head_calibration_is_refused_naming_file_and_key() {
+        let e = with_calibration(None).err().unwrap();
+        assert!(
+            e.0.contains("head_calibration = \"calibration/head.toml\"")
+                && e.0.contains("/bench/config/calibration/head.toml"),
+            "{}",
+            e.0
+        );
+        let e = with_calibration(Some(calibration_text(2))).err().unwrap();
+        assert!(
+            e.0.contains("calibration/head.toml") && e.0.contains("version = 2"),
+            "{}",
+            e.0
+        );
+    }
+
+    #[test]
+    fn tracks_are_undistorted_before_they_are_solved() {
+        let k = geometry::Intrinsics::DEFAULT_VGA;
+        let d = Radial { k1: -0.1, k2: 0.02 };
+        let t = EllipseTrack {
+            centroid: [520.0, 400.0],
+            axis_p1: [500.0, 380.0],
+            axis_p2: [540.0, 420.0],
+            size: [10.0, 40.0],
+            ..EllipseTrack::default()
+        };
+        let u = undistorted(&t, &k, &d);
+        let c = d.undistort(&k, nalgebra::Point2::new(520.0, 400.0));
+        assert_eq!(u.centroid, [c.x, c.y]);
+        // Barrel distortion pulls the corner in: undistorted, it moves out and grows.
+        assert!(u.centroid[0] > 520.0 && u.centroid[1] > 400.0);
+        assert!(u.size[1] > 40.0 && u.axis_p2[0] > 540.0);
+        assert_eq!(undistorted(&t, &k, &Radial::default()), t);
     }
 
     #[test]

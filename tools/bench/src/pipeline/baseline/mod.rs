@@ -34,8 +34,11 @@ impl Configs {
         let tracker_text = std::fs::read_to_string(&tracker_cfg)
             .with_context(|| format!("cannot read {}", tracker_cfg.display()))?;
         let rec_path = dir.join("reconstructor.toml");
-        let rec =
-            stages::reconstruct::Config::parse(&std::fs::read_to_string(&rec_path)?, &rec_path)?;
+        let rec = stages::reconstruct::Config::parse_with(
+            &std::fs::read_to_string(&rec_path)?,
+            &rec_path,
+            &|p| std::fs::read_to_string(p),
+        )?;
         let servo_path = dir.join("servo.toml");
         let servo =
             stages::servo_config::parse(&std::fs::read_to_string(&servo_path)?, &servo_path)?;
