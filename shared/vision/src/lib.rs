@@ -24,6 +24,7 @@ mod error;
 pub mod fast;
 pub mod hsv;
 mod image;
+pub mod marker;
 mod model;
 mod opencv;
 mod tracker;

@@ -1,0 +1,199 @@
+//! A calibration marker's image: a small disc of a colour nothing else in view has
+//! (magenta by default), found over a frame or a window of it, its centre to a fraction
+//! of a pixel.
+//!
+//! The mask is chromatic, so shading does not move it: a pixel belongs to the marker
+//! when its green is well below both red and blue and red and blue are alike (magenta at
+//! any brightness above `min_value`). The centre is the centroid of those pixels, each
+//! weighted by its chroma's share of the disc's own, which is the share of the pixel
+//! the disc covers (its colour is the mix of the disc's and the background's): the rim
+//! does not snap the centre to the pixel grid.
+
+use crate::RgbView;
+
+/// What the marker looks like.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DotSpec {
+    /// The disc's own chroma, min(red, blue) − green, at least this (DN).
+    pub min_chroma: u8,
+    /// The brighter of red and blue at least this (DN).
+    pub min_value: u8,
+    /// Red and blue may differ by at most this share of the brighter.
+    pub max_red_blue_ratio: f64,
+    /// The disc's area in pixels, to tell it from noise and from something large.
+    pub min_area: f64,
+    pub max_area: f64,
+}
+
+impl Default for DotSpec {
+    fn default() -> Self {
+        DotSpec {
+            min_chroma: 60,
+            min_value: 80,
+            max_red_blue_ratio: 0.35,
+            min_area: 4.0,
+            max_area: 4000.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Dot {
+    /// Centre (px, OpenCV convention: pixel centres at integers).
+    pub x: f64,
+    pub y: f64,
+    /// Weighted area (px).
+    pub area: f64,
+}
+
+/// Why no marker was taken.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum DotOutcome {
+    Found(Dot),
+    /// Nothing, or less than `min_area`, of the marker's colour.
+    NotSeen,
+    /// More than `max_area`, or spread over more than one disc's extent (two markers,
+    /// or something else of that colour): no single centre to give.
+    Ambiguous {
+        area: f64,
+    },
+}
+
+/// A pixel's marker chroma (min(red, blue) − green) when its colour is the marker's
+/// hue (red and blue alike, bright enough), else `None`. Linear in how much of the pixel
+/// the disc covers, as its colour is the mix of the disc's and the background's.
+fn chroma(p: [u8; 3], s: &DotSpec) -> Option<f64> {
+    let (r, g, b) = (f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+    let hi = r.max(b);
+    (hi >= f64::from(s.min_value) && (r - b).abs() <= s.max_red_blue_ratio * hi)
+        .then_some(r.min(b) - g)
+}
+
+/// Pixels weaker than this share of the disc's own chroma are left out (noise on the
+/// background); above it each pixel weighs its share, so a rim pixel counts as much as
+/// the disc covers it.
+const RIM_SHARE: f64 = 0.15;
+
+/// The marker in `view` within `[x, y, w, h]` (clipped to the frame; the whole frame
+/// when `None`).
+pub fn find_dot(view: RgbView<'_>, spec: &DotSpec, window: Option<[usize; 4]>) -> DotOutcome {
+    let [x0, y0, w, h] = window.unwrap_or([0, 0, view.width(), view.height()]);
+    let (x1, y1) = ((x0 + w).min(view.width()), (y0 + h).min(view.height()));
+    let (x0, y0) = (x0.min(x1), y0.min(y1));
+    let px = |x: usize, y: usize| {
+        let row = view.row(y);
+        chroma([row[3 * x], row[3 * x + 1], row[3 * x + 2]], spec)
+    };
+    // The disc's own chroma: the strongest in the window (two passes, as the share
+    // needs it).
+    let mut full = 0.0f64;
+    for y in y0..y1 {
+        for x in x0..x1 {
+            if let Some(c) = px(x, y) {
+                full = full.max(c);
+            }
+        }
+    }
+    if full < f64::from(spec.min_chroma) {
+        return DotOutcome::NotSeen;
+    }
+    let (mut m, mut sx, mut sy) = (0.0, 0.0, 0.0);
+    let (mut minx, mut maxx, mut miny, mut maxy) = (usize::MAX, 0, usize::MAX, 0);
+    for y in y0..y1 {
+        for x in x0..x1 {
+            let Some(c) = px(x, y).filter(|c| *c >= RIM_SHARE * full) else {
+                continue;
+            };
+            let wt = (c / full).min(1.0);
+            m += wt;
+            sx += wt * x as f64;
+            sy += wt * y as f64;
+            (minx, maxx, miny, maxy) = (minx.min(x), maxx.max(x), miny.min(y), maxy.max(y));
+        }
+    }
+    if m < spec.min_area {
+        return DotOutcome::NotSeen;
+    }
+    // A disc of area m spans about 2·sqrt(m/π) px; twice that and more is not one disc.
+    let span = (maxx - minx).max(maxy - miny) as f64 + 1.0;
+    if m > spec.max_area || span > 4.0 * (m / std::f64::consts::PI).sqrt() + 3.0 {
+        return DotOutcome::Ambiguous { area: m };
+    }
+    DotOutcome::Found(Dot {
+        x: sx / m,
+        y: sy / m,
+        area: m,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A grey frame with a magenta disc at (cx, cy), radius r, rendered with 8×8
+    /// supersampling (its rim mixed with the grey) and `shade` on its colour.
+    fn frame(cx: f64, cy: f64, r: f64, shade: f64) -> Vec<u8> {
+        let (w, h) = (160usize, 120usize);
+        let mut f = vec![0u8; w * h * 3];
+        for y in 0..h {
+            for x in 0..w {
+                let mut cover = 0.0;
+                for sy in 0..8 {
+                    for sx in 0..8 {
+                        let (px, py) = (
+                            x as f64 - 0.5 + (sx as f64 + 0.5) / 8.0,
+                            y as f64 - 0.5 + (sy as f64 + 0.5) / 8.0,
+                        );
+                        if (px - cx).powi(2) + (py - cy).powi(2) <= r * r {
+                            cover += 1.0 / 64.0;
+                        }
+                    }
+                }
+                let bg = [120.0, 125.0, 130.0];
+                let fg = [235.0 * shade, 30.0 * shade, 225.0 * shade];
+                for c in 0..3 {
+                    f[3 * (y * w + x) + c] = (bg[c] * (1.0 - cover) + fg[c] * cover).round() as u8;
+                }
+            }
+        }
+        f
+    }
+
+    #[test]
+    fn a_disc_is_found_to_a_twentieth_of_a_pixel_wherever_it_sits_on_the_grid() {
+        for (cx, cy) in [(80.0, 60.0), (40.37, 71.81), (120.5, 30.25), (63.9, 88.12)] {
+            for (r, shade) in [(3.0, 1.0), (6.0, 0.6)] {
+                let f = frame(cx, cy, r, shade);
+                let v = RgbView::packed(&f, 160, 120).unwrap();
+                let DotOutcome::Found(d) = find_dot(v, &DotSpec::default(), None) else {
+                    panic!("not found at {cx},{cy}");
+                };
+                let e = ((d.x - cx).powi(2) + (d.y - cy).powi(2)).sqrt();
+                eprintln!("({cx}, {cy}) r {r}: off by {e:.4} px");
+                assert!(e < 0.05, "({cx}, {cy}) r {r}: off by {e} px");
+            }
+        }
+    }
+
+    #[test]
+    fn no_marker_or_two_are_said_so() {
+        let grey = frame(-50.0, -50.0, 3.0, 1.0);
+        let v = RgbView::packed(&grey, 160, 120).unwrap();
+        assert_eq!(find_dot(v, &DotSpec::default(), None), DotOutcome::NotSeen);
+        let mut two = frame(30.0, 30.0, 4.0, 1.0);
+        let other = frame(120.0, 90.0, 4.0, 1.0);
+        for (a, b) in two.iter_mut().zip(&other) {
+            *a = (*a).max(*b);
+        }
+        let v = RgbView::packed(&two, 160, 120).unwrap();
+        assert!(matches!(
+            find_dot(v, &DotSpec::default(), None),
+            DotOutcome::Ambiguous { .. }
+        ));
+        // Within a window around one of them, that one is found.
+        let DotOutcome::Found(d) = find_dot(v, &DotSpec::default(), Some([10, 10, 40, 40])) else {
+            panic!("the windowed marker");
+        };
+        assert!((d.x - 30.0).abs() < 0.05 && (d.y - 30.0).abs() < 0.05);
+    }
+}
