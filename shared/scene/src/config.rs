@@ -6,8 +6,8 @@ use serde::Deserialize;
 use toml::de::{DeTable, DeValue};
 
 use crate::model::{
-    Hand, Lighting, Noise, Object, Patch, Plane, Primitive, Rgb, Role, Scene, Shape, StripeAxis,
-    Stripes,
+    Hand, Lighting, Marker, Noise, Object, Patch, Plane, Primitive, Rgb, Role, Scene, Shape,
+    StripeAxis, Stripes,
 };
 
 /// A scene file could not be used. Every variant names the file it came from.
@@ -125,6 +125,18 @@ struct RawHand {
     position: [f64; 3],
     #[serde(default)]
     rpy_deg: [f64; 3],
+    color: Rgb,
+    /// Calibration markers carried with the hand (none by default).
+    #[serde(default)]
+    markers: Vec<RawMarker>,
+}
+
+/// A calibration marker: a ball of `diameter_m` at `position` in the hand's frame.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawMarker {
+    position: [f64; 3],
+    diameter_m: f64,
     color: Rgb,
 }
 
@@ -397,6 +409,20 @@ fn validate(raw: RawScene) -> Result<Scene, Invalid> {
         Some(h) => {
             let hp = key(root, "hand");
             positive(&h.size, &hp, "size")?;
+            let mut markers = Vec::with_capacity(h.markers.len());
+            for (i, m) in h.markers.iter().enumerate() {
+                let mp = index(&key(&hp, "markers"), i);
+                finite(&m.position, &mp, "position")?;
+                positive(&[m.diameter_m], &mp, "diameter_m")?;
+                markers.push(Marker {
+                    hand_from_marker: Vector3::from(m.position),
+                    primitive: Primitive {
+                        shape: Shape::Ellipsoid,
+                        size: Vector3::repeat(m.diameter_m),
+                        color: m.color,
+                    },
+                });
+            }
             Some(Hand {
                 primitive: Primitive {
                     shape: shape(h.shape),
@@ -404,6 +430,7 @@ fn validate(raw: RawScene) -> Result<Scene, Invalid> {
                     color: h.color,
                 },
                 tool_from_hand: pose(&h.position, &h.rpy_deg, &hp)?,
+                markers,
             })
         }
     };

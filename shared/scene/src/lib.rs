@@ -16,8 +16,8 @@ mod render;
 
 pub use config::SceneError;
 pub use model::{
-    AxisTruth, Hand, Lighting, Noise, Object, Patch, Plane, Primitive, Rgb, Role, Scene, Shape,
-    StripeAxis, Stripes,
+    AxisTruth, Hand, Lighting, Marker, Noise, Object, Patch, Plane, Primitive, Rgb, Role, Scene,
+    Shape, StripeAxis, Stripes,
 };
 pub use noise::{SplitMix64, frame_seed};
 pub use render::{RenderError, Renderer};

@@ -88,6 +88,16 @@ pub struct Object {
 pub struct Hand {
     pub primitive: Primitive,
     pub tool_from_hand: Isometry3<f64>,
+    /// Calibration markers carried with it.
+    pub markers: Vec<Marker>,
+}
+
+/// A calibration marker on the hand: an emissive ball (an LED: unshaded, so its image is
+/// a disc of one colour from any side, its centre the image of the ball's).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Marker {
+    pub hand_from_marker: Vector3<f64>,
+    pub primitive: Primitive,
 }
 
 /// Which in-plane coordinate a stripe pattern varies along.
@@ -226,6 +236,17 @@ impl Scene {
         self.hand
             .as_ref()
             .map(|h| world_from_tool * h.tool_from_hand)
+    }
+
+    /// Where each marker's centre is for a tool pose (the TRUE one for the truth, the
+    /// arm's reported one for what the arm says).
+    pub fn marker_positions(&self, world_from_tool: &Isometry3<f64>) -> Vec<Point3<f64>> {
+        self.hand.as_ref().map_or_else(Vec::new, |h| {
+            h.markers
+                .iter()
+                .map(|m| world_from_tool * h.tool_from_hand * Point3::from(m.hand_from_marker))
+                .collect()
+        })
     }
 
     /// Ground truth of the hand for a TRUE tool pose. Evaluation only.

@@ -2,7 +2,7 @@
 //! screen rectangle of their bounding sphere, Lambert shading, table-driven Gaussian noise.
 
 use geometry::camera::Intrinsics;
-use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
+use nalgebra::{Isometry3, Matrix3, Point3, Translation3, Vector3};
 
 use crate::model::{Plane, Primitive, Rgb, Scene, Shape};
 
@@ -199,6 +199,7 @@ impl Renderer {
         scene: &Scene,
         cam_from_world: &Isometry3<f64>,
         intr: &Intrinsics,
+        emissive: bool,
     ) {
         let cam_from_local = cam_from_world * world_from_local;
         let centre = cam_from_local.translation.vector;
@@ -249,8 +250,17 @@ impl Renderer {
             inv_half,
             light: world_from_local.rotation.inverse() * light_world,
             albedo: prim.color,
-            ambient: scene.lighting.ambient,
-            diffuse: scene.lighting.diffuse,
+            // An emissive body (a marker LED) shows its colour whatever the light.
+            ambient: if emissive {
+                1.0
+            } else {
+                scene.lighting.ambient
+            },
+            diffuse: if emissive {
+                0.0
+            } else {
+                scene.lighting.diffuse
+            },
             u_lo,
             u_hi,
             v_lo,
@@ -314,11 +324,16 @@ impl Renderer {
                 scene,
                 &cam_from_world,
                 intr,
+                false,
             );
         }
         if let (Some(hand), Some(tool)) = (&scene.hand, world_from_tool) {
             let pose = tool * hand.tool_from_hand;
-            self.prepare_prim(&hand.primitive, &pose, scene, &cam_from_world, intr);
+            self.prepare_prim(&hand.primitive, &pose, scene, &cam_from_world, intr, false);
+            for m in &hand.markers {
+                let at = pose * Translation3::from(m.hand_from_marker);
+                self.prepare_prim(&m.primitive, &at, scene, &cam_from_world, intr, true);
+            }
         }
         if scene.noise.std_dn > 0.0
             && self

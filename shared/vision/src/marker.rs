@@ -30,7 +30,7 @@ impl Default for DotSpec {
         DotSpec {
             min_chroma: 60,
             min_value: 80,
-            max_red_blue_ratio: 0.35,
+            max_red_blue_ratio: 0.15,
             min_area: 4.0,
             max_area: 4000.0,
         }

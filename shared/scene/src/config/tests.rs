@@ -162,3 +162,17 @@ fn rpy_and_plane_axes() {
     // v = n × u: with n toward the head, v points up.
     assert!((p.v_axis.into_inner() - Vector3::z()).norm() < 1e-12);
 }
+
+#[test]
+fn hand_markers_parse_and_a_bad_diameter_is_named() {
+    let hand = "\n[hand]\nshape = \"cylinder\"\nsize = [0.035, 0.035, 0.14]\ncolor = [30, 90, 230]\nmarkers = [{ position = [0.0, 0.03, 0.0], diameter_m = 0.02, color = [235, 30, 225] }]\n";
+    let s = Scene::from_toml_str(&format!("{MINIMAL}{hand}"), "m").expect("valid");
+    let tool = nalgebra::Isometry3::translation(0.1, 1.0, 0.0);
+    let at = s.marker_positions(&tool);
+    assert_eq!(at.len(), 1);
+    assert!((at[0] - Point3::new(0.1, 1.03, 0.0)).norm() < 1e-12);
+    let text = format!("{MINIMAL}{}", hand.replace("diameter_m = 0.02", "diameter_m = 0.0"));
+    let (path, _, message, _) = key_err(&text);
+    assert_eq!(path, "hand.markers[0].diameter_m");
+    assert!(message.contains("> 0"), "{message}");
+}
