@@ -13,8 +13,11 @@ fn main() -> anyhow::Result<()> {
     let _trace = bus::cli::init_service(&args.log, &args.bus);
     let text = std::fs::read_to_string(&args.config)
         .with_context(|| format!("cannot read arm config {}", args.config.display()))?;
-    let cfg: arm::ArmConfig =
+    let mut cfg: arm::ArmConfig =
         toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", args.config.display()))?;
+    stages::head_source::believed_arm_base(&mut cfg, &args.config, &|p| {
+        std::fs::read_to_string(p)
+    })?;
     let sim = run::build(&cfg, &args)
         .with_context(|| format!("{}: invalid arm", args.config.display()))?;
     run::run(&args, sim)

@@ -265,6 +265,10 @@ pub struct ArmConfig {
     /// BELIEVED `world_from_base` (the controller's model); defaults to `base`.
     #[serde(default)]
     pub believed_base: Option<PoseConfig>,
+    /// A head calibration file (relative to the config) whose T_wm is the BELIEVED
+    /// base, instead of `believed_base`; the service reads it.
+    #[serde(default)]
+    pub believed_base_calibration: Option<String>,
     /// Initial joint positions, degrees.
     pub home_deg: [f64; DOF],
 }

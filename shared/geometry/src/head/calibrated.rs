@@ -144,20 +144,7 @@ impl CalibrationFile {
     /// refused naming its key.
     pub fn build(&self, design: &PtuHeadConfig) -> Result<CalibratedHead, HeadConfigError> {
         let bad = |key, value: String, reason| Err(HeadConfigError { key, value, reason });
-        if self.format != CALIBRATION_FORMAT {
-            return bad(
-                "format",
-                self.format.clone(),
-                "not a stereograsp head calibration",
-            );
-        }
-        if self.version != CALIBRATION_VERSION {
-            return bad(
-                "version",
-                self.version.to_string(),
-                "this build reads version 1",
-            );
-        }
+        let world_from_arm = self.world_from_arm()?;
         design.build()?;
         let mut chains = Vec::new();
         let mut distortion = [Radial::default(); 2];
@@ -249,11 +236,6 @@ impl CalibrationFile {
                 gaze_joints: [pan, tilt],
             });
         }
-        let a = &self.arm;
-        if !(finite3(&a.world_from_arm_translation_m) && finite3(&a.world_from_arm_rotation_vector))
-        {
-            return bad("arm", format!("{a:?}"), "every value must be finite");
-        }
         let mut params = HeadParams::ptu(&PtuHeadSpec::default());
         params.joints = design_joints(design);
         let right = chains.pop();
@@ -271,11 +253,45 @@ impl CalibrationFile {
         Ok(CalibratedHead {
             model,
             distortion,
-            world_from_arm: Isometry3::from_parts(
-                Translation3::from(Vector3::from(a.world_from_arm_translation_m)),
-                UnitQuaternion::from_scaled_axis(Vector3::from(a.world_from_arm_rotation_vector)),
-            ),
+            world_from_arm,
         })
+    }
+
+    /// T_wm alone (what the arm side believes its base to be), the file's format,
+    /// version and solve checked as for the head.
+    pub fn world_from_arm(&self) -> Result<Isometry3<f64>, HeadConfigError> {
+        let bad = |key, value: String, reason| Err(HeadConfigError { key, value, reason });
+        if self.format != CALIBRATION_FORMAT {
+            return bad(
+                "format",
+                self.format.clone(),
+                "not a stereograsp head calibration",
+            );
+        }
+        if self.version != CALIBRATION_VERSION {
+            return bad(
+                "version",
+                self.version.to_string(),
+                "this build reads version 1",
+            );
+        }
+        for (key, cam) in [
+            ("left.residuals.converged", &self.left),
+            ("right.residuals.converged", &self.right),
+        ] {
+            if !cam.residuals.converged {
+                return bad(key, "false".into(), "the solve did not converge");
+            }
+        }
+        let a = &self.arm;
+        if !(finite3(&a.world_from_arm_translation_m) && finite3(&a.world_from_arm_rotation_vector))
+        {
+            return bad("arm", format!("{a:?}"), "every value must be finite");
+        }
+        Ok(Isometry3::from_parts(
+            Translation3::from(Vector3::from(a.world_from_arm_translation_m)),
+            UnitQuaternion::from_scaled_axis(Vector3::from(a.world_from_arm_rotation_vector)),
+        ))
     }
 }
 

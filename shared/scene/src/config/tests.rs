@@ -171,7 +171,10 @@ fn hand_markers_parse_and_a_bad_diameter_is_named() {
     let at = s.marker_positions(&tool);
     assert_eq!(at.len(), 1);
     assert!((at[0] - Point3::new(0.1, 1.03, 0.0)).norm() < 1e-12);
-    let text = format!("{MINIMAL}{}", hand.replace("diameter_m = 0.02", "diameter_m = 0.0"));
+    let text = format!(
+        "{MINIMAL}{}",
+        hand.replace("diameter_m = 0.02", "diameter_m = 0.0")
+    );
     let (path, _, message, _) = key_err(&text);
     assert_eq!(path, "hand.markers[0].diameter_m");
     assert!(message.contains("> 0"), "{message}");

@@ -43,8 +43,11 @@ impl Configs {
         let servo =
             stages::servo_config::parse(&std::fs::read_to_string(&servo_path)?, &servo_path)?;
         let arm_path = dir.join("arm.toml");
-        let arm_cfg: arm::ArmConfig = toml::from_str(&std::fs::read_to_string(&arm_path)?)
+        let mut arm_cfg: arm::ArmConfig = toml::from_str(&std::fs::read_to_string(&arm_path)?)
             .map_err(|e| anyhow::anyhow!("{}: {e}", arm_path.display()))?;
+        stages::head_source::believed_arm_base(&mut arm_cfg, &arm_path, &|p| {
+            std::fs::read_to_string(p)
+        })?;
         let (_, believed, home) = arm_cfg
             .build()
             .map_err(|e| anyhow::anyhow!("{}: {e}", arm_path.display()))?;
