@@ -63,6 +63,18 @@ pub struct CameraConfig {
     pub initial: Initial,
 }
 
+/// `--scene`: another scene for a simulated source.
+pub fn replace_scene(cfg: &mut CameraConfig, path: &Path) -> Result<()> {
+    let p = path.display();
+    let Source::Sim { scene } = &mut cfg.source else {
+        bail!("--scene {p}: the config's source is not \"sim\"");
+    };
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("--scene {p}: cannot read it"))?;
+    **scene = scene::Scene::from_toml_str(&text, &p.to_string())?;
+    Ok(())
+}
+
 pub fn load(path: &Path) -> Result<CameraConfig> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read camera config {}", path.display()))?;

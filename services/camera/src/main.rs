@@ -11,6 +11,9 @@ use clap::Parser;
 fn main() -> anyhow::Result<()> {
     let args = run::Args::parse();
     let _trace = bus::cli::init_service(&args.log, &args.bus);
-    let cfg = config::load(&args.config)?;
+    let mut cfg = config::load(&args.config)?;
+    if let Some(path) = &args.scene {
+        config::replace_scene(&mut cfg, path)?;
+    }
     run::run(&args, cfg)
 }

@@ -19,6 +19,10 @@ pub struct Args {
     /// Stop after this many stereo pairs (default: run until stopped).
     #[arg(long)]
     pub frames: Option<u64>,
+    /// Render this scene instead of the config's (a calibration scene with markers on
+    /// the hand); with `source = "sim"` only.
+    #[arg(long)]
+    pub scene: Option<PathBuf>,
     #[arg(long, default_value = "info")]
     pub log: String,
     #[command(flatten)]

@@ -1,0 +1,161 @@
+//! The rig's config (`config/calibrator.toml`), validated into its plan.
+
+use crate::run::Args;
+use anyhow::{Context, Result, bail};
+use geometry::HeadModel;
+use nalgebra::{Point3, UnitQuaternion, Vector3};
+use serde::Deserialize;
+use stages::calib_rig::{RigPlan, sample_points};
+use vision::marker::DotSpec;
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Raw {
+    rig: RawRig,
+    marker: RawMarker,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRig {
+    fixations_m: Vec<[f64; 3]>,
+    points_per_pose: usize,
+    half_extent_m: [f64; 3],
+    tool_rpy_deg: [f64; 3],
+    tool_from_marker_m: [f64; 3],
+    settle_ms: u64,
+    move_timeout_ms: u64,
+    seed: u64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawMarker {
+    search_px: f64,
+    min_chroma: u8,
+    min_value: u8,
+    max_red_blue_ratio: f64,
+    min_area_px: f64,
+    max_area_px: f64,
+}
+
+pub struct Rig {
+    pub plan: RigPlan,
+    pub dot: DotSpec,
+    /// Half the side of the window searched around where the marker should show (px).
+    pub search_px: f64,
+    /// The design head the plan's head poses and the search windows come from.
+    pub head: HeadModel,
+}
+
+pub fn load(a: &Args) -> Result<Rig> {
+    let f = a.config.display();
+    let text = std::fs::read_to_string(&a.config).with_context(|| format!("cannot read {f}"))?;
+    let raw: Raw = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{f}: {e}"))?;
+    let head = head(&a.head_config)?;
+    let base = believed_base(&a.arm_config)?;
+    let r = &raw.rig;
+    if r.fixations_m.len() < calib_head_poses() {
+        bail!(
+            "{f}: rig.fixations_m has {} head poses: the solve needs at least {}",
+            r.fixations_m.len(),
+            calib_head_poses()
+        );
+    }
+    if !(1..=10_000).contains(&r.points_per_pose) {
+        bail!(
+            "{f}: rig.points_per_pose = {}: must be 1..=10000",
+            r.points_per_pose
+        );
+    }
+    if !r
+        .half_extent_m
+        .iter()
+        .all(|v| v.is_finite() && *v >= 0.0 && *v < 1.0)
+    {
+        bail!(
+            "{f}: rig.half_extent_m = {:?}: must be in [0, 1) m",
+            r.half_extent_m
+        );
+    }
+    let mut stations = Vec::new();
+    let centres: Vec<Point3<f64>> = r.fixations_m.iter().map(|p| Point3::from(*p)).collect();
+    let points = sample_points(
+        &centres,
+        Vector3::from(r.half_extent_m),
+        r.points_per_pose,
+        r.seed,
+    );
+    for (i, (c, pts)) in centres.iter().zip(points).enumerate() {
+        let sol = head
+            .fixate(c, &[0.0; 4])
+            .with_context(|| format!("{f}: rig.fixations_m[{i}]"))?;
+        if sol.clamped {
+            bail!(
+                "{f}: rig.fixations_m[{i}] = {:?}: the head cannot look there",
+                c.coords.as_slice()
+            );
+        }
+        let mut j = [0.0; 4];
+        j.copy_from_slice(&sol.joints.as_slice()[..4]);
+        stations.push((j, pts));
+    }
+    let [ro, pi, ya] = r.tool_rpy_deg.map(f64::to_radians);
+    let m = &raw.marker;
+    if !(m.search_px > 0.0 && m.min_area_px > 0.0 && m.max_area_px > m.min_area_px) {
+        bail!("{f}: marker: search_px and min_area_px must be > 0, max_area_px > min_area_px");
+    }
+    if !(m.max_red_blue_ratio > 0.0 && m.max_red_blue_ratio < 1.0) {
+        bail!(
+            "{f}: marker.max_red_blue_ratio = {}: must be in (0, 1)",
+            m.max_red_blue_ratio
+        );
+    }
+    Ok(Rig {
+        plan: RigPlan {
+            stations,
+            tool_orientation: UnitQuaternion::from_euler_angles(ro, pi, ya),
+            tool_from_marker: Vector3::from(r.tool_from_marker_m),
+            believed_base: base,
+            settle_ns: r.settle_ms * 1_000_000,
+            move_timeout_ns: r.move_timeout_ms.max(1) * 1_000_000,
+        },
+        dot: DotSpec {
+            min_chroma: m.min_chroma,
+            min_value: m.min_value,
+            max_red_blue_ratio: m.max_red_blue_ratio,
+            min_area: m.min_area_px,
+            max_area: m.max_area_px,
+        },
+        search_px: m.search_px,
+        head,
+    })
+}
+
+/// The solve's minimum of head poses.
+fn calib_head_poses() -> usize {
+    3
+}
+
+/// The head's design values (`[head]` of the given config).
+fn head(path: &std::path::Path) -> Result<HeadModel> {
+    let f = path.display();
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {f}"))?;
+    let v: toml::Value = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{f}: {e}"))?;
+    let cfg: geometry::head::PtuHeadConfig = v
+        .get("head")
+        .cloned()
+        .with_context(|| format!("{f}: no [head] table"))?
+        .try_into()
+        .map_err(|e| anyhow::anyhow!("{f}: head: {e}"))?;
+    cfg.build().map_err(|e| anyhow::anyhow!("{f}: head.{e}"))
+}
+
+/// The base the arm reports its tool through (its believed base).
+fn believed_base(path: &std::path::Path) -> Result<nalgebra::Isometry3<f64>> {
+    let f = path.display();
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {f}"))?;
+    let mut cfg: arm::ArmConfig = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{f}: {e}"))?;
+    stages::head_source::believed_arm_base(&mut cfg, path, &|p| std::fs::read_to_string(p))?;
+    Ok(cfg.believed_base.unwrap_or(cfg.base).to_isometry())
+}
