@@ -75,8 +75,14 @@ fn the_rig_collects_sightings_that_the_solve_turns_into_a_head_and_t_wm() {
         .unwrap();
     let t: Vec<f64> = t.iter().map(|x| x.as_float().unwrap()).collect();
     let off = ((t[0] - 0.28).powi(2) + (t[1] - 1.60).powi(2) + (t[2] + 0.35).powi(2)).sqrt();
-    let yaw_now = cal["arm"]["world_from_arm_rotation_vector"][2].as_float().unwrap().to_degrees();
-    eprintln!("{n} sightings; T_wm {:.1} mm from the true base, turned {yaw_now:.2} deg", off * 1e3);
+    let yaw_now = cal["arm"]["world_from_arm_rotation_vector"][2]
+        .as_float()
+        .unwrap()
+        .to_degrees();
+    eprintln!(
+        "{n} sightings; T_wm {:.1} mm from the true base, turned {yaw_now:.2} deg",
+        off * 1e3
+    );
     assert!(off < 0.03, "T_wm {t:?} is {off} m from the true base");
     let r = cal["arm"]["world_from_arm_rotation_vector"]
         .as_array()
