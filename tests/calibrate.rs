@@ -1,21 +1,23 @@
-//! The calibration rig under `grasp run` (camera, arm, sg-calibrator), then the solve:
-//! a small plan (three head poses, eight points each) end to end.
+//! `grasp calibrate --rig`: the calibration rig under the supervisor (camera, arm,
+//! sg-calibrator), then the solve — a small plan (four head poses, ten points each)
+//! end to end.
 #![allow(clippy::unwrap_used)]
 
 use std::time::Duration;
+
 use stereograsp_tests::*;
 
-/// The shipped rig config cut to three head poses of eight points.
+/// The shipped rig config cut to four head poses of ten points.
 fn small_rig(d: &Domain) -> std::path::PathBuf {
     let text = std::fs::read_to_string(repo_root().join("config/calibrator.toml")).unwrap();
     let start = text.find("fixations_m = [").unwrap();
     let end = start + text[start..].find("\n]\n").unwrap() + 2;
     let small = format!(
-        "{}fixations_m = [[0.00, 1.25, -0.15], [0.25, 1.30, -0.10], [0.15, 1.20, -0.25]]{}",
+        "{}fixations_m = [[0.00, 1.25, -0.15], [0.25, 1.30, -0.10], [-0.10, 1.35, -0.05], [0.15, 1.20, -0.25]]{}",
         &text[..start],
         &text[end..]
     )
-    .replace("points_per_pose = 12", "points_per_pose = 8");
+    .replace("points_per_pose = 12", "points_per_pose = 10");
     let p = d.dir.join("calibrator.toml");
     std::fs::write(&p, small).unwrap();
     p
@@ -31,34 +33,29 @@ fn the_rig_collects_sightings_that_the_solve_turns_into_a_head_and_t_wm() {
             &format!("{:?}", rig.display().to_string()),
         )
     });
-    let sightings = d.dir.join("sightings.json");
-    let out_var = format!("out={}", sightings.display());
-    let log = grasp_run_ok(
-        &[cfg.to_str().unwrap(), "--var", &out_var],
-        "calibration rig",
-        Duration::from_secs(240),
-    );
-    assert!(log.contains("calibration rig done"), "{log}");
+    let head = d.dir.join("head.toml");
+    let nominal = repo_root().join("config/camera.toml");
+    let mut run = Run::grasp([
+        "calibrate",
+        "--rig",
+        cfg.to_str().unwrap(),
+        "--nominal",
+        nominal.to_str().unwrap(),
+        "--out",
+        head.to_str().unwrap(),
+    ]);
+    let st = run
+        .finish(Duration::from_secs(300))
+        .unwrap_or_else(|e| panic!("grasp calibrate --rig: {e}; output:\n{}", run.output()));
+    let out = run.output();
+    assert!(out.contains("calibration rig done"), "{out}");
+    let sightings = d.dir.join("head.toml.sightings.json");
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&sightings).unwrap()).unwrap();
     let n = v["sightings"].as_array().unwrap().len();
-    assert!(n >= 20, "{n} sightings of 24 points");
-    let head = d.dir.join("head.toml");
-    let o = std::process::Command::new(bin("grasp"))
-        .args(["calibrate", "--sightings"])
-        .arg(&sightings)
-        .arg("--nominal")
-        .arg(repo_root().join("config/camera.toml"))
-        .arg("--out")
-        .arg(&head)
-        .output()
-        .unwrap();
-    let (st, out, err) = (
-        o.status,
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr),
-    );
-    assert!(st.success(), "{out}{err}");
+    assert!(n >= 34, "{n} sightings of 40 points");
+    eprintln!("{out}");
+    assert!(st.success(), "{out}");
     let cal: toml::Value = toml::from_str(&std::fs::read_to_string(&head).unwrap()).unwrap();
     for side in ["left", "right"] {
         let r = &cal[side]["residuals"];
@@ -68,8 +65,8 @@ fn the_rig_collects_sightings_that_the_solve_turns_into_a_head_and_t_wm() {
         assert!(r["rms_px"].as_float().unwrap() < 0.3, "{side}: {r}");
     }
     // T_wm against the arm's TRUE base (config/arm.toml [base]: (0.28, 1.60, -0.35),
-    // turned 90 deg). So few points leave it loose; the bound checks the chain (frames,
-    // signs, the arm's report), not the accuracy (docs: the full rig).
+    // turned 90 deg): measured 3.7 mm / 0.2 deg from these 40 points. The bound checks
+    // the chain (frames, signs, the arm's report), not #17's accuracy goal.
     let t = cal["arm"]["world_from_arm_translation_m"]
         .as_array()
         .unwrap();
@@ -83,10 +80,10 @@ fn the_rig_collects_sightings_that_the_solve_turns_into_a_head_and_t_wm() {
         "{n} sightings; T_wm {:.1} mm from the true base, turned {yaw_now:.2} deg",
         off * 1e3
     );
-    assert!(off < 0.03, "T_wm {t:?} is {off} m from the true base");
+    assert!(off < 0.01, "T_wm {t:?} is {off} m from the true base");
     let r = cal["arm"]["world_from_arm_rotation_vector"]
         .as_array()
         .unwrap();
     let yaw = r[2].as_float().unwrap().to_degrees();
-    assert!((yaw - 90.0).abs() < 3.0, "T_wm turned {yaw} deg");
+    assert!((yaw - 90.0).abs() < 1.0, "T_wm turned {yaw} deg");
 }

@@ -5,7 +5,7 @@ use anyhow::{Context, Result, bail};
 use geometry::HeadModel;
 use nalgebra::{Point3, UnitQuaternion, Vector3};
 use serde::Deserialize;
-use stages::calib_rig::{RigPlan, sample_points};
+use stages::calib_rig::{RigPlan, Workspace, image_points};
 use vision::marker::DotSpec;
 
 #[derive(Deserialize)]
@@ -20,7 +20,11 @@ struct Raw {
 struct RawRig {
     fixations_m: Vec<[f64; 3]>,
     points_per_pose: usize,
-    half_extent_m: [f64; 3],
+    depth_m: [f64; 2],
+    margin_px: f64,
+    table_z_m: f64,
+    clearance_m: f64,
+    reach_m: [f64; 2],
     tool_rpy_deg: [f64; 3],
     tool_from_marker_m: [f64; 3],
     settle_ms: u64,
@@ -68,25 +72,31 @@ pub fn load(a: &Args) -> Result<Rig> {
             r.points_per_pose
         );
     }
-    if !r
-        .half_extent_m
-        .iter()
-        .all(|v| v.is_finite() && *v >= 0.0 && *v < 1.0)
-    {
+    if !(r.depth_m[0] > 0.1 && r.depth_m[1] > r.depth_m[0]) {
         bail!(
-            "{f}: rig.half_extent_m = {:?}: must be in [0, 1) m",
-            r.half_extent_m
+            "{f}: rig.depth_m = {:?}: need 0.1 < near < far (m)",
+            r.depth_m
         );
     }
+    if !(r.reach_m[0] >= 0.0 && r.reach_m[1] > r.reach_m[0]) {
+        bail!(
+            "{f}: rig.reach_m = {:?}: need 0 <= inner < outer (m)",
+            r.reach_m
+        );
+    }
+    if !(r.margin_px >= 0.0 && r.clearance_m >= 0.0 && r.table_z_m.is_finite()) {
+        bail!("{f}: rig.margin_px, rig.clearance_m must be >= 0 and rig.table_z_m finite");
+    }
+    let ws = Workspace {
+        table_z: r.table_z_m,
+        clearance: r.clearance_m,
+        base: Point3::from(base.translation.vector),
+        reach: (r.reach_m[0], r.reach_m[1]),
+    };
+    let mut rng = geometry::rng::XorShift64::new(r.seed);
     let mut stations = Vec::new();
     let centres: Vec<Point3<f64>> = r.fixations_m.iter().map(|p| Point3::from(*p)).collect();
-    let points = sample_points(
-        &centres,
-        Vector3::from(r.half_extent_m),
-        r.points_per_pose,
-        r.seed,
-    );
-    for (i, (c, pts)) in centres.iter().zip(points).enumerate() {
+    for (i, c) in centres.iter().enumerate() {
         let sol = head
             .fixate(c, &[0.0; 4])
             .with_context(|| format!("{f}: rig.fixations_m[{i}]"))?;
@@ -98,6 +108,23 @@ pub fn load(a: &Args) -> Result<Rig> {
         }
         let mut j = [0.0; 4];
         j.copy_from_slice(&sol.joints.as_slice()[..4]);
+        let depth = (r.depth_m[0], r.depth_m[1]);
+        let pts = image_points(
+            &head,
+            &j,
+            r.points_per_pose,
+            depth,
+            r.margin_px,
+            &ws,
+            &mut rng,
+        );
+        if pts.len() < r.points_per_pose / 2 {
+            bail!(
+                "{f}: rig.fixations_m[{i}]: only {} of {} points found in view, above the table and in reach",
+                pts.len(),
+                r.points_per_pose
+            );
+        }
         stations.push((j, pts));
     }
     let [ro, pi, ya] = r.tool_rpy_deg.map(f64::to_radians);

@@ -277,7 +277,21 @@ fn run(cli: Cli) -> Result<ExitCode> {
             ExitCode::FAILURE
         }),
         Cmd::Calibrate(a) => {
-            calibrate::run(&a)?;
+            calibrate::run(&a, &|rig, out_var| {
+                let code = run_config(RunArgs {
+                    config: rig.to_path_buf(),
+                    bus_prefix: None,
+                    summary: None,
+                    vars: vec![out_var.to_string()],
+                    trace: None,
+                    liveness_timeout_ms: None,
+                })?;
+                if code == ExitCode::SUCCESS {
+                    Ok(())
+                } else {
+                    anyhow::bail!("the run ended with a failure")
+                }
+            })?;
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Track(a) => {

@@ -91,7 +91,9 @@ pub struct CameraFit {
     /// RMS and largest reprojection error over the sightings used (px).
     pub rms_px: f64,
     pub max_px: f64,
+    /// Sightings used, and those dropped as far off the fit.
     pub sightings: usize,
+    pub rejected: usize,
     pub head_poses: usize,
     /// Standard deviations of fx, fy, cx, cy (px), k1, k2, T_wp's translation (m) and
     /// its two rotations (rad), the pan and tilt offsets (rad), T_gc's translation (m)
@@ -258,32 +260,35 @@ fn solve_camera(
     x0.as_mut_slice()[..6].copy_from_slice(&[k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)], 0.0, 0.0]);
     x0.as_mut_slice()[6..9].copy_from_slice(t.as_slice());
     x0.as_mut_slice()[13..16].copy_from_slice(&nominal.optical_offset);
-    let obs: Vec<(f64, f64, Point3<f64>, Point2<f64>)> = groups
+    let mut obs: Vec<(f64, f64, Point3<f64>, Point2<f64>)> = groups
         .iter()
         .flat_map(|PoseGroup(pan, tilt, o)| o.iter().map(|(w, p)| (*pan, *tilt, *w, *p)))
         .collect();
-    let residuals = |x: &DVector<f64>| {
-        let (lens, ap, op, ot, gc) = model.camera(x);
-        let mut r = DVector::zeros(2 * obs.len());
-        // Sightings come grouped by head pose: one chain per group.
-        let mut last: Option<(f64, f64, Isometry3<f64>)> = None;
-        for (i, (pan, tilt, w, p)) in obs.iter().enumerate() {
-            let cam_from_arm = match last {
-                Some((a, b, t)) if a == *pan && b == *tilt => t,
-                _ => {
-                    let t = (ap * pan_tilt(pan + op, tilt + ot) * gc).inverse();
-                    last = Some((*pan, *tilt, t));
-                    t
-                }
-            };
-            let cam = cam_from_arm * w;
-            let q = lens.project(&cam)?;
-            r[2 * i] = q.x - p.x;
-            r[2 * i + 1] = q.y - p.y;
+    // Solve; then drop the sightings far off the fit (a marker half hidden behind the
+    // hand, a detection of something else) and solve again from there, until none is.
+    let mut x = x0;
+    let mut rejected = 0;
+    let sol = loop {
+        let sol = lm::solve(
+            |x: &DVector<f64>| residuals(&model, &obs, x),
+            x,
+            &lm::Config::default(),
+        )?;
+        let norms: Vec<f64> = (0..obs.len())
+            .map(|i| (sol.residuals[2 * i].powi(2) + sol.residuals[2 * i + 1].powi(2)).sqrt())
+            .collect();
+        let rms = (sol.cost / obs.len().max(1) as f64).sqrt();
+        let limit = (OUTLIER_RMS * rms).max(OUTLIER_MIN_PX);
+        let keep: Vec<bool> = norms.iter().map(|n| *n <= limit).collect();
+        let bad = keep.iter().filter(|k| !**k).count();
+        if bad == 0 || obs.len() - bad < 2 * PARAMS || rejected + bad > obs.len() / 5 {
+            break sol;
         }
-        Some(r)
+        rejected += bad;
+        let mut it = keep.iter();
+        obs.retain(|_| *it.next().unwrap_or(&true));
+        x = sol.x;
     };
-    let sol = lm::solve(residuals, x0, &lm::Config::default())?;
     let (lens, ap, op, ot, gc) = model.camera(&sol.x);
     let max_px = (0..obs.len())
         .map(|i| (sol.residuals[2 * i].powi(2) + sol.residuals[2 * i + 1].powi(2)).sqrt())
@@ -301,12 +306,44 @@ fn solve_camera(
         rms_px: (sol.cost / obs.len().max(1) as f64).sqrt(),
         max_px,
         sightings: obs.len(),
+        rejected,
         head_poses: inits.len(),
         std,
         iterations: sol.iterations,
         converged: sol.stop.converged(),
     };
     Ok((cal, fit, ap))
+}
+
+/// A sighting farther off the fit than this many times the RMS (and `OUTLIER_MIN_PX`)
+/// is dropped and the camera solved again (at most a fifth of the sightings).
+const OUTLIER_RMS: f64 = 4.0;
+const OUTLIER_MIN_PX: f64 = 0.5;
+
+/// The reprojection residuals (px, x then y per sighting) of `obs` under `x`.
+fn residuals(
+    model: &Model,
+    obs: &[(f64, f64, Point3<f64>, Point2<f64>)],
+    x: &DVector<f64>,
+) -> Option<DVector<f64>> {
+    let (lens, ap, op, ot, gc) = model.camera(x);
+    let mut r = DVector::zeros(2 * obs.len());
+    // Sightings come grouped by head pose: one chain per group.
+    let mut last: Option<(f64, f64, Isometry3<f64>)> = None;
+    for (i, (pan, tilt, w, p)) in obs.iter().enumerate() {
+        let cam_from_arm = match last {
+            Some((a, b, t)) if a == *pan && b == *tilt => t,
+            _ => {
+                let t = (ap * pan_tilt(pan + op, tilt + ot) * gc).inverse();
+                last = Some((*pan, *tilt, t));
+                t
+            }
+        };
+        let q = lens.project(&(cam_from_arm * w))?;
+        r[2 * i] = q.x - p.x;
+        r[2 * i + 1] = q.y - p.y;
+    }
+    Some(r)
 }
 
 /// `q = swing · twist`, the twist about `axis`.

@@ -271,29 +271,69 @@ impl Rig {
     }
 }
 
-/// `per_station` points drawn uniformly in the box `centre ± half` around each
-/// station's fixation point (same seed, same points).
-pub fn sample_points(
-    centres: &[Point3<f64>],
-    half: Vector3<f64>,
-    per_station: usize,
-    seed: u64,
-) -> Vec<Vec<Point3<f64>>> {
-    let mut rng = XorShift64::new(seed);
-    centres
-        .iter()
-        .map(|c| {
-            (0..per_station)
-                .map(|_| {
-                    c + Vector3::new(
-                        rng.range(-half.x, half.x),
-                        rng.range(-half.y, half.y),
-                        rng.range(-half.z, half.z),
-                    )
-                })
-                .collect()
-        })
-        .collect()
+/// Where the marker may be taken: above the table with a clearance, and between the
+/// arm's inner and outer reach from its base.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Workspace {
+    pub table_z: f64,
+    pub clearance: f64,
+    pub base: Point3<f64>,
+    pub reach: (f64, f64),
+}
+
+impl Workspace {
+    fn allows(&self, p: &Point3<f64>) -> bool {
+        let d = (p - self.base).norm();
+        p.z >= self.table_z + self.clearance && d >= self.reach.0 && d <= self.reach.1
+    }
+}
+
+/// Up to `n` marker points for a head pose that image all over the left camera's
+/// frame: a pixel uniform within `margin_px` of the edges and a depth (along the
+/// optical axis) uniform in `depth`, kept where the right camera sees it too and the
+/// workspace allows it (at most 200 tries a point). A calibration needs points across
+/// the image (distortion and the principal point live at its edges), which a box
+/// around the fixation point does not give.
+pub fn image_points(
+    head: &geometry::HeadModel,
+    joints: &[f64; 4],
+    n: usize,
+    depth: (f64, f64),
+    margin_px: f64,
+    ws: &Workspace,
+    rng: &mut XorShift64,
+) -> Vec<Point3<f64>> {
+    let (Ok(l), Ok(r)) = (
+        head.view(geometry::CameraId::Left, joints),
+        head.view(geometry::CameraId::Right, joints),
+    ) else {
+        return Vec::new();
+    };
+    let k = l.intrinsics;
+    let (w, h) = (f64::from(k.width), f64::from(k.height));
+    let inside = |p: Point2<f64>| {
+        p.x >= margin_px
+            && p.y >= margin_px
+            && p.x <= w - 1.0 - margin_px
+            && p.y <= h - 1.0 - margin_px
+    };
+    let mut out = Vec::with_capacity(n);
+    for _ in 0..200 * n {
+        if out.len() == n {
+            break;
+        }
+        let px = Point2::new(
+            rng.range(margin_px, w - 1.0 - margin_px),
+            rng.range(margin_px, h - 1.0 - margin_px),
+        );
+        let z = rng.range(depth.0, depth.1);
+        let ray = k.ray(&px).into_inner();
+        let p = l.world_from_camera * Point3::from(ray * (z / ray.z));
+        if ws.allows(&p) && r.project(&p).is_some_and(inside) {
+            out.push(p);
+        }
+    }
+    out
 }
 
 #[cfg(test)]
@@ -302,6 +342,31 @@ mod tests {
     use super::*;
 
     const MS: u64 = 1_000_000;
+
+    /// `per_station` points drawn uniformly in the box `centre ± half` around each
+    /// station's fixation point (same seed, same points).
+    fn sample_points(
+        centres: &[Point3<f64>],
+        half: Vector3<f64>,
+        per_station: usize,
+        seed: u64,
+    ) -> Vec<Vec<Point3<f64>>> {
+        let mut rng = XorShift64::new(seed);
+        centres
+            .iter()
+            .map(|c| {
+                (0..per_station)
+                    .map(|_| {
+                        c + Vector3::new(
+                            rng.range(-half.x, half.x),
+                            rng.range(-half.y, half.y),
+                            rng.range(-half.z, half.z),
+                        )
+                    })
+                    .collect()
+            })
+            .collect()
+    }
 
     fn plan() -> RigPlan {
         let centres = [Point3::new(0.0, 1.2, -0.1), Point3::new(0.2, 1.3, -0.2)];
@@ -486,5 +551,40 @@ mod tests {
             matches!(next, Some(RigCommand::Arm { .. })),
             "on to the next point"
         );
+    }
+
+    #[test]
+    fn image_points_cover_the_frame_in_both_cameras_above_the_table_and_in_reach() {
+        let head = geometry::HeadModel::ptu_default();
+        let c = Point3::new(0.1, 1.3, -0.15);
+        let sol = head.fixate(&c, &[0.0; 4]).unwrap();
+        let mut j = [0.0; 4];
+        j.copy_from_slice(&sol.joints.as_slice()[..4]);
+        let ws = Workspace {
+            table_z: -0.35,
+            clearance: 0.1,
+            base: Point3::new(0.28, 1.6, -0.35),
+            reach: (0.25, 0.75),
+        };
+        let mut rng = XorShift64::new(3);
+        let pts = image_points(&head, &j, 40, (0.9, 1.5), 30.0, &ws, &mut rng);
+        assert_eq!(pts.len(), 40);
+        let l = head.view(geometry::CameraId::Left, &j).unwrap();
+        let r = head.view(geometry::CameraId::Right, &j).unwrap();
+        let (mut lo, mut hi) = (
+            Point2::new(f64::MAX, f64::MAX),
+            Point2::new(f64::MIN, f64::MIN),
+        );
+        for p in &pts {
+            assert!(p.z >= -0.25 - 1e-9 && ((p - ws.base).norm() - 0.5).abs() <= 0.25 + 1e-9);
+            let q = l.project(p).unwrap();
+            assert!(r.project(p).is_some_and(|q| q.x >= 30.0 && q.x <= 609.0));
+            (lo, hi) = (
+                Point2::new(lo.x.min(q.x), lo.y.min(q.y)),
+                Point2::new(hi.x.max(q.x), hi.y.max(q.y)),
+            );
+        }
+        // Spread over most of the frame's width, not a patch around the centre.
+        assert!(hi.x - lo.x > 350.0, "{lo} {hi}");
     }
 }

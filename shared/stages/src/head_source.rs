@@ -121,7 +121,7 @@ mod tests {
                 s * 0.16
             )
         };
-        let res = "rms_px = 0.1\nmax_px = 0.3\nsightings = 400\nhead_poses = 8\niterations = 5\nconverged = true\n";
+        let res = "rms_px = 0.1\nmax_px = 0.3\nsightings = 400\nrejected = 0\nhead_poses = 8\niterations = 5\nconverged = true\n";
         let std = "fx = 0.1\nfy = 0.1\ncx = 0.1\ncy = 0.1\nk1 = 0.0\nk2 = 0.0\nptu_translation_m = [0.0, 0.0, 0.0]\nptu_tilt_deg = [0.0, 0.0]\npan_offset_deg = 0.0\ntilt_offset_deg = 0.0\ncamera_translation_m = [0.0, 0.0, 0.0]\ncamera_tilt_deg = [0.0, 0.0]\n";
         format!(
             "format = \"stereograsp-head-calibration\"\nversion = {version}\ncreated = \"2026-12-18T14:00:00Z\"\nsource = \"s.json\"\n[left]\n{}[left.residuals]\n{res}[left.std]\n{std}[right]\n{}[right.residuals]\n{res}[right.std]\n{std}[arm]\nworld_from_arm_translation_m = [0.3, 1.58, -0.34]\nworld_from_arm_rotation_vector = [0.0, 0.0, {}]\n",

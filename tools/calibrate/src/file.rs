@@ -32,6 +32,7 @@ fn camera(c: &CameraCalibration, f: &CameraFit) -> CalibratedCamera {
             rms_px: f.rms_px,
             max_px: f.max_px,
             sightings: f.sightings,
+            rejected: f.rejected,
             head_poses: f.head_poses,
             iterations: f.iterations,
             converged: f.converged,

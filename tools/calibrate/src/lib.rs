@@ -21,8 +21,13 @@ pub struct CalibrateArgs {
     /// Marker sightings to solve from (JSON: `{"version": 1, "sightings": [{"joints":
     /// [lp, lt, rp, rt], "marker_m": [x, y, z], "left_px": [u, v] | null, "right_px":
     /// [u, v] | null}, …]}`; joints in radians, the marker in the arm's base frame).
+    #[arg(long, required_unless_present = "rig", conflicts_with = "rig")]
+    pub sightings: Option<PathBuf>,
+    /// Run this rig config first (`grasp run` with its `{out}` var set; e.g.
+    /// config/calibrate.toml) and solve from the sightings it collects, which are kept
+    /// beside `--out` as `OUT.sightings.json`.
     #[arg(long)]
-    pub sightings: PathBuf,
+    pub rig: Option<PathBuf>,
     /// The head's design values the solve starts from (its `[head]` table).
     #[arg(long, default_value = "config/camera.toml")]
     pub nominal: PathBuf,
@@ -108,25 +113,50 @@ fn read_nominal(path: &Path) -> Result<Nominal> {
     })
 }
 
-pub fn run(a: &CalibrateArgs) -> Result<()> {
+/// Solves from `--sightings`, or runs `--rig` first through `run_rig(config, out_var)`
+/// (the caller's `grasp run`; `out_var` is `out=FILE`) and solves from what it wrote.
+pub fn run(a: &CalibrateArgs, run_rig: &dyn Fn(&Path, &str) -> Result<()>) -> Result<()> {
     if a.out.exists() {
         bail!(
             "--out {}: exists; a calibration is never overwritten (move it away or name another file)",
             a.out.display()
         );
     }
-    let sightings = read_sightings(&a.sightings)?;
+    let src = match (&a.sightings, &a.rig) {
+        (Some(s), _) => s.clone(),
+        (None, Some(rig)) => {
+            let mut name = a.out.as_os_str().to_owned();
+            name.push(".sightings.json");
+            let s = PathBuf::from(name);
+            if s.exists() {
+                bail!("{}: exists; sightings are never overwritten", s.display());
+            }
+            let started = std::time::Instant::now();
+            run_rig(rig, &format!("out={}", s.display()))
+                .with_context(|| format!("--rig {}: the rig run failed", rig.display()))?;
+            if !s.exists() {
+                bail!(
+                    "--rig {}: the rig wrote no sightings (see its log above)",
+                    rig.display()
+                );
+            }
+            println!(
+                "rig: sightings in {} after {:.1} s",
+                s.display(),
+                started.elapsed().as_secs_f64()
+            );
+            s
+        }
+        (None, None) => bail!("give --sightings FILE or --rig CONFIG"),
+    };
+    let sightings = read_sightings(&src)?;
     let nominal = read_nominal(&a.nominal)?;
     let started = std::time::Instant::now();
-    let cal = calib::ptu::calibrate(&sightings, &nominal).with_context(|| {
-        format!(
-            "{}: cannot calibrate from these sightings",
-            a.sightings.display()
-        )
-    })?;
+    let cal = calib::ptu::calibrate(&sightings, &nominal)
+        .with_context(|| format!("{}: cannot calibrate from these sightings", src.display()))?;
     let solve_s = started.elapsed().as_secs_f64();
     print_summary(&cal, solve_s);
-    let text = file::render(&cal, &a.sightings, std::time::SystemTime::now());
+    let text = file::render(&cal, &src, std::time::SystemTime::now());
     write_new(&a.out, &text)?;
     println!("calibration written to {}", a.out.display());
     Ok(())
@@ -150,8 +180,9 @@ fn print_summary(cal: &HeadCalibration, solve_s: f64) {
 fn camera_line(name: &str, c: &CameraCalibration, f: &CameraFit) -> String {
     let l = c.lens;
     format!(
-        "{name}: {} sightings at {} head poses, reprojection rms {:.3} px, max {:.3} px{}; fx {:.2}±{:.2} fy {:.2}±{:.2} cx {:.2}±{:.2} cy {:.2}±{:.2} px, k1 {:.4} k2 {:.4}, pan offset {:.3}° tilt offset {:.3}°",
+        "{name}: {} sightings ({} dropped as far off the fit) at {} head poses, reprojection rms {:.3} px, max {:.3} px{}; fx {:.2}±{:.2} fy {:.2}±{:.2} cx {:.2}±{:.2} cy {:.2}±{:.2} px, k1 {:.4} k2 {:.4}, pan offset {:.3}° tilt offset {:.3}°",
         f.sightings,
+        f.rejected,
         f.head_poses,
         f.rms_px,
         f.max_px,

@@ -72,14 +72,15 @@ fn attempt(dir: &Path, data: &serde_json::Value) -> (Result<()>, PathBuf) {
     std::fs::write(&src, data.to_string()).unwrap();
     let out = dir.join("head.toml");
     let a = CalibrateArgs {
-        sightings: src,
+        sightings: Some(src),
+        rig: None,
         nominal: PathBuf::from(concat!(
             env!("CARGO_MANIFEST_DIR"),
             "/../../config/camera.toml"
         )),
         out: out.clone(),
     };
-    (run(&a), out)
+    (run(&a, &|_, _| panic!("no rig here")), out)
 }
 
 #[test]

@@ -55,6 +55,8 @@ pub struct CalibrationResiduals {
     pub rms_px: f64,
     pub max_px: f64,
     pub sightings: usize,
+    /// Sightings dropped as far off the fit.
+    pub rejected: usize,
     pub head_poses: usize,
     pub iterations: usize,
     pub converged: bool,

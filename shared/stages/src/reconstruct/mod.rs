@@ -416,6 +416,7 @@ mod config_tests {
                 rms_px: 0.1,
                 max_px: 0.3,
                 sightings: 400,
+                rejected: 0,
                 head_poses: 8,
                 iterations: 6,
                 converged: true,
