@@ -59,11 +59,11 @@ pub fn load(a: &Args) -> Result<Rig> {
     let head = head(&a.head_config)?;
     let base = believed_base(&a.arm_config)?;
     let r = &raw.rig;
-    if r.fixations_m.len() < calib_head_poses() {
+    if r.fixations_m.len() < calib::ptu::MIN_HEAD_POSES {
         bail!(
             "{f}: rig.fixations_m has {} head poses: the solve needs at least {}",
             r.fixations_m.len(),
-            calib_head_poses()
+            calib::ptu::MIN_HEAD_POSES
         );
     }
     if !(1..=10_000).contains(&r.points_per_pose) {
@@ -157,11 +157,6 @@ pub fn load(a: &Args) -> Result<Rig> {
         search_px: m.search_px,
         head,
     })
-}
-
-/// The solve's minimum of head poses.
-fn calib_head_poses() -> usize {
-    3
 }
 
 /// The head's design values (`[head]` of the given config).

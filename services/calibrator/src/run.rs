@@ -211,20 +211,15 @@ fn find(
     }
 }
 
-fn write(path: &std::path::Path, s: &[stages::calib_rig::RigSighting]) -> Result<()> {
-    let px = |p: Option<nalgebra::Point2<f64>>| p.map(|p| [p.x, p.y]);
-    let list: Vec<serde_json::Value> = s
-        .iter()
-        .map(|s| {
-            serde_json::json!({
-                "joints": s.joints,
-                "marker_m": [s.marker_in_base.x, s.marker_in_base.y, s.marker_in_base.z],
-                "left_px": px(s.pixels[0]),
-                "right_px": px(s.pixels[1]),
-            })
-        })
-        .collect();
-    let text = serde_json::to_string_pretty(&serde_json::json!({"version": 1, "sightings": list}))?;
+fn write(path: &std::path::Path, s: &[calib::ptu::Sighting]) -> Result<()> {
+    let file = calib::sightings::SightingsFile {
+        version: calib::sightings::SIGHTINGS_VERSION,
+        sightings: s
+            .iter()
+            .map(calib::sightings::SightingRecord::from)
+            .collect(),
+    };
+    let text = serde_json::to_string_pretty(&file)?;
     let dir = path
         .parent()
         .filter(|d| !d.as_os_str().is_empty())

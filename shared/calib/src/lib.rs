@@ -17,6 +17,7 @@ pub mod absolute;
 pub mod dlt;
 pub mod lm;
 pub mod ptu;
+pub mod sightings;
 
 /// Why a calibration step could not be made. Numbers that are merely poor (a large
 /// residual) are reported in the results, not as errors.

@@ -54,8 +54,11 @@ impl Lens {
             return None;
         }
         let (x, y) = (p.x / p.z, p.y / p.z);
-        let r2 = x * x + y * y;
-        let d = 1.0 + self.k1 * r2 + self.k2 * r2 * r2;
+        let radial = geometry::head::Radial {
+            k1: self.k1,
+            k2: self.k2,
+        };
+        let d = radial.factor(x * x + y * y);
         Some(Point2::new(
             self.fx * x * d + self.cx,
             self.fy * y * d + self.cy,

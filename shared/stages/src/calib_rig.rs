@@ -5,18 +5,10 @@
 //! service feeds it the bus's messages and sends what it asks for; the sightings go to
 //! `grasp calibrate`'s solve.
 
+use calib::ptu::Sighting;
 use geometry::rng::XorShift64;
 use messages::{ArmMotion, ArmState, HeadState};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
-
-/// One marker sighting (the solve's input): head joints `[lp, lt, rp, rt]` (rad), the
-/// marker in the arm's base frame (m), its pixel in each camera where found.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RigSighting {
-    pub joints: [f64; 4],
-    pub marker_in_base: Point3<f64>,
-    pub pixels: [Option<Point2<f64>>; 2],
-}
 
 /// What the rig does.
 #[derive(Debug, Clone, PartialEq)]
@@ -95,7 +87,7 @@ pub struct Rig {
     seq: u64,
     arm: Option<ArmState>,
     frames: [Option<Frame>; 2],
-    pub sightings: Vec<RigSighting>,
+    pub sightings: Vec<Sighting>,
     pub counts: RigCounts,
 }
 
@@ -226,9 +218,9 @@ impl Rig {
         }
         self.counts.points += 1;
         if l.1.is_some() || r.1.is_some() {
-            self.sightings.push(RigSighting {
+            self.sightings.push(Sighting {
                 joints: l.0,
-                marker_in_base: marker,
+                marker,
                 pixels: [l.1, r.1],
             });
         }
@@ -458,12 +450,7 @@ mod tests {
         let s = rig.sightings[4];
         assert_eq!(s.joints, p.stations[1].0);
         let want = p.believed_base.inverse() * (p.stations[1].1[1] + p.tool_from_marker);
-        assert!(
-            (s.marker_in_base - want).norm() < 1e-12,
-            "{} {}",
-            s.marker_in_base,
-            want
-        );
+        assert!((s.marker - want).norm() < 1e-12, "{} {}", s.marker, want);
         assert!(s.pixels.iter().all(Option::is_some));
         // At least the settling time per point.
         assert!(took >= 6 * p.settle_ns, "{took}");

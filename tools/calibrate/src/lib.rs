@@ -8,8 +8,8 @@
 
 use anyhow::{Context, Result, bail};
 use calib::ptu::{CameraCalibration, CameraFit, HeadCalibration, Nominal, Sighting};
-use nalgebra::{Isometry3, Point2, Point3};
-use serde::Deserialize;
+use calib::sightings::{SIGHTINGS_VERSION, SightingsFile};
+use nalgebra::Isometry3;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -36,61 +36,28 @@ pub struct CalibrateArgs {
     pub out: PathBuf,
 }
 
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawSightings {
-    version: u32,
-    sightings: Vec<RawSighting>,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawSighting {
-    joints: [f64; 4],
-    marker_m: [f64; 3],
-    left_px: Option<[f64; 2]>,
-    right_px: Option<[f64; 2]>,
-}
-
 /// The sightings of a file, validated: each bad entry named by its index and key.
 pub fn read_sightings(path: &Path) -> Result<Vec<Sighting>> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let raw: RawSightings = serde_json::from_str(&text)
+    let raw: SightingsFile = serde_json::from_str(&text)
         .with_context(|| format!("{}: not a sightings file", path.display()))?;
-    if raw.version != 1 {
+    if raw.version != SIGHTINGS_VERSION {
         bail!(
-            "{}: version = {}: this build reads version 1",
+            "{}: version = {}: this build reads version {SIGHTINGS_VERSION}",
             path.display(),
             raw.version
         );
     }
-    let mut out = Vec::with_capacity(raw.sightings.len());
-    for (i, s) in raw.sightings.iter().enumerate() {
-        let bad = |k: &str, v: String| {
-            anyhow::anyhow!(
-                "{}: sightings[{i}].{k} = {v}: must be finite",
-                path.display()
-            )
-        };
-        if !s.joints.iter().all(|v| v.is_finite()) {
-            return Err(bad("joints", format!("{:?}", s.joints)));
-        }
-        if !s.marker_m.iter().all(|v| v.is_finite()) {
-            return Err(bad("marker_m", format!("{:?}", s.marker_m)));
-        }
-        for (k, p) in [("left_px", s.left_px), ("right_px", s.right_px)] {
-            if let Some(p) = p.filter(|p| !p.iter().all(|v| v.is_finite())) {
-                return Err(bad(k, format!("{p:?}")));
-            }
-        }
-        out.push(Sighting {
-            joints: s.joints,
-            marker: Point3::from(s.marker_m),
-            pixels: [s.left_px, s.right_px].map(|p| p.map(|p| Point2::new(p[0], p[1]))),
-        });
-    }
-    Ok(out)
+    raw.sightings
+        .iter()
+        .enumerate()
+        .map(|(i, r)| {
+            r.sighting().map_err(|k| {
+                anyhow::anyhow!("{}: sightings[{i}].{k}: must be finite", path.display())
+            })
+        })
+        .collect()
 }
 
 /// The nominal head: the `[head]` table's optical offset.

@@ -3,7 +3,7 @@
 
 use super::*;
 use calib::ptu::Lens;
-use nalgebra::{Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
 use serde_json::json;
 
 fn nominal_head() -> CameraCalibration {
