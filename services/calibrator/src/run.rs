@@ -6,7 +6,6 @@ use anyhow::{Context, Result, bail};
 use bus::{Bus, EventLoop, Flow, Wake};
 use geometry::CameraId;
 use messages::{ArmPoseTarget, ArmState, HeadCommand, HeadState, topics};
-use nalgebra::Point3;
 use stages::calib_rig::{Rig as Procedure, RigCommand, RigInput};
 use std::io::Write;
 use std::path::PathBuf;
@@ -186,16 +185,7 @@ fn find(
     view: RgbView<'_>,
 ) -> Option<nalgebra::Point2<f64>> {
     let arm = arm?;
-    let tool = nalgebra::Isometry3::from_parts(
-        nalgebra::Translation3::from(nalgebra::Vector3::from(arm.tcp_position)),
-        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-            arm.tcp_orientation[3],
-            arm.tcp_orientation[0],
-            arm.tcp_orientation[1],
-            arm.tcp_orientation[2],
-        )),
-    );
-    let at = tool * Point3::from(rig.plan.tool_from_marker);
+    let at = stages::calib_rig::reported_marker(arm, &rig.plan.tool_from_marker);
     let cam = if c == 0 {
         CameraId::Left
     } else {

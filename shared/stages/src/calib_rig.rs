@@ -199,18 +199,8 @@ impl Rig {
 
     fn record(&mut self, l: Frame, r: Frame) {
         let Some(a) = self.arm else { return };
-        let world_from_tool = Isometry3::from_parts(
-            Translation3::from(Vector3::from(a.tcp_position)),
-            UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-                a.tcp_orientation[3],
-                a.tcp_orientation[0],
-                a.tcp_orientation[1],
-                a.tcp_orientation[2],
-            )),
-        );
-        let marker = self.plan.believed_base.inverse()
-            * world_from_tool
-            * Point3::from(self.plan.tool_from_marker);
+        let marker =
+            self.plan.believed_base.inverse() * reported_marker(&a, &self.plan.tool_from_marker);
         for (c, seen) in [l.1, r.1].iter().enumerate() {
             if seen.is_none() {
                 self.counts.not_seen[c] += 1;
@@ -261,6 +251,17 @@ impl Rig {
         self.point += 1;
         self.start_point(now)
     }
+}
+
+/// Where the arm says the marker is (world, through its believed base): its reported
+/// tool pose applied to the marker's place in the tool frame.
+pub fn reported_marker(a: &ArmState, tool_from_marker: &Vector3<f64>) -> Point3<f64> {
+    let o = a.tcp_orientation;
+    let world_from_tool = Isometry3::from_parts(
+        Translation3::from(Vector3::from(a.tcp_position)),
+        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(o[3], o[0], o[1], o[2])),
+    );
+    world_from_tool * Point3::from(*tool_from_marker)
 }
 
 /// Where the marker may be taken: above the table with a clearance, and between the
