@@ -68,6 +68,7 @@ fn limits_of(p: &messages::ArmPoseTarget) -> MoveLimits {
     MoveLimits {
         max_linear_speed: or(p.max_linear_speed, 0.25),
         max_angular_speed: or(p.max_angular_speed, 1.0),
+        gain: or(p.gain, MoveLimits::default().gain),
         ..MoveLimits::default()
     }
 }

@@ -27,6 +27,11 @@ struct RawRig {
     reach_m: [f64; 2],
     tool_rpy_deg: [f64; 3],
     tool_from_marker_m: [f64; 3],
+    /// A grid plate of dots centred on `tool_from_marker_m` (the scene's `[hand]
+    /// markers` entry with the same `grid`).
+    grid: Option<geometry::grid::PlateSpec>,
+    arm_speed_m_s: f64,
+    arm_gain_per_s: f64,
     settle_ms: u64,
     move_timeout_ms: u64,
     seed: u64,
@@ -50,6 +55,9 @@ pub struct Rig {
     pub search_px: f64,
     /// The design head the plan's head poses and the search windows come from.
     pub head: HeadModel,
+    /// The arm's moves: top speed (m/s) and gain (1/s, how briskly a move ends).
+    pub arm_speed: f64,
+    pub arm_gain: f64,
 }
 
 pub fn load(a: &Args) -> Result<Rig> {
@@ -93,9 +101,23 @@ pub fn load(a: &Args) -> Result<Rig> {
         base: Point3::from(base.translation.vector),
         reach: (r.reach_m[0], r.reach_m[1]),
     };
+    if !(r.arm_speed_m_s > 0.0 && r.arm_speed_m_s <= 2.0) {
+        bail!(
+            "{f}: rig.arm_speed_m_s = {}: must be in (0, 2]",
+            r.arm_speed_m_s
+        );
+    }
+    if !(r.arm_gain_per_s > 0.0 && r.arm_gain_per_s <= 100.0) {
+        bail!(
+            "{f}: rig.arm_gain_per_s = {}: must be in (0, 100]",
+            r.arm_gain_per_s
+        );
+    }
+    let markers = markers(r).map_err(|e| anyhow::anyhow!("{f}: rig.grid.{e}"))?;
     let mut rng = geometry::rng::XorShift64::new(r.seed);
     let mut stations = Vec::new();
     let centres: Vec<Point3<f64>> = r.fixations_m.iter().map(|p| Point3::from(*p)).collect();
+    let mut at = centres[0];
     for (i, c) in centres.iter().enumerate() {
         let sol = head
             .fixate(c, &[0.0; 4])
@@ -125,6 +147,9 @@ pub fn load(a: &Args) -> Result<Rig> {
                 r.points_per_pose
             );
         }
+        // Neighbours in turn: the arm's time goes into moving.
+        let pts = stages::calib_rig::tour(&pts, &at);
+        at = pts.last().copied().unwrap_or(at);
         stations.push((j, pts));
     }
     let [ro, pi, ya] = r.tool_rpy_deg.map(f64::to_radians);
@@ -142,7 +167,7 @@ pub fn load(a: &Args) -> Result<Rig> {
         plan: RigPlan {
             stations,
             tool_orientation: UnitQuaternion::from_euler_angles(ro, pi, ya),
-            tool_from_marker: Vector3::from(r.tool_from_marker_m),
+            tool_from_markers: markers,
             believed_base: base,
             settle_ns: r.settle_ms * 1_000_000,
             move_timeout_ns: r.move_timeout_ms.max(1) * 1_000_000,
@@ -156,7 +181,18 @@ pub fn load(a: &Args) -> Result<Rig> {
         },
         search_px: m.search_px,
         head,
+        arm_speed: r.arm_speed_m_s,
+        arm_gain: r.arm_gain_per_s,
     })
+}
+
+/// The markers' centres in the tool frame: the one dot, or the grid plate's dots.
+fn markers(r: &RawRig) -> Result<Vec<Vector3<f64>>, String> {
+    let centre = Vector3::from(r.tool_from_marker_m);
+    match &r.grid {
+        None => Ok(vec![centre]),
+        Some(g) => g.layout(centre).map_err(|(k, why)| format!("{k}: {why}")),
+    }
 }
 
 /// The head's design values (`[head]` of the given config).

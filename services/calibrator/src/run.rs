@@ -6,12 +6,13 @@ use anyhow::{Context, Result, bail};
 use bus::{Bus, EventLoop, Flow, Wake};
 use geometry::CameraId;
 use messages::{ArmPoseTarget, ArmState, HeadCommand, HeadState, topics};
+use nalgebra::Point2;
 use stages::calib_rig::{Rig as Procedure, RigCommand, RigInput};
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::Duration;
 use vision::RgbView;
-use vision::marker::{DotOutcome, find_dot};
+use vision::marker::find_dots;
 
 #[derive(clap::Parser, Debug)]
 #[command(about = "The calibration rig: marker sightings at several head poses")]
@@ -79,7 +80,11 @@ pub fn run(a: &Args, rig: Rig) -> Result<()> {
                     )?;
                     let mut joints = [0.0; 4];
                     joints.copy_from_slice(&h.head_joints[..4]);
-                    let pixel = find(&rig, i, &joints, last_arm.as_ref(), view);
+                    let pixels = if proc.wants_frames() {
+                        find(&rig, i, &joints, last_arm.as_ref(), view)
+                    } else {
+                        Vec::new()
+                    };
                     drop(sample);
                     proc.step(
                         now,
@@ -87,7 +92,7 @@ pub fn run(a: &Args, rig: Rig) -> Result<()> {
                             camera: i,
                             capture_ns: h.capture_ns,
                             joints,
-                            pixel,
+                            pixels: &pixels,
                         },
                     )
                 }
@@ -127,8 +132,9 @@ pub fn run(a: &Args, rig: Rig) -> Result<()> {
                         seq,
                         position: position.coords.into(),
                         orientation: [q.i, q.j, q.k, q.w],
-                        max_linear_speed: 0.6,
+                        max_linear_speed: rig.arm_speed,
                         max_angular_speed: 2.0,
+                        gain: rig.arm_gain,
                         ..ArmPoseTarget::default()
                     })?;
                 }
@@ -175,30 +181,62 @@ pub fn run(a: &Args, rig: Rig) -> Result<()> {
     write(&a.out, &proc.sightings)
 }
 
-/// The marker in camera `c`'s image, searched around where the design head and the
-/// arm's reported tool put it.
+/// The markers in camera `c`'s image (the plan's order), searched around where the
+/// design head and the arm's reported tool put them.
 fn find(
     rig: &Rig,
     c: usize,
     joints: &[f64; 4],
     arm: Option<&ArmState>,
     view: RgbView<'_>,
-) -> Option<nalgebra::Point2<f64>> {
-    let arm = arm?;
-    let at = stages::calib_rig::reported_marker(arm, &rig.plan.tool_from_marker);
+) -> Vec<Option<Point2<f64>>> {
+    let markers = &rig.plan.tool_from_markers;
+    let none = vec![None; markers.len()];
     let cam = if c == 0 {
         CameraId::Left
     } else {
         CameraId::Right
     };
-    let p = rig.head.view(cam, joints).ok()?.project(&at)?;
+    let (Some(arm), Ok(v)) = (arm, rig.head.view(cam, joints)) else {
+        return none;
+    };
+    let predicted: Option<Vec<Point2<f64>>> = markers
+        .iter()
+        .map(|m| v.project(&stages::calib_rig::reported_marker(arm, m)))
+        .collect();
+    let Some(predicted) = predicted else {
+        return none;
+    };
     let s = rig.search_px;
-    let (x0, y0) = ((p.x - s).max(0.0) as usize, (p.y - s).max(0.0) as usize);
-    let side = (2.0 * s) as usize;
-    match find_dot(view, &rig.dot, Some([x0, y0, side, side])) {
-        DotOutcome::Found(d) => Some(nalgebra::Point2::new(d.x, d.y)),
-        _ => None,
-    }
+    let lo = predicted
+        .iter()
+        .fold(Point2::new(f64::MAX, f64::MAX), |a, p| {
+            Point2::new(a.x.min(p.x), a.y.min(p.y))
+        });
+    let hi = predicted
+        .iter()
+        .fold(Point2::new(f64::MIN, f64::MIN), |a, p| {
+            Point2::new(a.x.max(p.x), a.y.max(p.y))
+        });
+    let (x0, y0) = ((lo.x - s).max(0.0) as usize, (lo.y - s).max(0.0) as usize);
+    let (x1, y1) = ((hi.x + s).max(0.0) as usize, (hi.y + s).max(0.0) as usize);
+    let window = [x0, y0, x1.saturating_sub(x0), y1.saturating_sub(y0)];
+    let found: Vec<Point2<f64>> = find_dots(view, &rig.dot, Some(window))
+        .iter()
+        .map(|d| Point2::new(d.x, d.y))
+        .collect();
+    // A third of the dots' spacing in the image; one dot: anywhere in the window.
+    let spacing = predicted
+        .iter()
+        .enumerate()
+        .flat_map(|(i, p)| predicted[i + 1..].iter().map(move |q| (p - q).norm()))
+        .fold(f64::INFINITY, f64::min);
+    let radius = if spacing.is_finite() {
+        spacing / 3.0
+    } else {
+        2.0 * s
+    };
+    stages::calib_rig::match_dots(&predicted, &found, radius)
 }
 
 fn write(path: &std::path::Path, s: &[calib::ptu::Sighting]) -> Result<()> {

@@ -2,7 +2,7 @@
 //! Errors name the file and the key.
 
 use anyhow::{Context, Result, bail};
-use geometry::head::PtuHeadConfig;
+use geometry::head::{PtuHeadConfig, Radial};
 use geometry::{HeadModel, Intrinsics};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -18,6 +18,15 @@ struct Raw {
     head: PtuHeadConfig,
     motion: RawMotion,
     files: Option<RawFiles>,
+    lens: Option<RawLens>,
+}
+
+/// The simulated cameras' radial distortion (none when absent).
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawLens {
+    left: Radial,
+    right: Radial,
 }
 
 #[derive(Deserialize)]
@@ -61,6 +70,8 @@ pub struct CameraConfig {
     pub intrinsics: Intrinsics,
     pub max_speed: f64,
     pub initial: Initial,
+    /// Each camera's lens distortion (left, right), rendered by a simulated source.
+    pub lens: [Radial; 2],
 }
 
 /// `--scene`: another scene for a simulated source.
@@ -93,6 +104,15 @@ pub fn parse(text: &str, path: &Path) -> Result<CameraConfig> {
         .build()
         .map_err(|e| anyhow::anyhow!("{f}: head.{e}"))?;
     let intr = raw.head.intrinsics();
+    let lens = match &raw.lens {
+        None => [Radial::default(); 2],
+        Some(l) => {
+            for (side, r) in [("left", &l.left), ("right", &l.right)] {
+                check_lens(r, &intr).map_err(|e| anyhow::anyhow!("{f}: lens.{side}: {e}"))?;
+            }
+            [l.left, l.right]
+        }
+    };
     let h = &raw.motion;
     if !(h.max_speed_deg_s > 0.0 && h.max_speed_deg_s.is_finite()) {
         bail!(
@@ -186,5 +206,40 @@ pub fn parse(text: &str, path: &Path) -> Result<CameraConfig> {
         intrinsics: intr,
         max_speed: h.max_speed_deg_s.to_radians(),
         initial,
+        lens,
     })
+}
+
+/// A lens the renderer models: finite coefficients, and the distortion growing with
+/// the radius out to the image's corners (it never folds the image over).
+fn check_lens(r: &Radial, k: &Intrinsics) -> Result<()> {
+    if !(r.k1.is_finite() && r.k2.is_finite()) {
+        bail!("k1 = {}, k2 = {}: must be finite", r.k1, r.k2);
+    }
+    let corner = |u: f64, v: f64| ((u - k.cx) / k.fx).hypot((v - k.cy) / k.fy);
+    let (w, h) = (f64::from(k.width), f64::from(k.height));
+    let far = [(0.0, 0.0), (w, 0.0), (0.0, h), (w, h)]
+        .iter()
+        .map(|&(u, v)| corner(u, v))
+        .fold(0.0, f64::max);
+    // The distorted radius r·(1 + k1 r² + k2 r⁴) must rise over twice the corners'
+    // radius (the pinhole rays the corners see lie within it for a usable lens).
+    let steps = 200;
+    let mut last = 0.0;
+    for i in 1..=steps {
+        let x = 2.0 * far * f64::from(i) / f64::from(steps);
+        let d = x * r.factor(x * x);
+        if d <= last {
+            bail!(
+                "k1 = {}, k2 = {}: the distortion folds the image over at radius {x:.2} (normalised); not a lens the simulator renders",
+                r.k1,
+                r.k2
+            );
+        }
+        last = d;
+        if d > far {
+            break;
+        }
+    }
+    Ok(())
 }

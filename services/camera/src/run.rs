@@ -163,6 +163,7 @@ enum Image<'a> {
         renderer: &'a mut scene::Renderer,
         tool: Option<&'a Isometry3<f64>>,
         pose: Isometry3<f64>,
+        lens: &'a geometry::head::Radial,
         seed: u64,
     },
     /// A PNG of a recorded sequence.
@@ -179,12 +180,14 @@ impl Image<'_> {
                 renderer,
                 tool,
                 pose,
+                lens,
                 seed,
-            } => renderer.render(
+            } => renderer.render_through_lens(
                 scene,
                 tool,
                 &pose,
                 &cfg.intrinsics,
+                lens,
                 seed,
                 out,
                 w as usize * 3,
@@ -366,6 +369,7 @@ pub fn run(a: &Args, mut cfg: CameraConfig) -> Result<()> {
                                 renderer: &mut renderer,
                                 tool: tool_pose.as_ref(),
                                 pose: cfg.head.camera_pose(*gcam, &joints)?,
+                                lens: &cfg.lens[k],
                                 seed: scene::frame_seed(cfg.seed, 2 * seq + k as u64),
                             },
                             (_, Some(fs), Some(i)) => {

@@ -6,7 +6,9 @@
 //! - [`dlt`]: a camera's 3×4 projection matrix from 2D–3D correspondences (Hartley-
 //!   normalised DLT) and its split into intrinsics and pose;
 //! - [`absolute`]: the rigid transform between two sets of matching 3D points
-//!   (absolute orientation, Kabsch), for T_wm.
+//!   (absolute orientation, Kabsch), for T_wm;
+//! - [`check`]: a calibration's errors on held-out sightings (reprojection, and 3D
+//!   against the arm through T_wm).
 //!
 //! Hand-written rather than a crate: the Rust optimisers (`levenberg-marquardt`,
 //! `tiny-solver`, `argmin`) target nalgebra 0.34 while the workspace uses 0.35, and a
@@ -14,6 +16,7 @@
 //! problems here and against OpenCV in the test venv.
 
 pub mod absolute;
+pub mod check;
 pub mod dlt;
 pub mod lm;
 pub mod ptu;

@@ -221,12 +221,17 @@ fn solve_camera(
     nominal: &Nominal,
 ) -> Result<(CameraCalibration, CameraFit, Isometry3<f64>), CalibError> {
     let groups = by_head_pose(s, c);
-    // DLT per head pose with enough points (coplanar or too few: that pose is skipped).
+    // DLT per head pose with enough points (coplanar, too few, or a projection that
+    // does not split into a camera — two plates' worth of nearly coplanar points:
+    // that pose only starts nothing, its sightings still count in the solve).
     let mut inits = Vec::new();
     for PoseGroup(pan, tilt, obs) in &groups {
         let (w, px): (Vec<_>, Vec<_>) = obs.iter().copied().unzip();
-        if let Ok(p) = dlt::projection_dlt(&w, &px) {
-            let (k, cam_from_arm) = dlt::decompose(&p)?;
+        if let Ok(p) = dlt::projection_dlt(&w, &px)
+            && let Ok((k, cam_from_arm)) = dlt::decompose(&p)
+            && k[(0, 0)] > 0.0
+            && k[(1, 1)] > 0.0
+        {
             inits.push((*pan, *tilt, k, cam_from_arm));
         }
     }
@@ -238,7 +243,24 @@ fn solve_camera(
         });
     }
     let n = inits.len() as f64;
-    let k = inits.iter().fold(Matrix3::zeros(), |a, i| a + i.2) / n;
+    // The intrinsics to start from: the median over the poses (a pose whose points
+    // barely leave a plane gives a poor DLT).
+    let median = |r: usize, c: usize| {
+        let mut v: Vec<f64> = inits.iter().map(|i| i.2[(r, c)]).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let k = Matrix3::new(
+        median(0, 0),
+        0.0,
+        median(0, 2),
+        0.0,
+        median(1, 1),
+        median(1, 2),
+        0.0,
+        0.0,
+        1.0,
+    );
     let gc0 = Isometry3::from_parts(
         Translation3::from(Vector3::from(nominal.optical_offset)),
         gaze_to_camera(),

@@ -394,6 +394,10 @@ pub struct ArmPoseTarget {
     pub orientation: [f64; 4],
     pub max_linear_speed: f64,
     pub max_angular_speed: f64,
+    /// Proportional gain on the pose error before the speed clip (1/s): how briskly
+    /// the move ends (a rig that only needs the arm still, wherever it stops, moves
+    /// briskly). Zero: the arm's default.
+    pub gain: f64,
     /// Where the tool must be able to go on from the target, in the world (m): a
     /// grasp's final approach. Zero: nowhere. The arm checks both legs before it moves
     /// and refuses the target as unreachable when either would not arrive.

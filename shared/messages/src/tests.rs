@@ -11,7 +11,7 @@ fn sizes_and_alignment_are_pinned() {
     assert_eq!(size_of::<EllipseTrack>(), 328);
     assert_eq!(size_of::<Pose3d>(), 224);
     assert_eq!(size_of::<ArmVelocityCommand>(), 168);
-    assert_eq!(size_of::<ArmPoseTarget>(), 152);
+    assert_eq!(size_of::<ArmPoseTarget>(), 160);
     assert_eq!(size_of::<GripperCommand>(), 24);
     assert_eq!(size_of::<ArmState>(), 288);
     assert_eq!(size_of::<HeadCommand>(), 72);

@@ -131,13 +131,16 @@ struct RawHand {
     markers: Vec<RawMarker>,
 }
 
-/// A calibration marker: a ball of `diameter_m` at `position` in the hand's frame.
+/// A calibration marker: a ball of `diameter_m` at `position` in the hand's frame, or
+/// with `grid` a plate of such balls centred there.
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawMarker {
     position: [f64; 3],
     diameter_m: f64,
     color: Rgb,
+    #[serde(default)]
+    grid: Option<geometry::grid::PlateSpec>,
 }
 
 #[derive(Deserialize)]
@@ -414,14 +417,16 @@ fn validate(raw: RawScene) -> Result<Scene, Invalid> {
                 let mp = index(&key(&hp, "markers"), i);
                 finite(&m.position, &mp, "position")?;
                 positive(&[m.diameter_m], &mp, "diameter_m")?;
-                markers.push(Marker {
-                    hand_from_marker: Vector3::from(m.position),
-                    primitive: Primitive {
-                        shape: Shape::Ellipsoid,
-                        size: Vector3::repeat(m.diameter_m),
-                        color: m.color,
-                    },
-                });
+                for at in marker_layout(m, &mp)? {
+                    markers.push(Marker {
+                        hand_from_marker: at,
+                        primitive: Primitive {
+                            shape: Shape::Ellipsoid,
+                            size: Vector3::repeat(m.diameter_m),
+                            color: m.color,
+                        },
+                    });
+                }
             }
             Some(Hand {
                 primitive: Primitive {
@@ -589,3 +594,21 @@ impl Scene {
 
 #[cfg(test)]
 mod tests;
+
+/// Where a `markers` entry's balls are: its position, or its grid plate's dots (the
+/// balls may not touch).
+fn marker_layout(m: &RawMarker, path: &[Seg]) -> Result<Vec<Vector3<f64>>, Invalid> {
+    let centre = Vector3::from(m.position);
+    let Some(g) = &m.grid else {
+        return Ok(vec![centre]);
+    };
+    let gp = key(path, "grid");
+    if g.pitch_m <= m.diameter_m {
+        return Err(invalid(
+            key(&gp, "pitch_m"),
+            format!("must exceed the balls' diameter_m ({})", m.diameter_m),
+        ));
+    }
+    g.layout(centre)
+        .map_err(|(k, why)| invalid(key(&gp, k), why))
+}

@@ -16,6 +16,7 @@ pub const MAX_PATCHES: usize = 256;
 const OBJECT: u16 = u16::MAX;
 use crate::noise::{GaussTable, SplitMix64, frame_seed};
 
+mod lens;
 mod rows;
 use rows::*;
 
@@ -28,6 +29,10 @@ pub enum RenderError {
     BufferTooSmall { needed: usize, got: usize },
     #[error("intrinsics must have finite fx, fy > 0 and a non-empty image")]
     BadIntrinsics,
+    #[error(
+        "lens k1 = {k1}, k2 = {k2}: not a lens this renderer models (the distortion folds over or takes in more than three times the image)"
+    )]
+    BadLens { k1: f64, k2: f64 },
 }
 
 /// Fixed-point colour: 8 fractional bits, so noise finer than 1 DN survives until the final
@@ -107,6 +112,9 @@ pub struct Renderer {
     row_planes: Vec<RowPlane>,
     row_breaks: Vec<i64>,
     noise: Option<GaussTable>,
+    /// The pinhole image a distorted one samples, and where each pixel samples it.
+    canvas: Vec<u16>,
+    lens_maps: Vec<lens::LensMap>,
     /// Tests switch culling off to check the screen rectangles are conservative.
     no_cull: bool,
 }
@@ -284,30 +292,56 @@ impl Renderer {
         out: &mut [u8],
         stride: usize,
     ) -> Result<(), RenderError> {
-        let valid = intr.fx.is_finite()
-            && intr.fy.is_finite()
-            && intr.fx > 0.0
-            && intr.fy > 0.0
-            && intr.cx.is_finite()
-            && intr.cy.is_finite()
-            && intr.width > 0
-            && intr.height > 0;
-        if !valid {
-            return Err(RenderError::BadIntrinsics);
-        }
+        check_out(intr, out, stride)?;
+        self.prepare(scene, world_from_tool, world_from_camera, intr);
+        let noise = self.noise_table(scene);
         let w = intr.width as usize;
-        let h = intr.height as usize;
-        if stride < 3 * w {
-            return Err(RenderError::StrideTooSmall { stride, min: 3 * w });
+        let mut rng = SplitMix64::new(frame_seed(scene.noise.seed, frame_seed_value));
+        for v in 0..intr.height as usize {
+            self.shade_row(scene, v);
+            let row_out = &mut out[v * stride..v * stride + 3 * w];
+            let row = &self.row_rgb;
+            match &noise {
+                Some(table) => {
+                    table.fill(&mut rng, &mut self.row_noise);
+                    for ((dst, &c), &n) in row_out.iter_mut().zip(row).zip(&self.row_noise) {
+                        *dst = ((c as i32 + n + 128) >> 8).clamp(0, 255) as u8;
+                    }
+                }
+                None => {
+                    for (dst, &c) in row_out.iter_mut().zip(row) {
+                        *dst = ((c as u32 + 128) >> 8).min(255) as u8;
+                    }
+                }
+            }
         }
-        let needed = stride * (h - 1) + 3 * w;
-        if out.len() < needed {
-            return Err(RenderError::BufferTooSmall {
-                needed,
-                got: out.len(),
-            });
+        if let Some(t) = noise {
+            self.noise = Some(t);
         }
+        Ok(())
+    }
 
+    /// The noise table for `scene`'s noise (built when it changes), taken out of `self`
+    /// for the frame (`render` puts it back).
+    fn noise_table(&mut self, scene: &Scene) -> Option<GaussTable> {
+        if scene.noise.std_dn <= 0.0 {
+            return None;
+        }
+        match self.noise.take() {
+            Some(t) if t.std_dn() == scene.noise.std_dn => Some(t),
+            _ => Some(GaussTable::new(scene.noise.std_dn)),
+        }
+    }
+
+    /// The frame's planes, palette and primitives, and the row buffers sized for `intr`.
+    fn prepare(
+        &mut self,
+        scene: &Scene,
+        world_from_tool: Option<&Isometry3<f64>>,
+        world_from_camera: &Isometry3<f64>,
+        intr: &Intrinsics,
+    ) {
+        let w = intr.width as usize;
         let cam_from_world = world_from_camera.inverse();
         let cam_pos = Point3::from(world_from_camera.translation.vector);
         self.planes.clear();
@@ -335,26 +369,15 @@ impl Renderer {
                 self.prepare_prim(&m.primitive, &at, scene, &cam_from_world, intr, true);
             }
         }
-        if scene.noise.std_dn > 0.0
-            && self
-                .noise
-                .as_ref()
-                .is_none_or(|t| t.std_dn() != scene.noise.std_dn)
-        {
-            self.noise = Some(GaussTable::new(scene.noise.std_dn));
-        }
-        let noise = if scene.noise.std_dn > 0.0 {
-            self.noise.as_ref()
-        } else {
-            None
-        };
         self.row_rgb.resize(3 * w, 0);
         self.row_idx.resize(w, 0);
         self.row_w.resize(w, 0.0);
         self.row_noise.resize(3 * w, 0);
-        let mut rng = SplitMix64::new(frame_seed(scene.noise.seed, frame_seed_value));
+    }
 
-        for v in 0..h {
+    /// Row `v` of the prepared frame into `row_rgb` (fixed point, no noise).
+    fn shade_row(&mut self, scene: &Scene, v: usize) {
+        {
             let vf = v as f64;
             background_row(
                 &self.planes,
@@ -377,25 +400,36 @@ impl Renderer {
                     px.copy_from_slice(&palette[i as usize]);
                 }
             }
-            let row_out = &mut out[v * stride..v * stride + 3 * w];
-            match noise {
-                Some(table) => {
-                    table.fill(&mut rng, &mut self.row_noise);
-                    for ((dst, &c), &n) in
-                        row_out.iter_mut().zip(&self.row_rgb).zip(&self.row_noise)
-                    {
-                        *dst = ((c as i32 + n + 128) >> 8).clamp(0, 255) as u8;
-                    }
-                }
-                None => {
-                    for (dst, &c) in row_out.iter_mut().zip(&self.row_rgb) {
-                        *dst = ((c as u32 + 128) >> 8).min(255) as u8;
-                    }
-                }
-            }
         }
-        Ok(())
     }
+}
+
+/// `intr` renderable and `out` large enough for its image at `stride`.
+fn check_out(intr: &Intrinsics, out: &[u8], stride: usize) -> Result<(), RenderError> {
+    let valid = intr.fx.is_finite()
+        && intr.fy.is_finite()
+        && intr.fx > 0.0
+        && intr.fy > 0.0
+        && intr.cx.is_finite()
+        && intr.cy.is_finite()
+        && intr.width > 0
+        && intr.height > 0;
+    if !valid {
+        return Err(RenderError::BadIntrinsics);
+    }
+    let w = intr.width as usize;
+    let h = intr.height as usize;
+    if stride < 3 * w {
+        return Err(RenderError::StrideTooSmall { stride, min: 3 * w });
+    }
+    let needed = stride * (h - 1) + 3 * w;
+    if out.len() < needed {
+        return Err(RenderError::BufferTooSmall {
+            needed,
+            got: out.len(),
+        });
+    }
+    Ok(())
 }
 
 #[cfg(test)]

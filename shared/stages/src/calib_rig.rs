@@ -18,8 +18,9 @@ pub struct RigPlan {
     pub stations: Vec<([f64; 4], Vec<Point3<f64>>)>,
     /// The tool's orientation at every point (the marker facing the head).
     pub tool_orientation: UnitQuaternion<f64>,
-    /// The marker's centre in the tool frame (m).
-    pub tool_from_marker: Vector3<f64>,
+    /// The markers' centres in the tool frame (m): one dot, or a grid plate's dots in
+    /// a fixed order ([`grid`]).
+    pub tool_from_markers: Vec<Vector3<f64>>,
     /// The base pose the arm reports its tool through (its believed `world_from_base`).
     pub believed_base: Isometry3<f64>,
     /// After the arm reports arrival, wait this long before taking frames.
@@ -47,12 +48,12 @@ pub enum RigInput<'a> {
     Head(&'a HeadState),
     Arm(&'a ArmState),
     /// A frame of camera `camera` (0 left, 1 right) captured at `capture_ns` with the
-    /// head at `joints`, and the marker's pixel in it if found.
+    /// head at `joints`, and each marker's pixel in it (in the plan's order) if found.
     Marker {
         camera: usize,
         capture_ns: u64,
         joints: [f64; 4],
-        pixel: Option<Point2<f64>>,
+        pixels: &'a [Option<Point2<f64>>],
     },
 }
 
@@ -72,12 +73,12 @@ pub struct RigCounts {
     pub points: usize,
     pub unreachable: usize,
     pub timed_out: usize,
-    /// Points where a camera did not find the marker.
+    /// Markers a camera did not find (one per marker and point).
     pub not_seen: [usize; 2],
 }
 
-/// One camera's frame at a point: the head's joints and the marker's pixel if found.
-type Frame = ([f64; 4], Option<Point2<f64>>);
+/// One camera's frame at a point: the head's joints and each marker's pixel if found.
+type Frame = ([f64; 4], Vec<Option<Point2<f64>>>);
 
 pub struct Rig {
     plan: RigPlan,
@@ -89,6 +90,89 @@ pub struct Rig {
     frames: [Option<Frame>; 2],
     pub sightings: Vec<Sighting>,
     pub counts: RigCounts,
+}
+
+/// `points` reordered into a short tour (nearest next, from the one nearest `from`):
+/// the arm's time goes into moving, so the plan visits neighbours in turn.
+pub fn tour(points: &[Point3<f64>], from: &Point3<f64>) -> Vec<Point3<f64>> {
+    let mut left: Vec<Point3<f64>> = points.to_vec();
+    let mut out = Vec::with_capacity(left.len());
+    let mut at = *from;
+    while !left.is_empty() {
+        let (i, _) = left
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (i, (p - at).norm_squared()))
+            .fold((0, f64::INFINITY), |b, c| if c.1 < b.1 { c } else { b });
+        at = left.swap_remove(i);
+        out.push(at);
+    }
+    out
+}
+
+/// Which found dot is which marker: `predicted` are the markers' pixels where the
+/// design head and the arm's report put them (off by the head's and the base's errors,
+/// tens of pixels, but nearly the same for every dot of a plate), `found` the dots seen
+/// in the window. The offset is the one that lines up the most dots within `radius`
+/// (a third of the dots' spacing: the plate's turn and scale errors are far smaller);
+/// each marker then takes the dot nearest it after the offset, if that dot is nearest
+/// to it in turn. A tie between offsets (a whole row hidden, a plate shifted by its own
+/// pitch fits as well) gives nothing: a wrong pairing would poison the solve.
+pub fn match_dots(
+    predicted: &[Point2<f64>],
+    found: &[Point2<f64>],
+    radius: f64,
+) -> Vec<Option<Point2<f64>>> {
+    // Plain coordinates: this runs on every sighting frame, and nalgebra's generic
+    // code is slow in the debug builds the system tests run.
+    let p: Vec<(f64, f64)> = predicted.iter().map(|q| (q.x, q.y)).collect();
+    let f: Vec<(f64, f64)> = found.iter().map(|q| (q.x, q.y)).collect();
+    let d2 = |a: (f64, f64), b: (f64, f64)| (a.0 - b.0).powi(2) + (a.1 - b.1).powi(2);
+    let nearest = |set: &[(f64, f64)], q: (f64, f64)| {
+        (0..set.len()).min_by(|&a, &b| d2(set[a], q).total_cmp(&d2(set[b], q)))
+    };
+    let r2 = radius * radius;
+    // Each marker's dot under offset t: the nearest within the radius whose own
+    // nearest marker it is.
+    let pairs = |t: (f64, f64)| -> Vec<Option<usize>> {
+        let moved: Vec<(f64, f64)> = p.iter().map(|q| (q.0 + t.0, q.1 + t.1)).collect();
+        (0..moved.len())
+            .map(|k| {
+                let i = nearest(&f, moved[k])?;
+                (d2(f[i], moved[k]) <= r2 && nearest(&moved, f[i]) == Some(k)).then_some(i)
+            })
+            .collect()
+    };
+    let mut best: Option<(usize, (f64, f64))> = None;
+    let mut tied = false;
+    for fj in &f {
+        for pk in &p {
+            let t = (fj.0 - pk.0, fj.1 - pk.1);
+            let n = pairs(t).iter().flatten().count();
+            match best {
+                Some((b, bt)) if n == b && d2(t, bt) > r2 => tied = true,
+                Some((b, _)) if n <= b => {}
+                _ => {
+                    best = Some((n, t));
+                    tied = false;
+                }
+            }
+        }
+    }
+    let Some((_, t)) = best.filter(|_| !tied) else {
+        return vec![None; predicted.len()];
+    };
+    // The offset refined to the mean over the pairs, then the pairs taken again.
+    let matched: Vec<(usize, usize)> = pairs(t)
+        .iter()
+        .enumerate()
+        .filter_map(|(k, i)| i.map(|i| (k, i)))
+        .collect();
+    let n = matched.len().max(1) as f64;
+    let t = matched.iter().fold((0.0, 0.0), |a, &(k, i)| {
+        (a.0 + (f[i].0 - p[k].0) / n, a.1 + (f[i].1 - p[k].1) / n)
+    });
+    pairs(t).into_iter().map(|i| i.map(|i| found[i])).collect()
 }
 
 /// Joints within this of the commanded ones (rad) count as there.
@@ -111,6 +195,12 @@ impl Rig {
 
     pub fn done(&self) -> bool {
         self.phase == Phase::Done
+    }
+
+    /// The rig takes the marker's pixels from the next frames (the service need not
+    /// search frames otherwise).
+    pub fn wants_frames(&self) -> bool {
+        matches!(self.phase, Phase::Sight { .. })
     }
 
     /// Progress: points visited and the plan's total.
@@ -180,39 +270,44 @@ impl Rig {
                     camera,
                     capture_ns,
                     joints,
-                    pixel,
+                    pixels,
                 } = input
                     && camera < 2
                     && capture_ns >= after
                     && self.frames[camera].is_none()
                 {
-                    self.frames[camera] = Some((joints, pixel));
+                    self.frames[camera] = Some((joints, pixels.to_vec()));
                 }
-                let [Some(l), Some(r)] = self.frames else {
-                    return None;
-                };
-                self.record(l, r);
-                self.next_point(now)
+                if self.frames.iter().all(Option::is_some)
+                    && let [Some(l), Some(r)] = std::mem::take(&mut self.frames)
+                {
+                    self.record(l, r);
+                    self.next_point(now)
+                } else {
+                    None
+                }
             }
         }
     }
 
     fn record(&mut self, l: Frame, r: Frame) {
         let Some(a) = self.arm else { return };
-        let marker =
-            self.plan.believed_base.inverse() * reported_marker(&a, &self.plan.tool_from_marker);
-        for (c, seen) in [l.1, r.1].iter().enumerate() {
-            if seen.is_none() {
-                self.counts.not_seen[c] += 1;
-            }
-        }
         self.counts.points += 1;
-        if l.1.is_some() || r.1.is_some() {
-            self.sightings.push(Sighting {
-                joints: l.0,
-                marker,
-                pixels: [l.1, r.1],
-            });
+        let base_from_world = self.plan.believed_base.inverse();
+        for (k, m) in self.plan.tool_from_markers.iter().enumerate() {
+            let px = [l.1.get(k).copied().flatten(), r.1.get(k).copied().flatten()];
+            for (c, seen) in px.iter().enumerate() {
+                if seen.is_none() {
+                    self.counts.not_seen[c] += 1;
+                }
+            }
+            if px.iter().any(Option::is_some) {
+                self.sightings.push(Sighting {
+                    joints: l.0,
+                    marker: base_from_world * reported_marker(&a, m),
+                    pixels: px,
+                });
+            }
         }
     }
 
@@ -331,248 +426,4 @@ pub fn image_points(
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
-mod tests {
-    use super::*;
-
-    const MS: u64 = 1_000_000;
-
-    /// `per_station` points drawn uniformly in the box `centre ± half` around each
-    /// station's fixation point (same seed, same points).
-    fn sample_points(
-        centres: &[Point3<f64>],
-        half: Vector3<f64>,
-        per_station: usize,
-        seed: u64,
-    ) -> Vec<Vec<Point3<f64>>> {
-        let mut rng = XorShift64::new(seed);
-        centres
-            .iter()
-            .map(|c| {
-                (0..per_station)
-                    .map(|_| {
-                        c + Vector3::new(
-                            rng.range(-half.x, half.x),
-                            rng.range(-half.y, half.y),
-                            rng.range(-half.z, half.z),
-                        )
-                    })
-                    .collect()
-            })
-            .collect()
-    }
-
-    fn plan() -> RigPlan {
-        let centres = [Point3::new(0.0, 1.2, -0.1), Point3::new(0.2, 1.3, -0.2)];
-        let points = sample_points(&centres, Vector3::new(0.1, 0.1, 0.05), 3, 1);
-        RigPlan {
-            stations: vec![
-                ([0.1, -0.3, 0.0, -0.3], points[0].clone()),
-                ([0.2, -0.4, 0.1, -0.4], points[1].clone()),
-            ],
-            tool_orientation: UnitQuaternion::identity(),
-            tool_from_marker: Vector3::new(0.0, 0.0, 0.05),
-            believed_base: Isometry3::translation(0.28, 1.6, -0.35),
-            settle_ns: 200 * MS,
-            move_timeout_ns: 5_000 * MS,
-        }
-    }
-
-    /// Drives the rig against an arm that reaches every target but those in
-    /// `refuses` (by sequence) and cameras that see the marker, stepping 10 ms a tick.
-    fn drive(rig: &mut Rig, refuses: &[u64]) -> u64 {
-        let mut now = 0u64;
-        let mut head = HeadState {
-            joint_count: 4,
-            ..HeadState::default()
-        };
-        let mut arm = ArmState {
-            pose_target_seq: u64::MAX,
-            ..ArmState::default()
-        };
-        let mut cmd = rig.step(now, RigInput::Tick);
-        for _ in 0..10_000 {
-            now += 10 * MS;
-            match cmd.take() {
-                Some(RigCommand::Head(j)) => head.joints[..4].copy_from_slice(&j),
-                Some(RigCommand::Arm { seq, position, .. }) => {
-                    arm.pose_target_seq = seq;
-                    let reached = !refuses.contains(&seq);
-                    arm.motion = if reached {
-                        ArmMotion::Reached
-                    } else {
-                        ArmMotion::Unreachable
-                    }
-                    .code();
-                    arm.tcp_position = position.coords.into();
-                    arm.tcp_orientation = [0.0, 0.0, 0.0, 1.0];
-                }
-                None => {}
-            }
-            if rig.done() {
-                break;
-            }
-            let mut joints = [0.0; 4];
-            joints.copy_from_slice(&head.joints[..4]);
-            for input in [
-                RigInput::Head(&head),
-                RigInput::Arm(&arm),
-                RigInput::Marker {
-                    camera: 0,
-                    capture_ns: now,
-                    joints,
-                    pixel: Some(Point2::new(300.0, 200.0)),
-                },
-                RigInput::Marker {
-                    camera: 1,
-                    capture_ns: now,
-                    joints,
-                    pixel: Some(Point2::new(280.0, 200.0)),
-                },
-                RigInput::Tick,
-            ] {
-                if let Some(c) = rig.step(now, input) {
-                    cmd = Some(c);
-                }
-            }
-        }
-        now
-    }
-
-    #[test]
-    fn every_point_of_every_station_is_sighted_after_the_arm_settles() {
-        let p = plan();
-        let mut rig = Rig::new(p.clone(), 100);
-        let took = drive(&mut rig, &[]);
-        assert!(rig.done());
-        assert_eq!(rig.sightings.len(), 6);
-        assert_eq!(rig.progress(), (6, 6));
-        // Each sighting: the station's joints, the marker where the arm said its tool
-        // was (in the base frame), both pixels.
-        let s = rig.sightings[4];
-        assert_eq!(s.joints, p.stations[1].0);
-        let want = p.believed_base.inverse() * (p.stations[1].1[1] + p.tool_from_marker);
-        assert!((s.marker - want).norm() < 1e-12, "{} {}", s.marker, want);
-        assert!(s.pixels.iter().all(Option::is_some));
-        // At least the settling time per point.
-        assert!(took >= 6 * p.settle_ns, "{took}");
-    }
-
-    #[test]
-    fn refused_points_are_skipped_and_counted() {
-        let mut rig = Rig::new(plan(), 100);
-        drive(&mut rig, &[102, 105]);
-        assert!(rig.done());
-        assert_eq!(rig.sightings.len(), 4);
-        assert_eq!(rig.counts.unreachable, 2);
-    }
-
-    #[test]
-    fn a_frame_from_before_the_settle_is_not_taken() {
-        let mut rig = Rig::new(plan(), 0);
-        let mut head = HeadState {
-            joint_count: 4,
-            ..HeadState::default()
-        };
-        let Some(RigCommand::Head(j)) = rig.step(0, RigInput::Tick) else {
-            panic!()
-        };
-        head.joints[..4].copy_from_slice(&j);
-        let Some(RigCommand::Arm { seq, .. }) = rig.step(1, RigInput::Head(&head)) else {
-            panic!()
-        };
-        let arm = ArmState {
-            pose_target_seq: seq,
-            motion: ArmMotion::Reached.code(),
-            ..ArmState::default()
-        };
-        assert_eq!(rig.step(2, RigInput::Arm(&arm)), None);
-        let early = RigInput::Marker {
-            camera: 0,
-            capture_ns: 3,
-            joints: j,
-            pixel: Some(Point2::new(1.0, 1.0)),
-        };
-        rig.step(3, early);
-        rig.step(300 * MS, RigInput::Tick);
-        // Frames of before the settle's end do not count; later ones do.
-        rig.step(
-            301 * MS,
-            RigInput::Marker {
-                camera: 0,
-                capture_ns: 100 * MS,
-                joints: j,
-                pixel: None,
-            },
-        );
-        rig.step(
-            302 * MS,
-            RigInput::Marker {
-                camera: 1,
-                capture_ns: 100 * MS,
-                joints: j,
-                pixel: None,
-            },
-        );
-        assert!(rig.sightings.is_empty() && rig.counts.points == 0);
-        rig.step(
-            303 * MS,
-            RigInput::Marker {
-                camera: 0,
-                capture_ns: 302 * MS,
-                joints: j,
-                pixel: Some(Point2::new(5.0, 6.0)),
-            },
-        );
-        let next = rig.step(
-            304 * MS,
-            RigInput::Marker {
-                camera: 1,
-                capture_ns: 303 * MS,
-                joints: j,
-                pixel: None,
-            },
-        );
-        assert_eq!(rig.sightings.len(), 1);
-        assert_eq!(rig.sightings[0].pixels[0], Some(Point2::new(5.0, 6.0)));
-        assert_eq!(rig.counts.not_seen, [0, 1]);
-        assert!(
-            matches!(next, Some(RigCommand::Arm { .. })),
-            "on to the next point"
-        );
-    }
-
-    #[test]
-    fn image_points_cover_the_frame_in_both_cameras_above_the_table_and_in_reach() {
-        let head = geometry::HeadModel::ptu_default();
-        let c = Point3::new(0.1, 1.3, -0.15);
-        let sol = head.fixate(&c, &[0.0; 4]).unwrap();
-        let mut j = [0.0; 4];
-        j.copy_from_slice(&sol.joints.as_slice()[..4]);
-        let ws = Workspace {
-            table_z: -0.35,
-            clearance: 0.1,
-            base: Point3::new(0.28, 1.6, -0.35),
-            reach: (0.25, 0.75),
-        };
-        let mut rng = XorShift64::new(3);
-        let pts = image_points(&head, &j, 40, (0.9, 1.5), 30.0, &ws, &mut rng);
-        assert_eq!(pts.len(), 40);
-        let l = head.view(geometry::CameraId::Left, &j).unwrap();
-        let r = head.view(geometry::CameraId::Right, &j).unwrap();
-        let (mut lo, mut hi) = (
-            Point2::new(f64::MAX, f64::MAX),
-            Point2::new(f64::MIN, f64::MIN),
-        );
-        for p in &pts {
-            assert!(p.z >= -0.25 - 1e-9 && ((p - ws.base).norm() - 0.5).abs() <= 0.25 + 1e-9);
-            let q = l.project(p).unwrap();
-            assert!(r.project(p).is_some_and(|q| q.x >= 30.0 && q.x <= 609.0));
-            (lo, hi) = (
-                Point2::new(lo.x.min(q.x), lo.y.min(q.y)),
-                Point2::new(hi.x.max(q.x), hi.y.max(q.y)),
-            );
-        }
-        // Spread over most of the frame's width, not a patch around the centre.
-        assert!(hi.x - lo.x > 350.0, "{lo} {hi}");
-    }
-}
+mod tests;

@@ -126,6 +126,89 @@ pub fn find_dot(view: RgbView<'_>, spec: &DotSpec, window: Option<[usize; 4]>) -
     })
 }
 
+/// Every disc of the marker's colour in `view` within `[x, y, w, h]` (a grid plate's
+/// dots): the pixels of the marker's hue above [`RIM_SHARE`] of the strongest,
+/// grouped into 8-connected blobs, each blob's centre weighted as [`find_dot`] weights
+/// (by the blob's own strongest chroma). Blobs outside the area bounds, spread wider
+/// than one disc (two dots touching) or touching the window's edge (cut by it or by
+/// the image's) are left out; order: as found, row by row.
+pub fn find_dots(view: RgbView<'_>, spec: &DotSpec, window: Option<[usize; 4]>) -> Vec<Dot> {
+    let [x0, y0, w, h] = window.unwrap_or([0, 0, view.width(), view.height()]);
+    let (x1, y1) = ((x0 + w).min(view.width()), (y0 + h).min(view.height()));
+    let (x0, y0) = (x0.min(x1), y0.min(y1));
+    let (w, h) = (x1 - x0, y1 - y0);
+    let mut chroma_at = vec![0.0f64; w * h];
+    let mut full = 0.0f64;
+    for y in 0..h {
+        let row = view.row(y0 + y);
+        for x in 0..w {
+            let i = 3 * (x0 + x);
+            if let Some(c) = chroma([row[i], row[i + 1], row[i + 2]], spec) {
+                chroma_at[y * w + x] = c;
+                full = full.max(c);
+            }
+        }
+    }
+    if full < f64::from(spec.min_chroma) {
+        return Vec::new();
+    }
+    let keep = RIM_SHARE * full;
+    let mut seen = vec![false; w * h];
+    let (mut dots, mut stack, mut blob) = (Vec::new(), Vec::new(), Vec::new());
+    for start in 0..w * h {
+        if seen[start] || chroma_at[start] < keep {
+            continue;
+        }
+        // One blob by flood fill.
+        seen[start] = true;
+        stack.push(start);
+        blob.clear();
+        while let Some(i) = stack.pop() {
+            blob.push(i);
+            let (x, y) = (i % w, i / w);
+            for ny in y.saturating_sub(1)..(y + 2).min(h) {
+                for nx in x.saturating_sub(1)..(x + 2).min(w) {
+                    let j = ny * w + nx;
+                    if !seen[j] && chroma_at[j] >= keep {
+                        seen[j] = true;
+                        stack.push(j);
+                    }
+                }
+            }
+        }
+        let own = blob.iter().map(|&i| chroma_at[i]).fold(0.0, f64::max);
+        if own < f64::from(spec.min_chroma) {
+            continue;
+        }
+        let (mut m, mut sx, mut sy) = (0.0, 0.0, 0.0);
+        let (mut minx, mut maxx, mut miny, mut maxy) = (usize::MAX, 0, usize::MAX, 0);
+        for &i in &blob {
+            let (x, y) = (i % w, i / w);
+            let wt = (chroma_at[i] / own).min(1.0);
+            m += wt;
+            sx += wt * (x0 + x) as f64;
+            sy += wt * (y0 + y) as f64;
+            (minx, maxx, miny, maxy) = (minx.min(x), maxx.max(x), miny.min(y), maxy.max(y));
+        }
+        let span = (maxx - minx).max(maxy - miny) as f64 + 1.0;
+        // A blob on the window's edge may go on past it: its centre would be off.
+        let cut = minx == 0 || miny == 0 || maxx + 1 == w || maxy + 1 == h;
+        if cut
+            || m < spec.min_area
+            || m > spec.max_area
+            || span > 4.0 * (m / std::f64::consts::PI).sqrt() + 3.0
+        {
+            continue;
+        }
+        dots.push(Dot {
+            x: sx / m,
+            y: sy / m,
+            area: m,
+        });
+    }
+    dots
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -195,5 +278,39 @@ mod tests {
             panic!("the windowed marker");
         };
         assert!((d.x - 30.0).abs() < 0.05 && (d.y - 30.0).abs() < 0.05);
+    }
+
+    #[test]
+    fn every_dot_of_a_plate_is_found_to_a_twentieth_of_a_pixel() {
+        let centres: Vec<(f64, f64)> = (0..9)
+            .map(|i| (30.3 + 22.0 * (i % 3) as f64, 25.7 + 21.0 * (i / 3) as f64))
+            .collect();
+        let mut f = frame(-50.0, -50.0, 3.0, 1.0);
+        for &(cx, cy) in &centres {
+            let one = frame(cx, cy, 4.0, 0.8);
+            // The discs are apart: a pixel not the background's grey is this disc's.
+            for (a, b) in f.chunks_exact_mut(3).zip(one.chunks_exact(3)) {
+                if b != [120, 125, 130] {
+                    a.copy_from_slice(b);
+                }
+            }
+        }
+        // A speck of the marker's colour, too small for a disc.
+        f[3 * (100 * 160 + 150)..3 * (100 * 160 + 150) + 3].copy_from_slice(&[200, 20, 190]);
+        let v = RgbView::packed(&f, 160, 120).unwrap();
+        let dots = find_dots(v, &DotSpec::default(), None);
+        assert_eq!(dots.len(), 9, "{dots:?}");
+        for &(cx, cy) in &centres {
+            let e = dots
+                .iter()
+                .map(|d| ((d.x - cx).powi(2) + (d.y - cy).powi(2)).sqrt())
+                .fold(f64::INFINITY, f64::min);
+            assert!(e < 0.05, "({cx}, {cy}): off by {e} px");
+        }
+        // A window holds only its own dots.
+        assert_eq!(
+            find_dots(v, &DotSpec::default(), Some([0, 0, 45, 40])).len(),
+            1
+        );
     }
 }

@@ -5,7 +5,7 @@ use crate::pose_parts;
 use calib::ptu::{CameraCalibration, CameraFit, HeadCalibration};
 use geometry::head::{
     CALIBRATION_FORMAT, CALIBRATION_VERSION, CalibratedArm, CalibratedCamera, CalibrationFile,
-    CalibrationResiduals, CalibrationStd,
+    CalibrationHeldOut, CalibrationResiduals, CalibrationStd,
 };
 use std::path::Path;
 use std::time::SystemTime;
@@ -55,7 +55,12 @@ fn camera(c: &CameraCalibration, f: &CameraFit) -> CalibratedCamera {
 }
 
 /// The file's text.
-pub fn render(cal: &HeadCalibration, source: &Path, now: SystemTime) -> String {
+pub fn render(
+    cal: &HeadCalibration,
+    check: &calib::check::HeldOut,
+    source: &Path,
+    now: SystemTime,
+) -> String {
     let (t, r) = pose_parts(&cal.world_from_arm);
     let out = CalibrationFile {
         format: CALIBRATION_FORMAT.to_string(),
@@ -68,6 +73,15 @@ pub fn render(cal: &HeadCalibration, source: &Path, now: SystemTime) -> String {
             world_from_arm_translation_m: t,
             world_from_arm_rotation_vector: r,
         },
+        held_out: Some(CalibrationHeldOut {
+            which: format!("every {}th sighting", crate::HELD_OUT_EVERY),
+            pixels: check.pixels,
+            rms_px: check.rms_px,
+            max_px: check.max_px,
+            points: check.points,
+            rms_3d_m: check.rms_3d_m,
+            max_3d_m: check.max_3d_m,
+        }),
     };
     let body = toml::to_string(&out).unwrap_or_else(|e| format!("# cannot render: {e}\n"));
     format!(

@@ -89,6 +89,7 @@ pub fn run(a: &CalibrateArgs, run_rig: &dyn Fn(&Path, &str) -> Result<()>) -> Re
             a.out.display()
         );
     }
+    let mut rig_s = None;
     let src = match (&a.sightings, &a.rig) {
         (Some(s), _) => s.clone(),
         (None, Some(rig)) => {
@@ -107,11 +108,9 @@ pub fn run(a: &CalibrateArgs, run_rig: &dyn Fn(&Path, &str) -> Result<()>) -> Re
                     rig.display()
                 );
             }
-            println!(
-                "rig: sightings in {} after {:.1} s",
-                s.display(),
-                started.elapsed().as_secs_f64()
-            );
+            let took = started.elapsed().as_secs_f64();
+            println!("rig: sightings in {} after {took:.1} s", s.display());
+            rig_s = Some(took);
             s
         }
         (None, None) => bail!("give --sightings FILE or --rig CONFIG"),
@@ -119,17 +118,34 @@ pub fn run(a: &CalibrateArgs, run_rig: &dyn Fn(&Path, &str) -> Result<()>) -> Re
     let sightings = read_sightings(&src)?;
     let nominal = read_nominal(&a.nominal)?;
     let started = std::time::Instant::now();
-    let cal = calib::ptu::calibrate(&sightings, &nominal)
+    // Every fifth sighting held out: the file's calibration is the one solved without
+    // them, so the held-out errors are that calibration's.
+    let (solve, held) = calib::check::split(&sightings, HELD_OUT_EVERY);
+    let cal = calib::ptu::calibrate(&solve, &nominal)
         .with_context(|| format!("{}: cannot calibrate from these sightings", src.display()))?;
+    let check = calib::check::held_out(&cal, &held);
     let solve_s = started.elapsed().as_secs_f64();
-    print_summary(&cal, solve_s);
-    let text = file::render(&cal, &src, std::time::SystemTime::now());
+    print_summary(&cal, &check, solve_s);
+    let text = file::render(&cal, &check, &src, std::time::SystemTime::now());
     write_new(&a.out, &text)?;
-    println!("calibration written to {}", a.out.display());
+    match rig_s {
+        Some(r) => println!(
+            "calibration written to {} (rig {r:.1} s + solve {solve_s:.2} s = {:.1} s)",
+            a.out.display(),
+            r + solve_s
+        ),
+        None => println!(
+            "calibration written to {} (solve {solve_s:.2} s)",
+            a.out.display()
+        ),
+    }
     Ok(())
 }
 
-fn print_summary(cal: &HeadCalibration, solve_s: f64) {
+/// Every this many-th sighting is held out of the solve to check it.
+pub const HELD_OUT_EVERY: usize = 5;
+
+fn print_summary(cal: &HeadCalibration, check: &calib::check::HeldOut, solve_s: f64) {
     for (name, (c, f)) in ["left", "right"]
         .iter()
         .zip(cal.cameras.iter().zip(&cal.fits))
@@ -140,6 +156,15 @@ fn print_summary(cal: &HeadCalibration, solve_s: f64) {
     println!(
         "T_wm: translation [{:.4}, {:.4}, {:.4}] m, rotation vector [{:.5}, {:.5}, {:.5}] rad",
         t[0], t[1], t[2], r[0], r[1], r[2]
+    );
+    println!(
+        "held out (every {HELD_OUT_EVERY}th sighting): {} pixels reproject with rms {:.3} px, max {:.3} px; {} markers triangulate {:.2} mm rms, {:.2} mm max from where the arm put them",
+        check.pixels,
+        check.rms_px,
+        check.max_px,
+        check.points,
+        check.rms_3d_m * 1e3,
+        check.max_3d_m * 1e3
     );
     println!("solved in {solve_s:.2} s");
 }

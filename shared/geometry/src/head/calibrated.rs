@@ -23,6 +23,26 @@ pub struct CalibrationFile {
     pub left: CalibratedCamera,
     pub right: CalibratedCamera,
     pub arm: CalibratedArm,
+    /// The errors on sightings held out of the solve (absent: none were).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub held_out: Option<CalibrationHeldOut>,
+}
+
+/// A calibration's errors on sightings it was not solved from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationHeldOut {
+    /// Which were held out, e.g. "every 5th sighting".
+    pub which: String,
+    /// Reprojection over each camera's pixels (px).
+    pub pixels: usize,
+    pub rms_px: f64,
+    pub max_px: f64,
+    /// Triangulated from both cameras against where the arm put the marker through
+    /// T_wm (m).
+    pub points: usize,
+    pub rms_3d_m: f64,
+    pub max_3d_m: f64,
 }
 
 /// One camera: `world_from_camera = T_wp · Rz(pan + pan_offset) · Rx(tilt +
@@ -89,7 +109,8 @@ pub struct CalibratedArm {
 }
 
 /// Radial lens distortion of normalised coordinates, `x_d = x (1 + k1 r² + k2 r⁴)`.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Radial {
     pub k1: f64,
     pub k2: f64,

@@ -179,3 +179,26 @@ fn hand_markers_parse_and_a_bad_diameter_is_named() {
     assert_eq!(path, "hand.markers[0].diameter_m");
     assert!(message.contains("> 0"), "{message}");
 }
+
+#[test]
+fn a_marker_grid_plate_is_its_rows_times_cols_balls_and_a_crowded_one_is_named() {
+    let hand = "\n[hand]\nshape = \"cylinder\"\nsize = [0.035, 0.035, 0.14]\ncolor = [30, 90, 230]\nmarkers = [{ position = [0.0, 0.03, 0.0], diameter_m = 0.01, color = [235, 30, 225], grid = { rows = 2, cols = 3, pitch_m = 0.02, u_axis = [1.0, 0.0, 0.0], v_axis = [0.0, 0.0, 1.0] } }]\n";
+    let s = Scene::from_toml_str(&format!("{MINIMAL}{hand}"), "m").expect("valid");
+    let at = s.marker_positions(&nalgebra::Isometry3::identity());
+    assert_eq!(at.len(), 6);
+    assert!((at[0] - Point3::new(-0.02, 0.03, -0.01)).norm() < 1e-12);
+    assert!((at[5] - Point3::new(0.02, 0.03, 0.01)).norm() < 1e-12);
+    let crowded = format!(
+        "{MINIMAL}{}",
+        hand.replace("pitch_m = 0.02", "pitch_m = 0.008")
+    );
+    let (path, _, message, _) = key_err(&crowded);
+    assert_eq!(path, "hand.markers[0].grid.pitch_m");
+    assert!(message.contains("diameter_m"), "{message}");
+    let skew = format!(
+        "{MINIMAL}{}",
+        hand.replace("v_axis = [0.0, 0.0, 1.0]", "v_axis = [1.0, 0.0, 1.0]")
+    );
+    let (path, _, _, _) = key_err(&skew);
+    assert_eq!(path, "hand.markers[0].grid.v_axis");
+}

@@ -447,6 +447,7 @@ mod config_tests {
                 world_from_arm_translation_m: [0.28, 1.6, -0.35],
                 world_from_arm_rotation_vector: [0.0, 0.0, 1.0],
             },
+            held_out: None,
         })
         .unwrap()
     }
