@@ -15,6 +15,12 @@ fn main() -> anyhow::Result<()> {
         .with_context(|| format!("cannot read arm config {}", args.config.display()))?;
     let mut cfg: arm::ArmConfig =
         toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", args.config.display()))?;
+    if let Some(c) = &args.base_calibration {
+        let c = std::path::absolute(c).unwrap_or_else(|_| c.clone());
+        tracing::info!("believed base from the calibration {}", c.display());
+        cfg.believed_base = None;
+        cfg.believed_base_calibration = Some(c.display().to_string());
+    }
     stages::head_source::believed_arm_base(&mut cfg, &args.config, &|p| {
         std::fs::read_to_string(p)
     })?;

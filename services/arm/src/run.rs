@@ -12,6 +12,10 @@ pub struct Args {
     /// Arm config (TOML): DH joints, limits, tool, true and believed base, home pose.
     #[arg(long, default_value = "config/arm.toml")]
     pub config: PathBuf,
+    /// A head calibration file (`grasp calibrate`) whose T_wm is the believed base, in
+    /// place of the config's `[believed_base]` or `believed_base_calibration`.
+    #[arg(long)]
+    pub base_calibration: Option<PathBuf>,
     /// Integration and state-publishing rate.
     #[arg(long, default_value_t = 200.0)]
     pub rate_hz: f64,

@@ -8,7 +8,7 @@ use clap::Parser;
 fn main() -> anyhow::Result<()> {
     let args = run::Args::parse();
     let _trace = bus::cli::init_service(&args.log, &args.bus);
-    let head = run::load_head(&args.head_config)?;
+    let head = run::load_head(&args.head_config, args.head_calibration.as_deref())?;
     let search = run::load_search(&args.config)?;
     run::run(&args, head, search)
 }

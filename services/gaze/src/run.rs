@@ -13,6 +13,10 @@ pub struct Args {
     /// Any TOML file with the head's calibrated [head] table (the reconstructor's).
     #[arg(long, default_value = "config/reconstructor.toml")]
     pub head_config: PathBuf,
+    /// A head calibration file (`grasp calibrate`) in place of the head config's
+    /// `head_calibration`.
+    #[arg(long)]
+    pub head_calibration: Option<PathBuf>,
     /// The search for a target out of view ([search]).
     #[arg(long, default_value = "config/gaze.toml")]
     pub config: PathBuf,
@@ -34,7 +38,7 @@ pub struct Args {
 /// The believed head of a config with the head's `[head]` table (the
 /// reconstructor's), or its `head_calibration` file built on it. The lens's distortion
 /// is not needed here: fixation centres a point, where distortion vanishes.
-pub fn load_head(path: &Path) -> Result<HeadModel> {
+pub fn load_head(path: &Path, calibration_override: Option<&Path>) -> Result<HeadModel> {
     let f = path.display();
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read head config {f}"))?;
@@ -46,10 +50,17 @@ pub fn load_head(path: &Path) -> Result<HeadModel> {
         .clone()
         .try_into()
         .map_err(|e| anyhow::anyhow!("{f}: head: {e}"))?;
-    let calibration = match v.get("head_calibration") {
-        None => None,
-        Some(toml::Value::String(s)) => Some(s.as_str()),
-        Some(other) => bail!("{f}: head_calibration = {other}: must be a file name"),
+    let given = calibration_override.map(|c| {
+        std::path::absolute(c)
+            .unwrap_or_else(|_| c.to_path_buf())
+            .display()
+            .to_string()
+    });
+    let calibration = match (&given, v.get("head_calibration")) {
+        (Some(c), _) => Some(c.as_str()),
+        (None, None) => None,
+        (None, Some(toml::Value::String(s))) => Some(s.as_str()),
+        (None, Some(other)) => bail!("{f}: head_calibration = {other}: must be a file name"),
     };
     let believed = stages::head_source::believed_head(&cfg, calibration, path, &|p| {
         std::fs::read_to_string(p)

@@ -15,7 +15,13 @@ fn main() -> anyhow::Result<()> {
     let _trace = bus::cli::init_service(&args.log, &args.bus);
     let text = std::fs::read_to_string(&args.config)
         .with_context(|| format!("cannot read reconstructor config {}", args.config.display()))?;
-    let cfg = run::Config::parse_with(&text, &args.config, &|p| std::fs::read_to_string(p))?;
+    let calibration = args
+        .head_calibration
+        .as_ref()
+        .map(|c| std::path::absolute(c).unwrap_or_else(|_| c.clone()));
+    let cfg = run::Config::parse_overriding(&text, &args.config, calibration.as_deref(), &|p| {
+        std::fs::read_to_string(p)
+    })?;
     if let Some(c) = &cfg.calibration {
         tracing::info!("head from the calibration {}", c.display());
     }

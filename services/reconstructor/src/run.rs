@@ -10,6 +10,10 @@ use std::path::PathBuf;
 pub struct Args {
     #[arg(long, default_value = "config/reconstructor.toml")]
     pub config: PathBuf,
+    /// A head calibration file (`grasp calibrate`) in place of the config's
+    /// `head_calibration`.
+    #[arg(long)]
+    pub head_calibration: Option<PathBuf>,
     #[arg(long, default_value = "info")]
     pub log: String,
     #[command(flatten)]

@@ -112,8 +112,22 @@ impl Config {
         path: &Path,
         read: &dyn Fn(&Path) -> std::io::Result<String>,
     ) -> Result<Config, ConfigError> {
+        Self::parse_overriding(text, path, None, read)
+    }
+
+    /// As [`Config::parse_with`], with `calibration` (a command line's) in place of the
+    /// config's `head_calibration`.
+    pub fn parse_overriding(
+        text: &str,
+        path: &Path,
+        calibration: Option<&Path>,
+        read: &dyn Fn(&Path) -> std::io::Result<String>,
+    ) -> Result<Config, ConfigError> {
         let f = path.display();
-        let raw: Raw = toml::from_str(text).map_err(|e| ConfigError(format!("{f}: {e}")))?;
+        let mut raw: Raw = toml::from_str(text).map_err(|e| ConfigError(format!("{f}: {e}")))?;
+        if let Some(c) = calibration {
+            raw.head_calibration = Some(c.display().to_string());
+        }
         let believed = crate::head_source::believed_head(
             &raw.head,
             raw.head_calibration.as_deref(),
@@ -486,6 +500,29 @@ mod config_tests {
         assert_eq!(cfg.distortion[0].k1, -0.1);
         assert_eq!(design.distortion[0], Radial::default());
         assert!(cfg.calibration.is_some() && design.calibration.is_none());
+    }
+
+    #[test]
+    fn a_command_line_calibration_takes_the_place_of_the_configs() {
+        let text = format!(
+            "head_calibration = \"calibration/head.toml\"\n{}",
+            include_str!("../../../../config/reconstructor.toml")
+        );
+        let cfg = Config::parse_overriding(
+            &text,
+            Path::new("/bench/config/reconstructor.toml"),
+            Some(Path::new("/runs/today/head.toml")),
+            &|p| {
+                assert_eq!(p, Path::new("/runs/today/head.toml"));
+                Ok(calibration_text(1))
+            },
+        )
+        .unwrap();
+        assert_eq!(
+            cfg.calibration.as_deref(),
+            Some(Path::new("/runs/today/head.toml"))
+        );
+        assert_eq!(cfg.distortion[0].k1, -0.1);
     }
 
     #[test]
