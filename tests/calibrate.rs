@@ -161,4 +161,69 @@ fn the_grid_rig_recovers_a_distorted_head_and_t_wm_within_the_bounds() {
     assert!(wm_mm < 2.0 && wm_deg < 0.2, "T_wm {wm_mm} mm {wm_deg} deg");
     assert!(h["pixels"].as_integer().unwrap() >= 50, "{h}");
     assert!(held_rms <= 0.3, "held-out reprojection rms {held_rms} px");
+
+    // The rig run was recorded beside its sightings: solved offline from the
+    // recording, it gives the same calibration.
+    let rec = d.dir.join("head.toml.sightings.json.mcap");
+    let again = d.dir.join("again.toml");
+    let mut run = Run::grasp([
+        "calibrate",
+        "--recording",
+        rec.to_str().unwrap(),
+        "--nominal",
+        nominal.to_str().unwrap(),
+        "--out",
+        again.to_str().unwrap(),
+    ]);
+    let st = run.finish(Duration::from_secs(60)).unwrap();
+    assert!(st.success(), "{}", run.output());
+    let cal2: toml::Value = toml::from_str(&std::fs::read_to_string(&again).unwrap()).unwrap();
+    let wm2 = pose(
+        &cal2["arm"]["world_from_arm_translation_m"],
+        &cal2["arm"]["world_from_arm_rotation_vector"],
+    );
+    let (d_mm, d_deg) = apart(&wm, &wm2);
+    assert!(d_mm < 1e-6 && d_deg < 1e-6, "{d_mm} mm {d_deg} deg apart");
+}
+
+#[test]
+fn a_rig_that_never_sees_the_marker_ends_saying_so_and_writes_no_calibration() {
+    let d = Domain::new("calnomark");
+    // Three head poses of one point each, on the default scene: a hand with no marker.
+    let text = std::fs::read_to_string(repo_root().join("config/calibrator.toml")).unwrap();
+    let start = text.find("fixations_m = [").unwrap();
+    let end = start + text[start..].find("\n]\n").unwrap() + 2;
+    let small = format!(
+        "{}fixations_m = [[0.00, 1.25, -0.15], [0.25, 1.30, -0.10], [-0.10, 1.35, -0.05]]{}",
+        &text[..start],
+        &text[end..]
+    )
+    .replace("points_per_pose = 7", "points_per_pose = 1");
+    let rig = d.dir.join("calibrator.toml");
+    std::fs::write(&rig, small).unwrap();
+    let cfg = d.repo_run_config("calibrate.toml", |t| {
+        t.replace(
+            &format!("\"{}/config/calibrator.toml\"", repo_root().display()),
+            &format!("{:?}", rig.display().to_string()),
+        )
+        .replace(
+            "config/scenes/calibration.toml",
+            "config/scenes/default.toml",
+        )
+    });
+    let head = d.dir.join("head.toml");
+    let mut run = Run::grasp([
+        "calibrate",
+        "--rig",
+        cfg.to_str().unwrap(),
+        "--out",
+        head.to_str().unwrap(),
+    ]);
+    let st = run.finish(Duration::from_secs(120)).unwrap();
+    let out = run.output();
+    assert!(!st.success(), "{out}");
+    assert!(out.contains("the marker was never seen"), "{out}");
+    assert!(out.contains("the rig run failed"), "{out}");
+    assert!(!head.exists(), "a calibration was written");
+    assert!(!d.dir.join("head.toml.sightings.json").exists());
 }

@@ -191,6 +191,12 @@ fn markers(r: &RawRig) -> Result<Vec<Vector3<f64>>, String> {
     let centre = Vector3::from(r.tool_from_marker_m);
     match &r.grid {
         None => Ok(vec![centre]),
+        Some(g) if g.rows * g.cols > messages::MAX_RIG_MARKERS => Err(format!(
+            "rows = {}, cols = {}: at most {} dots (what a rig point's message carries)",
+            g.rows,
+            g.cols,
+            messages::MAX_RIG_MARKERS
+        )),
         Some(g) => g.layout(centre).map_err(|(k, why)| format!("{k}: {why}")),
     }
 }
@@ -216,4 +222,68 @@ fn believed_base(path: &std::path::Path) -> Result<nalgebra::Isometry3<f64>> {
     let mut cfg: arm::ArmConfig = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{f}: {e}"))?;
     stages::head_source::believed_arm_base(&mut cfg, path, &|p| std::fs::read_to_string(p))?;
     Ok(cfg.believed_base.unwrap_or(cfg.base).to_isometry())
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    /// `load` of the shipped rig config edited by `edit`, run from the repository.
+    fn load_edited(edit: impl Fn(String) -> String) -> Result<Rig> {
+        let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");
+        let text = std::fs::read_to_string(format!("{root}/config/calibrator-grid.toml")).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("rig.toml");
+        std::fs::write(&p, edit(text)).unwrap();
+        let a = Args::try_parse_from([
+            "sg-calibrator",
+            "--config",
+            p.to_str().unwrap(),
+            "--head-config",
+            &format!("{root}/config/reconstructor.toml"),
+            "--arm-config",
+            &format!("{root}/config/arm-miscalibrated.toml"),
+            "--out",
+            "unused.json",
+        ])
+        .unwrap();
+        load(&a)
+    }
+
+    #[test]
+    fn the_shipped_grid_rig_loads_with_its_sixteen_dots() {
+        let rig = load_edited(|t| t).unwrap();
+        assert_eq!(rig.plan.tool_from_markers.len(), 16);
+        assert_eq!(rig.plan.stations.len(), 16);
+    }
+
+    #[test]
+    fn too_few_head_poses_or_too_many_dots_are_refused_naming_the_key() {
+        let e = load_edited(|t| {
+            let s = t.find("fixations_m = [").unwrap();
+            let e = s + t[s..].find("\n]\n").unwrap() + 2;
+            format!(
+                "{}fixations_m = [[0.0, 1.3, 0.0], [0.3, 1.3, 0.0]]{}",
+                &t[..s],
+                &t[e..]
+            )
+        })
+        .err()
+        .unwrap()
+        .to_string();
+        assert!(
+            e.contains("rig.fixations_m has 2 head poses") && e.contains("at least 3"),
+            "{e}"
+        );
+        let e = load_edited(|t| t.replace("rows = 4, cols = 4", "rows = 6, cols = 6"))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("rig.grid.rows = 6") && e.contains("at most 25"),
+            "{e}"
+        );
+    }
 }

@@ -5,7 +5,9 @@ use crate::config::Rig;
 use anyhow::{Context, Result, bail};
 use bus::{Bus, EventLoop, Flow, Wake};
 use geometry::CameraId;
-use messages::{ArmPoseTarget, ArmState, HeadCommand, HeadState, topics};
+use messages::{
+    ArmPoseTarget, ArmState, CalibPoint, HeadCommand, HeadState, MAX_RIG_MARKERS, topics,
+};
 use nalgebra::Point2;
 use stages::calib_rig::{Rig as Procedure, RigCommand, RigInput};
 use std::io::Write;
@@ -51,6 +53,9 @@ pub fn run(a: &Args, rig: Rig) -> Result<()> {
     let arm_state = bus.subscriber::<ArmState>(topics::ARM_STATE)?;
     let head_cmd = bus.publisher::<HeadCommand>(topics::HEAD_COMMAND)?;
     let arm_cmd = bus.publisher::<ArmPoseTarget>(topics::ARM_POSE_TARGET)?;
+    let point_pub = bus.publisher::<CalibPoint>(topics::CALIB_POINT)?;
+    // Sightings published, and the point messages that carried them.
+    let (mut published, mut sent) = (0usize, 0u64);
     let control = bus.control()?;
     let mut proc = Procedure::new(rig.plan.clone(), 1_000_000);
     let mut last_arm: Option<ArmState> = None;
@@ -140,6 +145,14 @@ pub fn run(a: &Args, rig: Rig) -> Result<()> {
                 }
                 None => {}
             }
+            // Each point's sightings on the bus too, for recordings (`grasp calibrate
+            // --recording`).
+            while published < proc.sightings.len() {
+                let (msg, next) = point_message(&proc, published, sent, now);
+                point_pub.send(msg)?;
+                sent += 1;
+                published = next;
+            }
             let (done_pts, total) = proc.progress();
             if done_pts >= shown + 10 || (proc.done() && done_pts > shown) {
                 shown = done_pts;
@@ -179,6 +192,39 @@ pub fn run(a: &Args, rig: Rig) -> Result<()> {
         );
     }
     write(&a.out, &proc.sightings)
+}
+
+/// Message `seq` (counted from 0, so a recording's gaps are messages lost): the point
+/// whose sightings start at `from` (at most [`MAX_RIG_MARKERS`] of them, as the config
+/// allows), and where the next point's start.
+fn point_message(proc: &Procedure, from: usize, seq: u64, now: u64) -> (CalibPoint, usize) {
+    let point = proc.taken[from].0;
+    let mut m = CalibPoint {
+        seq,
+        time_ns: now,
+        joints: proc.sightings[from].joints,
+        ..CalibPoint::default()
+    };
+    let mut i = from;
+    while i < proc.sightings.len() && proc.taken[i].0 == point {
+        let (s, k) = (&proc.sightings[i], (i - from).min(MAX_RIG_MARKERS - 1));
+        m.marker_m[k] = s.marker.coords.into();
+        for (c, px) in s.pixels.iter().enumerate() {
+            if let Some(p) = px {
+                let at = if c == 0 {
+                    &mut m.left_px
+                } else {
+                    &mut m.right_px
+                };
+                at[k] = [p.x, p.y];
+                m.seen[k] |= 1 << c;
+            }
+        }
+        m.marker_index[k] = proc.taken[i].1;
+        m.markers = (k + 1) as u32;
+        i += 1;
+    }
+    (m, i)
 }
 
 /// The markers in camera `c`'s image (the plan's order), searched around where the

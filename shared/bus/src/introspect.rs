@@ -103,6 +103,9 @@ impl Bus {
             Kind::GroundTruth => ports_of!(self, topic, b.publish_subscribe::<m::GroundTruth>()),
             Kind::SimToolPose => ports_of!(self, topic, b.publish_subscribe::<m::SimToolPose>()),
             Kind::ServoStatus => ports_of!(self, topic, b.publish_subscribe::<m::ServoStatus>()),
+            Kind::CalibPoint => {
+                ports_of!(self, topic, b.publish_subscribe::<m::CalibPoint>())
+            }
             Kind::Stamp => ports_of!(self, topic, b.publish_subscribe::<m::Stamp>()),
         })
     }

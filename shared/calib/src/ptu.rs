@@ -193,7 +193,8 @@ fn by_head_pose(s: &[Sighting], c: usize) -> Vec<PoseGroup> {
     groups
 }
 
-fn check_finite(s: &[Sighting]) -> Result<(), CalibError> {
+/// Every joint, marker coordinate and pixel finite, or which is not.
+pub fn check_finite(s: &[Sighting]) -> Result<(), CalibError> {
     for x in s {
         let px = x
             .pixels

@@ -551,6 +551,37 @@ pub struct ServoStatus {
     pub holds: u32,
 }
 
+/// Most markers a rig point carries (a 5 × 5 plate).
+pub const MAX_RIG_MARKERS: usize = 25;
+
+/// One point of the calibration rig (sg-calibrator publishes each as the rig takes it):
+/// the head's joints and, per marker seen there, where the arm put it and its pixels.
+/// What `grasp calibrate --recording` solves from, so a rig run recorded once is
+/// solved anywhere. One message a point, not a sighting: a plate's sixteen at once
+/// would overrun a recorder's buffer.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
+#[type_name("stereograsp::CalibPoint")]
+#[repr(C)]
+pub struct CalibPoint {
+    /// The message's number (from 0: a gap is a point lost on the way).
+    pub seq: u64,
+    pub time_ns: u64,
+    /// The head's joints at the frames, [left pan, left tilt, right pan, right tilt]
+    /// (rad).
+    pub joints: [f64; 4],
+    /// How many of the entries below are used.
+    pub markers: u32,
+    pub _pad: u32,
+    /// Per marker: where the arm says it is (its base frame, m), its pixels (OpenCV
+    /// convention), which marker of the rig's it is, and where it was seen (bit 0 left,
+    /// bit 1 right; a pixel not seen is zero).
+    pub marker_m: [[f64; 3]; MAX_RIG_MARKERS],
+    pub left_px: [[f64; 2]; MAX_RIG_MARKERS],
+    pub right_px: [[f64; 2]; MAX_RIG_MARKERS],
+    pub marker_index: [u32; MAX_RIG_MARKERS],
+    pub seen: [u32; MAX_RIG_MARKERS],
+}
+
 /// Cooperative stop request broadcast by the supervisor on [`topics::CONTROL`].
 pub const CONTROL_EVENT_STOP: usize = 1;
 

@@ -18,6 +18,7 @@ pub enum Kind {
     GroundTruth,
     SimToolPose,
     ServoStatus,
+    CalibPoint,
     /// A bare [`crate::Stamp`] (benchmark acknowledgements).
     Stamp,
 }
@@ -99,6 +100,10 @@ macro_rules! with_kind_type {
                 type $T = $crate::ServoStatus;
                 $body
             }
+            __K::CalibPoint => {
+                type $T = $crate::CalibPoint;
+                $body
+            }
             __K::Stamp => {
                 type $T = $crate::Stamp;
                 $body
@@ -132,6 +137,8 @@ pub const HEAD_STATE: &str = "stereograsp/head/state";
 pub const GROUND_TRUTH: &str = "stereograsp/sim/ground_truth";
 /// The simulated arm's true tool pose (simulator only: the renderer draws the hand there).
 pub const SIM_TOOL_POSE: &str = "stereograsp/sim/tool_pose";
+/// The calibration rig's points: marker sightings.
+pub const CALIB_POINT: &str = "stereograsp/calib/point";
 /// Demo / smoke-test frames of the foundation's publisher.
 pub const DEMO_FRAMES: &str = "stereograsp/demo/frames";
 /// Event-only service on which the supervisor asks every service to stop.
@@ -231,6 +238,11 @@ pub const ALL: &[Topic] = &[
         about: "servo phase and errors",
     },
     Topic {
+        name: CALIB_POINT,
+        kind: Kind::CalibPoint,
+        about: "calibration rig's points: marker sightings",
+    },
+    Topic {
         name: DEMO_FRAMES,
         kind: Kind::Frame,
         about: "demo frames (foundation smoke test)",
@@ -296,6 +308,7 @@ mod tests {
             HEAD_STATE,
             GROUND_TRUTH,
             SIM_TOOL_POSE,
+            CALIB_POINT,
             DEMO_FRAMES,
             BENCH_FRAMES,
             BENCH_ACK,

@@ -89,6 +89,9 @@ pub struct Rig {
     arm: Option<ArmState>,
     frames: [Option<Frame>; 2],
     pub sightings: Vec<Sighting>,
+    /// Per sighting: the point it was taken at (of those sighted, from 0) and its
+    /// marker's index.
+    pub taken: Vec<(u32, u32)>,
     pub counts: RigCounts,
 }
 
@@ -189,6 +192,7 @@ impl Rig {
             arm: None,
             frames: [None, None],
             sightings: Vec::new(),
+            taken: Vec::new(),
             counts: RigCounts::default(),
         }
     }
@@ -292,6 +296,7 @@ impl Rig {
 
     fn record(&mut self, l: Frame, r: Frame) {
         let Some(a) = self.arm else { return };
+        let point = self.counts.points as u32;
         self.counts.points += 1;
         let base_from_world = self.plan.believed_base.inverse();
         for (k, m) in self.plan.tool_from_markers.iter().enumerate() {
@@ -307,6 +312,7 @@ impl Rig {
                     marker: base_from_world * reported_marker(&a, m),
                     pixels: px,
                 });
+                self.taken.push((point, k as u32));
             }
         }
     }

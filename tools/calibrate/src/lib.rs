@@ -21,8 +21,18 @@ pub struct CalibrateArgs {
     /// Marker sightings to solve from (JSON: `{"version": 1, "sightings": [{"joints":
     /// [lp, lt, rp, rt], "marker_m": [x, y, z], "left_px": [u, v] | null, "right_px":
     /// [u, v] | null}, …]}`; joints in radians, the marker in the arm's base frame).
-    #[arg(long, required_unless_present = "rig", conflicts_with = "rig")]
+    #[arg(
+        long,
+        required_unless_present_any = ["rig", "recording"],
+        conflicts_with_all = ["rig", "recording"]
+    )]
     pub sightings: Option<PathBuf>,
+    /// Solve from a recorded rig run: the `stereograsp/calib/point` messages of an MCAP
+    /// file (the rig configs record them beside the sightings, as
+    /// `OUT.sightings.json.mcap`; or `grasp record --topics calib/point` during a rig
+    /// run).
+    #[arg(long, conflicts_with = "rig")]
+    pub recording: Option<PathBuf>,
     /// Run this rig config first (`grasp run` with its `{out}` var set; e.g.
     /// config/calibrate.toml) and solve from the sightings it collects, which are kept
     /// beside `--out` as `OUT.sightings.json`.
@@ -60,6 +70,59 @@ pub fn read_sightings(path: &Path) -> Result<Vec<Sighting>> {
         .collect()
 }
 
+/// The sightings a recorded rig run holds (its `stereograsp/calib/point` messages), in
+/// the order taken; a recording without them is refused, and points the recorder missed
+/// (gaps in their numbers) are counted and said.
+pub fn read_recording(path: &Path) -> Result<Vec<Sighting>> {
+    let topic = messages::topics::find(messages::topics::CALIB_POINT)
+        .context("the rig's topic is missing from the topic table")?;
+    let loaded = recording::reader::load(path, &[topic], &mut || true)
+        .with_context(|| format!("--recording {}", path.display()))?;
+    let mut got: Vec<messages::CalibPoint> = Vec::with_capacity(loaded.items.len());
+    for it in &loaded.items {
+        if let recording::reader::Payload::Raw(raw) = &it.payload {
+            got.push(recording::layout::read(raw, topic.name)?);
+        }
+    }
+    if got.is_empty() {
+        bail!(
+            "--recording {}: no {} messages: not a recording of a calibration rig run (config/calibrate-grid.toml records one beside the sightings; or run `grasp record --topics calib/point` during a rig run)",
+            path.display(),
+            topic.name
+        );
+    }
+    got.sort_by_key(|p| p.seq);
+    got.dedup_by_key(|p| p.seq);
+    let last = got.last().map_or(0, |p| p.seq);
+    let missing = (last + 1).saturating_sub(got.len() as u64);
+    if missing > 0 {
+        println!(
+            "--recording {}: {missing} of {} points were not recorded (the recorder fell behind); solving from the {} there",
+            path.display(),
+            last + 1,
+            got.len()
+        );
+    }
+    let px = |seen: bool, p: [f64; 2]| seen.then(|| nalgebra::Point2::new(p[0], p[1]));
+    let mut out = Vec::new();
+    for p in &got {
+        let n = (p.markers as usize).min(messages::MAX_RIG_MARKERS);
+        for k in 0..n {
+            out.push(Sighting {
+                joints: p.joints,
+                marker: nalgebra::Point3::from(p.marker_m[k]),
+                pixels: [
+                    px(p.seen[k] & 1 != 0, p.left_px[k]),
+                    px(p.seen[k] & 2 != 0, p.right_px[k]),
+                ],
+            });
+        }
+    }
+    calib::ptu::check_finite(&out)
+        .map_err(|e| anyhow::anyhow!("--recording {}: {e}", path.display()))?;
+    Ok(out)
+}
+
 /// The nominal head: the `[head]` table's optical offset.
 fn read_nominal(path: &Path) -> Result<Nominal> {
     let text =
@@ -90,7 +153,12 @@ pub fn run(a: &CalibrateArgs, run_rig: &dyn Fn(&Path, &str) -> Result<()>) -> Re
         );
     }
     let mut rig_s = None;
+    let recorded = match &a.recording {
+        Some(r) => Some(read_recording(r)?),
+        None => None,
+    };
     let src = match (&a.sightings, &a.rig) {
+        _ if a.recording.is_some() => a.recording.clone().unwrap_or_default(),
         (Some(s), _) => s.clone(),
         (None, Some(rig)) => {
             let mut name = a.out.as_os_str().to_owned();
@@ -115,7 +183,10 @@ pub fn run(a: &CalibrateArgs, run_rig: &dyn Fn(&Path, &str) -> Result<()>) -> Re
         }
         (None, None) => bail!("give --sightings FILE or --rig CONFIG"),
     };
-    let sightings = read_sightings(&src)?;
+    let sightings = match recorded {
+        Some(s) => s,
+        None => read_sightings(&src)?,
+    };
     let nominal = read_nominal(&a.nominal)?;
     let started = std::time::Instant::now();
     // Every fifth sighting held out: the file's calibration is the one solved without

@@ -70,17 +70,26 @@ const POSES: [[f64; 4]; 4] = [
 fn attempt(dir: &Path, data: &serde_json::Value) -> (Result<()>, PathBuf) {
     let src = dir.join("sightings.json");
     std::fs::write(&src, data.to_string()).unwrap();
-    let out = dir.join("head.toml");
+    solve(Some(src), None, &dir.join("head.toml"))
+}
+
+/// `grasp calibrate` from sightings or a recording into `out`.
+fn solve(
+    sightings: Option<PathBuf>,
+    recording: Option<PathBuf>,
+    out: &Path,
+) -> (Result<()>, PathBuf) {
     let a = CalibrateArgs {
-        sightings: Some(src),
+        sightings,
+        recording,
         rig: None,
         nominal: PathBuf::from(concat!(
             env!("CARGO_MANIFEST_DIR"),
             "/../../config/camera.toml"
         )),
-        out: out.clone(),
+        out: out.to_path_buf(),
     };
-    (run(&a, &|_, _| panic!("no rig here")), out)
+    (run(&a, &|_, _| panic!("no rig here")), out.to_path_buf())
 }
 
 #[test]
@@ -183,4 +192,109 @@ fn a_malformed_entry_is_named_and_an_existing_calibration_is_kept() {
         std::fs::read_to_string(out).unwrap(),
         "# the bench's calibration\n"
     );
+}
+
+/// An MCAP of `points` rig points (the sightings of `sightings(&POSES, false)`, one
+/// point per head pose's ten first) and some arm states.
+fn recording_of(path: &Path, points: bool) {
+    use messages::topics;
+    let arm = topics::find(topics::ARM_STATE).unwrap();
+    let point = topics::find(topics::CALIB_POINT).unwrap();
+    let mut sink = recording::writer::Sink::create(
+        path,
+        &[arm, point],
+        recording::layout::Compression::None,
+        None,
+    )
+    .unwrap();
+    for i in 0..5u64 {
+        let st = messages::ArmState {
+            seq: i,
+            time_ns: 1000 * i,
+            ..messages::ArmState::default()
+        };
+        sink.write_message(arm.name, &st, 1000 * i).unwrap();
+    }
+    if points {
+        let s = sightings(&POSES, false);
+        for (k, chunk) in s["sightings"].as_array().unwrap().chunks(10).enumerate() {
+            let mut m = messages::CalibPoint {
+                seq: k as u64,
+                time_ns: 10_000 + k as u64,
+                markers: chunk.len() as u32,
+                ..messages::CalibPoint::default()
+            };
+            for (i, x) in chunk.iter().enumerate() {
+                let f = |v: &serde_json::Value| v.as_f64().unwrap();
+                let j: Vec<f64> = x["joints"].as_array().unwrap().iter().map(f).collect();
+                m.joints.copy_from_slice(&j);
+                let w: Vec<f64> = x["marker_m"].as_array().unwrap().iter().map(f).collect();
+                m.marker_m[i].copy_from_slice(&w);
+                for (c, key) in ["left_px", "right_px"].iter().enumerate() {
+                    if let Some(p) = x[key].as_array() {
+                        let at = if c == 0 {
+                            &mut m.left_px
+                        } else {
+                            &mut m.right_px
+                        };
+                        at[i] = [f(&p[0]), f(&p[1])];
+                        m.seen[i] |= 1 << c;
+                    }
+                }
+            }
+            sink.write_message(point.name, &m, 10_000 + k as u64)
+                .unwrap();
+        }
+    }
+    sink.finish().unwrap();
+}
+
+fn solve_recording(dir: &Path, rec: &Path) -> (Result<()>, PathBuf) {
+    solve(
+        None,
+        Some(rec.to_path_buf()),
+        &dir.join("from-recording.toml"),
+    )
+}
+
+#[test]
+fn a_recorded_rig_run_solves_as_its_sightings_do() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rig.mcap");
+    recording_of(&rec, true);
+    let from_rec = read_recording(&rec).unwrap();
+    let (r, _) = attempt(dir.path(), &sightings(&POSES, false));
+    r.unwrap();
+    let direct = read_sightings(&dir.path().join("sightings.json")).unwrap();
+    assert_eq!(from_rec.len(), direct.len());
+    for (a, b) in from_rec.iter().zip(&direct) {
+        assert_eq!(a.joints, b.joints);
+        assert!((a.marker - b.marker).norm() < 1e-12);
+        assert_eq!(a.pixels.map(|p| p.is_some()), b.pixels.map(|p| p.is_some()));
+    }
+    let (r, out) = solve_recording(dir.path(), &rec);
+    r.unwrap();
+    assert!(out.exists());
+}
+
+#[test]
+fn a_recording_without_the_rigs_topic_is_refused_and_nothing_is_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("grasp.mcap");
+    recording_of(&rec, false);
+    let (r, out) = solve_recording(dir.path(), &rec);
+    let e = format!("{:#}", r.unwrap_err());
+    assert!(
+        e.contains("grasp.mcap")
+            && e.contains("stereograsp/calib/point")
+            && e.contains("not a recording of a calibration rig run"),
+        "{e}"
+    );
+    assert!(!out.exists());
+    // Not an MCAP at all: named too.
+    let junk = dir.path().join("junk.mcap");
+    std::fs::write(&junk, b"not mcap").unwrap();
+    let e = format!("{:#}", solve_recording(dir.path(), &junk).0.unwrap_err());
+    assert!(e.contains("junk.mcap"), "{e}");
+    assert!(!out.exists());
 }

@@ -49,6 +49,7 @@ as_recorded!(
     messages::HeadCommand,
     messages::SimToolPose,
     messages::ServoStatus,
+    messages::CalibPoint,
     messages::Stamp
 );
 
