@@ -46,8 +46,11 @@ impl Default for MoveLimits {
             max_linear_speed: 0.25,
             max_angular_speed: 1.0,
             gain: 3.0,
-            position_tolerance: 0.002,
-            angle_tolerance: 1.0_f64.to_radians(),
+            // An industrial arm's move ends within a fraction of a millimetre and a
+            // tenth of a degree of its target; a looser end would pass for the
+            // perception's error in an open-loop reach.
+            position_tolerance: 0.001,
+            angle_tolerance: 0.2_f64.to_radians(),
             stall_time: 0.5,
         }
     }

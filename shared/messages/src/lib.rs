@@ -344,7 +344,10 @@ pub struct Pose3d {
     /// Full orientation as a quaternion [x, y, z, w] when `has_orientation != 0`.
     pub orientation: [f64; 4],
     pub has_orientation: u32,
-    pub _pad: u32,
+    /// The object's estimate held from the last frame it was in full view: the hand's
+    /// blob overlapped its blob in the left (bit 0) or right (bit 1) image, and a
+    /// partly hidden blob would pull its axis and centre. Zero: measured this frame.
+    pub hidden: u32,
     /// RMS reprojection residual of the triangulated endpoints (px).
     pub residual_px: f64,
     /// How much worse the other endpoint pairing was (px); small = ambiguous.

@@ -231,6 +231,8 @@ pub struct Target {
     pub id: TargetId,
     pub pairer: Pairer,
     last_axis: Option<Vector3<f64>>,
+    /// The last pose measured in full view (what a hidden frame publishes again).
+    pub(super) last_seen: Option<Pose3d>,
     filter: AxisFilter,
 }
 
@@ -240,6 +242,7 @@ impl Target {
             id,
             pairer: Pairer::default(),
             last_axis: None,
+            last_seen: None,
             filter: AxisFilter::new(),
         }
     }
@@ -247,6 +250,35 @@ impl Target {
     /// The pose of one paired (or half-missing) frame. The caller sets
     /// [`messages::Stage::Reconstructor`] when it publishes.
     pub fn solve(&mut self, cfg: &Config, paired: Paired) -> Pose3d {
+        self.solve_hidden(cfg, paired, 0)
+    }
+
+    /// As [`Target::solve`], the target's blob overlapped by the hand's in the images
+    /// of `hidden` (bit 0 left, bit 1 right): then the last pose measured in full view
+    /// is published again for this frame, marked so (a partly hidden blob pulls the
+    /// axis and centre; the target does not move while the hand closes in), and the
+    /// frame is measured as usual when there is none yet.
+    pub fn solve_hidden(&mut self, cfg: &Config, paired: Paired, hidden: u32) -> Pose3d {
+        if hidden != 0
+            && let (Paired::Both(l, r), Some(last)) = (&paired, self.last_seen)
+            && l.status == TrackStatus::Tracked.code()
+            && r.status == TrackStatus::Tracked.code()
+        {
+            return Pose3d {
+                stamp: l.stamp,
+                stages: l.stages.merge_latest(&r.stages),
+                hidden,
+                ..last
+            };
+        }
+        let pose = self.measure(cfg, paired);
+        if pose.status == PoseStatus::Valid.code() {
+            self.last_seen = Some(pose);
+        }
+        pose
+    }
+
+    fn measure(&mut self, cfg: &Config, paired: Paired) -> Pose3d {
         let (l, r) = match paired {
             Paired::Both(l, r) => (l, r),
             Paired::MissingLeft(r) => return status_only(self.id, &r, PoseStatus::MissingLeft),
@@ -268,11 +300,11 @@ impl Target {
             undistorted(&r, &views.right.intrinsics, &cfg.distortion[1]),
         );
         let reference = self.last_axis.unwrap_or_else(Vector3::z);
+        let k = usize::from(self.id != TargetId::Object);
         match estimate(&views, &l, &r, &reference, cfg.line_std) {
             Ok(e) => {
                 let (axis, std, constraint, frames) = self.fuse(cfg, &e, l.stamp.seq, &reference);
                 self.last_axis = Some(axis.into_inner());
-                let k = usize::from(self.id != TargetId::Object);
                 let position = match cfg.shape[k] {
                     Shape::Cylinder => {
                         estimate::refine_position(&views, &l, &r, &e.position, &axis)

@@ -5,7 +5,8 @@
 
 use super::pairing::Paired;
 use super::{Config, Target};
-use messages::{EllipseTrack, Pose3d, Stage, TargetId};
+use messages::{EllipseTrack, Pose3d, Stage, TargetId, TrackStatus};
+use nalgebra::Vector2;
 use std::time::Duration;
 
 pub struct ReconstructStage {
@@ -13,6 +14,9 @@ pub struct ReconstructStage {
     targets: [Target; 2],
     /// What the pairing completed since the last solve, per target (0 object, 1 hand).
     out: [Vec<Paired>; 2],
+    /// The hand's latest tracked blob per camera (left, right): where it may hide the
+    /// object.
+    hand: [Option<EllipseTrack>; 2],
 }
 
 impl ReconstructStage {
@@ -21,6 +25,7 @@ impl ReconstructStage {
             cfg,
             targets: [Target::new(TargetId::Object), Target::new(TargetId::Hand)],
             out: [Vec::new(), Vec::new()],
+            hand: [None, None],
         }
     }
 
@@ -38,6 +43,9 @@ impl ReconstructStage {
     /// 0 left/object, 1 right/object, 2 left/hand, 3 right/hand.
     pub fn on_track(&mut self, i: usize, t: EllipseTrack, now_ns: u64) {
         let k = (i / 2).min(1);
+        if k == 1 {
+            self.hand[i % 2] = (t.status == TrackStatus::Tracked.code()).then_some(t);
+        }
         self.targets[k]
             .pairer
             .push(t, i.is_multiple_of(2), now_ns, &mut self.out[k]);
@@ -61,7 +69,8 @@ impl ReconstructStage {
             for p in self.out[k].drain(..) {
                 let both = matches!(p, Paired::Both(..));
                 let started_ns = clock();
-                let mut pose = self.targets[k].solve(&self.cfg, p);
+                let hidden = if k == 0 { hidden_by(&p, &self.hand) } else { 0 };
+                let mut pose = self.targets[k].solve_hidden(&self.cfg, p, hidden);
                 if both {
                     pose.stages.set_received(Stage::Reconstructor, started_ns);
                 }
@@ -72,11 +81,69 @@ impl ReconstructStage {
     }
 }
 
+/// The images (bit 0 left, bit 1 right) where the hand's blob overlaps the object's:
+/// their boxes (OpenCV's, 4σ wide: a little larger than the blobs) within
+/// [`HIDE_MARGIN_PX`].
+fn hidden_by(p: &Paired, hand: &[Option<EllipseTrack>; 2]) -> u32 {
+    let Paired::Both(l, r) = p else { return 0 };
+    let mut bits = 0;
+    for (c, (o, h)) in [(l, &hand[0]), (r, &hand[1])].into_iter().enumerate() {
+        if let Some(h) = h
+            && o.status == TrackStatus::Tracked.code()
+            && boxes_overlap(o, h, HIDE_MARGIN_PX)
+        {
+            bits |= 1 << c;
+        }
+    }
+    bits
+}
+
+/// Boxes closer than this count as overlapping (px).
+const HIDE_MARGIN_PX: f64 = 2.0;
+
+/// Whether two tracks' rotated boxes, each grown by `margin`, overlap (separating axes:
+/// each box's two edge directions).
+fn boxes_overlap(a: &EllipseTrack, b: &EllipseTrack, margin: f64) -> bool {
+    // Centre and the two half-extent vectors (to a major and a minor end).
+    let half = |t: &EllipseTrack| {
+        let c = Vector2::from(t.center);
+        let u = Vector2::from(t.p1) - c;
+        let v = Vector2::from(t.q1) - c;
+        (c, u, v)
+    };
+    let (ca, ua, va) = half(a);
+    let (cb, ub, vb) = half(b);
+    let d = cb - ca;
+    for axis in [ua, va, ub, vb] {
+        let Some(n) = axis.try_normalize(1e-9) else {
+            continue;
+        };
+        let ra = ua.dot(&n).abs() + va.dot(&n).abs() + margin;
+        let rb = ub.dot(&n).abs() + vb.dot(&n).abs() + margin;
+        if d.dot(&n).abs() > ra + rb {
+            return false;
+        }
+    }
+    true
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use messages::{CameraId, PoseStatus, Stamp};
+
+    trait WithCamera {
+        fn with_camera(self, c: CameraId) -> Self;
+    }
+
+    impl WithCamera for EllipseTrack {
+        fn with_camera(mut self, c: CameraId) -> Self {
+            self.camera = c as u32;
+            self.target = TargetId::Object as u32;
+            self
+        }
+    }
 
     const MS: u64 = 1_000_000;
 
@@ -155,5 +222,93 @@ mod tests {
         assert_eq!(obj.stages.received(Stage::Reconstructor), None);
         assert_eq!(hand.stages.received(Stage::Reconstructor), Some(13));
         assert_eq!(hand.stages.get(Stage::Reconstructor), Some(14));
+    }
+
+    /// A tracked blob's box: centre, major half-extent along `angle_deg`, minor half.
+    fn blob(c: [f64; 2], major: f64, minor: f64, angle_deg: f64) -> EllipseTrack {
+        let (s, co) = angle_deg.to_radians().sin_cos();
+        EllipseTrack {
+            status: TrackStatus::Tracked.code(),
+            center: c,
+            p1: [c[0] + major * co, c[1] + major * s],
+            q1: [c[0] - minor * s, c[1] + minor * co],
+            ..EllipseTrack::default()
+        }
+    }
+
+    #[test]
+    fn turned_boxes_overlap_only_where_they_do() {
+        let a = blob([100.0, 100.0], 30.0, 8.0, 0.0);
+        // Beside it along the major axis, 3 px clear (more than the margin), then
+        // touching.
+        assert!(!boxes_overlap(
+            &a,
+            &blob([100.0 + 30.0 + 3.0 + 2.0 + 3.0, 100.0], 3.0, 3.0, 0.0),
+            2.0
+        ));
+        assert!(boxes_overlap(
+            &a,
+            &blob([100.0 + 30.0 + 3.0 + 1.0, 100.0], 3.0, 3.0, 0.0),
+            2.0
+        ));
+        // Diagonal to a corner of a turned box: clear of the box though inside its
+        // bounding circle.
+        let b = blob([100.0, 100.0], 30.0, 4.0, 45.0);
+        assert!(!boxes_overlap(
+            &b,
+            &blob([100.0 + 15.0, 100.0 - 15.0], 5.0, 5.0, 0.0),
+            2.0
+        ));
+        assert!(boxes_overlap(
+            &b,
+            &blob([100.0 + 15.0, 100.0 + 15.0], 5.0, 5.0, 0.0),
+            2.0
+        ));
+    }
+
+    #[test]
+    fn an_object_the_hand_overlaps_keeps_its_last_full_view_pose() {
+        let mut s = stage();
+        let seen = Pose3d {
+            status: PoseStatus::Valid.code(),
+            position: [0.1, 1.2, -0.3],
+            axis: [1.0, 0.0, 0.0],
+            ..Pose3d::default()
+        };
+        s.targets[0].last_seen = Some(seen);
+        let obj = |camera, seq| {
+            EllipseTrack {
+                stamp: Stamp {
+                    seq,
+                    capture_ns: seq,
+                },
+                ..blob([320.0, 240.0], 30.0, 8.0, 10.0)
+            }
+            .with_camera(camera)
+        };
+        // The hand's blob over the object's in the right image only.
+        s.on_track(
+            2,
+            EllipseTrack {
+                ..blob([100.0, 100.0], 20.0, 6.0, 90.0)
+            },
+            0,
+        );
+        s.on_track(
+            3,
+            EllipseTrack {
+                ..blob([330.0, 250.0], 20.0, 6.0, 90.0)
+            },
+            0,
+        );
+        s.on_track(0, obj(CameraId::Left, 7), 0);
+        s.on_track(1, obj(CameraId::Right, 7), 0);
+        let mut got = Vec::new();
+        s.solve(&mut || 0, |k, p| got.push((k, p)));
+        let (k, p) = got[0];
+        assert_eq!(k, 0);
+        assert_eq!(p.hidden, 0b10);
+        assert_eq!(p.stamp.seq, 7);
+        assert_eq!((p.position, p.axis), (seen.position, seen.axis));
     }
 }
