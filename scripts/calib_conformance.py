@@ -15,7 +15,7 @@ go to
   chain, AX = ZB with A = camera_from_arm per head pose and B = gaze_from_ptu from the
   encoders; its base-to-world and gripper-to-camera carry the pan and tilt offsets,
   which are split off as ours are (the same world frame: midway between the units,
-  x from left to right, z their mean pan axis; the turn about the pan axis is the pan
+  z their mean pan axis, x from left to right square to it; the turn about the pan axis is the pan
   offset's, about the gaze x the tilt offset's).
 Ours is checked against the truth and against OpenCV with the bounds of issue #17:
 focal 0.5 %, principal point 1 px, T_wp and T_gc 1 mm and 0.1 deg, encoder offsets
@@ -158,10 +158,11 @@ def swing_twist(r, axis):
 def canonical(arm_from_ptu, gaze_from_camera, pan_offsets, tilt_offsets):
     """The paper's world frame and the offsets split off, as `calib::ptu` does."""
     ol, orr = arm_from_ptu[0][:3, 3], arm_from_ptu[1][:3, 3]
-    x = (orr - ol) / np.linalg.norm(orr - ol)
     zm = arm_from_ptu[0][:3, 2] + arm_from_ptu[1][:3, 2]
-    z = zm - x * np.dot(zm, x)
-    z /= np.linalg.norm(z)
+    z = zm / np.linalg.norm(zm)
+    b = orr - ol
+    x = b - z * np.dot(b, z)
+    x /= np.linalg.norm(x)
     y = np.cross(z, x)
     world_from_arm = inv(iso(np.column_stack([x, y, z]), 0.5 * (ol + orr)))
     cams = []

@@ -253,9 +253,9 @@ mod tests {
     }
 
     #[test]
-    fn the_shipped_grid_rig_loads_with_its_sixteen_dots() {
+    fn the_shipped_grid_rig_loads_with_its_25_dots() {
         let rig = load_edited(|t| t).unwrap();
-        assert_eq!(rig.plan.tool_from_markers.len(), 16);
+        assert_eq!(rig.plan.tool_from_markers.len(), 25);
         assert_eq!(rig.plan.stations.len(), 16);
     }
 
@@ -277,7 +277,7 @@ mod tests {
             e.contains("rig.fixations_m has 2 head poses") && e.contains("at least 3"),
             "{e}"
         );
-        let e = load_edited(|t| t.replace("rows = 4, cols = 4", "rows = 6, cols = 6"))
+        let e = load_edited(|t| t.replace("rows = 5, cols = 5", "rows = 6, cols = 6"))
             .err()
             .unwrap()
             .to_string();

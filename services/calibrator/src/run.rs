@@ -153,14 +153,14 @@ pub fn run(a: &Args, rig: Rig) -> Result<()> {
                 sent += 1;
                 published = next;
             }
+            // Progress per point: a bar on the supervisor's terminal, plain lines
+            // with the ETA when piped (`supervisor::progress`).
             let (done_pts, total) = proc.progress();
-            if done_pts >= shown + 10 || (proc.done() && done_pts > shown) {
+            if done_pts > shown {
                 shown = done_pts;
-                tracing::info!(
-                    points = done_pts,
-                    total,
-                    sightings = proc.sightings.len(),
-                    "calibration rig"
+                println!(
+                    "@progress {done_pts}/{total} points, {} sightings",
+                    proc.sightings.len()
                 );
             }
             Ok(if proc.done() {

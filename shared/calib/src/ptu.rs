@@ -392,21 +392,25 @@ pub fn calibrate(sightings: &[Sighting], nominal: &Nominal) -> Result<HeadCalibr
     check_finite(sightings)?;
     let (mut left, lfit, arm_from_lp) = solve_camera(sightings, 0, nominal)?;
     let (mut right, rfit, arm_from_rp) = solve_camera(sightings, 1, nominal)?;
-    // The world: midway between the units, x from left to right, z their mean pan axis.
+    // The world: midway between the units, z their mean pan axis, x from left to right
+    // square to it. The pan axes' directions are what the sightings fix best (each
+    // unit turns through tens of degrees about its own); where the rotation points sit
+    // along them trades off against the optical centres (how far the camera sits above
+    // the tilt axis), so the baseline's tilt is the looser part and goes into T_wp's
+    // translation, not into every frame's orientation.
     let (ol, or) = (
         arm_from_lp.translation.vector,
         arm_from_rp.translation.vector,
     );
-    let x = (or - ol)
-        .try_normalize(1e-9)
-        .ok_or(CalibError::Degenerate {
-            what: "the two units' rotation points coincide",
-        })?;
     let zm = arm_from_lp.rotation * Vector3::z() + arm_from_rp.rotation * Vector3::z();
-    let z = (zm - x * zm.dot(&x))
+    let z = zm.try_normalize(1e-9).ok_or(CalibError::Degenerate {
+        what: "the two units' pan axes point opposite ways",
+    })?;
+    let b = or - ol;
+    let x = (b - z * b.dot(&z))
         .try_normalize(1e-9)
         .ok_or(CalibError::Degenerate {
-            what: "the pan axes lie along the baseline",
+            what: "the units' rotation points lie along their pan axis",
         })?;
     let y = z.cross(&x);
     let arm_from_world = Isometry3::from_parts(

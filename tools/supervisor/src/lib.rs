@@ -20,6 +20,7 @@ mod config;
 mod domain;
 mod liveness;
 pub mod pmqos;
+pub mod progress;
 mod run;
 mod spawn;
 mod stop;
@@ -43,7 +44,6 @@ use spawn::*;
 use stop::*;
 use usage::*;
 
-use std::io::Write;
 use std::process::ExitStatus;
 use std::time::{Duration, Instant};
 
@@ -127,8 +127,7 @@ impl Ending {
 pub(crate) const STABLE_AFTER: Duration = Duration::from_secs(30);
 
 pub fn log(msg: impl std::fmt::Display) {
-    let mut e = std::io::stderr().lock();
-    let _ = writeln!(e, "[grasp] {msg}");
+    progress::print(&format!("[grasp] {msg}"), true);
 }
 
 #[cfg(test)]

@@ -1,7 +1,7 @@
 use crate::*;
 use anyhow::{Context, Result};
 use crossbeam_channel::Sender;
-use std::io::{BufRead, BufReader, Write};
+use std::io::{BufRead, BufReader};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::Instant;
@@ -232,11 +232,7 @@ pub(crate) fn forward(
                     Err(_) => break,
                 }
                 let text = String::from_utf8_lossy(line.strip_suffix(b"\n").unwrap_or(&line));
-                if is_err {
-                    let _ = writeln!(std::io::stderr().lock(), "[{name}] {text}");
-                } else {
-                    let _ = writeln!(std::io::stdout().lock(), "[{name}] {text}");
-                }
+                crate::progress::child_line(&name, &text, is_err);
             }
         })
 }
