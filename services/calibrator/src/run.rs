@@ -159,7 +159,7 @@ pub fn run(a: &Args, rig: Rig) -> Result<()> {
             if done_pts > shown {
                 shown = done_pts;
                 println!(
-                    "@progress {done_pts}/{total} points, {} sightings",
+                    "@progress {done_pts}/{total} points, {} sightings so far",
                     proc.sightings.len()
                 );
             }

@@ -333,7 +333,7 @@ fn solve_camera(
         max_px,
         sightings: obs.len(),
         rejected,
-        head_poses: inits.len(),
+        head_poses: groups.len(),
         std,
         iterations: sol.iterations,
         converged: sol.stop.converged(),

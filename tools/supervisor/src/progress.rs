@@ -16,8 +16,9 @@ pub const PREFIX: &str = "@progress ";
 struct Progress {
     /// Bars' home when stderr is a terminal.
     multi: Option<MultiProgress>,
-    /// Per child: its bar (terminal) and when its first progress line came (ETA).
-    bars: Mutex<HashMap<String, (Option<ProgressBar>, Instant)>>,
+    /// Per child: its bar (terminal), and when its first progress line came and the
+    /// count it gave (the pace since, for the ETA).
+    bars: Mutex<HashMap<String, (Option<ProgressBar>, Instant, u64)>>,
 }
 
 fn progress() -> &'static Progress {
@@ -62,18 +63,18 @@ pub fn child_line(name: &str, text: &str, to_stderr: bool) {
     };
     let p = progress();
     let Ok(mut bars) = p.bars.lock() else { return };
-    let (bar, since) = bars.entry(name.to_string()).or_insert_with(|| {
+    let (bar, since, first) = bars.entry(name.to_string()).or_insert_with(|| {
         let bar = p.multi.as_ref().map(|m| {
             let b = m.add(ProgressBar::new(total));
             let style = ProgressStyle::with_template(
-                "[{prefix}] {bar:30} {pos}/{len} ({percent} %) {msg}, ETA {eta}",
+                "[{prefix}] {bar:30} {pos}/{len} {msg} ({percent} %), ETA {eta}",
             )
             .unwrap_or_else(|_| ProgressStyle::default_bar());
             b.set_style(style);
             b.set_prefix(name.to_string());
             b
         });
-        (bar, Instant::now())
+        (bar, Instant::now(), done)
     });
     match bar {
         Some(b) => {
@@ -86,20 +87,24 @@ pub fn child_line(name: &str, text: &str, to_stderr: bool) {
         }
         None => {
             let share = (100 * done).checked_div(total).unwrap_or(100);
-            let eta = eta_s(since.elapsed().as_secs_f64(), done, total)
-                .map_or("ETA -".to_string(), |s| format!("ETA {s:.0} s"));
+            let eta = eta_s(
+                since.elapsed().as_secs_f64(),
+                done - (*first).min(done),
+                total - done,
+            )
+            .map_or("ETA -".to_string(), |s| format!("ETA {s:.0} s"));
             print(
-                &format!("[{name}] progress {done}/{total} ({share} %), {eta}: {msg}"),
+                &format!("[{name}] {done}/{total} {msg} ({share} %), {eta}"),
                 to_stderr,
             );
         }
     }
 }
 
-/// Seconds left at the pace so far; `None` before there is a pace.
-fn eta_s(elapsed_s: f64, done: u64, total: u64) -> Option<f64> {
-    (done > 0 && elapsed_s > 0.0)
-        .then(|| elapsed_s / done as f64 * total.saturating_sub(done) as f64)
+/// Seconds left for `left` more at the pace of `done` in `elapsed_s`; `None` before
+/// there is a pace.
+fn eta_s(elapsed_s: f64, done: u64, left: u64) -> Option<f64> {
+    (done > 0 && elapsed_s > 0.0).then(|| elapsed_s / done as f64 * left as f64)
 }
 
 #[cfg(test)]
@@ -119,8 +124,8 @@ mod tests {
 
     #[test]
     fn the_eta_is_the_pace_so_far() {
-        assert_eq!(eta_s(10.0, 5, 20), Some(30.0));
+        assert_eq!(eta_s(10.0, 5, 15), Some(30.0));
         assert_eq!(eta_s(10.0, 0, 20), None);
-        assert_eq!(eta_s(10.0, 20, 20), Some(0.0));
+        assert_eq!(eta_s(10.0, 20, 0), Some(0.0));
     }
 }
