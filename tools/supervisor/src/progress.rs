@@ -18,8 +18,11 @@ struct Progress {
     multi: Option<MultiProgress>,
     /// Per child: its bar (terminal), and when its first progress line came and the
     /// count it gave (the pace since, for the ETA).
-    bars: Mutex<HashMap<String, (Option<ProgressBar>, Instant, u64)>>,
+    bars: Mutex<HashMap<String, Shown>>,
 }
+
+/// A child's bar (terminal only), when its first progress line came and its count.
+type Shown = (Option<ProgressBar>, Instant, u64);
 
 fn progress() -> &'static Progress {
     static P: OnceLock<Progress> = OnceLock::new();
