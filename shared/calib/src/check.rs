@@ -81,6 +81,36 @@ fn midpoint(a: (Point3<f64>, Vector3<f64>), b: (Point3<f64>, Vector3<f64>)) -> O
     ))
 }
 
+/// T_wm as the interactive-grasp paper takes it (eq. 1–2): the markers both cameras
+/// saw, triangulated through the calibrated head, against where the arm put them, by
+/// absolute orientation; and the RMS of its fit (m). The solve's T_wm comes out of the
+/// reprojection fit over every sighting; this one, from the same data by the paper's
+/// route, says how far the two agree.
+pub fn absolute_world_from_arm(
+    cal: &HeadCalibration,
+    sightings: &[Sighting],
+) -> Option<(nalgebra::Isometry3<f64>, f64)> {
+    let (mut arm, mut world) = (Vec::new(), Vec::new());
+    for s in sightings {
+        let rays: Vec<_> = cal
+            .cameras
+            .iter()
+            .enumerate()
+            .filter_map(|(c, cam)| {
+                let px = s.pixels[c]?;
+                Some(ray(cam, s.joints[2 * c], s.joints[2 * c + 1], &px))
+            })
+            .collect();
+        if let [a, b] = rays[..]
+            && let Some(p) = midpoint(a, b)
+        {
+            arm.push(s.marker);
+            world.push(p);
+        }
+    }
+    crate::absolute::rigid_transform(&arm, &world).ok()
+}
+
 /// `cal`'s errors on `held` (sightings it was not solved from).
 pub fn held_out(cal: &HeadCalibration, held: &[Sighting]) -> HeldOut {
     let (mut sq, mut max, mut n) = (0.0, 0.0f64, 0usize);
@@ -119,6 +149,7 @@ pub fn held_out(cal: &HeadCalibration, held: &[Sighting]) -> HeldOut {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use nalgebra::Vector2;
 
     #[test]
     fn every_fifth_is_held_out() {
@@ -129,6 +160,90 @@ mod tests {
         };
         let (solve, held) = split(&[s; 12], 5);
         assert_eq!((solve.len(), held.len()), (10, 2));
+    }
+
+    /// A level head at ±0.16 m, the arm's base at (0.28, 1.6, −0.35) turned 90°, and
+    /// noise-free sightings of markers in front of it.
+    fn head_and_sightings() -> (HeadCalibration, Vec<Sighting>) {
+        use crate::ptu::{CameraFit, Lens};
+        use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+        let cam = |x: f64| CameraCalibration {
+            lens: Lens {
+                fx: 600.0,
+                fy: 600.0,
+                cx: 319.5,
+                cy: 239.5,
+                k1: -0.1,
+                k2: 0.02,
+            },
+            world_from_ptu: Isometry3::translation(x, 0.0, 0.0),
+            pan_offset: 0.0,
+            tilt_offset: 0.0,
+            gaze_from_camera: Isometry3::from_parts(
+                Translation3::new(0.0, 0.04, 0.03),
+                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), -std::f64::consts::FRAC_PI_2),
+            ),
+        };
+        let fit = CameraFit {
+            rms_px: 0.0,
+            max_px: 0.0,
+            sightings: 0,
+            rejected: 0,
+            head_poses: 0,
+            std: [0.0; crate::ptu::PARAMS],
+            iterations: 0,
+            converged: true,
+        };
+        let cal = HeadCalibration {
+            cameras: [cam(-0.16), cam(0.16)],
+            fits: [fit.clone(), fit],
+            world_from_arm: Isometry3::from_parts(
+                Translation3::new(0.28, 1.6, -0.35),
+                UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::FRAC_PI_2),
+            ),
+        };
+        let joints = [0.05, -0.1, -0.05, -0.1];
+        let mut s = Vec::new();
+        for i in 0..30 {
+            let w = Point3::new(
+                -0.2 + 0.08 * f64::from(i % 5),
+                1.1 + 0.05 * f64::from(i % 3),
+                -0.25 + 0.06 * f64::from(i / 5),
+            );
+            let pixels = [0, 1].map(|c| {
+                let cam = &cal.cameras[c];
+                project(cam, joints[2 * c], joints[2 * c + 1], &w)
+            });
+            s.push(Sighting {
+                joints,
+                marker: cal.world_from_arm.inverse() * w,
+                pixels,
+            });
+        }
+        (cal, s)
+    }
+
+    #[test]
+    fn the_true_head_predicts_its_sightings_and_the_papers_t_wm_is_its_own() {
+        let (cal, s) = head_and_sightings();
+        let h = held_out(&cal, &s);
+        assert_eq!((h.pixels, h.points), (60, 30));
+        assert!(h.rms_px < 1e-9 && h.rms_3d_m < 1e-9, "{h:?}");
+        let (wm, rms) = absolute_world_from_arm(&cal, &s).unwrap();
+        assert!(rms < 1e-9);
+        assert!((wm.translation.vector - cal.world_from_arm.translation.vector).norm() < 1e-9);
+        assert!(wm.rotation.angle_to(&cal.world_from_arm.rotation) < 1e-9);
+        // A camera's pixels a pixel off: the errors say so.
+        let off: Vec<Sighting> = s
+            .iter()
+            .map(|x| Sighting {
+                pixels: [x.pixels[0].map(|p| p + Vector2::new(1.0, 0.0)), x.pixels[1]],
+                ..*x
+            })
+            .collect();
+        let h = held_out(&cal, &off);
+        assert!((h.rms_px - (0.5f64).sqrt()).abs() < 1e-6, "{h:?}");
+        assert!(h.rms_3d_m > 1e-3, "{h:?}");
     }
 
     #[test]

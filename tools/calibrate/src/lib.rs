@@ -195,8 +195,19 @@ pub fn run(a: &CalibrateArgs, run_rig: &dyn Fn(&Path, &str) -> Result<()>) -> Re
     let cal = calib::ptu::calibrate(&solve, &nominal)
         .with_context(|| format!("{}: cannot calibrate from these sightings", src.display()))?;
     let check = calib::check::held_out(&cal, &held);
+    let paper_wm = calib::check::absolute_world_from_arm(&cal, &solve);
     let solve_s = started.elapsed().as_secs_f64();
     print_summary(&cal, &check, solve_s);
+    if let Some((wm, rms)) = paper_wm {
+        println!(
+            "T_wm by absolute orientation of the triangulated markers (the paper's eq. 1-2, {:.2} mm rms): {:.2} mm and {:.3} deg from the solve's",
+            rms * 1e3,
+            (wm.translation.vector - cal.world_from_arm.translation.vector).norm() * 1e3,
+            wm.rotation
+                .angle_to(&cal.world_from_arm.rotation)
+                .to_degrees()
+        );
+    }
     let text = file::render(&cal, &check, &src, std::time::SystemTime::now());
     write_new(&a.out, &text)?;
     match rig_s {
