@@ -344,9 +344,11 @@ pub struct Pose3d {
     /// Full orientation as a quaternion [x, y, z, w] when `has_orientation != 0`.
     pub orientation: [f64; 4],
     pub has_orientation: u32,
-    /// The object's estimate held from the last frame it was in full view: the hand's
-    /// blob overlapped its blob in the left (bit 0) or right (bit 1) image, and a
-    /// partly hidden blob would pull its axis and centre. Zero: measured this frame.
+    /// The hand's blob overlapped the object's in the left (bit 0) or right (bit 1)
+    /// image, where a partly hidden blob would pull the axis and centre: the object's
+    /// estimate is then held from the last frame it was in full view (up to
+    /// `stages::reconstruct::MAX_HOLD_NS`), or measured anyway when there is none.
+    /// Zero: in full view, measured this frame.
     pub hidden: u32,
     /// RMS reprojection residual of the triangulated endpoints (px).
     pub residual_px: f64,

@@ -2,7 +2,8 @@
 //! prints `@progress DONE/TOTAL MESSAGE` on a line of its own (the calibration rig
 //! does, per point); the supervisor draws one bar per child with counts and an ETA
 //! when its stderr is a terminal, and forwards the line with the share and the ETA
-//! otherwise. While bars are drawn every other line of the run goes above them.
+//! otherwise. While bars are drawn every other line of the run goes above them, on its
+//! own stream.
 
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::collections::HashMap;
@@ -44,10 +45,14 @@ fn parse(rest: &str) -> Option<(u64, u64, &str)> {
 /// A line to print, above any bars (stderr or stdout when there are none).
 pub fn print(line: &str, to_stderr: bool) {
     match &progress().multi {
-        Some(m) => {
-            // Above the bars; when the terminal is gone, nothing more to show.
-            let _ = m.println(line);
-        }
+        // Above the bars, on the line's own stream (a redirected stdout keeps its lines).
+        Some(m) => m.suspend(|| {
+            if to_stderr {
+                let _ = writeln!(std::io::stderr().lock(), "{line}");
+            } else {
+                let _ = writeln!(std::io::stdout().lock(), "{line}");
+            }
+        }),
         None if to_stderr => {
             let _ = writeln!(std::io::stderr().lock(), "{line}");
         }
@@ -93,7 +98,7 @@ pub fn child_line(name: &str, text: &str, to_stderr: bool) {
             let eta = eta_s(
                 since.elapsed().as_secs_f64(),
                 done - (*first).min(done),
-                total - done,
+                total.saturating_sub(done),
             )
             .map_or("ETA -".to_string(), |s| format!("ETA {s:.0} s"));
             print(

@@ -225,6 +225,10 @@ fn fusion_config(
     Ok((support, fusion, line))
 }
 
+/// The longest a pose is held while the hand hides the target (ns): longer than a
+/// grasp's final approach, short against what a held object does after it.
+pub const MAX_HOLD_NS: u64 = 10_000_000_000;
+
 /// One target's reconstruction state: the pairer and the previous axis, which orients
 /// the next one so the axis does not flip sign from frame to frame.
 pub struct Target {
@@ -256,13 +260,15 @@ impl Target {
     /// As [`Target::solve`], the target's blob overlapped by the hand's in the images
     /// of `hidden` (bit 0 left, bit 1 right): then the last pose measured in full view
     /// is published again for this frame, marked so (a partly hidden blob pulls the
-    /// axis and centre; the target does not move while the hand closes in), and the
-    /// frame is measured as usual when there is none yet.
+    /// axis and centre; the target does not move while the hand closes in). The frame
+    /// is measured (and marked) when there is no full view yet, or when the last is
+    /// older than [`MAX_HOLD_NS`] (a grasped object moves with the hand).
     pub fn solve_hidden(&mut self, cfg: &Config, paired: Paired, hidden: u32) -> Pose3d {
         if hidden != 0
             && let (Paired::Both(l, r), Some(last)) = (&paired, self.last_seen)
             && l.status == TrackStatus::Tracked.code()
             && r.status == TrackStatus::Tracked.code()
+            && l.stamp.capture_ns.saturating_sub(last.stamp.capture_ns) <= MAX_HOLD_NS
         {
             return Pose3d {
                 stamp: l.stamp,
@@ -271,9 +277,15 @@ impl Target {
                 ..last
             };
         }
-        let pose = self.measure(cfg, paired);
+        let mut pose = self.measure(cfg, paired);
         if pose.status == PoseStatus::Valid.code() {
-            self.last_seen = Some(pose);
+            if hidden == 0 {
+                self.last_seen = Some(pose);
+            } else {
+                // Measured though overlapped (no full view yet, or held too long):
+                // said so.
+                pose.hidden = hidden;
+            }
         }
         pose
     }

@@ -310,5 +310,14 @@ mod tests {
         assert_eq!(p.hidden, 0b10);
         assert_eq!(p.stamp.seq, 7);
         assert_eq!((p.position, p.axis), (seen.position, seen.axis));
+        // Held no longer than MAX_HOLD_NS: past it the frame is measured again, and a
+        // frame measured while overlapped is not kept as a full view.
+        let late = super::super::MAX_HOLD_NS + 1;
+        s.on_track(0, obj(CameraId::Left, late), 0);
+        s.on_track(1, obj(CameraId::Right, late), 0);
+        let mut got = Vec::new();
+        s.solve(&mut || 0, |k, p| got.push((k, p)));
+        assert_ne!(got[0].1.position, seen.position);
+        assert_eq!(s.targets[0].last_seen, Some(seen));
     }
 }
