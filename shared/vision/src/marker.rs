@@ -50,10 +50,11 @@ pub struct Dot {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum DotOutcome {
     Found(Dot),
-    /// Nothing, or less than `min_area`, of the marker's colour.
+    /// No disc of the marker's colour within the area bounds (nothing, a speck, a blob
+    /// too large or wider than one disc, or one cut by the window's edge).
     NotSeen,
-    /// More than `max_area`, or spread over more than one disc's extent (two markers,
-    /// or something else of that colour): no single centre to give.
+    /// More than one disc (two markers, or something else of that colour): no single
+    /// centre to give; `area` is theirs together.
     Ambiguous {
         area: f64,
     },
@@ -75,63 +76,25 @@ fn chroma(p: [u8; 3], s: &DotSpec) -> Option<f64> {
 const RIM_SHARE: f64 = 0.15;
 
 /// The marker in `view` within `[x, y, w, h]` (clipped to the frame; the whole frame
-/// when `None`).
+/// when `None`): the one disc [`find_dots`] finds there.
 pub fn find_dot(view: RgbView<'_>, spec: &DotSpec, window: Option<[usize; 4]>) -> DotOutcome {
-    let [x0, y0, w, h] = window.unwrap_or([0, 0, view.width(), view.height()]);
-    let (x1, y1) = ((x0 + w).min(view.width()), (y0 + h).min(view.height()));
-    let (x0, y0) = (x0.min(x1), y0.min(y1));
-    let px = |x: usize, y: usize| {
-        let row = view.row(y);
-        chroma([row[3 * x], row[3 * x + 1], row[3 * x + 2]], spec)
-    };
-    // The disc's own chroma: the strongest in the window (two passes, as the share
-    // needs it).
-    let mut full = 0.0f64;
-    for y in y0..y1 {
-        for x in x0..x1 {
-            if let Some(c) = px(x, y) {
-                full = full.max(c);
-            }
-        }
+    let dots = find_dots(view, spec, window);
+    match dots.as_slice() {
+        [] => DotOutcome::NotSeen,
+        [d] => DotOutcome::Found(*d),
+        more => DotOutcome::Ambiguous {
+            area: more.iter().map(|d| d.area).sum(),
+        },
     }
-    if full < f64::from(spec.min_chroma) {
-        return DotOutcome::NotSeen;
-    }
-    let (mut m, mut sx, mut sy) = (0.0, 0.0, 0.0);
-    let (mut minx, mut maxx, mut miny, mut maxy) = (usize::MAX, 0, usize::MAX, 0);
-    for y in y0..y1 {
-        for x in x0..x1 {
-            let Some(c) = px(x, y).filter(|c| *c >= RIM_SHARE * full) else {
-                continue;
-            };
-            let wt = (c / full).min(1.0);
-            m += wt;
-            sx += wt * x as f64;
-            sy += wt * y as f64;
-            (minx, maxx, miny, maxy) = (minx.min(x), maxx.max(x), miny.min(y), maxy.max(y));
-        }
-    }
-    if m < spec.min_area {
-        return DotOutcome::NotSeen;
-    }
-    // A disc of area m spans about 2·sqrt(m/π) px; twice that and more is not one disc.
-    let span = (maxx - minx).max(maxy - miny) as f64 + 1.0;
-    if m > spec.max_area || span > 4.0 * (m / std::f64::consts::PI).sqrt() + 3.0 {
-        return DotOutcome::Ambiguous { area: m };
-    }
-    DotOutcome::Found(Dot {
-        x: sx / m,
-        y: sy / m,
-        area: m,
-    })
 }
 
 /// Every disc of the marker's colour in `view` within `[x, y, w, h]` (a grid plate's
 /// dots): the pixels of the marker's hue above [`RIM_SHARE`] of the strongest,
-/// grouped into 8-connected blobs, each blob's centre weighted as [`find_dot`] weights
-/// (by the blob's own strongest chroma). Blobs outside the area bounds, spread wider
-/// than one disc (two dots touching) or touching the window's edge (cut by it or by
-/// the image's) are left out; order: as found, row by row.
+/// grouped into 8-connected blobs, each blob's centre the chroma-weighted centroid the
+/// module's head describes (weights against the blob's own strongest chroma). Blobs
+/// outside the area bounds, spread wider than one disc (two dots touching) or touching
+/// the window's edge (cut by it or by the image's) are left out; order: as found, row
+/// by row.
 pub fn find_dots(view: RgbView<'_>, spec: &DotSpec, window: Option<[usize; 4]>) -> Vec<Dot> {
     let [x0, y0, w, h] = window.unwrap_or([0, 0, view.width(), view.height()]);
     let (x1, y1) = ((x0 + w).min(view.width()), (y0 + h).min(view.height()));
