@@ -48,13 +48,23 @@ def hsv_digest():
     print(int(np.sum(w * val, dtype=np.uint64)))
 
 
-def run_grasp(grasp, seq, directory, reference):
+def simd_paths(grasp):
+    """The row kernels this CPU runs, narrowest first, as `grasp track --list-simd` says."""
+    p = subprocess.run([grasp, "track", "--list-simd"], capture_output=True, text=True)
+    if p.returncode != 0:
+        raise SystemExit(f"grasp track --list-simd failed: {p.stderr.strip()}")
+    return json.loads(p.stdout)
+
+
+def run_grasp(grasp, seq, directory, reference, simd=None):
     x, y, w, h = seq.roi
     cmd = [grasp, "track", "--frames", directory, "--roi", f"{x},{y},{w},{h}",
            "--bins", str(seq.bins), "--smin", str(seq.smin), "--vmin", str(seq.vmin),
            "--vmax", str(seq.vmax), "--iterations", "10", "--epsilon", "1"]
     if reference:
         cmd.append("--reference")
+    if simd:
+        cmd += ["--simd", simd]
     p = subprocess.run(cmd, capture_output=True, text=True)
     if p.returncode != 0:
         raise SystemExit(f"grasp track failed on {seq.name}: {p.stderr.strip()}")
@@ -161,6 +171,12 @@ def main():
     cv2.setNumThreads(1)
     print(f"cv2 {cv2.__version__}, setUseOptimized(False) for the strict comparison")
     seqs = cc.make_sequences(args.seed)
+    cpu = simd_paths(args.grasp)
+    paths = cpu["paths"]
+    flags = ", ".join(k for k, v in cpu["features"].items() if v)
+    print(f"fast path checked once per row kernel this CPU runs: {', '.join(paths)} "
+          f"(CPU features: {flags}); the table shows {paths[-1]}")
+    per_path = {p: dict(same=0, ok=0, exact=0, equal_best=0) for p in paths}
     totals = dict(n=0, same=0, ok=0, exact=0, checked=0, same_ref=0, ipp_same=0, paths_equal=0)
     all_problems = []
     header = (f"{'sequence':<16}{'frames':>7}{'lost':>6}{'win fast':>10}{'box fast':>10}"
@@ -180,6 +196,14 @@ def main():
             cv2.setUseOptimized(False)
             fast = run_grasp(args.grasp, seq, d, reference=False)
             slow = run_grasp(args.grasp, seq, d, reference=True)
+            for path in paths:
+                out = run_grasp(args.grasp, seq, d, reference=False, simd=path)
+                _, p_same, p_ok, p_exact, _, p_problems = compare(seq, ref, out)
+                per_path[path]["same"] += p_same
+                per_path[path]["ok"] += p_ok
+                per_path[path]["exact"] += p_exact
+                per_path[path]["equal_best"] += sum(1 for a, b in zip(out, fast) if a == b)
+                all_problems += [q.replace("  ", f"  [--simd {path}] ", 1) for q in p_problems]
             n, same, ok, exact, checked, problems = compare(seq, ref, fast)
             _, same_r, _, _, _, problems_r = compare(seq, ref, slow)
             equal = sum(1 for a, b in zip(fast, slow) if a == b)
@@ -199,7 +223,14 @@ def main():
     t = totals
     rate = t["same"] / t["n"] if t["n"] else 0.0
     box_pass = t["ok"] == t["checked"]
-    passed = rate >= 0.99 and box_pass and t["same_ref"] >= 0.99 * t["n"] and errors_ok
+    paths_pass = all(v["same"] == t["n"] and v["ok"] == t["checked"] and v["equal_best"] == t["n"]
+                     for v in per_path.values())
+    for path, v in per_path.items():
+        print(f"--simd {path}: identical windows {v['same']}/{t['n']}, boxes within tolerance "
+              f"{v['ok']}/{t['checked']} ({v['exact']} bit-exact), output equal to the default "
+              f"path {v['equal_best']}/{t['n']}")
+    passed = (rate >= 0.99 and box_pass and t["same_ref"] >= 0.99 * t["n"] and errors_ok
+              and paths_pass)
     print(f"SUMMARY: {'PASS' if passed else 'FAIL'}: {t['n']} frames in {len(seqs)} sequences; "
           f"identical windows {t['same']}/{t['n']} ({100 * rate:.2f}%) fast path, "
           f"{t['same_ref']}/{t['n']} reference path; boxes within tolerance {t['ok']}/{t['checked']} "

@@ -23,18 +23,18 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use serde_json::{Value, json};
 use vision::{
-    FastBackProjection, FusedKernel, HueModel, MaskParams, Rect, RgbView, RotatedRect,
+    FastBackProjection, FusedKernel, HueModel, MaskParams, Rect, RgbView, RotatedRect, Simd,
     TermCriteria, Tracker, TrackerConfig, cam_shift, opencv_step,
 };
 
 #[derive(clap::Args, Debug)]
 pub struct TrackArgs {
     /// Directory of PNG frames, tracked in file-name order.
-    #[arg(long)]
-    pub frames: PathBuf,
+    #[arg(long, required_unless_present = "list_simd")]
+    pub frames: Option<PathBuf>,
     /// Initial window and histogram ROI on the first frame, X,Y,W,H in pixels.
-    #[arg(long, value_parser = parse_roi)]
-    pub roi: Rect,
+    #[arg(long, value_parser = parse_roi, required_unless_present = "list_simd")]
+    pub roi: Option<Rect>,
     /// Hue histogram bins over [0, 180).
     #[arg(long, default_value_t = 16)]
     pub bins: usize,
@@ -62,6 +62,66 @@ pub struct TrackArgs {
     /// Use the three-pass full-frame reference path instead of the fast path.
     #[arg(long)]
     pub reference: bool,
+    /// Row kernel of the fast path (default: the widest this CPU runs). A path the CPU
+    /// lacks is an error.
+    #[arg(long, value_enum)]
+    pub simd: Option<SimdPath>,
+    /// Print the row kernels this CPU runs and its SIMD features (JSON), and exit.
+    #[arg(long)]
+    pub list_simd: bool,
+}
+
+/// `vision::Simd` as a command-line value.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SimdPath {
+    Scalar,
+    #[value(name = "sse4.1")]
+    Sse41,
+    Avx2,
+}
+
+impl SimdPath {
+    fn simd(self) -> Simd {
+        match self {
+            SimdPath::Scalar => Simd::Scalar,
+            SimdPath::Sse41 => Simd::Sse41,
+            SimdPath::Avx2 => Simd::Avx2,
+        }
+    }
+}
+
+/// The path `--simd` asks for, checked against the CPU.
+fn chosen_simd(args: &TrackArgs) -> Result<Simd> {
+    let available = Simd::available();
+    let best = *available.last().unwrap_or(&Simd::Scalar);
+    let Some(path) = args.simd else {
+        return Ok(best);
+    };
+    let want = path.simd();
+    if !available.contains(&want) {
+        let names: Vec<&str> = available.iter().map(|s| s.name()).collect();
+        bail!(
+            "--simd {}: this CPU cannot run it (available: {})",
+            want.name(),
+            names.join(", ")
+        );
+    }
+    Ok(want)
+}
+
+fn cpu_json() -> Value {
+    #[cfg(target_arch = "x86_64")]
+    let features = json!({
+        "sse4.1": std::arch::is_x86_feature_detected!("sse4.1"),
+        "ssse3": std::arch::is_x86_feature_detected!("ssse3"),
+        "avx2": std::arch::is_x86_feature_detected!("avx2"),
+        "avx512f": std::arch::is_x86_feature_detected!("avx512f"),
+        "avx512bw": std::arch::is_x86_feature_detected!("avx512bw"),
+    });
+    #[cfg(not(target_arch = "x86_64"))]
+    let features = json!({});
+    let paths: Vec<&str> = Simd::available().iter().map(|s| s.name()).collect();
+    json!({"paths": paths, "features": features})
 }
 
 fn parse_roi(s: &str) -> Result<Rect, String> {
@@ -166,7 +226,7 @@ fn setup(args: &TrackArgs, first: &Frame) -> Result<Setup> {
     if !args.epsilon.is_finite() {
         bail!("--epsilon {}: must be finite", args.epsilon);
     }
-    let r = args.roi;
+    let r = args.roi.context("--roi is required")?;
     if i64::from(r.x) + i64::from(r.width) > first.width as i64
         || i64::from(r.y) + i64::from(r.height) > first.height as i64
     {
@@ -199,9 +259,9 @@ struct Stepper {
 }
 
 impl Stepper {
-    fn new(model: &HueModel, reference: bool) -> Self {
+    fn new(model: &HueModel, simd: Simd, reference: bool) -> Self {
         Self {
-            kernel: FusedKernel::new(model),
+            kernel: FusedKernel::new(model).with_simd(simd),
             scratch: FastBackProjection::new(),
             reference,
         }
@@ -249,13 +309,19 @@ fn frame_json(name: &str, window: Rect, rect: &RotatedRect) -> Value {
 }
 
 pub fn run(args: &TrackArgs) -> Result<()> {
-    let files = list_pngs(&args.frames)?;
+    if args.list_simd {
+        println!("{}", cpu_json());
+        return Ok(());
+    }
+    let simd = chosen_simd(args)?;
+    let frames = args.frames.as_ref().context("--frames is required")?;
+    let files = list_pngs(frames)?;
     let first = load(&files[0])?;
     let s = setup(args, &first)?;
     if args.bench {
-        return bench(args, &s, first, &files[1..]);
+        return bench(args, &s, simd, first, &files[1..]);
     }
-    let mut stepper = Stepper::new(&s.model, args.reference);
+    let mut stepper = Stepper::new(&s.model, simd, args.reference);
     let mut window = s.roi;
     let mut out = std::io::stdout().lock();
     let mut emit = |f: &Frame, window: &mut Rect| -> Result<()> {
@@ -282,7 +348,7 @@ fn per_frame_us(mut passes: Vec<f64>, frames: usize) -> (f64, f64) {
     (med, min)
 }
 
-fn bench(args: &TrackArgs, s: &Setup, first: Frame, rest: &[PathBuf]) -> Result<()> {
+fn bench(args: &TrackArgs, s: &Setup, simd: Simd, first: Frame, rest: &[PathBuf]) -> Result<()> {
     let mut frames = vec![first];
     for p in rest {
         let f = load(p)?;
@@ -294,7 +360,7 @@ fn bench(args: &TrackArgs, s: &Setup, first: Frame, rest: &[PathBuf]) -> Result<
 
     // Tracking with the sample's semantics, one pass over the sequence from the ROI.
     let track_pass = |reference: bool| -> Result<(f64, u64)> {
-        let mut st = Stepper::new(&s.model, reference);
+        let mut st = Stepper::new(&s.model, simd, reference);
         let mut window = s.roi;
         let mut evaluated = 0u64;
         let t = Instant::now();
@@ -326,7 +392,7 @@ fn bench(args: &TrackArgs, s: &Setup, first: Frame, rest: &[PathBuf]) -> Result<
 
     // Acquisition: a fresh search on every frame (fused full-frame back-projection,
     // densest block, CamShift until the window settles).
-    let mut tracker = Tracker::new(s.model.clone(), TrackerConfig::default())?;
+    let mut tracker = Tracker::new(s.model.clone(), TrackerConfig::default())?.with_simd(simd);
     let mut acquire = Vec::with_capacity(reps);
     let mut acquired = 0usize;
     for _ in 0..reps {
@@ -342,7 +408,7 @@ fn bench(args: &TrackArgs, s: &Setup, first: Frame, rest: &[PathBuf]) -> Result<
     }
     // The fused back-projection pass alone.
     let mut bp = vision::GrayImage::new(1, 1)?;
-    let kernel = FusedKernel::new(&s.model);
+    let kernel = FusedKernel::new(&s.model).with_simd(simd);
     let mut backproject = Vec::with_capacity(reps);
     for _ in 0..reps {
         let t = Instant::now();
@@ -372,7 +438,7 @@ fn bench(args: &TrackArgs, s: &Setup, first: Frame, rest: &[PathBuf]) -> Result<
     let mut tracker_pass = Vec::with_capacity(reps);
     let mut tracked = 0usize;
     for _ in 0..reps {
-        let mut tr = Tracker::new(s.model.clone(), TrackerConfig::default())?;
+        let mut tr = Tracker::new(s.model.clone(), TrackerConfig::default())?.with_simd(simd);
         tr.set_window(s.roi)?;
         tracked = 0;
         let t = Instant::now();
@@ -406,7 +472,8 @@ fn bench(args: &TrackArgs, s: &Setup, first: Frame, rest: &[PathBuf]) -> Result<
         "evaluated_pixels_per_frame": evaluated as f64 / n as f64,
         "acquired_frames": acquired,
         "tracker_tracked_frames": tracked,
-        "simd": format!("{:?}", kernel.simd()),
+        "simd": kernel.simd().name(),
+        "cpu": cpu_json(),
     });
     println!("{out}");
     Ok(())

@@ -4,19 +4,23 @@
 //! Per pixel the mask test is folded into one comparison: for a fixed V, OpenCV's
 //! saturation `(diff * sdiv[V] + 2048) >> 12` never decreases with diff, so
 //! `S >= smin && vmin <= V <= vmax` is `diff >= dmin[V]` with a 256-entry table (V out of
-//! range gets an unreachable threshold). Only pixels that pass compute the hue and look
-//! it up in the model's LUT. The result equals `calcBackProject(...) & inRange(...)`
-//! bit for bit (tested over all 2^24 colours).
+//! range gets an unreachable threshold). The hue is looked up in the model's LUT. The
+//! result equals `calcBackProject(...) & inRange(...)` bit for bit (tested over all 2^24
+//! colours).
 //!
-//! On x86_64 with AVX2 (detected at run time) rows are evaluated 8 pixels at a time: the
-//! same integer formulas, with the three 256-entry tables read by gathers. The scalar
-//! code is the fallback and the tail; a test checks both against each other on all
-//! colours.
+//! Rows run through the widest kernel the CPU has (detected at run time): AVX2 32 pixels
+//! at a time, SSE4.1 16 at a time (both the same code, [`simd`]), else the scalar code,
+//! which is also the tail of rows shorter than 16 pixels. A CPU with AVX-512 runs the
+//! AVX2 kernel: no 512-bit variant is built because no machine here can run it to test
+//! it. Tests check every path against the scalar one on all colours.
 
 use crate::camshift::{MomentSource, RawMoments, Rect, moments_of_rows};
 use crate::hsv::{hue, saturation};
 use crate::image::{GrayImage, RgbView};
 use crate::model::HueModel;
+
+#[cfg(target_arch = "x86_64")]
+mod simd;
 
 /// A [`HueModel`] compiled into the fused per-pixel decision.
 #[derive(Debug, Clone)]
@@ -24,18 +28,40 @@ pub struct FusedKernel {
     /// Smallest max-min difference that passes the mask for each V (256 = never).
     dmin: [u16; 256],
     lut: [u8; 256],
-    /// The same tables widened for 32-bit gathers.
-    dmin32: [i32; 256],
-    lut32: [i32; 256],
+    /// The same decision in the wide kernel's form (None: scalar only).
+    #[cfg(target_arch = "x86_64")]
+    wide: Option<simd::WideTables>,
     simd: Simd,
 }
 
 /// Which row kernel runs, chosen once from the CPU's features.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Simd {
-    None,
+    Scalar,
+    /// SSE4.1 with SSSE3, 16 pixels per step.
+    Sse41,
+    /// 32 pixels per step.
     Avx2,
-    Avx512,
+}
+
+impl Simd {
+    /// Every path this CPU can run, narrowest first.
+    pub fn available() -> Vec<Simd> {
+        let best = simd_available();
+        [Simd::Scalar, Simd::Sse41, Simd::Avx2]
+            .into_iter()
+            .filter(|&s| s <= best)
+            .collect()
+    }
+
+    /// The path's name as the bench and `grasp track --simd` spell it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Simd::Scalar => "scalar",
+            Simd::Sse41 => "sse4.1",
+            Simd::Avx2 => "avx2",
+        }
+    }
 }
 
 impl FusedKernel {
@@ -54,24 +80,29 @@ impl FusedKernel {
             }
         }
         let lut = *model.lut();
+        #[cfg(target_arch = "x86_64")]
+        let wide = simd::WideTables::new(&dmin, &lut);
+        #[cfg(target_arch = "x86_64")]
+        let simd = if wide.is_some() {
+            simd_available()
+        } else {
+            Simd::Scalar
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let simd = Simd::Scalar;
         Self {
             dmin,
             lut,
-            dmin32: dmin.map(i32::from),
-            lut32: lut.map(i32::from),
-            simd: simd_available(),
+            #[cfg(target_arch = "x86_64")]
+            wide,
+            simd,
         }
     }
 
     /// The same kernel restricted to `simd` (or less, if the CPU lacks it), for
     /// comparing the paths.
     pub fn with_simd(mut self, simd: Simd) -> Self {
-        let best = simd_available();
-        self.simd = match (simd, best) {
-            (Simd::Avx512, Simd::Avx512) => Simd::Avx512,
-            (Simd::Avx512 | Simd::Avx2, Simd::Avx512 | Simd::Avx2) => Simd::Avx2,
-            _ => Simd::None,
-        };
+        self.simd = self.simd.min(simd);
         self
     }
 
@@ -80,14 +111,13 @@ impl FusedKernel {
         self.simd
     }
 
-    /// Back-projection value of one RGB pixel, masked.
+    /// Back-projection value of one RGB pixel, masked. Branch-free: the hue is worked
+    /// out for every pixel and masked, as the wide kernels do.
     #[inline(always)]
     pub fn eval(&self, r: u8, g: u8, b: u8) -> u8 {
         let v = r.max(g).max(b);
         let diff = v - r.min(g).min(b);
-        if u16::from(diff) < self.dmin[v as usize] {
-            return 0;
-        }
+        let pass = u16::from(diff) >= self.dmin[v as usize];
         let h = hue(
             i32::from(r),
             i32::from(g),
@@ -95,7 +125,7 @@ impl FusedKernel {
             i32::from(v),
             i32::from(diff),
         );
-        self.lut[(h as usize) & 0xff]
+        self.lut[(h as usize) & 0xff] & 0u8.wrapping_sub(u8::from(pass))
     }
 
     /// `out[i]` = value of pixel `i` of `rgb` (3 bytes per pixel), for
@@ -104,12 +134,12 @@ impl FusedKernel {
     pub fn eval_row(&self, rgb: &[u8], out: &mut [u8]) {
         let n = out.len().min(rgb.len() / 3);
         let (rgb, out) = (&rgb[..3 * n], &mut out[..n]);
-        // SAFETY: `simd` names a feature set only after it was detected on this CPU.
         #[cfg(target_arch = "x86_64")]
-        let done = match self.simd {
-            Simd::Avx512 => unsafe { avx512::eval_row(self, rgb, out) },
-            Simd::Avx2 => unsafe { avx2::eval_row(self, rgb, out) },
-            Simd::None => 0,
+        let done = match (&self.wide, self.simd) {
+            // SAFETY: `simd` names a feature set only after it was detected on this CPU.
+            (Some(w), Simd::Avx2) => unsafe { simd::row_avx2(w, rgb, out) },
+            (Some(w), Simd::Sse41) => unsafe { simd::row_sse41(w, rgb, out) },
+            _ => 0,
         };
         #[cfg(not(target_arch = "x86_64"))]
         let done = 0;
@@ -155,202 +185,16 @@ fn prefetch(bytes: &[u8]) {
 fn simd_available() -> Simd {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            return Simd::Avx512;
-        }
         if std::arch::is_x86_feature_detected!("avx2") {
             return Simd::Avx2;
         }
-    }
-    Simd::None
-}
-
-#[cfg(target_arch = "x86_64")]
-mod avx2 {
-    use super::FusedKernel;
-    use crate::hsv::HDIV;
-    use std::arch::x86_64::*;
-
-    /// Evaluates pixels 8 at a time while 8 whole pixels remain; returns how many.
-    ///
-    /// # Safety
-    /// The CPU must support AVX2.
-    #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn eval_row(k: &FusedKernel, rgb: &[u8], out: &mut [u8]) -> usize {
-        let n = out.len().min(rgb.len() / 3);
-        // Byte picks from two overlapping 16-byte loads at pixel offsets 0 and 8/3:
-        // pixels 0..=4 from the first (bytes 0..15), 5..=7 from the second (bytes 8..23).
-        const Z: i8 = -1;
-        let pick = |c: i8| {
-            (
-                _mm_setr_epi8(
-                    c,
-                    c + 3,
-                    c + 6,
-                    c + 9,
-                    c + 12,
-                    Z,
-                    Z,
-                    Z,
-                    Z,
-                    Z,
-                    Z,
-                    Z,
-                    Z,
-                    Z,
-                    Z,
-                    Z,
-                ),
-                _mm_setr_epi8(Z, Z, Z, Z, Z, c + 7, c + 10, c + 13, Z, Z, Z, Z, Z, Z, Z, Z),
-            )
-        };
-        let (r_lo, r_hi) = pick(0);
-        let (g_lo, g_hi) = pick(1);
-        let (b_lo, b_hi) = pick(2);
-        let half = _mm256_set1_epi32(1 << 11);
-        let k180 = _mm256_set1_epi32(180);
-        let k255 = _mm256_set1_epi32(255);
-        let zero = _mm256_setzero_si256();
-        let mut i = 0;
-        while i + 8 <= n {
-            // SAFETY: pixels i..i+8 are inside `rgb` (3 * (i + 8) <= rgb.len()), so both
-            // 16-byte loads (bytes 3i..3i+16 and 3i+8..3i+24) are in bounds; the 8-byte
-            // store covers out[i..i+8]; gathers index 256-entry tables with values
-            // masked to 0..=255.
-            unsafe {
-                let p = rgb.as_ptr().add(3 * i);
-                let lo = _mm_loadu_si128(p.cast());
-                let hi = _mm_loadu_si128(p.add(8).cast());
-                let chan = |a: __m128i, b: __m128i| {
-                    _mm256_cvtepu8_epi32(_mm_or_si128(
-                        _mm_shuffle_epi8(lo, a),
-                        _mm_shuffle_epi8(hi, b),
-                    ))
-                };
-                let r = chan(r_lo, r_hi);
-                let g = chan(g_lo, g_hi);
-                let b = chan(b_lo, b_hi);
-                let v = _mm256_max_epi32(_mm256_max_epi32(r, g), b);
-                let mn = _mm256_min_epi32(_mm256_min_epi32(r, g), b);
-                let d = _mm256_sub_epi32(v, mn);
-                let dmin = _mm256_i32gather_epi32::<4>(k.dmin32.as_ptr(), v);
-                let fail = _mm256_cmpgt_epi32(dmin, d);
-                let h_r = _mm256_sub_epi32(g, b);
-                let h_g = _mm256_add_epi32(_mm256_sub_epi32(b, r), _mm256_add_epi32(d, d));
-                let h_b = _mm256_add_epi32(_mm256_sub_epi32(r, g), _mm256_slli_epi32::<2>(d));
-                let is_r = _mm256_cmpeq_epi32(v, r);
-                let is_g = _mm256_cmpeq_epi32(v, g);
-                let h = _mm256_blendv_epi8(h_b, h_g, is_g);
-                let h = _mm256_blendv_epi8(h, h_r, is_r);
-                let hdiv = _mm256_i32gather_epi32::<4>(HDIV.as_ptr(), d);
-                let h =
-                    _mm256_srai_epi32::<12>(_mm256_add_epi32(_mm256_mullo_epi32(h, hdiv), half));
-                let h = _mm256_add_epi32(h, _mm256_and_si256(_mm256_cmpgt_epi32(zero, h), k180));
-                let h = _mm256_and_si256(h, k255);
-                let val = _mm256_i32gather_epi32::<4>(k.lut32.as_ptr(), h);
-                let val = _mm256_andnot_si256(fail, val);
-                let w16 = _mm_packus_epi32(
-                    _mm256_castsi256_si128(val),
-                    _mm256_extracti128_si256::<1>(val),
-                );
-                let b8 = _mm_packus_epi16(w16, w16);
-                _mm_storel_epi64(out.as_mut_ptr().add(i).cast(), b8);
-            }
-            i += 8;
+        if std::arch::is_x86_feature_detected!("sse4.1")
+            && std::arch::is_x86_feature_detected!("ssse3")
+        {
+            return Simd::Sse41;
         }
-        i
     }
-}
-
-#[cfg(target_arch = "x86_64")]
-mod avx512 {
-    use super::FusedKernel;
-    use crate::hsv::HDIV;
-    use std::arch::x86_64::*;
-
-    /// [`super::avx2::eval_row`] 16 pixels at a time; returns how many were done.
-    ///
-    /// # Safety
-    /// The CPU must support AVX-512F.
-    #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn eval_row(k: &FusedKernel, rgb: &[u8], out: &mut [u8]) -> usize {
-        let n = out.len().min(rgb.len() / 3);
-        const Z: i8 = -1;
-        // Per 8 pixels (24 bytes) as in the AVX2 kernel: pixels 0..=4 from a load at byte
-        // 0, 5..=7 from a load at byte 8; bytes land in the low 8 of each pick.
-        let pick = |c: i8| {
-            (
-                _mm_setr_epi8(
-                    c,
-                    c + 3,
-                    c + 6,
-                    c + 9,
-                    c + 12,
-                    Z,
-                    Z,
-                    Z,
-                    Z,
-                    Z,
-                    Z,
-                    Z,
-                    Z,
-                    Z,
-                    Z,
-                    Z,
-                ),
-                _mm_setr_epi8(Z, Z, Z, Z, Z, c + 7, c + 10, c + 13, Z, Z, Z, Z, Z, Z, Z, Z),
-            )
-        };
-        let picks = [pick(0), pick(1), pick(2)];
-        let half = _mm512_set1_epi32(1 << 11);
-        let k180 = _mm512_set1_epi32(180);
-        let k255 = _mm512_set1_epi32(255);
-        let zero = _mm512_setzero_si512();
-        let mut i = 0;
-        while i + 16 <= n {
-            // SAFETY: pixels i..i+16 are inside `rgb`, so the four 16-byte loads (bytes
-            // 3i + {0, 8, 24, 32} .. +16, at most 3i + 48) are in bounds; the 16-byte
-            // store covers out[i..i+16]; gathers index 256-entry tables with values in
-            // 0..=255.
-            unsafe {
-                let p = rgb.as_ptr().add(3 * i);
-                let l0 = _mm_loadu_si128(p.cast());
-                let l1 = _mm_loadu_si128(p.add(8).cast());
-                let l2 = _mm_loadu_si128(p.add(24).cast());
-                let l3 = _mm_loadu_si128(p.add(32).cast());
-                let chan = |(a, b): (__m128i, __m128i)| {
-                    let first = _mm_or_si128(_mm_shuffle_epi8(l0, a), _mm_shuffle_epi8(l1, b));
-                    let second = _mm_or_si128(_mm_shuffle_epi8(l2, a), _mm_shuffle_epi8(l3, b));
-                    _mm512_cvtepu8_epi32(_mm_unpacklo_epi64(first, second))
-                };
-                let r = chan(picks[0]);
-                let g = chan(picks[1]);
-                let b = chan(picks[2]);
-                let v = _mm512_max_epi32(_mm512_max_epi32(r, g), b);
-                let mn = _mm512_min_epi32(_mm512_min_epi32(r, g), b);
-                let d = _mm512_sub_epi32(v, mn);
-                let dmin = _mm512_i32gather_epi32::<4>(v, k.dmin32.as_ptr());
-                let pass = _mm512_cmpge_epi32_mask(d, dmin);
-                let h_r = _mm512_sub_epi32(g, b);
-                let h_g = _mm512_add_epi32(_mm512_sub_epi32(b, r), _mm512_add_epi32(d, d));
-                let h_b = _mm512_add_epi32(_mm512_sub_epi32(r, g), _mm512_slli_epi32::<2>(d));
-                let is_r = _mm512_cmpeq_epi32_mask(v, r);
-                let is_g = _mm512_cmpeq_epi32_mask(v, g);
-                let h = _mm512_mask_blend_epi32(is_g, h_b, h_g);
-                let h = _mm512_mask_blend_epi32(is_r, h, h_r);
-                let hdiv = _mm512_i32gather_epi32::<4>(d, HDIV.as_ptr());
-                let h =
-                    _mm512_srai_epi32::<12>(_mm512_add_epi32(_mm512_mullo_epi32(h, hdiv), half));
-                let neg = _mm512_cmplt_epi32_mask(h, zero);
-                let h = _mm512_mask_add_epi32(h, neg, h, k180);
-                let h = _mm512_and_si512(h, k255);
-                let val = _mm512_mask_i32gather_epi32::<4>(zero, pass, h, k.lut32.as_ptr());
-                _mm_storeu_si128(out.as_mut_ptr().add(i).cast(), _mm512_cvtepi32_epi8(val));
-            }
-            i += 16;
-        }
-        i
-    }
+    Simd::Scalar
 }
 
 /// Reusable scratch for the lazy back-projection: a frame-sized value cache plus, per

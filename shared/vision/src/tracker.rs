@@ -148,6 +148,13 @@ impl Tracker {
         })
     }
 
+    /// The same tracker with its row kernel restricted to `simd` (see
+    /// [`FusedKernel::with_simd`]), for comparing the paths.
+    pub fn with_simd(mut self, simd: crate::fast::Simd) -> Self {
+        self.kernel = self.kernel.with_simd(simd);
+        self
+    }
+
     pub fn model(&self) -> &HueModel {
         &self.model
     }

@@ -46,17 +46,29 @@ fn fused_equals_backproject_and_mask_on_all_colours() {
     }
 }
 
+/// Every wide path the CPU has, for `model`.
+fn wide_kernels(model: &HueModel) -> Vec<FusedKernel> {
+    Simd::available()
+        .into_iter()
+        .filter(|&s| s != Simd::Scalar)
+        .map(|s| FusedKernel::new(model).with_simd(s))
+        .collect()
+}
+
 #[test]
 fn simd_rows_equal_scalar_on_all_colours() {
-    for (model, simd) in models()
+    for (model, k) in models()
         .into_iter()
-        .flat_map(|m| [(m.clone(), Simd::Avx2), (m, Simd::Avx512)])
+        .flat_map(|m| wide_kernels(&m).into_iter().map(move |k| (m.clone(), k)))
     {
-        let k = FusedKernel::new(&model).with_simd(simd);
-        let scalar = k.clone().with_simd(Simd::None);
-        // One row per (r, g): all 256 b values, then odd-length rows to exercise
-        // tails. Every r in release builds, every 5th in debug builds (opt-level 0
-        // makes the scalar reference slow).
+        assert_eq!(
+            FusedKernel::new(&model).simd(),
+            *Simd::available().last().unwrap()
+        );
+        let scalar = k.clone().with_simd(Simd::Scalar);
+        // One row per (r, g): all 256 b values, then rows of other lengths to exercise
+        // the overlapping last vector and the scalar tail. Every r in release builds,
+        // every 5th in debug builds.
         let mut rgb = vec![0u8; 256 * 3];
         let mut a = vec![0u8; 256];
         let mut b = vec![0u8; 256];
@@ -66,14 +78,44 @@ fn simd_rows_equal_scalar_on_all_colours() {
                 for (i, p) in rgb.chunks_exact_mut(3).enumerate() {
                     p.copy_from_slice(&[r, g, i as u8]);
                 }
-                let len = if g % 2 == 0 {
-                    256
-                } else {
-                    253 - (r as usize % 8)
+                let len = match g % 4 {
+                    0 => 256,
+                    1 => 253 - (r as usize % 8),
+                    2 => 15 + (r as usize % 20),
+                    _ => 33 + (r as usize % 31),
                 };
+                a[..len].fill(0xAA);
                 k.eval_row(&rgb[..3 * len], &mut a[..len]);
                 scalar.eval_row(&rgb[..3 * len], &mut b[..len]);
-                assert_eq!(a[..len], b[..len], "{:?} r {r} g {g}", k.simd());
+                assert_eq!(a[..len], b[..len], "{:?} r {r} g {g} len {len}", k.simd());
+            }
+        }
+    }
+}
+
+/// The wide kernels' mask (dmin as a line plus a two-bit correction) holds for every
+/// smin and V range, on every (V, diff) pair.
+#[test]
+fn simd_mask_equals_scalar_for_every_smin() {
+    let mut rgb = Vec::new();
+    for v in 0..=255u8 {
+        for diff in 0..=v {
+            rgb.extend_from_slice(&[v, v - diff, v - diff / 2]);
+        }
+    }
+    let n = rgb.len() / 3;
+    let (mut a, mut b) = (vec![0u8; n], vec![0u8; n]);
+    for smin in 0..=255u8 {
+        for (vmin, vmax) in [(0u8, 255u8), (32, 255), (1, 200), (77, 78), (0, 0)] {
+            let mask = MaskParams::new(smin, vmin, vmax).unwrap();
+            let model = HueModel::from_histogram(vec![200.0; 4], mask).unwrap();
+            let scalar = FusedKernel::new(&model).with_simd(Simd::Scalar);
+            scalar.eval_row(&rgb, &mut b);
+            let best = *Simd::available().last().unwrap();
+            assert_eq!(FusedKernel::new(&model).simd(), best, "smin {smin}");
+            for k in wide_kernels(&model) {
+                k.eval_row(&rgb, &mut a);
+                assert!(a == b, "smin {smin} v {vmin}..={vmax} {:?}", k.simd());
             }
         }
     }
