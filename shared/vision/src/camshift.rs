@@ -6,6 +6,7 @@
 
 use crate::error::VisionError;
 use crate::image::GrayView;
+use crate::simd::Simd;
 
 /// OpenCV's `cvRound`: round half to even.
 #[inline]
@@ -120,14 +121,22 @@ impl RawMoments {
 /// sum (x0+t)^2 v = x0^2 c0 + 2 x0 c1 + c2.
 const CHUNK: usize = 16;
 
-/// Sum v, sum x v and (if `second`) sum x^2 v over one row, x from 0. Exact.
+/// Sum v, sum x v and (if `second`, else 0) sum x^2 v over one row, x from 0. Exact.
+/// The leading whole vectors run on `simd`, the rest in [`scalar_row_sums`].
 #[inline]
-pub(crate) fn row_sums(row: &[u8], second: bool) -> (u64, u64, u64) {
+pub(crate) fn row_sums(row: &[u8], second: bool, simd: Simd) -> (u64, u64, u64) {
+    let ([w0, w1, w2], done) = crate::simd::row_sums(row, second, simd);
+    let (s0, s1, s2) = scalar_row_sums(&row[done..], done as u64, second);
+    (w0 + s0, w1 + s1, w2 + s2)
+}
+
+/// The same sums over `row` whose first pixel is column `base`.
+fn scalar_row_sums(row: &[u8], base: u64, second: bool) -> (u64, u64, u64) {
     let (mut s0, mut s1, mut s2) = (0u64, 0u64, 0u64);
     let chunks = row.chunks_exact(CHUNK);
     let tail = chunks.remainder();
     for (ci, c) in chunks.enumerate() {
-        let x0 = (ci * CHUNK) as u64;
+        let x0 = base + (ci * CHUNK) as u64;
         let (mut c0, mut c1, mut c2) = (0u32, 0u32, 0u32);
         for (t, &v) in c.iter().enumerate() {
             let v = u32::from(v);
@@ -144,15 +153,14 @@ pub(crate) fn row_sums(row: &[u8], second: bool) -> (u64, u64, u64) {
             s2 += x0 * x0 * c0 + 2 * x0 * c1 + c2;
         }
     }
-    let base = (row.len() - tail.len()) as u64;
+    let tail_base = base + (row.len() - tail.len()) as u64;
     for (t, &v) in tail.iter().enumerate() {
-        let (x, v) = (base + t as u64, u64::from(v));
+        let (x, v) = (tail_base + t as u64, u64::from(v));
         s0 += v;
         s1 += x * v;
-        s2 += x * x * v;
-    }
-    if !second {
-        s2 = 0;
+        if second {
+            s2 += x * x * v;
+        }
     }
     (s0, s1, s2)
 }
@@ -161,10 +169,11 @@ pub(crate) fn row_sums(row: &[u8], second: bool) -> (u64, u64, u64) {
 pub(crate) fn moments_of_rows<'r>(
     rows: impl Iterator<Item = &'r [u8]>,
     second_order: bool,
+    simd: Simd,
 ) -> RawMoments {
     let mut m = RawMoments::default();
     for (y, row) in rows.enumerate() {
-        let (s0, s1, s2) = row_sums(row, second_order);
+        let (s0, s1, s2) = row_sums(row, second_order, simd);
         m.add_row(y as u64, s0, s1, s2);
     }
     m
@@ -184,9 +193,36 @@ impl MomentSource for GrayView<'_> {
         (self.width() as i32, self.height() as i32)
     }
     fn moments(&mut self, r: Rect, second_order: bool) -> RawMoments {
+        GraySource::new(*self, Simd::best()).moments(r, second_order)
+    }
+}
+
+/// A probability image read with row sums on a chosen SIMD path (a [`GrayView`] uses
+/// the CPU's widest).
+#[derive(Debug, Clone, Copy)]
+pub struct GraySource<'a> {
+    view: GrayView<'a>,
+    simd: Simd,
+}
+
+impl<'a> GraySource<'a> {
+    /// `simd` is clamped to what this CPU runs.
+    pub fn new(view: GrayView<'a>, simd: Simd) -> Self {
+        Self {
+            view,
+            simd: simd.min(Simd::best()),
+        }
+    }
+}
+
+impl MomentSource for GraySource<'_> {
+    fn size(&self) -> (i32, i32) {
+        (self.view.width() as i32, self.view.height() as i32)
+    }
+    fn moments(&mut self, r: Rect, second_order: bool) -> RawMoments {
         let (x0, x1) = (r.x as usize, (r.x + r.width) as usize);
-        let rows = (r.y as usize..(r.y + r.height) as usize).map(|y| &self.row(y)[x0..x1]);
-        moments_of_rows(rows, second_order)
+        let rows = (r.y as usize..(r.y + r.height) as usize).map(|y| &self.view.row(y)[x0..x1]);
+        moments_of_rows(rows, second_order, self.simd)
     }
 }
 

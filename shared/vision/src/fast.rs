@@ -8,19 +8,19 @@
 //! result equals `calcBackProject(...) & inRange(...)` bit for bit (tested over all 2^24
 //! colours).
 //!
-//! Rows run through the widest kernel the CPU has (detected at run time): AVX2 32 pixels
-//! at a time, SSE4.1 16 at a time (both the same code, [`simd`]), else the scalar code,
-//! which is also the tail of rows shorter than 16 pixels. A CPU with AVX-512 runs the
-//! AVX2 kernel: no 512-bit variant is built because no machine here can run it to test
-//! it. Tests check every path against the scalar one on all colours.
+//! Rows run through the widest kernel the CPU has (see [`Simd`]): AVX2 32 pixels at a
+//! time, SSE4.1 16 at a time (both the same code, in `crate::simd`), else the scalar
+//! code, which is also the tail of rows shorter than 16 pixels. Tests check every path
+//! against the scalar one on all colours.
 
 use crate::camshift::{MomentSource, RawMoments, Rect, moments_of_rows};
 use crate::hsv::{hue, saturation};
 use crate::image::{GrayImage, RgbView};
 use crate::model::HueModel;
 
+pub use crate::simd::Simd;
 #[cfg(target_arch = "x86_64")]
-mod simd;
+use crate::simd::backproject as simd;
 
 /// A [`HueModel`] compiled into the fused per-pixel decision.
 #[derive(Debug, Clone)]
@@ -32,36 +32,6 @@ pub struct FusedKernel {
     #[cfg(target_arch = "x86_64")]
     wide: Option<simd::WideTables>,
     simd: Simd,
-}
-
-/// Which row kernel runs, chosen once from the CPU's features.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
-pub enum Simd {
-    Scalar,
-    /// SSE4.1 with SSSE3, 16 pixels per step.
-    Sse41,
-    /// 32 pixels per step.
-    Avx2,
-}
-
-impl Simd {
-    /// Every path this CPU can run, narrowest first.
-    pub fn available() -> Vec<Simd> {
-        let best = simd_available();
-        [Simd::Scalar, Simd::Sse41, Simd::Avx2]
-            .into_iter()
-            .filter(|&s| s <= best)
-            .collect()
-    }
-
-    /// The path's name as the bench and `grasp track --simd` spell it.
-    pub fn name(self) -> &'static str {
-        match self {
-            Simd::Scalar => "scalar",
-            Simd::Sse41 => "sse4.1",
-            Simd::Avx2 => "avx2",
-        }
-    }
 }
 
 impl FusedKernel {
@@ -84,7 +54,7 @@ impl FusedKernel {
         let wide = simd::WideTables::new(&dmin, &lut);
         #[cfg(target_arch = "x86_64")]
         let simd = if wide.is_some() {
-            simd_available()
+            Simd::best()
         } else {
             Simd::Scalar
         };
@@ -180,21 +150,6 @@ fn prefetch(bytes: &[u8]) {
     }
     #[cfg(not(target_arch = "x86_64"))]
     let _ = bytes;
-}
-
-fn simd_available() -> Simd {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx2") {
-            return Simd::Avx2;
-        }
-        if std::arch::is_x86_feature_detected!("sse4.1")
-            && std::arch::is_x86_feature_detected!("ssse3")
-        {
-            return Simd::Sse41;
-        }
-    }
-    Simd::Scalar
 }
 
 /// Reusable scratch for the lazy back-projection: a frame-sized value cache plus, per
@@ -305,7 +260,7 @@ impl MomentSource for LazyBackProjection<'_, '_> {
         let cache = &self.scratch.cache;
         let rows =
             (r.y as usize..(r.y + r.height) as usize).map(|y| &cache[y * w + x0..y * w + x1]);
-        moments_of_rows(rows, second_order)
+        moments_of_rows(rows, second_order, self.kernel.simd())
     }
 }
 

@@ -27,11 +27,12 @@ mod image;
 pub mod marker;
 mod model;
 mod opencv;
+mod simd;
 mod tracker;
 
 pub use camshift::{
-    CamShift, MeanShift, MomentSource, Point2, Point2f, RawMoments, Rect, RotatedRect, Size2f,
-    TermCriteria, cam_shift, mean_shift,
+    CamShift, GraySource, MeanShift, MomentSource, Point2, Point2f, RawMoments, Rect, RotatedRect,
+    Size2f, TermCriteria, cam_shift, mean_shift,
 };
 pub use error::VisionError;
 pub use fast::{FastBackProjection, FusedKernel, Simd};

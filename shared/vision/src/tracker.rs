@@ -2,7 +2,7 @@
 //! acquisition while searching, and loss checks so a lost target is never reported as
 //! an ellipse.
 
-use crate::camshift::{CamShift, Point2, Rect, RotatedRect, TermCriteria, cam_shift};
+use crate::camshift::{CamShift, GraySource, Point2, Rect, RotatedRect, TermCriteria, cam_shift};
 use crate::error::VisionError;
 use crate::fast::{FastBackProjection, FusedKernel};
 use crate::image::{GrayImage, RgbView};
@@ -229,7 +229,8 @@ impl Tracker {
         let mut window = start;
         let mut last = None;
         for _ in 0..self.config.acquire_iterations {
-            let Ok(cs) = cam_shift(&mut self.full.view(), window, self.config.criteria) else {
+            let mut src = GraySource::new(self.full.view(), self.kernel.simd());
+            let Ok(cs) = cam_shift(&mut src, window, self.config.criteria) else {
                 break;
             };
             let settled = cs.window == window;

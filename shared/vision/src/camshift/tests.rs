@@ -215,3 +215,45 @@ fn mean_shift_recentres_an_outside_window() {
     .unwrap();
     assert_eq!(r.window, Rect::new(50, 40, 1, 1));
 }
+
+/// The wide row sums equal the scalar ones on every path, first and second order, for
+/// rows of every length up to 300 and for the widest image rows at full probability.
+#[test]
+fn row_sums_equal_on_every_path() {
+    let mut s = 12345u32;
+    let mut rows: Vec<Vec<u8>> = (0..300)
+        .map(|len| {
+            (0..len)
+                .map(|_| {
+                    s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                    (s >> 24) as u8
+                })
+                .collect()
+        })
+        .collect();
+    rows.push(vec![255; crate::MAX_DIMENSION]);
+    rows.push(vec![255; 2048 + 37]);
+    for row in &rows {
+        // Independent of the chunked code: straight u64 sums.
+        let mut want = (0u64, 0u64, 0u64);
+        for (x, &v) in row.iter().enumerate() {
+            let (x, v) = (x as u64, u64::from(v));
+            want = (want.0 + v, want.1 + x * v, want.2 + x * x * v);
+        }
+        for simd in Simd::available() {
+            assert_eq!(
+                row_sums(row, true, simd),
+                want,
+                "{simd:?} len {}",
+                row.len()
+            );
+            let first = (want.0, want.1, 0);
+            assert_eq!(
+                row_sums(row, false, simd),
+                first,
+                "{simd:?} len {}",
+                row.len()
+            );
+        }
+    }
+}
