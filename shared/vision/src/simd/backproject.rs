@@ -191,6 +191,16 @@ fn pixels<V: Lanes>(t: &WideTables, loads: [V; 3]) -> V {
     // dmin[v] = line + correction, then the mask.
     let m = V::splat16(t.m);
     let line = v.lo8(zero).mulhi_u16(m).packus16(v.hi8(zero).mulhi_u16(m));
+    let in_v = v
+        .max_u8(V::splat8(t.vlo))
+        .eq8(v)
+        .and(v.min_u8(V::splat8(t.vhi)).eq8(v));
+    // The line never exceeds dmin: below it (a grey or dark background) the pixel
+    // fails whatever its correction, and a vector of such pixels is done.
+    let maybe = in_v.and(d.max_u8(line).eq8(d));
+    if maybe.is_zero() {
+        return zero;
+    }
     let byte = lookup(v.shr2_16().and(V::splat8(0x3f)), &t.corr);
     let quarter = v.and(V::splat8(3));
     let bit_lo = V::bcast([1, 4, 16, 64, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]).shuffle(quarter);
@@ -198,10 +208,6 @@ fn pixels<V: Lanes>(t: &WideTables, loads: [V; 3]) -> V {
     let c0 = byte.and(bit_lo).eq8(bit_lo);
     let c1 = byte.and(bit_hi).eq8(bit_hi);
     let dmin = line.sub8(c0).sub8(c1).sub8(c1);
-    let in_v = v
-        .max_u8(V::splat8(t.vlo))
-        .eq8(v)
-        .and(v.min_u8(V::splat8(t.vhi)).eq8(v));
     let pass = in_v.and(d.max_u8(dmin).eq8(d));
     if pass.is_zero() {
         return zero;
