@@ -14,7 +14,8 @@ full-frame acquisition (one fused pass + CamShift until the window settles). Rat
 tracking = cv2 full pipeline / ours fast path; acquisition = cv2 front end (the three
 passes plus &=) / ours acquisition, both over the sequence (each frame new, so read
 from memory) and cache-hot (each frame 8 times in a row, median of single calls).
-cv2 times include Python's per-call overhead (a few microseconds per frame).
+cv2 times include Python's per-call overhead (a few microseconds per frame). "frame
+read" is the memory floor measured in the same process: one plain read of each frame.
 """
 
 import argparse
@@ -115,7 +116,7 @@ def main():
     seqs = [s for s in cc.make_sequences() if s.name in SEQUENCES]
     head = (f"{'sequence':<15}{'frames':>7}{'cv2 full':>16}{'ours track':>16}{'ratio':>7}"
             f"{'cv2 3-pass':>16}{'ours acquire':>16}{'ratio':>7}{'ours fused bp':>16}{'px/frame':>10}"
-            f"{'hot: cv2 3-pass':>16}{'ours acq':>9}{'ratio':>7}")
+            f"{'hot: cv2 3-pass':>16}{'ours acq':>9}{'ratio':>7}{'frame read':>11}")
     summaries = []
     with tempfile.TemporaryDirectory() as tmp:
         dirs, cv = {}, {}
@@ -142,7 +143,8 @@ def main():
                       f"{front_med:>9.1f} [{front_min:>4.0f}]{acq['median']:>9.1f} [{acq['min']:>4.0f}]"
                       f"{front_med / acq['median']:>6.2f}x"
                       f"{bp['median']:>9.1f} [{bp['min']:>4.0f}]{ours['evaluated_pixels_per_frame']:>10.0f}"
-                      f"{front_hot:>16.1f}{hot:>9.1f}{front_hot / hot:>6.2f}x")
+                      f"{front_hot:>16.1f}{hot:>9.1f}{front_hot / hot:>6.2f}x"
+                      f"{ours['frame_read_us']['median']:>11.1f}")
                 if ours["simd"] != simd:
                     sys.exit(f"asked for --simd {simd}, grasp ran {ours['simd']}")
                 if seq.name == WORST:

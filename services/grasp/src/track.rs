@@ -340,6 +340,19 @@ pub fn run(args: &TrackArgs) -> Result<()> {
     Ok(())
 }
 
+/// XOR of the frame's bytes as u64 words: a plain read the compiler vectorises, no
+/// arithmetic to wait on.
+fn byte_sum(bytes: &[u8]) -> u64 {
+    let words = bytes.chunks_exact(8);
+    let tail = words
+        .remainder()
+        .iter()
+        .fold(0u64, |a, &b| a ^ u64::from(b));
+    words.fold(tail, |a, w| {
+        a ^ u64::from_le_bytes([w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7]])
+    })
+}
+
 /// Median and minimum of per-pass times divided by frames, in microseconds.
 fn per_frame_us(mut passes: Vec<f64>, frames: usize) -> (f64, f64) {
     passes.sort_by(f64::total_cmp);
@@ -417,6 +430,18 @@ fn bench(args: &TrackArgs, s: &Setup, simd: Simd, first: Frame, rest: &[PathBuf]
         }
         backproject.push(t.elapsed().as_secs_f64());
     }
+    // The memory floor: one read of each frame (a byte sum the compiler vectorises), the
+    // least a full-frame pass can cost.
+    let mut read = Vec::with_capacity(reps);
+    let mut checksum = 0u64;
+    for _ in 0..reps {
+        let t = Instant::now();
+        for f in &frames {
+            checksum = checksum.wrapping_add(byte_sum(&f.rgb));
+        }
+        read.push(t.elapsed().as_secs_f64());
+    }
+    std::hint::black_box(checksum);
     // Cache-hot figures: each frame HOT_REPEATS times in a row, median of single calls
     // (the frame just written by the camera is usually still in cache).
     const HOT_REPEATS: usize = 8;
@@ -454,6 +479,7 @@ fn bench(args: &TrackArgs, s: &Setup, simd: Simd, first: Frame, rest: &[PathBuf]
     let (ref_med, ref_min) = per_frame_us(reference, n);
     let (acq_med, acq_min) = per_frame_us(acquire, n);
     let (bp_med, bp_min) = per_frame_us(backproject, n);
+    let (read_med, read_min) = per_frame_us(read, n);
     let (tr_med, tr_min) = per_frame_us(tracker_pass, n);
     let (acq_hot_med, acq_hot_min) = per_frame_us(acquire_hot, 1);
     let (bp_hot_med, bp_hot_min) = per_frame_us(backproject_hot, 1);
@@ -466,6 +492,7 @@ fn bench(args: &TrackArgs, s: &Setup, simd: Simd, first: Frame, rest: &[PathBuf]
         "track_reference_us": {"median": ref_med, "min": ref_min},
         "acquire_us": {"median": acq_med, "min": acq_min},
         "backproject_fused_us": {"median": bp_med, "min": bp_min},
+        "frame_read_us": {"median": read_med, "min": read_min},
         "acquire_hot_us": {"median": acq_hot_med, "min": acq_hot_min},
         "backproject_fused_hot_us": {"median": bp_hot_med, "min": bp_hot_min},
         "tracker_state_machine_us": {"median": tr_med, "min": tr_min},
