@@ -14,6 +14,7 @@
 //! number and capture time) and a [`StageTimes`] record of when each stage published,
 //! so latency can be traced from capture to arm command.
 
+pub mod bridge;
 pub mod summary;
 pub mod topics;
 

@@ -9,6 +9,7 @@
 //! boundary. What it is not: no bus, no clock, no file reads (a tracker model's
 //! reference image is read by the caller's loader), no logging.
 
+pub mod bridge;
 pub mod calib_rig;
 pub mod gaze_search;
 pub mod head_source;
