@@ -178,9 +178,16 @@ fn a_peer_built_with_another_message_layout_is_refused_with_the_topic_and_both_v
     );
 }
 
-#[test]
-fn the_closed_loop_converges_with_the_trackers_on_the_other_host() {
-    let (a, b) = (Domain::new("ga"), Domain::new("gb"));
+/// The closed loop with the trackers on host B; `during` runs once host A's servo is in
+/// grasp preparation. Returns the summary and both hosts' output.
+fn two_host_grasp(
+    tag: &str,
+    during: impl FnOnce(&Run, &Run),
+) -> (serde_json::Value, String, String) {
+    let (a, b) = (
+        Domain::new(&format!("{tag}a")),
+        Domain::new(&format!("{tag}b")),
+    );
     let (port, ns) = (free_port(), format!("sg{}", a.prefix.trim_end_matches('_')));
     let tracks =
         "\"track/left/object\", \"track/right/object\", \"track/left/hand\", \"track/right/hand\"";
@@ -230,6 +237,12 @@ fn the_closed_loop_converges_with_the_trackers_on_the_other_host() {
         "--summary",
         summary.to_str().unwrap(),
     ]);
+    host_a.wait_line(
+        "servo phase phase=GraspPreparation",
+        0,
+        Duration::from_secs(90),
+    );
+    during(&host_a, &host_b);
     let status = host_a.finish(Duration::from_secs(150));
     host_b.signal(libc::SIGINT);
     let _ = host_b.finish(Duration::from_secs(20));
@@ -244,9 +257,73 @@ fn the_closed_loop_converges_with_the_trackers_on_the_other_host() {
     assert!(s["final_position_error_m"].as_f64().unwrap() <= 0.01, "{s}");
     assert!(out_a.contains("peer clock known") && out_b.contains("peer clock known"));
     eprintln!(
-        "two hosts: {:.1} mm / {:.2} deg in {:.1} s",
+        "two hosts ({tag}): {:.1} mm / {:.2} deg in {:.1} s",
         s["final_position_error_m"].as_f64().unwrap() * 1e3,
         s["final_angle_error_deg"].as_f64().unwrap(),
         s["elapsed_s"].as_f64().unwrap()
+    );
+    (s, out_a, out_b)
+}
+
+#[test]
+fn the_closed_loop_converges_with_the_trackers_on_the_other_host() {
+    two_host_grasp("g", |_, _| {});
+}
+
+/// Fault fixture: host B's bridge killed with SIGKILL in the middle of grasp
+/// preparation. B's supervisor restarts it; meanwhile no ellipse reaches host A, so the
+/// servo's watchdog holds the arm; the restarted bridge learns the clock again (what
+/// arrives before is dropped and counted, not delivered) and the grasp still succeeds.
+#[test]
+fn a_killed_bridge_is_restarted_the_arm_held_meanwhile_and_the_grasp_still_succeeds() {
+    let (_, out_a, out_b) = two_host_grasp("k", |host_a, host_b| {
+        let held = host_a.output().matches("holding the arm").count();
+        kill9(host_b.started_pid("bridge", 0));
+        host_b.started_pid("bridge", 1);
+        host_a.wait_line("holding the arm", held, Duration::from_secs(10));
+        host_b.wait_line("peer clock known", 1, Duration::from_secs(20));
+    });
+    assert!(out_a.contains("poses fresh again"), "{out_a}");
+    assert!(out_b.matches("started bridge pid ").count() >= 2, "{out_b}");
+}
+
+/// Fault fixture: the link stalls for 2 s (host B's bridge stopped with SIGSTOP, as a
+/// cable pulled and plugged back would leave it). Host A's servo holds the arm; when the
+/// bridge goes on, what queued meanwhile is older than `max_age_ms` and is dropped and
+/// counted, never delivered late; the grasp resumes and succeeds.
+#[test]
+fn a_stalled_link_holds_the_arm_and_what_queued_is_dropped_as_stale_not_delivered() {
+    let (_, out_a, out_b) = two_host_grasp("s", |host_a, host_b| {
+        let held = host_a.output().matches("holding the arm").count();
+        let pid = host_b.started_pid("bridge", 0);
+        // SAFETY: kill(2) on a child of host B's supervisor.
+        unsafe { libc::kill(pid, libc::SIGSTOP) };
+        host_a.wait_line("holding the arm", held, Duration::from_secs(10));
+        std::thread::sleep(Duration::from_secs(2));
+        // SAFETY: as above.
+        unsafe { libc::kill(pid, libc::SIGCONT) };
+    });
+    assert!(out_a.contains("poses fresh again"), "{out_a}");
+    let stale = |out: &str| -> u64 {
+        out.lines()
+            .filter(|l| l.contains("bridge stopped"))
+            .filter_map(|l| {
+                l.split("stale_dropped=")
+                    .nth(1)?
+                    .split_whitespace()
+                    .next()?
+                    .parse::<u64>()
+                    .ok()
+            })
+            .sum()
+    };
+    assert!(
+        stale(&out_a) + stale(&out_b) > 0,
+        "nothing dropped as stale:\n{out_a}\n{out_b}"
+    );
+    eprintln!(
+        "stale dropped: host A {}, host B {}",
+        stale(&out_a),
+        stale(&out_b)
     );
 }
