@@ -10,6 +10,14 @@
 //! next frame at `--rate-hz`, so no queue builds up and each figure is one transfer.
 //! The payload is not touched by either side: what is measured is the cost of moving
 //! it, not of producing or consuming it.
+//!
+//! Two more rows cross a network stack: a plain TCP copy on loopback (`tcp.rs`), and
+//! the bridged path between two iceoryx2 domains (`bridged.rs`: iceoryx2 → `sg-bridge`
+//! → Zenoh over TCP → `sg-bridge` → iceoryx2, and the acknowledgement back the same
+//! way), which is what a tracker on another host pays.
+
+mod bridged;
+mod tcp;
 
 use anyhow::{Context, Result, bail};
 use bus::{Bus, BusOptions, EventLoop, Flow, Wake};
@@ -36,6 +44,9 @@ pub struct TransportArgs {
     /// Send rate; the wake-up cost of an idle core depends on it, so it is reported.
     #[arg(long, default_value_t = 1000.0)]
     rate_hz: f64,
+    /// Transports measured, in this order.
+    #[arg(long, value_enum, value_delimiter = ',', default_values_t = vec![Transport::Iceoryx2, Transport::UnixSocket, Transport::Tcp, Transport::ZenohBridge])]
+    transports: Vec<Transport>,
     /// Write the results as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -54,11 +65,15 @@ pub struct TransportArgs {
     cpu_dma_latency: Option<u32>,
 }
 
-/// The two transports measured.
+/// The transports measured.
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
 enum Transport {
     Iceoryx2,
     UnixSocket,
+    /// A plain copy over TCP on loopback (TCP_NODELAY).
+    Tcp,
+    /// iceoryx2 in one domain → sg-bridge → Zenoh → sg-bridge → iceoryx2 in another.
+    ZenohBridge,
 }
 
 impl Transport {
@@ -66,6 +81,8 @@ impl Transport {
         match self {
             Transport::Iceoryx2 => "iceoryx2",
             Transport::UnixSocket => "unix-socket",
+            Transport::Tcp => "tcp",
+            Transport::ZenohBridge => "zenoh-bridge",
         }
     }
 }
@@ -87,6 +104,9 @@ pub struct PeerArgs {
     size: usize,
     #[arg(long)]
     socket: Option<PathBuf>,
+    /// The sender's address (tcp).
+    #[arg(long)]
+    addr: Option<String>,
     #[arg(long, value_enum, default_value_t = PeerWait::Waitset)]
     wait: PeerWait,
     #[command(flatten)]
@@ -102,6 +122,10 @@ struct Row {
     p99_us: f64,
     max_us: f64,
     mean_us: f64,
+    /// Payload bytes per second sender → receiver while measuring.
+    out_bytes_per_s: f64,
+    /// Acknowledgement bytes per second back (16 B each: sequence and stamp).
+    back_bytes_per_s: f64,
 }
 
 #[derive(Debug, Serialize)]
@@ -126,6 +150,12 @@ pub fn transport(a: &TransportArgs) -> Result<()> {
     if a.count == 0 {
         bail!("--count must be > 0");
     }
+    if a.transports.is_empty() {
+        bail!("--transports: give one or more");
+    }
+    if a.transports.contains(&Transport::ZenohBridge) {
+        bridged::bridge_binary()?;
+    }
     if let Some(c) = &a.cores {
         let allowed = supervisor::allowed_cores();
         if c.len() != 2 || c.iter().any(|x| !allowed.contains(x)) {
@@ -139,12 +169,15 @@ pub fn transport(a: &TransportArgs) -> Result<()> {
     };
     let mut rows = Vec::new();
     for &size in &a.sizes {
-        for t in [Transport::Iceoryx2, Transport::UnixSocket] {
-            let h = match t {
+        for &t in &a.transports {
+            let (h, secs) = match t {
                 Transport::Iceoryx2 => run_iceoryx(a, size)?,
                 Transport::UnixSocket => run_socket(a, size)?,
+                Transport::Tcp => tcp::run(a, size)?,
+                Transport::ZenohBridge => bridged::run(a, size)?,
             };
             let us = |q: f64| h.value_at_quantile(q) as f64 / 1000.0;
+            let per_s = h.len() as f64 / secs.max(1e-9);
             let row = Row {
                 transport: t.name(),
                 size_bytes: size,
@@ -153,6 +186,8 @@ pub fn transport(a: &TransportArgs) -> Result<()> {
                 p99_us: us(0.99),
                 max_us: h.max() as f64 / 1000.0,
                 mean_us: h.mean() / 1000.0,
+                out_bytes_per_s: per_s * size as f64,
+                back_bytes_per_s: per_s * 16.0,
             };
             eprintln!(
                 "[bench] {:<12} {size:>9} B  p50 {:>9.1} us  p99 {:>9.1} us",
@@ -190,33 +225,30 @@ fn print_table(a: &TransportArgs, rows: &[Row]) {
             .map_or(String::new(), |us| format!(", cpu_dma_latency {us} µs"))
     );
     println!(
-        "{:>10} | {:>10} {:>10} {:>10} | {:>10} {:>10} {:>10} | {:>7} {:>7}",
-        "size B",
-        "ice p50",
-        "ice p99",
-        "ice max",
-        "uds p50",
-        "uds p99",
-        "uds max",
-        "x p50",
-        "x p99"
+        "{:>10} {:>13} | {:>10} {:>10} {:>10} | {:>8} {:>8} | {:>12} {:>10}",
+        "size B", "transport", "p50", "p99", "max", "x p50", "x p99", "out B/s", "back B/s"
     );
-    for pair in rows.chunks(2) {
-        if let [i, u] = pair {
-            println!(
-                "{:>10} | {:>8.1}us {:>8.1}us {:>8.1}us | {:>8.1}us {:>8.1}us {:>8.1}us | {:>6.1}x {:>6.1}x",
-                i.size_bytes,
-                i.p50_us,
-                i.p99_us,
-                i.max_us,
-                u.p50_us,
-                u.p99_us,
-                u.max_us,
-                u.p50_us / i.p50_us,
-                u.p99_us / i.p99_us
-            );
-        }
+    for r in rows {
+        let ice = rows
+            .iter()
+            .find(|i| i.transport == "iceoryx2" && i.size_bytes == r.size_bytes);
+        let (x50, x99) = ice.map_or((f64::NAN, f64::NAN), |i| {
+            (r.p50_us / i.p50_us, r.p99_us / i.p99_us)
+        });
+        println!(
+            "{:>10} {:>13} | {:>8.1}us {:>8.1}us {:>8.1}us | {:>7.1}x {:>7.1}x | {:>12.3e} {:>10.3e}",
+            r.size_bytes,
+            r.transport,
+            r.p50_us,
+            r.p99_us,
+            r.max_us,
+            x50,
+            x99,
+            r.out_bytes_per_s,
+            r.back_bytes_per_s
+        );
     }
+    println!("x = this transport's figure / iceoryx2's at the same size");
     if let (Some(small), Some(frame)) = (
         rows.iter()
             .find(|r| r.transport == "iceoryx2" && r.size_bytes == 8),
@@ -285,7 +317,7 @@ impl Pacer {
     }
 }
 
-fn run_iceoryx(a: &TransportArgs, size: usize) -> Result<Histogram<u64>> {
+fn run_iceoryx(a: &TransportArgs, size: usize) -> Result<(Histogram<u64>, f64)> {
     let prefix = format!("sgbench_{}_", std::process::id());
     let opts = BusOptions {
         config_file: None,
@@ -314,23 +346,10 @@ fn run_iceoryx(a: &TransportArgs, size: usize) -> Result<Histogram<u64>> {
                 },
             ],
         )?;
-        let result = (|| -> Result<Histogram<u64>> {
+        let result = (|| -> Result<(Histogram<u64>, f64)> {
             wait_ack(&acks, u64::MAX).context("peer did not report ready")?;
             paced_round_trips(a, |seq| {
-                let mut loan = frames.loan(size)?;
-                let h = loan.header_mut();
-                *h = FrameHeader {
-                    seq,
-                    width: size as u32,
-                    height: 1,
-                    stride: size as u32,
-                    pixel_format: PixelFormat::Raw.code(),
-                    ..FrameHeader::default()
-                };
-                let t0 = bus::monotonic_ns();
-                h.publish_ns = t0;
-                h.capture_ns = t0;
-                loan.send()?;
+                let t0 = send_bench_frame(&frames, seq, size)?;
                 Ok((t0, wait_ack(&acks, seq)?))
             })
         })();
@@ -340,6 +359,25 @@ fn run_iceoryx(a: &TransportArgs, size: usize) -> Result<Histogram<u64>> {
     };
     supervisor::clean_domain(&cfg, false)?;
     Ok(hist)
+}
+
+/// Sends bench frame `seq` of `size` untouched payload bytes; returns its send stamp.
+fn send_bench_frame(frames: &bus::FramePublisher, seq: u64, size: usize) -> Result<u64> {
+    let mut loan = frames.loan(size)?;
+    let h = loan.header_mut();
+    *h = FrameHeader {
+        seq,
+        width: size as u32,
+        height: 1,
+        stride: size as u32,
+        pixel_format: PixelFormat::Raw.code(),
+        ..FrameHeader::default()
+    };
+    let t0 = bus::monotonic_ns();
+    h.publish_ns = t0;
+    h.capture_ns = t0;
+    loan.send()?;
+    Ok(t0)
 }
 
 /// Blocks on the ack topic's event until the ack for `seq` arrives; returns the
@@ -361,7 +399,7 @@ fn wait_ack(acks: &bus::Subscriber<Stamp>, seq: u64) -> Result<u64> {
     }
 }
 
-fn run_socket(a: &TransportArgs, size: usize) -> Result<Histogram<u64>> {
+fn run_socket(a: &TransportArgs, size: usize) -> Result<(Histogram<u64>, f64)> {
     let dir = tempfile::Builder::new()
         .prefix("sgbench-")
         .tempdir()
@@ -380,22 +418,9 @@ fn run_socket(a: &TransportArgs, size: usize) -> Result<Histogram<u64>> {
             path.display().to_string(),
         ],
     )?;
-    let result = (|| -> Result<Histogram<u64>> {
+    let result = (|| -> Result<(Histogram<u64>, f64)> {
         let (mut s, _) = listener.accept()?;
-        let mut msg = vec![0u8; 16 + size];
-        let mut ack = [0u8; 16];
-        paced_round_trips(a, |seq| {
-            msg[..8].copy_from_slice(&seq.to_le_bytes());
-            let t0 = bus::monotonic_ns();
-            msg[8..16].copy_from_slice(&t0.to_le_bytes());
-            s.write_all(&msg)?;
-            s.read_exact(&mut ack)?;
-            let (aseq, t1) = split16(&ack);
-            if aseq != seq {
-                bail!("socket peer acknowledged {aseq}, expected {seq}");
-            }
-            Ok((t0, t1))
-        })
+        stream_round_trips(a, size, &mut s)
     })();
     let _ = child.kill();
     let _ = child.wait();
@@ -403,22 +428,65 @@ fn run_socket(a: &TransportArgs, size: usize) -> Result<Histogram<u64>> {
     result
 }
 
+/// Round trips over a byte stream (Unix socket or TCP): sequence and stamp, then the
+/// payload; the peer answers sequence and its stamp.
+fn stream_round_trips(
+    a: &TransportArgs,
+    size: usize,
+    s: &mut (impl Read + Write),
+) -> Result<(Histogram<u64>, f64)> {
+    let mut msg = vec![0u8; 16 + size];
+    let mut ack = [0u8; 16];
+    paced_round_trips(a, |seq| {
+        msg[..8].copy_from_slice(&seq.to_le_bytes());
+        let t0 = bus::monotonic_ns();
+        msg[8..16].copy_from_slice(&t0.to_le_bytes());
+        s.write_all(&msg)?;
+        s.read_exact(&mut ack)?;
+        let (aseq, t1) = split16(&ack);
+        if aseq != seq {
+            bail!("stream peer acknowledged {aseq}, expected {seq}");
+        }
+        Ok((t0, t1))
+    })
+}
+
 /// The warm-up and the measured round trips at `--rate-hz`: `trip(seq)` sends message
-/// `seq` and returns when it left and when the peer had it.
+/// `seq` and returns when it left and when the peer had it. Also returns the seconds the
+/// measured part took.
 fn paced_round_trips(
     a: &TransportArgs,
     mut trip: impl FnMut(u64) -> Result<(u64, u64)>,
-) -> Result<Histogram<u64>> {
+) -> Result<(Histogram<u64>, f64)> {
     let mut hist = new_hist()?;
     let mut pace = Pacer::new(a.rate_hz);
+    let mut start = Instant::now();
     for seq in 0..a.warmup + a.count {
+        if seq == a.warmup {
+            start = Instant::now();
+        }
         let (t0, t1) = trip(seq)?;
         if seq >= a.warmup {
             hist.record(t1.saturating_sub(t0).max(1))?;
         }
         pace.wait();
     }
-    Ok(hist)
+    Ok((hist, start.elapsed().as_secs_f64()))
+}
+
+/// The stream peer: reads each message whole, answers its sequence and the stamp.
+fn answer_stream(mut s: impl Read + Write, size: usize) -> Result<()> {
+    let mut buf = vec![0u8; 16 + size];
+    loop {
+        if s.read_exact(&mut buf).is_err() {
+            return Ok(());
+        }
+        let t1 = bus::monotonic_ns();
+        let mut ack = [0u8; 16];
+        ack[..8].copy_from_slice(&buf[..8]);
+        ack[8..].copy_from_slice(&t1.to_le_bytes());
+        s.write_all(&ack)?;
+    }
 }
 
 fn split16(b: &[u8]) -> (u64, u64) {
@@ -475,18 +543,15 @@ pub fn peer(a: &PeerArgs) -> Result<()> {
                 .socket
                 .as_ref()
                 .context("--socket is required for unix-socket")?;
-            let mut s = UnixStream::connect(path)?;
-            let mut buf = vec![0u8; 16 + a.size];
-            loop {
-                if s.read_exact(&mut buf).is_err() {
-                    return Ok(());
-                }
-                let t1 = bus::monotonic_ns();
-                let mut ack = [0u8; 16];
-                ack[..8].copy_from_slice(&buf[..8]);
-                ack[8..].copy_from_slice(&t1.to_le_bytes());
-                s.write_all(&ack)?;
-            }
+            answer_stream(UnixStream::connect(path)?, a.size)
         }
+        Transport::Tcp => {
+            let addr = a.addr.as_ref().context("--addr is required for tcp")?;
+            let s = std::net::TcpStream::connect(addr)
+                .with_context(|| format!("cannot connect to {addr}"))?;
+            s.set_nodelay(true)?;
+            answer_stream(s, a.size)
+        }
+        Transport::ZenohBridge => bail!("the bridged peer is an iceoryx2 peer in the far domain"),
     }
 }
