@@ -327,3 +327,38 @@ fn a_stalled_link_holds_the_arm_and_what_queued_is_dropped_as_stale_not_delivere
         stale(&out_b)
     );
 }
+
+/// `grasp bench transport` measures the bridged path in the same run as the local ones.
+#[test]
+fn the_transport_bench_measures_the_bridged_path_beside_tcp() {
+    let out = std::process::Command::new(bin("grasp"))
+        .args([
+            "bench",
+            "transport",
+            "--sizes",
+            "8,921600",
+            "--count",
+            "30",
+            "--warmup",
+            "5",
+            "--rate-hz",
+            "100",
+            "--transports",
+            "iceoryx2,tcp,zenoh-bridge",
+        ])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for t in ["iceoryx2", "tcp", "zenoh-bridge"] {
+        let rows = text
+            .lines()
+            .filter(|l| l.split_whitespace().nth(1) == Some(t))
+            .count();
+        assert_eq!(rows, 2, "{t}: {text}");
+    }
+}
