@@ -169,6 +169,8 @@ struct Importer {
     session: zenoh::Session,
     host: String,
     ns: String,
+    /// `<ns>/clock/`, the keys of the ping exchanges.
+    clock_prefix: String,
     schema: u32,
     max_age_ns: u64,
     routes: HashMap<String, Route>,
@@ -207,6 +209,7 @@ impl Importer {
             session,
             host: cfg.host.clone(),
             ns: cfg.namespace.clone(),
+            clock_prefix: format!("{}/clock/", cfg.namespace),
             schema,
             max_age_ns: cfg.max_age_ns,
             routes,
@@ -221,8 +224,7 @@ impl Importer {
         let now = bus::monotonic_ns();
         let key = sample.key_expr().as_str();
         let bytes = sample.payload().to_bytes();
-        let clock = format!("{}/clock/", self.ns);
-        if let Some(rest) = key.strip_prefix(&clock) {
+        if let Some(rest) = key.strip_prefix(&self.clock_prefix) {
             return self.on_clock(rest, &bytes, now);
         }
         let Some(route) = self.routes.get_mut(key) else {

@@ -61,10 +61,38 @@ trait Export {
     fn forward(&self, session: &zenoh::Session, schema: u32) -> Result<u64>;
 }
 
+/// Where an exported topic goes and what its envelope says of it.
+struct Target {
+    key: String,
+    type_name: &'static str,
+    size: usize,
+}
+
+impl Target {
+    fn new(ns: &str, t: &'static Topic) -> Self {
+        let (type_name, size) = t.kind.raw_type();
+        Target {
+            key: data_key(ns, t),
+            type_name,
+            size,
+        }
+    }
+
+    /// Sends `parts` (the fixed part first) as one envelope.
+    fn put(&self, session: &zenoh::Session, schema: u32, parts: &[&[u8]]) -> Result<()> {
+        let mut buf = Vec::new();
+        let (now, size) = (bus::monotonic_ns(), self.size as u32);
+        bridge::encode(&mut buf, schema, now, self.type_name, size, parts);
+        session
+            .put(&self.key, buf)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("zenoh put on {}: {e}", self.key))
+    }
+}
+
 struct TypedExport<T: bus::Payload + bytemuck::Pod> {
     sub: bus::Subscriber<T>,
-    key: String,
-    name: &'static str,
+    to: Target,
 }
 
 impl<T: bus::Payload + bytemuck::Pod> Export for TypedExport<T> {
@@ -73,55 +101,17 @@ impl<T: bus::Payload + bytemuck::Pod> Export for TypedExport<T> {
     }
     fn forward(&self, session: &zenoh::Session, schema: u32) -> Result<u64> {
         let mut n = 0;
-        let (type_name, size) = self.kind_type();
         while let Some(m) = self.sub.receive()? {
-            put(
-                session,
-                &self.key,
-                schema,
-                type_name,
-                size,
-                bytemuck::bytes_of(&m),
-            )?;
+            self.to.put(session, schema, &[bytemuck::bytes_of(&m)])?;
             n += 1;
         }
         Ok(n)
     }
 }
 
-impl<T: bus::Payload + bytemuck::Pod> TypedExport<T> {
-    fn kind_type(&self) -> (&'static str, usize) {
-        messages::topics::find(self.name).map_or(("?", 0), |t| t.kind.raw_type())
-    }
-}
-
-/// Sends `raw` (whose first `size` bytes are a `type_name`) as an envelope on `key`.
-fn put(
-    session: &zenoh::Session,
-    key: &str,
-    schema: u32,
-    type_name: &str,
-    size: usize,
-    raw: &[u8],
-) -> Result<()> {
-    let mut buf = Vec::new();
-    bridge::encode(
-        &mut buf,
-        schema,
-        bus::monotonic_ns(),
-        type_name,
-        size as u32,
-        raw,
-    );
-    session
-        .put(key, buf)
-        .wait()
-        .map_err(|e| anyhow::anyhow!("zenoh put on {key}: {e}"))
-}
-
 struct FrameExport {
     sub: bus::FrameSubscriber,
-    key: String,
+    to: Target,
 }
 
 impl Export for FrameExport {
@@ -129,13 +119,10 @@ impl Export for FrameExport {
         self.sub.listener()
     }
     fn forward(&self, session: &zenoh::Session, schema: u32) -> Result<u64> {
-        let (type_name, size) = messages::topics::Kind::Frame.raw_type();
         let mut n = 0;
         while let Some(s) = self.sub.receive()? {
-            let mut raw = Vec::with_capacity(size + s.payload().len());
-            raw.extend_from_slice(bytemuck::bytes_of(s.user_header()));
-            raw.extend_from_slice(s.payload());
-            put(session, &self.key, schema, type_name, size, &raw)?;
+            let header = bytemuck::bytes_of(s.user_header());
+            self.to.put(session, schema, &[header, s.payload()])?;
             n += 1;
         }
         Ok(n)
@@ -143,10 +130,10 @@ impl Export for FrameExport {
 }
 
 fn export(bus: &Bus, ns: &str, t: &'static Topic) -> Result<Box<dyn Export>> {
-    let key = data_key(ns, t);
+    let to = Target::new(ns, t);
     Ok(messages::with_kind_type!(t.kind,
-        frame => Box::new(FrameExport { sub: bus.frame_subscriber(t.name)?, key }) as Box<dyn Export>,
-        T => Box::new(TypedExport::<T> { sub: bus.subscriber::<T>(t.name)?, key, name: t.name })
+        frame => Box::new(FrameExport { sub: bus.frame_subscriber(t.name)?, to }) as Box<dyn Export>,
+        T => Box::new(TypedExport::<T> { sub: bus.subscriber::<T>(t.name)?, to })
     ))
 }
 

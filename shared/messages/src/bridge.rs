@@ -50,25 +50,29 @@ pub enum EnvelopeError {
     Short { len: usize, size: u32 },
 }
 
-/// Writes the envelope of `payload` (whose first `size` bytes are the fixed part of type
-/// `type_name`) with `schema` into `out` (cleared first).
+/// Writes the envelope of the payload `parts` (one after the other; the first `size`
+/// bytes are the fixed part of type `type_name`) with `schema` into `out` (cleared
+/// first). Parts, so a frame's header and pixels are copied once, straight in.
 pub fn encode(
     out: &mut Vec<u8>,
     schema: u32,
     sent_ns: u64,
     type_name: &str,
     size: u32,
-    payload: &[u8],
+    parts: &[&[u8]],
 ) {
     out.clear();
-    out.reserve(FIXED + type_name.len() + payload.len());
+    let len: usize = parts.iter().map(|p| p.len()).sum();
+    out.reserve(FIXED + type_name.len() + len);
     out.extend_from_slice(&MAGIC);
     out.extend_from_slice(&schema.to_le_bytes());
     out.extend_from_slice(&sent_ns.to_le_bytes());
     out.extend_from_slice(&size.to_le_bytes());
     out.extend_from_slice(&(type_name.len() as u16).to_le_bytes());
     out.extend_from_slice(type_name.as_bytes());
-    out.extend_from_slice(payload);
+    for p in parts {
+        out.extend_from_slice(p);
+    }
 }
 
 /// Reads an envelope and checks it against what this build expects on the topic.
@@ -145,7 +149,7 @@ mod tests {
             42,
             "stereograsp::Pose3d",
             3,
-            &[1, 2, 3, 4],
+            &[&[1, 2], &[3, 4]],
         );
         let e = decode(&buf, SCHEMA_VERSION, "stereograsp::Pose3d", 3).unwrap();
         assert_eq!((e.sent_ns, e.size, e.payload), (42, 3, &[1u8, 2, 3, 4][..]));
@@ -172,7 +176,7 @@ mod tests {
             decode(b"nope, not one of ours", 1, "x", 0),
             Err(EnvelopeError::BadMagic)
         );
-        encode(&mut buf, SCHEMA_VERSION, 1, "t", 8, &[0; 4]);
+        encode(&mut buf, SCHEMA_VERSION, 1, "t", 8, &[&[0; 4]]);
         assert_eq!(
             decode(&buf, SCHEMA_VERSION, "t", 8),
             Err(EnvelopeError::Short { len: 4, size: 8 })
