@@ -16,6 +16,26 @@ fn free_port() -> u16 {
         .port()
 }
 
+/// Files under `root` (recursively) whose name contains `prefix`.
+fn files_with(root: &Path, prefix: &str) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut dirs = vec![root.to_path_buf()];
+    while let Some(d) = dirs.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                dirs.push(p);
+            } else if p
+                .file_name()
+                .is_some_and(|n| n.to_string_lossy().contains(prefix))
+            {
+                out.push(p);
+            }
+        }
+    }
+    out
+}
+
 fn host_b_iceoryx() -> PathBuf {
     repo_root().join("config/iceoryx2-host-b.toml")
 }
@@ -121,22 +141,27 @@ fn frames_cross_between_two_domains_intact_and_in_order_with_the_clock_offset_kn
     let mut host_a = Run::start(&cfg_a);
     let mut host_b = demo_host_b(&b, &ns, port, None);
     let status = host_a.wait(Duration::from_secs(60));
+    // While B still runs: its domain's files are under its own root, none under A's.
+    let b_root = files_with(Path::new("/tmp/iceoryx2-host-b"), &b.prefix);
+    let b_in_a = files_with(Path::new("/tmp/iceoryx2"), &b.prefix);
     host_b.signal(libc::SIGINT);
     let _ = host_b.finish(Duration::from_secs(20));
     let (out_a, out_b) = (host_a.output(), host_b.output());
     assert!(status.success(), "host A:\n{out_a}\nhost B:\n{out_b}");
+    assert!(
+        !b_root.is_empty(),
+        "host B made no files under its own root"
+    );
+    assert!(
+        b_in_a.is_empty(),
+        "host B's files under A's root: {b_in_a:?}"
+    );
     let r = wait_report(&report, Duration::from_secs(10), |v| {
         v["received"].as_u64() >= Some(90)
     });
     assert_eq!(r["corrupt"], 0, "{r}");
     assert_eq!(r["out_of_order"], 0, "{r}");
     assert!(out_a.contains("peer clock known"), "{out_a}");
-    // Neither domain saw the other's files: B's live under its own root.
-    assert!(
-        a.shm_files()
-            .iter()
-            .all(|f| !f.starts_with("/tmp/iceoryx2-host-b"))
-    );
     eprintln!("frames across the bridge: {r}");
 }
 
