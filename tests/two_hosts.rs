@@ -1,10 +1,17 @@
 //! Two "hosts" on one machine: two supervisors in two separate iceoryx2 domains (other
-//! prefix, other root folder), joined only by `sg-bridge` over Zenoh on loopback TCP.
-//! Network namespaces are not used here: the domains' separation is iceoryx2's own.
+//! prefix, other root folder), joined only by `sg-bridge` over Zenoh. Each host runs in
+//! a network namespace of its own, the two joined by a veth pair (`netns.rs`), so the
+//! bridges cross a real link that the link-cut fixture takes down; where namespaces
+//! cannot be made (not root, no iproute2) both hosts use loopback and the test says so.
 #![allow(clippy::unwrap_used)]
 
+use messages::topics;
 use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::process::Command;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+use stereograsp_tests::netns::{ADDR, NetPair};
 use stereograsp_tests::*;
 
 /// A TCP port nobody listens on now (the OS's pick, released for the bridge).
@@ -14,6 +21,64 @@ fn free_port() -> u16 {
         .local_addr()
         .unwrap()
         .port()
+}
+
+/// Where the two hosts meet: network namespaces joined by a veth pair, or loopback.
+struct Net {
+    pair: Option<NetPair>,
+    port: u16,
+}
+
+impl Net {
+    fn new(tag: &str) -> Net {
+        match NetPair::new(tag) {
+            Ok(p) => {
+                eprintln!(
+                    "host A in network namespace {} ({}), host B in {} ({}), joined by a veth pair",
+                    p.name(0),
+                    ADDR[0],
+                    p.name(1),
+                    ADDR[1]
+                );
+                // Fresh namespaces: nobody else listens there.
+                Net {
+                    pair: Some(p),
+                    port: 7447,
+                }
+            }
+            Err(why) => {
+                eprintln!("network namespaces unavailable ({why}): both hosts on loopback");
+                Net {
+                    pair: None,
+                    port: free_port(),
+                }
+            }
+        }
+    }
+
+    /// Host A's endpoint, for A to listen on and B to connect to.
+    fn endpoint_a(&self) -> String {
+        let host = if self.pair.is_some() {
+            ADDR[0]
+        } else {
+            "127.0.0.1"
+        };
+        format!("tcp/{host}:{}", self.port)
+    }
+
+    /// `grasp ARGS` on host `host` (0: A, 1: B).
+    fn grasp<S: AsRef<std::ffi::OsStr>>(&self, host: usize, args: &[S]) -> Run {
+        let mut cmd = match &self.pair {
+            Some(p) => p.command(host, &bin("grasp")),
+            None => Command::new(bin("grasp")),
+        };
+        cmd.args(args);
+        Run::spawn(cmd)
+    }
+
+    fn run(&self, host: usize, config: &Path) -> Run {
+        self.grasp(host, &[Path::new("run").as_os_str(), config.as_os_str()])
+    }
 }
 
 /// Files under `root` (recursively) whose name contains `prefix`.
@@ -81,12 +146,12 @@ fn bridge_process(cfg: &Path, extra: &str) -> String {
 }
 
 /// Host B: demo frames out through a bridge (claiming `schema` if given).
-fn demo_host_b(b: &Domain, ns: &str, port: u16, schema: Option<u32>) -> Run {
+fn demo_host_b(net: &Net, b: &Domain, ns: &str, schema: Option<u32>) -> Run {
     let bridge = bridge_cfg(
         b,
         "b",
         ns,
-        &format!("connect = [\"tcp/127.0.0.1:{port}\"]"),
+        &format!("connect = [\"{}\"]", net.endpoint_a()),
         "\"demo/frames\"",
         "",
     );
@@ -98,22 +163,25 @@ fn demo_host_b(b: &Domain, ns: &str, port: u16, schema: Option<u32>) -> Run {
         bridge_process(&bridge, &extra),
         bin("sg-demo-pub").display().to_string()
     );
-    Run::start(&host_run(
-        b,
-        "b.toml",
-        &host_b_iceoryx(),
-        "stop_timeout_ms = 3000",
-        &procs,
-    ))
+    net.run(
+        1,
+        &host_run(
+            b,
+            "b.toml",
+            &host_b_iceoryx(),
+            "stop_timeout_ms = 3000",
+            &procs,
+        ),
+    )
 }
 
 /// Host A's bridge: listens on `port`, imports the demo frames.
-fn demo_bridge_a(a: &Domain, ns: &str, port: u16) -> PathBuf {
+fn demo_bridge_a(net: &Net, a: &Domain, ns: &str) -> PathBuf {
     bridge_cfg(
         a,
         "a",
         ns,
-        &format!("listen = [\"tcp/127.0.0.1:{port}\"]"),
+        &format!("listen = [\"{}\"]", net.endpoint_a()),
         "",
         "\"demo/frames\"",
     )
@@ -122,8 +190,11 @@ fn demo_bridge_a(a: &Domain, ns: &str, port: u16) -> PathBuf {
 #[test]
 fn frames_cross_between_two_domains_intact_and_in_order_with_the_clock_offset_known() {
     let (a, b) = (Domain::new("ha"), Domain::new("hb"));
-    let (port, ns) = (free_port(), format!("sg{}", a.prefix.trim_end_matches('_')));
-    let bridge_a = demo_bridge_a(&a, &ns, port);
+    let (net, ns) = (
+        Net::new("ha"),
+        format!("sg{}", a.prefix.trim_end_matches('_')),
+    );
+    let bridge_a = demo_bridge_a(&net, &a, &ns);
     let report = a.dir.join("report.json");
     let procs = format!(
         "{}\n[[process]]\nname = \"demo-sub\"\nbinary = {:?}\nargs = [\"--expect\", \"90\", \"--report\", {:?}]\nends_run = true\n",
@@ -138,8 +209,8 @@ fn frames_cross_between_two_domains_intact_and_in_order_with_the_clock_offset_kn
         "stop_timeout_ms = 3000\nrun_for_s = 60",
         &procs,
     );
-    let mut host_a = Run::start(&cfg_a);
-    let mut host_b = demo_host_b(&b, &ns, port, None);
+    let mut host_a = net.run(0, &cfg_a);
+    let mut host_b = demo_host_b(&net, &b, &ns, None);
     let status = host_a.wait(Duration::from_secs(60));
     // While B still runs: its domain's files are under its own root, none under A's.
     let b_root = files_with(Path::new("/tmp/iceoryx2-host-b"), &b.prefix);
@@ -168,8 +239,11 @@ fn frames_cross_between_two_domains_intact_and_in_order_with_the_clock_offset_kn
 #[test]
 fn a_peer_built_with_another_message_layout_is_refused_with_the_topic_and_both_versions() {
     let (a, b) = (Domain::new("va"), Domain::new("vb"));
-    let (port, ns) = (free_port(), format!("sg{}", a.prefix.trim_end_matches('_')));
-    let bridge_a = demo_bridge_a(&a, &ns, port);
+    let (net, ns) = (
+        Net::new("va"),
+        format!("sg{}", a.prefix.trim_end_matches('_')),
+    );
+    let bridge_a = demo_bridge_a(&net, &a, &ns);
     let cfg_a = host_run(
         &a,
         "a.toml",
@@ -177,9 +251,9 @@ fn a_peer_built_with_another_message_layout_is_refused_with_the_topic_and_both_v
         "stop_timeout_ms = 3000\nrun_for_s = 60",
         &bridge_process(&bridge_a, ""),
     );
-    let mut host_a = Run::start(&cfg_a);
+    let mut host_a = net.run(0, &cfg_a);
     let ours = messages::bridge::SCHEMA_VERSION;
-    let mut host_b = demo_host_b(&b, &ns, port, Some(ours + 1));
+    let mut host_b = demo_host_b(&net, &b, &ns, Some(ours + 1));
     let line = host_a.wait_line(
         "refusing stereograsp/demo/frames",
         0,
@@ -203,17 +277,164 @@ fn a_peer_built_with_another_message_layout_is_refused_with_the_topic_and_both_v
     );
 }
 
+/// The servo's `[watchdog] pose_deadline_ms` in config/servo.toml (what host A runs).
+fn pose_deadline_ns() -> u64 {
+    let text = std::fs::read_to_string(repo_root().join("config/servo.toml")).unwrap();
+    let v: toml::Value = toml::from_str(&text).unwrap();
+    v["watchdog"]["pose_deadline_ms"].as_integer().unwrap() as u64 * 1_000_000
+}
+
+/// One velocity command as host A's arm sees it: when the servo published it, the
+/// capture time of the frame its poses came from, and whether it moves the arm.
+#[derive(Debug, Clone, Copy)]
+struct SeenCommand {
+    publish_ns: u64,
+    capture_ns: u64,
+    moving: bool,
+}
+
+/// Host A's arm commands and arm states, read from its bus by a thread of the test
+/// (which runs on the machine's one CLOCK_MONOTONIC, like both hosts).
+struct ArmWatch {
+    stop: Arc<AtomicBool>,
+    commands: Arc<AtomicU64>,
+    handle: std::thread::JoinHandle<(Vec<SeenCommand>, Vec<messages::ArmState>)>,
+}
+
+impl ArmWatch {
+    fn start(a: &Domain) -> ArmWatch {
+        let opts = bus::BusOptions {
+            config_file: Some(a.iceoryx_config()),
+            prefix: Some(a.prefix.clone()),
+            ..Default::default()
+        };
+        let (stop, commands) = (
+            Arc::new(AtomicBool::new(false)),
+            Arc::new(AtomicU64::new(0)),
+        );
+        let (flag, count) = (stop.clone(), commands.clone());
+        let handle = std::thread::spawn(move || {
+            let bus = bus::Bus::open(&opts, "test-arm-watch").unwrap();
+            let cmd = bus
+                .subscriber::<messages::ArmVelocityCommand>(topics::ARM_VELOCITY)
+                .unwrap();
+            let state = bus
+                .subscriber::<messages::ArmState>(topics::ARM_STATE)
+                .unwrap();
+            let (mut cmds, mut states) = (Vec::new(), Vec::new());
+            while !flag.load(Ordering::Relaxed) {
+                while let Some(c) = cmd.receive().unwrap() {
+                    let moving = c.linear.iter().chain(&c.angular).any(|v| *v != 0.0);
+                    cmds.push(SeenCommand {
+                        publish_ns: c.stages.get(messages::Stage::Servo).unwrap_or(0),
+                        capture_ns: c.stamp.capture_ns,
+                        moving,
+                    });
+                    count.fetch_add(1, Ordering::Relaxed);
+                }
+                while let Some(s) = state.receive().unwrap() {
+                    states.push(s);
+                }
+                // A reader of the test's, not a service: a short nap between reads.
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            (cmds, states)
+        });
+        ArmWatch {
+            stop,
+            commands,
+            handle,
+        }
+    }
+
+    /// Waits until the watch has seen `n` commands (it is connected and the servo
+    /// drives).
+    fn wait_commands(&self, n: u64, timeout: Duration) {
+        let end = Instant::now() + timeout;
+        while self.commands.load(Ordering::Relaxed) < n {
+            assert!(Instant::now() < end, "no arm commands seen on host A's bus");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    fn finish(self) -> (Vec<SeenCommand>, Vec<messages::ArmState>) {
+        self.stop.store(true, Ordering::Relaxed);
+        self.handle.join().unwrap()
+    }
+}
+
+/// What the watch saw around a fault at `cut_ns`: no command moved the arm on poses
+/// older than the deadline, the hold came within the deadline (plus one watchdog
+/// period) of the last fresh pose, and the arm stood still under it. Returns the
+/// hold's delay after the last fresh pose (ms).
+fn check_hold(cmds: &[SeenCommand], states: &[messages::ArmState], cut_ns: u64) -> f64 {
+    let deadline = pose_deadline_ns();
+    let watchdog = stages::servo_step::watchdog_period(stages::servo_step::DEFAULT_WATCHDOG_HZ)
+        .as_nanos() as u64;
+    // Publishing follows the step's clock read by a little: 5 ms of slack.
+    let slack = 5_000_000;
+    for c in cmds.iter().filter(|c| c.publish_ns >= cut_ns && c.moving) {
+        let age = c.publish_ns - c.capture_ns;
+        assert!(
+            age <= deadline + slack,
+            "a command drove the arm on a pose {} ms old (deadline {} ms): {c:?}",
+            age / 1_000_000,
+            deadline / 1_000_000
+        );
+    }
+    // The last command that moved the arm before the hold, and the hold itself.
+    let first_zero = cmds
+        .iter()
+        .position(|c| c.publish_ns >= cut_ns && !c.moving)
+        .expect("no zero-velocity command after the fault");
+    let last_moving = cmds[..first_zero]
+        .iter()
+        .rev()
+        .find(|c| c.moving)
+        .expect("no command moved the arm before the hold");
+    let hold = cmds[first_zero];
+    let delay = hold.publish_ns.saturating_sub(last_moving.capture_ns);
+    assert!(
+        delay <= deadline + watchdog + slack,
+        "the hold came {} ms after the last fresh pose (deadline {} ms, watchdog {} ms)",
+        delay / 1_000_000,
+        deadline / 1_000_000,
+        watchdog / 1_000_000
+    );
+    let still = states
+        .iter()
+        .find(|s| s.time_ns > hold.publish_ns && s.joint_velocities.iter().all(|v| v.abs() < 1e-9));
+    let still = still.expect("the arm never stood still after the hold");
+    assert!(
+        still.time_ns - hold.publish_ns < 100_000_000,
+        "the arm stood still only {} ms after the hold",
+        (still.time_ns - hold.publish_ns) / 1_000_000
+    );
+    delay as f64 / 1e6
+}
+
+/// What a fixture does to the link once host A's servo is in grasp preparation.
+struct Fault<'a> {
+    net: &'a Net,
+    domain_a: &'a Domain,
+    host_a: &'a Run,
+    host_b: &'a Run,
+}
+
 /// The closed loop with the trackers on host B; `during` runs once host A's servo is in
 /// grasp preparation. Returns the summary and both hosts' output.
 fn two_host_grasp(
     tag: &str,
-    during: impl FnOnce(&Run, &Run),
+    during: impl FnOnce(&Fault<'_>),
 ) -> (serde_json::Value, String, String) {
     let (a, b) = (
         Domain::new(&format!("{tag}a")),
         Domain::new(&format!("{tag}b")),
     );
-    let (port, ns) = (free_port(), format!("sg{}", a.prefix.trim_end_matches('_')));
+    let (net, ns) = (
+        Net::new(tag),
+        format!("sg{}", a.prefix.trim_end_matches('_')),
+    );
     let tracks =
         "\"track/left/object\", \"track/right/object\", \"track/left/hand\", \"track/right/hand\"";
     let frames = "\"camera/left\", \"camera/right\"";
@@ -221,7 +442,7 @@ fn two_host_grasp(
         &a,
         "a",
         &ns,
-        &format!("listen = [\"tcp/127.0.0.1:{port}\"]"),
+        &format!("listen = [\"{}\"]", net.endpoint_a()),
         frames,
         tracks,
     );
@@ -229,7 +450,7 @@ fn two_host_grasp(
         &b,
         "b",
         &ns,
-        &format!("connect = [\"tcp/127.0.0.1:{port}\"]"),
+        &format!("connect = [\"{}\"]", net.endpoint_a()),
         tracks,
         frames,
     );
@@ -247,27 +468,32 @@ fn two_host_grasp(
         )
     });
     let cfg_a = a.repo_run_config("two-hosts-a.toml", |t| t);
-    let mut host_b = Run::grasp([
-        "run",
-        cfg_b.to_str().unwrap(),
-        "--var",
-        &format!("bridge={}", bridge_b.display()),
-    ]);
+    let var_b = format!("bridge={}", bridge_b.display());
+    let mut host_b = net.grasp(1, &["run", cfg_b.to_str().unwrap(), "--var", &var_b]);
     let summary = a.dir.join("summary.json");
-    let mut host_a = Run::grasp([
-        "run",
-        cfg_a.to_str().unwrap(),
-        "--var",
-        &format!("bridge={}", bridge_a.display()),
-        "--summary",
-        summary.to_str().unwrap(),
-    ]);
+    let var_a = format!("bridge={}", bridge_a.display());
+    let mut host_a = net.grasp(
+        0,
+        &[
+            "run",
+            cfg_a.to_str().unwrap(),
+            "--var",
+            &var_a,
+            "--summary",
+            summary.to_str().unwrap(),
+        ],
+    );
     host_a.wait_line(
         "servo phase phase=GraspPreparation",
         0,
         Duration::from_secs(90),
     );
-    during(&host_a, &host_b);
+    during(&Fault {
+        net: &net,
+        domain_a: &a,
+        host_a: &host_a,
+        host_b: &host_b,
+    });
     let status = host_a.finish(Duration::from_secs(150));
     host_b.signal(libc::SIGINT);
     let _ = host_b.finish(Duration::from_secs(20));
@@ -281,67 +507,108 @@ fn two_host_grasp(
     assert_eq!(s["success"], true, "{s}");
     assert!(s["final_position_error_m"].as_f64().unwrap() <= 0.01, "{s}");
     assert!(out_a.contains("peer clock known") && out_b.contains("peer clock known"));
+    // The summary carries host A's bridge: the peer's clock offset with its bound.
+    let bridge = &s["bridges"][0];
+    assert_eq!(bridge["host"], "a", "{s}");
+    assert!(bridge["peer_clock_offset_us"].is_number(), "{s}");
+    let bound = bridge["offset_uncertainty_us"].as_f64().unwrap();
+    // One machine, one clock: the true offset is 0, and it lies within the bound.
+    assert!(
+        bridge["peer_clock_offset_us"].as_f64().unwrap().abs() <= bound + 1.0,
+        "{s}"
+    );
+    assert!(bridge["imported"].as_u64().unwrap() > 0, "{s}");
     eprintln!(
-        "two hosts ({tag}): {:.1} mm / {:.2} deg in {:.1} s",
+        "two hosts ({tag}): {:.1} mm / {:.2} deg in {:.1} s; peer clock {:+.1} us +- {bound:.1} us",
         s["final_position_error_m"].as_f64().unwrap() * 1e3,
         s["final_angle_error_deg"].as_f64().unwrap(),
-        s["elapsed_s"].as_f64().unwrap()
+        s["elapsed_s"].as_f64().unwrap(),
+        bridge["peer_clock_offset_us"].as_f64().unwrap()
     );
     (s, out_a, out_b)
 }
 
 #[test]
 fn the_closed_loop_converges_with_the_trackers_on_the_other_host() {
-    two_host_grasp("g", |_, _| {});
+    two_host_grasp("g", |_| {});
 }
 
 /// Fault fixture: host B's bridge killed with SIGKILL in the middle of grasp
 /// preparation. B's supervisor restarts it; meanwhile no ellipse reaches host A, so the
-/// servo's watchdog holds the arm; the restarted bridge learns the clock again (what
-/// arrives before is dropped and counted, not delivered) and the grasp still succeeds.
+/// servo's watchdog holds the arm within the pose deadline; the restarted bridge learns
+/// the clock again (what arrives before is dropped and counted, not delivered) and the
+/// grasp still succeeds.
 #[test]
 fn a_killed_bridge_is_restarted_the_arm_held_meanwhile_and_the_grasp_still_succeeds() {
-    let (_, out_a, out_b) = two_host_grasp("k", |host_a, host_b| {
-        let held = host_a.output().matches("holding the arm").count();
-        kill9(host_b.started_pid("bridge", 0));
-        host_b.started_pid("bridge", 1);
-        host_a.wait_line("holding the arm", held, Duration::from_secs(10));
-        host_b.wait_line("peer clock known", 1, Duration::from_secs(20));
+    let (_, out_a, out_b) = two_host_grasp("k", |f| {
+        let watch = ArmWatch::start(f.domain_a);
+        watch.wait_commands(5, Duration::from_secs(20));
+        let held = f.host_a.output().matches("holding the arm").count();
+        let cut = bus::monotonic_ns();
+        kill9(f.host_b.started_pid("bridge", 0));
+        f.host_b.started_pid("bridge", 1);
+        f.host_a
+            .wait_line("holding the arm", held, Duration::from_secs(10));
+        f.host_b
+            .wait_line("peer clock known", 1, Duration::from_secs(20));
+        let (cmds, states) = watch.finish();
+        let delay = check_hold(&cmds, &states, cut);
+        eprintln!("bridge killed: arm held {delay:.0} ms after the last fresh pose");
     });
     assert!(out_a.contains("poses fresh again"), "{out_a}");
     assert!(out_b.matches("started bridge pid ").count() >= 2, "{out_b}");
 }
 
-/// Fault fixture: the link stalls for 2 s (host B's bridge stopped with SIGSTOP, as a
-/// cable pulled and plugged back would leave it). Host A's servo holds the arm; when the
-/// bridge goes on, what queued meanwhile is older than `max_age_ms` and is dropped and
-/// counted, never delivered late; the grasp resumes and succeeds.
+/// The stale-drop counters of a host's `bridge stopped` lines.
+fn stale(out: &str) -> u64 {
+    out.lines()
+        .filter(|l| l.contains("bridge stopped"))
+        .filter_map(|l| {
+            l.split("stale_dropped=")
+                .nth(1)?
+                .split_whitespace()
+                .next()?
+                .parse::<u64>()
+                .ok()
+        })
+        .sum()
+}
+
+/// Fault fixture: the link cut for 2 s (host A's end of the veth taken down; on
+/// loopback, host B's bridge stopped with SIGSTOP, as a link cut would leave it).
+/// Host A's servo holds the arm within the pose deadline; when the link is back, what
+/// queued meanwhile is older than `max_age_ms` and is dropped and counted, never
+/// delivered late; the grasp resumes and succeeds.
 #[test]
-fn a_stalled_link_holds_the_arm_and_what_queued_is_dropped_as_stale_not_delivered() {
-    let (_, out_a, out_b) = two_host_grasp("s", |host_a, host_b| {
-        let held = host_a.output().matches("holding the arm").count();
-        let pid = host_b.started_pid("bridge", 0);
-        // SAFETY: kill(2) on a child of host B's supervisor.
-        unsafe { libc::kill(pid, libc::SIGSTOP) };
-        host_a.wait_line("holding the arm", held, Duration::from_secs(10));
+fn a_cut_link_holds_the_arm_and_what_queued_is_dropped_as_stale_not_delivered() {
+    let (_, out_a, out_b) = two_host_grasp("c", |f| {
+        let watch = ArmWatch::start(f.domain_a);
+        watch.wait_commands(5, Duration::from_secs(20));
+        let held = f.host_a.output().matches("holding the arm").count();
+        let pid = f.host_b.started_pid("bridge", 0);
+        let cut = bus::monotonic_ns();
+        match &f.net.pair {
+            Some(p) => p.set_link(false),
+            // SAFETY: kill(2) on a child of host B's supervisor.
+            None => unsafe {
+                libc::kill(pid, libc::SIGSTOP);
+            },
+        }
+        f.host_a
+            .wait_line("holding the arm", held, Duration::from_secs(10));
         std::thread::sleep(Duration::from_secs(2));
-        // SAFETY: as above.
-        unsafe { libc::kill(pid, libc::SIGCONT) };
+        match &f.net.pair {
+            Some(p) => p.set_link(true),
+            // SAFETY: as above.
+            None => unsafe {
+                libc::kill(pid, libc::SIGCONT);
+            },
+        }
+        let (cmds, states) = watch.finish();
+        let delay = check_hold(&cmds, &states, cut);
+        eprintln!("link cut: arm held {delay:.0} ms after the last fresh pose");
     });
     assert!(out_a.contains("poses fresh again"), "{out_a}");
-    let stale = |out: &str| -> u64 {
-        out.lines()
-            .filter(|l| l.contains("bridge stopped"))
-            .filter_map(|l| {
-                l.split("stale_dropped=")
-                    .nth(1)?
-                    .split_whitespace()
-                    .next()?
-                    .parse::<u64>()
-                    .ok()
-            })
-            .sum()
-    };
     assert!(
         stale(&out_a) + stale(&out_b) > 0,
         "nothing dropped as stale:\n{out_a}\n{out_b}"

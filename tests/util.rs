@@ -7,6 +7,8 @@
 //! generous deadline so a loaded CI machine is slow but not flaky.
 #![allow(clippy::unwrap_used)]
 
+pub mod netns;
+
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -210,8 +212,15 @@ impl Run {
 
     /// Any `grasp` command, its output collected line by line as it comes.
     pub fn grasp<I: IntoIterator<Item = S>, S: AsRef<std::ffi::OsStr>>(args: I) -> Run {
-        let mut child = Command::new(bin("grasp"))
-            .args(args)
+        let mut cmd = Command::new(bin("grasp"));
+        cmd.args(args);
+        Run::spawn(cmd)
+    }
+
+    /// Any command (a `grasp` run inside a network namespace, say), its output
+    /// collected line by line as it comes.
+    pub fn spawn(mut cmd: Command) -> Run {
+        let mut child = cmd
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())

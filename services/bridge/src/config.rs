@@ -95,6 +95,9 @@ fn resolve(key: &str, names: &[String]) -> Result<Vec<&'static Topic>> {
         if t.name == topics::CONTROL || t.name == topics::HEALTH {
             bail!("{key}: {n:?} is a supervisor channel, local to each host");
         }
+        if t.name == topics::BRIDGE_STATUS {
+            bail!("{key}: {n:?} is each bridge's own status, local to its host");
+        }
         if out.iter().any(|o| o.name == t.name) {
             bail!("{key}: {n:?} is listed twice");
         }
@@ -106,6 +109,9 @@ fn resolve(key: &str, names: &[String]) -> Result<Vec<&'static Topic>> {
 pub fn parse(text: &str) -> Result<BridgeConfig> {
     let raw: Raw = toml::from_str(text)?;
     key_part("host", &raw.host)?;
+    if raw.host.len() > 16 {
+        bail!("host = {:?}: at most 16 bytes", raw.host);
+    }
     if raw.host.contains('/') {
         bail!("host = {:?}: one key part, no '/'", raw.host);
     }
@@ -188,7 +194,9 @@ max_age_ms = 150
         assert!(bad("\"sg-test\"", "\"a/*\"").contains("zenoh.namespace"));
         assert!(bad("max_age_ms = 150", "max_age_ms = -1").contains("max_age_ms"));
         assert!(bad("\"track/left/object\"", "\"control\"").contains("control"));
+        assert!(bad("\"track/left/object\"", "\"bridge/status\"").contains("own status"));
         assert!(bad("listen = [\"tcp/127.0.0.1:7447\"]", "").contains("endpoints"));
         assert!(bad("host = \"a\"", "host = \"a\"\nport = 1").contains("port"));
+        assert!(bad("host = \"a\"", "host = \"a-very-long-host-name\"").contains("16 bytes"));
     }
 }

@@ -145,6 +145,7 @@ pub fn run(a: &Args, cfg: BridgeConfig) -> Result<()> {
         .map(|t| export(&bus, &cfg.namespace, t))
         .collect::<Result<Vec<_>>>()?;
     let control = bus.control()?;
+    let status_pub = bus.publisher::<messages::BridgeStatus>(messages::topics::BRIDGE_STATUS)?;
     let session = zenoh::open(zenoh_config(&cfg)?)
         .wait()
         .map_err(|e| anyhow::anyhow!("cannot open the Zenoh session: {e}"))?;
@@ -167,7 +168,7 @@ pub fn run(a: &Args, cfg: BridgeConfig) -> Result<()> {
         schema = a.schema_version,
         "bridge ready"
     );
-    let mut exported = 0u64;
+    let (mut exported, mut status_seq) = (0u64, 0u64);
     let mut last_report = bus::monotonic_ns();
     let mut lp = EventLoop::new()
         .control(&control)
@@ -187,6 +188,8 @@ pub fn run(a: &Args, cfg: BridgeConfig) -> Result<()> {
                     .put(&ping_key, t1.to_le_bytes().to_vec())
                     .wait()
                     .map_err(|e| anyhow::anyhow!("zenoh put on {ping_key}: {e}"))?;
+                status_pub.send(counters.status(&cfg.host, exported, status_seq))?;
+                status_seq += 1;
                 let now = bus::monotonic_ns();
                 if now - last_report > 5_000_000_000 {
                     last_report = now;
@@ -198,6 +201,7 @@ pub fn run(a: &Args, cfg: BridgeConfig) -> Result<()> {
         Ok(Flow::Continue)
     })?;
     counters.log(&cfg.host, exported, "bridge stopped");
+    status_pub.send(counters.status(&cfg.host, exported, status_seq))?;
     tracing::info!(?exit, "bridge done");
     drop(session.close().wait());
     import.join();

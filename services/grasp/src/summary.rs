@@ -98,6 +98,21 @@ pub fn report(path: &Path, temporary: bool) -> Result<bool> {
         capture.as_ref().map_or(f64::NAN, |c| c.p50_ms),
         capture.as_ref().map_or(f64::NAN, |c| c.p99_ms)
     );
+    for b in &s.bridges {
+        println!(
+            "bridge {:<11} peer clock {}, {} imported, {} exported, {} stale dropped, {} before the clock, {} refused",
+            b.host,
+            match (b.peer_clock_offset_us, b.offset_uncertainty_us) {
+                (Some(o), Some(u)) => format!("{o:+.1} us +- {u:.1} us"),
+                _ => "unknown".to_string(),
+            },
+            b.imported,
+            b.exported,
+            b.stale_dropped,
+            b.dropped_before_clock,
+            b.refused
+        );
+    }
     if temporary {
         let _ = std::fs::remove_file(path);
     } else {

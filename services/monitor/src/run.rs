@@ -84,6 +84,8 @@ struct Seen {
     /// How the servo said the run ended (none while it runs).
     outcome: Option<ServoOutcome>,
     last_law: Option<ServoStatus>,
+    /// Each host bridge's latest status, by host name.
+    bridges: std::collections::BTreeMap<String, messages::BridgeStatus>,
 }
 
 fn v3(a: [f64; 3]) -> Vector3<f64> {
@@ -268,6 +270,7 @@ impl Seen {
                 },
             },
             latency: self.latency.report().summary(),
+            bridges: self.bridges.values().map(Into::into).collect(),
             processes: None,
         }
     }
@@ -294,6 +297,7 @@ pub fn run(a: &Args) -> Result<()> {
     ];
     // The camera publishes one head state per stereo pair, numbered like the frames.
     let head_sub = bus.subscriber::<HeadState>(topics::HEAD_STATE)?;
+    let bridge_sub = bus.subscriber::<messages::BridgeStatus>(topics::BRIDGE_STATUS)?;
     let control = bus.control()?;
     let start = bus::monotonic_ns();
 
@@ -310,7 +314,9 @@ pub fn run(a: &Args) -> Result<()> {
     for t in &track_subs {
         lp = lp.input(t.listener(), None);
     }
-    lp = lp.input(head_sub.listener(), None);
+    lp = lp
+        .input(head_sub.listener(), None)
+        .input(bridge_sub.listener(), None);
     tracing::info!(summary = %a.summary.display(), "monitor ready");
     let exit = lp.tick(Duration::from_secs(1)).run(|w| -> Result<Flow> {
         let _span = tracing::trace_span!("monitor", wake = ?w).entered();
@@ -352,6 +358,11 @@ pub fn run(a: &Args) -> Result<()> {
             Wake::Input(9) => {
                 while let Some(h) = head_sub.receive()? {
                     seen.camera_flow.see(h.seq);
+                }
+            }
+            Wake::Input(10) => {
+                while let Some(b) = bridge_sub.receive()? {
+                    seen.bridges.insert(b.host(), b);
                 }
             }
             Wake::Input(i) => {

@@ -103,6 +103,9 @@ impl Bus {
             Kind::GroundTruth => ports_of!(self, topic, b.publish_subscribe::<m::GroundTruth>()),
             Kind::SimToolPose => ports_of!(self, topic, b.publish_subscribe::<m::SimToolPose>()),
             Kind::ServoStatus => ports_of!(self, topic, b.publish_subscribe::<m::ServoStatus>()),
+            Kind::BridgeStatus => {
+                ports_of!(self, topic, b.publish_subscribe::<m::BridgeStatus>())
+            }
             Kind::CalibPoint => {
                 ports_of!(self, topic, b.publish_subscribe::<m::CalibPoint>())
             }

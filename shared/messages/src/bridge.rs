@@ -13,8 +13,61 @@
 /// bridges of two builds with different versions refuse each other's messages.
 pub const SCHEMA_VERSION: u32 = 1;
 
+use bytemuck::{Pod, Zeroable};
+use iceoryx2::prelude::ZeroCopySend;
+
 const MAGIC: [u8; 4] = *b"SGB1";
 const FIXED: usize = 4 + 4 + 8 + 4 + 2;
+
+/// What a host's bridge knows of its peer and of what crossed, published on the local
+/// bus ([`crate::topics::BRIDGE_STATUS`]) on every clock tick and once at the end. The
+/// monitor puts the latest of each host into the run summary. Local to its host: never
+/// bridged itself.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
+#[type_name("stereograsp::BridgeStatus")]
+#[repr(C)]
+pub struct BridgeStatus {
+    pub seq: u64,
+    pub time_ns: u64,
+    /// The bridge's `host` from its config, UTF-8, zero-padded ([`BridgeStatus::host`]).
+    pub host: [u8; 16],
+    /// Peer clock minus local clock (ns), once `clock_known != 0`.
+    pub peer_clock_offset_ns: i64,
+    /// The true offset lies within this of the estimate (half the best round trip), ns.
+    pub offset_uncertainty_ns: u64,
+    pub clock_exchanges: u64,
+    pub exported: u64,
+    pub imported: u64,
+    /// Imports older than `max_age_ms` on the local clock: dropped, not delivered late.
+    pub stale_dropped: u64,
+    /// Imports that arrived before the peer's clock was known.
+    pub dropped_before_clock: u64,
+    /// Envelopes refused (another schema version, type or size).
+    pub refused: u64,
+    pub clock_known: u32,
+    pub _pad: u32,
+}
+
+impl BridgeStatus {
+    /// `host` cut to 16 bytes at a character boundary.
+    pub fn set_host(&mut self, host: &str) {
+        let mut n = host.len().min(self.host.len());
+        while !host.is_char_boundary(n) {
+            n -= 1;
+        }
+        self.host = [0; 16];
+        self.host[..n].copy_from_slice(&host.as_bytes()[..n]);
+    }
+
+    pub fn host(&self) -> String {
+        let n = self
+            .host
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(self.host.len());
+        String::from_utf8_lossy(&self.host[..n]).into_owned()
+    }
+}
 
 /// What an envelope says of itself.
 #[derive(Debug, Clone, PartialEq, Eq)]

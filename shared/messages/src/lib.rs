@@ -15,6 +15,7 @@
 //! so latency can be traced from capture to arm command.
 
 pub mod bridge;
+pub use bridge::BridgeStatus;
 pub mod summary;
 pub mod topics;
 

@@ -78,10 +78,48 @@ pub struct RunSummary {
     pub final_servo_estimate: Option<ServoEstimate>,
     pub frames: FramesSummary,
     pub latency: LatencySummary,
+    /// This host's bridges to other hosts (none on one host): the peer's clock offset
+    /// and its uncertainty, and what crossed, as each last reported it.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub bridges: Vec<BridgeSummary>,
     /// CPU per configured process, added by `grasp run` after the monitor wrote the
     /// rest.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub processes: Option<Vec<ProcessUsage>>,
+}
+
+/// One bridge's last status ([`crate::BridgeStatus`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BridgeSummary {
+    pub host: String,
+    /// Peer clock minus this host's (µs) and the bound on its error; none before the
+    /// first ping exchange.
+    pub peer_clock_offset_us: Option<f64>,
+    pub offset_uncertainty_us: Option<f64>,
+    pub clock_exchanges: u64,
+    pub exported: u64,
+    pub imported: u64,
+    /// Imports older than the bridge's `max_age_ms`: dropped, never delivered late.
+    pub stale_dropped: u64,
+    pub dropped_before_clock: u64,
+    pub refused: u64,
+}
+
+impl From<&crate::BridgeStatus> for BridgeSummary {
+    fn from(s: &crate::BridgeStatus) -> Self {
+        let known = s.clock_known != 0;
+        BridgeSummary {
+            host: s.host(),
+            peer_clock_offset_us: known.then(|| s.peer_clock_offset_ns as f64 / 1e3),
+            offset_uncertainty_us: known.then(|| s.offset_uncertainty_ns as f64 / 1e3),
+            clock_exchanges: s.clock_exchanges,
+            exported: s.exported,
+            imported: s.imported,
+            stale_dropped: s.stale_dropped,
+            dropped_before_clock: s.dropped_before_clock,
+            refused: s.refused,
+        }
+    }
 }
 
 /// The last valid target estimate beside the truth.
@@ -203,6 +241,17 @@ mod tests {
             watchdog_holds: Some(2),
             final_servo_estimate: None,
             frames: FramesSummary::default(),
+            bridges: vec![BridgeSummary {
+                host: "a".into(),
+                peer_clock_offset_us: Some(-12.5),
+                offset_uncertainty_us: Some(180.0),
+                clock_exchanges: 40,
+                exported: 300,
+                imported: 1200,
+                stale_dropped: 3,
+                dropped_before_clock: 0,
+                refused: 0,
+            }],
             latency: LatencySummary {
                 frames: 10,
                 spans: [(

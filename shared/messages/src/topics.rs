@@ -19,6 +19,7 @@ pub enum Kind {
     SimToolPose,
     ServoStatus,
     CalibPoint,
+    BridgeStatus,
     /// A bare [`crate::Stamp`] (benchmark acknowledgements).
     Stamp,
 }
@@ -104,6 +105,10 @@ macro_rules! with_kind_type {
                 type $T = $crate::CalibPoint;
                 $body
             }
+            __K::BridgeStatus => {
+                type $T = $crate::BridgeStatus;
+                $body
+            }
             __K::Stamp => {
                 type $T = $crate::Stamp;
                 $body
@@ -140,6 +145,8 @@ pub const SIM_TOOL_POSE: &str = "stereograsp/sim/tool_pose";
 /// The calibration rig's points: marker sightings.
 pub const CALIB_POINT: &str = "stereograsp/calib/point";
 /// Demo / smoke-test frames of the foundation's publisher.
+/// Each host's bridge: the peer's clock offset and what crossed (local, never bridged).
+pub const BRIDGE_STATUS: &str = "stereograsp/bridge/status";
 pub const DEMO_FRAMES: &str = "stereograsp/demo/frames";
 /// Event-only service on which the supervisor asks every service to stop.
 pub const CONTROL: &str = "stereograsp/control";
@@ -241,6 +248,11 @@ pub const ALL: &[Topic] = &[
         name: CALIB_POINT,
         kind: Kind::CalibPoint,
         about: "calibration rig's points: marker sightings",
+    },
+    Topic {
+        name: BRIDGE_STATUS,
+        kind: Kind::BridgeStatus,
+        about: "this host's bridge: peer clock offset, counters",
     },
     Topic {
         name: DEMO_FRAMES,

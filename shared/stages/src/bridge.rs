@@ -10,9 +10,9 @@
 //! with the least delay among the last [`WINDOW`].
 
 use messages::{
-    ArmPoseTarget, ArmState, ArmVelocityCommand, CalibPoint, EllipseTrack, FrameHeader,
-    GripperCommand, GroundTruth, HeadCommand, HeadState, Pose3d, ServoStatus, SimToolPose,
-    StageTimes, Stamp,
+    ArmPoseTarget, ArmState, ArmVelocityCommand, BridgeStatus, CalibPoint, EllipseTrack,
+    FrameHeader, GripperCommand, GroundTruth, HeadCommand, HeadState, Pose3d, ServoStatus,
+    SimToolPose, StageTimes, Stamp,
 };
 use std::collections::VecDeque;
 
@@ -157,7 +157,8 @@ timed!(
     HeadState,
     GroundTruth,
     SimToolPose,
-    CalibPoint
+    CalibPoint,
+    BridgeStatus
 );
 
 impl Restamp for ServoStatus {

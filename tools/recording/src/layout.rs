@@ -19,9 +19,9 @@ use anyhow::{Result, bail};
 use foxglove::messages::{FrameTransform, FrameTransforms, Quaternion, RawImage, Vector3};
 use messages::topics::{self, Kind};
 use messages::{
-    ArmPoseTarget, ArmState, ArmVelocityCommand, CalibPoint, EllipseTrack, FrameHeader,
-    GripperCommand, GroundTruth, HeadCommand, HeadState, Pose3d, PoseStatus, ServoStatus,
-    SimToolPose, Stamp,
+    ArmPoseTarget, ArmState, ArmVelocityCommand, BridgeStatus, CalibPoint, EllipseTrack,
+    FrameHeader, GripperCommand, GroundTruth, HeadCommand, HeadState, Pose3d, PoseStatus,
+    ServoStatus, SimToolPose, Stamp,
 };
 
 pub const RAW_ENCODING: &str = "stereograsp-reprc";
@@ -75,6 +75,7 @@ recordable!(
     SimToolPose => |m| (m.seq, m.time_ns),
     ServoStatus => |m| (m.seq, m.time_ns),
     CalibPoint => |m| (m.seq, m.time_ns),
+    BridgeStatus => |m| (m.seq, m.time_ns),
     Stamp => |m| (m.seq, m.capture_ns),
 );
 

@@ -50,6 +50,7 @@ as_recorded!(
     messages::SimToolPose,
     messages::ServoStatus,
     messages::CalibPoint,
+    messages::BridgeStatus,
     messages::Stamp
 );
 
