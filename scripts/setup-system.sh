@@ -4,10 +4,12 @@
 #   iproute2  `ip netns` and veth: the two-host tests run each host in a network
 #             namespace of its own (tests/netns.rs); without it they fall back to
 #             loopback and say so.
+#   openssl   the certificates of the two-host TLS test.
 # Not root, or no apt-get: nothing is installed, and the tests that can fall back do.
 set -euo pipefail
 need=()
 command -v ip > /dev/null || need+=(iproute2)
+command -v openssl > /dev/null || need+=(openssl)
 ((${#need[@]})) || exit 0
 if [[ $(id -u) != 0 ]] || ! command -v apt-get > /dev/null; then
     echo "setup-system: missing ${need[*]}, and cannot install (needs root and apt-get)" >&2

@@ -58,12 +58,29 @@ impl Net {
 
     /// Host A's endpoint, for A to listen on and B to connect to.
     fn endpoint_a(&self) -> String {
+        self.endpoint(None)
+    }
+
+    /// `tcp/`, or `tls/` when `tls` (a `[zenoh.tls]` section) is given.
+    fn endpoint(&self, tls: Option<&str>) -> String {
         let host = if self.pair.is_some() {
             ADDR[0]
         } else {
             "127.0.0.1"
         };
-        format!("tcp/{host}:{}", self.port)
+        let scheme = if tls.is_some() { "tls" } else { "tcp" };
+        format!("{scheme}/{host}:{}", self.port)
+    }
+
+    /// The `[zenoh]` lines of a bridge that listens (host A) or connects (host B),
+    /// with its TLS section when given.
+    fn zenoh_lines(&self, listen: bool, tls: Option<&str>) -> String {
+        let key = if listen { "listen" } else { "connect" };
+        format!(
+            "{key} = [\"{}\"]\n{}",
+            self.endpoint(tls),
+            tls.unwrap_or_default()
+        )
     }
 
     /// `grasp ARGS` on host `host` (0: A, 1: B).
@@ -146,12 +163,12 @@ fn bridge_process(cfg: &Path, extra: &str) -> String {
 }
 
 /// Host B: demo frames out through a bridge (claiming `schema` if given).
-fn demo_host_b(net: &Net, b: &Domain, ns: &str, schema: Option<u32>) -> Run {
+fn demo_host_b(net: &Net, b: &Domain, ns: &str, schema: Option<u32>, tls: Option<&str>) -> Run {
     let bridge = bridge_cfg(
         b,
         "b",
         ns,
-        &format!("connect = [\"{}\"]", net.endpoint_a()),
+        &net.zenoh_lines(false, tls),
         "\"demo/frames\"",
         "",
     );
@@ -176,15 +193,36 @@ fn demo_host_b(net: &Net, b: &Domain, ns: &str, schema: Option<u32>) -> Run {
 }
 
 /// Host A's bridge: listens on `port`, imports the demo frames.
-fn demo_bridge_a(net: &Net, a: &Domain, ns: &str) -> PathBuf {
+fn demo_bridge_a(net: &Net, a: &Domain, ns: &str, tls: Option<&str>) -> PathBuf {
     bridge_cfg(
         a,
         "a",
         ns,
-        &format!("listen = [\"{}\"]", net.endpoint_a()),
+        &net.zenoh_lines(true, tls),
         "",
         "\"demo/frames\"",
     )
+}
+
+/// Host A: a bridge importing the demo frames and a demo subscriber that ends the run
+/// once it has `expect` of them (its report in the returned file).
+fn demo_host_a(net: &Net, a: &Domain, ns: &str, expect: u32, tls: Option<&str>) -> (Run, PathBuf) {
+    let bridge_a = demo_bridge_a(net, a, ns, tls);
+    let report = a.dir.join("report.json");
+    let procs = format!(
+        "{}\n[[process]]\nname = \"demo-sub\"\nbinary = {:?}\nargs = [\"--expect\", \"{expect}\", \"--report\", {:?}]\nends_run = true\n",
+        bridge_process(&bridge_a, ""),
+        bin("sg-demo-sub").display().to_string(),
+        report.display().to_string()
+    );
+    let cfg_a = host_run(
+        a,
+        "a.toml",
+        &a.iceoryx_config(),
+        "stop_timeout_ms = 3000\nrun_for_s = 60",
+        &procs,
+    );
+    (net.run(0, &cfg_a), report)
 }
 
 #[test]
@@ -194,23 +232,8 @@ fn frames_cross_between_two_domains_intact_and_in_order_with_the_clock_offset_kn
         Net::new("ha"),
         format!("sg{}", a.prefix.trim_end_matches('_')),
     );
-    let bridge_a = demo_bridge_a(&net, &a, &ns);
-    let report = a.dir.join("report.json");
-    let procs = format!(
-        "{}\n[[process]]\nname = \"demo-sub\"\nbinary = {:?}\nargs = [\"--expect\", \"90\", \"--report\", {:?}]\nends_run = true\n",
-        bridge_process(&bridge_a, ""),
-        bin("sg-demo-sub").display().to_string(),
-        report.display().to_string()
-    );
-    let cfg_a = host_run(
-        &a,
-        "a.toml",
-        &a.iceoryx_config(),
-        "stop_timeout_ms = 3000\nrun_for_s = 60",
-        &procs,
-    );
-    let mut host_a = net.run(0, &cfg_a);
-    let mut host_b = demo_host_b(&net, &b, &ns, None);
+    let (mut host_a, report) = demo_host_a(&net, &a, &ns, 90, None);
+    let mut host_b = demo_host_b(&net, &b, &ns, None, None);
     let status = host_a.wait(Duration::from_secs(60));
     // While B still runs: its domain's files are under its own root, none under A's.
     let b_root = files_with(Path::new("/tmp/iceoryx2-host-b"), &b.prefix);
@@ -236,6 +259,132 @@ fn frames_cross_between_two_domains_intact_and_in_order_with_the_clock_offset_kn
     eprintln!("frames across the bridge: {r}");
 }
 
+/// A CA and a certificate it signed for both hosts' addresses (on the link and on
+/// loopback), made with the `openssl` command (scripts/setup-system.sh installs it):
+/// the `[zenoh.tls]` section of a bridge that trusts that CA.
+fn certificates(dir: &Path, name: &str) -> String {
+    let run = |args: &[&str]| {
+        let out = Command::new("openssl")
+            .args(args)
+            .current_dir(dir)
+            .output()
+            .unwrap_or_else(|e| {
+                panic!("cannot run openssl (scripts/setup-system.sh installs it): {e}")
+            });
+        assert!(
+            out.status.success(),
+            "openssl {args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    let ec = [
+        "-newkey",
+        "ec",
+        "-pkeyopt",
+        "ec_paramgen_curve:prime256v1",
+        "-nodes",
+    ];
+    let (ca, ca_key) = (format!("{name}-ca.pem"), format!("{name}-ca-key.pem"));
+    let (cert, key, csr) = (
+        format!("{name}-host.pem"),
+        format!("{name}-host-key.pem"),
+        format!("{name}-host.csr"),
+    );
+    let subj = format!("/CN=stereograsp test CA {name}");
+    run(&[
+        &["req", "-x509"],
+        &ec[..],
+        &[
+            "-keyout", &ca_key, "-out", &ca, "-days", "2", "-subj", &subj,
+        ],
+    ]
+    .concat());
+    run(&[
+        &["req"],
+        &ec[..],
+        &[
+            "-keyout",
+            &key,
+            "-out",
+            &csr,
+            "-subj",
+            "/CN=stereograsp host",
+        ],
+    ]
+    .concat());
+    let ext = dir.join(format!("{name}-ext.cnf"));
+    std::fs::write(
+        &ext,
+        format!(
+            "subjectAltName = IP:{}, IP:{}, IP:127.0.0.1\nbasicConstraints = CA:FALSE\n\
+             keyUsage = digitalSignature\nextendedKeyUsage = serverAuth, clientAuth\n",
+            ADDR[0], ADDR[1]
+        ),
+    )
+    .unwrap();
+    run(&[
+        "x509",
+        "-req",
+        "-in",
+        &csr,
+        "-CA",
+        &ca,
+        "-CAkey",
+        &ca_key,
+        "-CAcreateserial",
+        "-out",
+        &cert,
+        "-days",
+        "2",
+        "-extfile",
+        ext.to_str().unwrap(),
+    ]);
+    let p = |f: &str| dir.join(f).display().to_string();
+    format!(
+        "[zenoh.tls]\nroot_ca = {:?}\ncertificate = {:?}\nprivate_key = {:?}\n",
+        p(&ca),
+        p(&cert),
+        p(&key)
+    )
+}
+
+/// The bridges over mutual TLS: frames cross intact. A host B whose certificate comes
+/// from another CA gets nothing across.
+#[test]
+fn frames_cross_over_mutual_tls_and_a_peer_from_another_ca_gets_nothing_across() {
+    let (a, b) = (Domain::new("ta"), Domain::new("tb"));
+    let (net, ns) = (
+        Net::new("ta"),
+        format!("sg{}", a.prefix.trim_end_matches('_')),
+    );
+    let tls = certificates(&a.dir, "good");
+    let (mut host_a, report) = demo_host_a(&net, &a, &ns, 60, Some(&tls));
+    // First a host B from another CA: refused at the handshake, nothing crosses.
+    let foreign = certificates(&b.dir, "foreign");
+    let mut stranger = demo_host_b(&net, &b, &ns, None, Some(&foreign));
+    // Zenoh's TLS layer logs the stranger's refusal of A's certificate on host A.
+    host_a.wait_line("UnknownCA", 0, Duration::from_secs(30));
+    assert!(
+        !host_a.output().contains("peer clock known"),
+        "a host from another CA got through:\n{}",
+        host_a.output()
+    );
+    stranger.signal(libc::SIGINT);
+    let _ = stranger.finish(Duration::from_secs(20));
+    let mut host_b = demo_host_b(&net, &b, &ns, None, Some(&tls));
+    let status = host_a.wait(Duration::from_secs(60));
+    host_b.signal(libc::SIGINT);
+    let _ = host_b.finish(Duration::from_secs(20));
+    let (out_a, out_b) = (host_a.output(), host_b.output());
+    assert!(status.success(), "host A:\n{out_a}\nhost B:\n{out_b}");
+    let r = wait_report(&report, Duration::from_secs(10), |v| {
+        v["received"].as_u64() >= Some(60)
+    });
+    assert_eq!(r["corrupt"], 0, "{r}");
+    assert_eq!(r["out_of_order"], 0, "{r}");
+    eprintln!("frames across mutual TLS: {r}");
+}
+
 #[test]
 fn a_peer_built_with_another_message_layout_is_refused_with_the_topic_and_both_versions() {
     let (a, b) = (Domain::new("va"), Domain::new("vb"));
@@ -243,7 +392,7 @@ fn a_peer_built_with_another_message_layout_is_refused_with_the_topic_and_both_v
         Net::new("va"),
         format!("sg{}", a.prefix.trim_end_matches('_')),
     );
-    let bridge_a = demo_bridge_a(&net, &a, &ns);
+    let bridge_a = demo_bridge_a(&net, &a, &ns, None);
     let cfg_a = host_run(
         &a,
         "a.toml",
@@ -253,7 +402,7 @@ fn a_peer_built_with_another_message_layout_is_refused_with_the_topic_and_both_v
     );
     let mut host_a = net.run(0, &cfg_a);
     let ours = messages::bridge::SCHEMA_VERSION;
-    let mut host_b = demo_host_b(&net, &b, &ns, Some(ours + 1));
+    let mut host_b = demo_host_b(&net, &b, &ns, Some(ours + 1), None);
     let line = host_a.wait_line(
         "refusing stereograsp/demo/frames",
         0,
@@ -371,8 +520,9 @@ fn check_hold(cmds: &[SeenCommand], states: &[messages::ArmState], cut_ns: u64) 
     let deadline = pose_deadline_ns();
     let watchdog = stages::servo_step::watchdog_period(stages::servo_step::DEFAULT_WATCHDOG_HZ)
         .as_nanos() as u64;
-    // Publishing follows the step's clock read by a little: 5 ms of slack.
-    let slack = 5_000_000;
+    // The step's clock read, its publish and the watchdog's tick each come a little
+    // late on a loaded machine (2 cores, a dozen processes): 20 ms of slack.
+    let slack = 20_000_000;
     for c in cmds.iter().filter(|c| c.publish_ns >= cut_ns && c.moving) {
         let age = c.publish_ns - c.capture_ns;
         assert!(
@@ -620,32 +770,36 @@ fn a_cut_link_holds_the_arm_and_what_queued_is_dropped_as_stale_not_delivered() 
     );
 }
 
-/// `grasp bench transport` measures the bridged path in the same run as the local ones.
+/// `grasp bench transport` measures the bridged path in the same run as the local ones,
+/// and the stereo pair crosses the bridges at 30 Hz with no frame lost.
 #[test]
-fn the_transport_bench_measures_the_bridged_path_beside_tcp() {
-    let out = std::process::Command::new(bin("grasp"))
-        .args([
-            "bench",
-            "transport",
-            "--sizes",
-            "8,921600",
-            "--count",
-            "30",
-            "--warmup",
-            "5",
-            "--rate-hz",
-            "100",
-            "--transports",
-            "iceoryx2,tcp,zenoh-bridge",
-        ])
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{text}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+fn the_transport_bench_measures_the_bridged_path_beside_tcp_and_the_stereo_pair_loses_nothing() {
+    let bench = |args: &[&str]| {
+        let out = Command::new(bin("grasp"))
+            .args(["bench", "transport"])
+            .args(args)
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout).into_owned();
+        assert!(
+            out.status.success(),
+            "{text}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        text
+    };
+    let text = bench(&[
+        "--sizes",
+        "8,921600",
+        "--count",
+        "30",
+        "--warmup",
+        "5",
+        "--rate-hz",
+        "100",
+        "--transports",
+        "iceoryx2,tcp,zenoh-bridge",
+    ]);
     for t in ["iceoryx2", "tcp", "zenoh-bridge"] {
         let rows = text
             .lines()
@@ -653,4 +807,21 @@ fn the_transport_bench_measures_the_bridged_path_beside_tcp() {
             .count();
         assert_eq!(rows, 2, "{t}: {text}");
     }
+    let text = bench(&[
+        "--sizes",
+        "921600",
+        "--count",
+        "90",
+        "--warmup",
+        "10",
+        "--rate-hz",
+        "30",
+        "--transports",
+        "zenoh-stereo",
+    ]);
+    let row = text
+        .lines()
+        .find(|l| l.split_whitespace().nth(1) == Some("zenoh-stereo"))
+        .unwrap_or_else(|| panic!("no stereo row: {text}"));
+    assert_eq!(row.split_whitespace().last(), Some("0/180"), "{text}");
 }

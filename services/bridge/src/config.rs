@@ -28,6 +28,22 @@ struct RawZenoh {
     listen: Vec<String>,
     #[serde(default)]
     connect: Vec<String>,
+    /// Needed by `tls/HOST:PORT` endpoints.
+    tls: Option<RawTls>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTls {
+    root_ca: String,
+    certificate: String,
+    private_key: String,
+    #[serde(default = "yes")]
+    mutual: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -51,6 +67,17 @@ struct RawClock {
     ping_period_ms: Option<f64>,
 }
 
+/// TLS on the link (PEM files, paths as given, relative to the working directory): the
+/// CA that signed the peer's certificate, this host's certificate and key, and whether
+/// the listening side also demands the connecting side's certificate (mutual TLS).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Tls {
+    pub root_ca: String,
+    pub certificate: String,
+    pub private_key: String,
+    pub mutual: bool,
+}
+
 /// The validated config.
 #[derive(Debug, Clone)]
 pub struct BridgeConfig {
@@ -58,6 +85,8 @@ pub struct BridgeConfig {
     pub namespace: String,
     pub listen: Vec<String>,
     pub connect: Vec<String>,
+    /// With `tls/` endpoints; none with `tcp/` ones.
+    pub tls: Option<Tls>,
     pub export: Vec<&'static Topic>,
     pub import: Vec<&'static Topic>,
     /// An imported message older than this (its send time on the local clock) is
@@ -83,6 +112,48 @@ fn key_part(key: &str, s: &str) -> Result<()> {
         bail!("{key} = {s:?}: must be a non-empty Zenoh key part without * $ # ? or spaces");
     }
     Ok(())
+}
+
+/// The endpoints' scheme, all `tcp/` or all `tls/`, and the TLS files the latter need
+/// (each must be a readable file).
+fn tls(z: &RawZenoh) -> Result<Option<Tls>> {
+    let mut schemes = Vec::new();
+    for (key, eps) in [("zenoh.listen", &z.listen), ("zenoh.connect", &z.connect)] {
+        for e in eps {
+            let scheme = e.split('/').next().unwrap_or_default();
+            if scheme != "tcp" && scheme != "tls" {
+                bail!("{key}: endpoint {e:?} is not tcp/HOST:PORT or tls/HOST:PORT");
+            }
+            schemes.push(scheme);
+        }
+    }
+    let secure = schemes.contains(&"tls");
+    if secure && schemes.contains(&"tcp") {
+        bail!("zenoh: endpoints mix tcp/ and tls/; use one (tls/ everywhere to encrypt)");
+    }
+    match (&z.tls, secure) {
+        (None, false) => Ok(None),
+        (Some(_), false) => bail!("zenoh.tls is given but the endpoints are tcp/: make them tls/"),
+        (None, true) => bail!(
+            "zenoh: tls/ endpoints need a [zenoh.tls] section (root_ca, certificate, private_key)"
+        ),
+        (Some(t), true) => {
+            for (key, path) in [
+                ("zenoh.tls.root_ca", &t.root_ca),
+                ("zenoh.tls.certificate", &t.certificate),
+                ("zenoh.tls.private_key", &t.private_key),
+            ] {
+                std::fs::File::open(path)
+                    .with_context(|| format!("{key} = {path:?}: cannot open it"))?;
+            }
+            Ok(Some(Tls {
+                root_ca: t.root_ca.clone(),
+                certificate: t.certificate.clone(),
+                private_key: t.private_key.clone(),
+                mutual: t.mutual,
+            }))
+        }
+    }
 }
 
 fn resolve(key: &str, names: &[String]) -> Result<Vec<&'static Topic>> {
@@ -119,16 +190,7 @@ pub fn parse(text: &str) -> Result<BridgeConfig> {
     if raw.zenoh.listen.is_empty() && raw.zenoh.connect.is_empty() {
         bail!("zenoh: give listen or connect endpoints (multicast scouting is off)");
     }
-    for (key, eps) in [
-        ("zenoh.listen", &raw.zenoh.listen),
-        ("zenoh.connect", &raw.zenoh.connect),
-    ] {
-        for e in eps {
-            if !e.starts_with("tcp/") {
-                bail!("{key}: endpoint {e:?} is not tcp/HOST:PORT (this build has TCP only)");
-            }
-        }
-    }
+    let tls = tls(&raw.zenoh)?;
     let export = resolve("export.topics", &raw.export.topics)?;
     let import = resolve("import.topics", &raw.import.topics)?;
     if let Some(t) = import
@@ -156,6 +218,7 @@ pub fn parse(text: &str) -> Result<BridgeConfig> {
         namespace: raw.zenoh.namespace,
         listen: raw.zenoh.listen,
         connect: raw.zenoh.connect,
+        tls,
         export,
         import,
         max_age_ns: (max_age_ms * 1e6) as u64,
@@ -191,6 +254,16 @@ max_age_ms = 150
         assert!(bad("\"track/left/object\"", "\"track/middle\"").contains("track/middle"));
         assert!(bad("\"track/left/object\"", "\"camera/left\"").contains("both exported"));
         assert!(bad("tcp/127.0.0.1:7447", "udp/1.2.3.4:5").contains("zenoh.listen"));
+        assert!(bad("tcp/127.0.0.1:7447", "tls/127.0.0.1:7447").contains("[zenoh.tls]"));
+        assert!(
+            bad("[export]", "[zenoh.tls]\nroot_ca = \"/no/ca.pem\"\ncertificate = \"c\"\nprivate_key = \"k\"\n[export]")
+                .contains("make them tls/")
+        );
+        let tls = GOOD
+            .replace("tcp/127.0.0.1:7447", "tls/127.0.0.1:7447")
+            .replace("[export]", "[zenoh.tls]\nroot_ca = \"/no/ca.pem\"\ncertificate = \"c\"\nprivate_key = \"k\"\n[export]");
+        let e = format!("{:#}", parse(&tls).unwrap_err());
+        assert!(e.contains("zenoh.tls.root_ca = \"/no/ca.pem\""), "{e}");
         assert!(bad("\"sg-test\"", "\"a/*\"").contains("zenoh.namespace"));
         assert!(bad("max_age_ms = 150", "max_age_ms = -1").contains("max_age_ms"));
         assert!(bad("\"track/left/object\"", "\"control\"").contains("control"));

@@ -51,6 +51,29 @@ fn zenoh_config(cfg: &BridgeConfig) -> Result<zenoh::Config> {
         "connect/endpoints",
         serde_json::to_string(&cfg.connect)?,
     )?;
+    if let Some(t) = &cfg.tls {
+        let tls = "transport/link/tls";
+        let file = serde_json::to_string;
+        set(
+            &mut z,
+            &format!("{tls}/root_ca_certificate"),
+            file(&t.root_ca)?,
+        )?;
+        // The same certificate whichever side this host is on.
+        for side in ["listen", "connect"] {
+            set(
+                &mut z,
+                &format!("{tls}/{side}_certificate"),
+                file(&t.certificate)?,
+            )?;
+            set(
+                &mut z,
+                &format!("{tls}/{side}_private_key"),
+                file(&t.private_key)?,
+            )?;
+        }
+        set(&mut z, &format!("{tls}/enable_mtls"), t.mutual.to_string())?;
+    }
     Ok(z)
 }
 

@@ -193,8 +193,13 @@ impl ServoStage {
 
     /// Whether a watchdog tick at `now_ns` steps: only when poses have stopped driving
     /// the steps (stale poses then give a zero command). A watchdog, not a second clock.
+    /// Due from 4/5 of a period after the last step: the loop's ticks come a period
+    /// apart give or take the scheduler, and a tick a hair early that did not count
+    /// would leave the next step two periods after the last (measured: holds up to
+    /// deadline + 92 ms with 50 ms ticks); at 4/5 a hold comes within one period of
+    /// the poses going stale.
     pub fn watchdog_due(&self, now_ns: u64) -> bool {
-        now_ns.saturating_sub(self.last_step_ns) >= self.watchdog_ns
+        now_ns.saturating_sub(self.last_step_ns) >= self.watchdog_ns / 5 * 4
     }
 
     /// The watchdog's period.

@@ -14,9 +14,12 @@
 //! Two more rows cross a network stack: a plain TCP copy on loopback (`tcp.rs`), and
 //! the bridged path between two iceoryx2 domains (`bridged.rs`: iceoryx2 → `sg-bridge`
 //! → Zenoh over TCP → `sg-bridge` → iceoryx2, and the acknowledgement back the same
-//! way), which is what a tracker on another host pays.
+//! way), which is what a tracker on another host pays. The stereo row (`stereo.rs`) sends
+//! what such a host receives, a left and a right frame every tick without waiting for
+//! answers, and counts the frames that never arrive.
 
 mod bridged;
+mod stereo;
 mod tcp;
 
 use anyhow::{Context, Result, bail};
@@ -74,6 +77,9 @@ enum Transport {
     Tcp,
     /// iceoryx2 in one domain → sg-bridge → Zenoh → sg-bridge → iceoryx2 in another.
     ZenohBridge,
+    /// The stereo pair across the bridges: two frames a tick, not waiting for answers,
+    /// drops counted.
+    ZenohStereo,
 }
 
 impl Transport {
@@ -83,6 +89,7 @@ impl Transport {
             Transport::UnixSocket => "unix-socket",
             Transport::Tcp => "tcp",
             Transport::ZenohBridge => "zenoh-bridge",
+            Transport::ZenohStereo => "zenoh-stereo",
         }
     }
 }
@@ -126,6 +133,10 @@ struct Row {
     out_bytes_per_s: f64,
     /// Acknowledgement bytes per second back (16 B each: sequence and stamp).
     back_bytes_per_s: f64,
+    /// Messages sent while measuring and those never received (only the stereo row
+    /// can lose any: the others wait for each answer).
+    sent: u64,
+    dropped: u64,
 }
 
 #[derive(Debug, Serialize)]
@@ -153,7 +164,9 @@ pub fn transport(a: &TransportArgs) -> Result<()> {
     if a.transports.is_empty() {
         bail!("--transports: give one or more");
     }
-    if a.transports.contains(&Transport::ZenohBridge) {
+    if a.transports.contains(&Transport::ZenohBridge)
+        || a.transports.contains(&Transport::ZenohStereo)
+    {
         bridged::bridge_binary()?;
     }
     if let Some(c) = &a.cores {
@@ -170,11 +183,15 @@ pub fn transport(a: &TransportArgs) -> Result<()> {
     let mut rows = Vec::new();
     for &size in &a.sizes {
         for &t in &a.transports {
-            let (h, secs) = match t {
-                Transport::Iceoryx2 => run_iceoryx(a, size)?,
-                Transport::UnixSocket => run_socket(a, size)?,
-                Transport::Tcp => tcp::run(a, size)?,
-                Transport::ZenohBridge => bridged::run(a, size)?,
+            let (h, secs, sent) = match t {
+                Transport::Iceoryx2 => with_count(a, run_iceoryx(a, size)?),
+                Transport::UnixSocket => with_count(a, run_socket(a, size)?),
+                Transport::Tcp => with_count(a, tcp::run(a, size)?),
+                Transport::ZenohBridge => with_count(a, bridged::run(a, size)?),
+                Transport::ZenohStereo => {
+                    let s = stereo::run(a, size)?;
+                    (s.hist, s.secs, s.sent)
+                }
             };
             let us = |q: f64| h.value_at_quantile(q) as f64 / 1000.0;
             let per_s = h.len() as f64 / secs.max(1e-9);
@@ -188,12 +205,16 @@ pub fn transport(a: &TransportArgs) -> Result<()> {
                 mean_us: h.mean() / 1000.0,
                 out_bytes_per_s: per_s * size as f64,
                 back_bytes_per_s: per_s * 16.0,
+                sent,
+                dropped: sent - h.len(),
             };
             eprintln!(
-                "[bench] {:<12} {size:>9} B  p50 {:>9.1} us  p99 {:>9.1} us",
+                "[bench] {:<12} {size:>9} B  p50 {:>9.1} us  p99 {:>9.1} us  {} of {} lost",
                 t.name(),
                 row.p50_us,
-                row.p99_us
+                row.p99_us,
+                row.dropped,
+                row.sent
             );
             rows.push(row);
         }
@@ -205,7 +226,7 @@ pub fn transport(a: &TransportArgs) -> Result<()> {
             count: a.count,
             warmup: a.warmup,
             cpu_dma_latency_us: a.cpu_dma_latency,
-            method: "one-way CLOCK_MONOTONIC latency, sender stamps before send, receiver stamps when the frame is usable; acknowledged before the next send",
+            method: "one-way CLOCK_MONOTONIC latency, sender stamps before send, receiver stamps when the frame is usable; acknowledged before the next send (zenoh-stereo: two frames a tick, not waiting; frames never answered are lost)",
             rows,
         };
         std::fs::write(path, serde_json::to_string_pretty(&report)?)
@@ -225,8 +246,8 @@ fn print_table(a: &TransportArgs, rows: &[Row]) {
             .map_or(String::new(), |us| format!(", cpu_dma_latency {us} µs"))
     );
     println!(
-        "{:>10} {:>13} | {:>10} {:>10} {:>10} | {:>8} {:>8} | {:>12} {:>10}",
-        "size B", "transport", "p50", "p99", "max", "x p50", "x p99", "out B/s", "back B/s"
+        "{:>10} {:>13} | {:>10} {:>10} {:>10} | {:>8} {:>8} | {:>12} {:>10} | {:>9}",
+        "size B", "transport", "p50", "p99", "max", "x p50", "x p99", "out B/s", "back B/s", "lost"
     );
     for r in rows {
         let ice = rows
@@ -236,7 +257,7 @@ fn print_table(a: &TransportArgs, rows: &[Row]) {
             (r.p50_us / i.p50_us, r.p99_us / i.p99_us)
         });
         println!(
-            "{:>10} {:>13} | {:>8.1}us {:>8.1}us {:>8.1}us | {:>7.1}x {:>7.1}x | {:>12.3e} {:>10.3e}",
+            "{:>10} {:>13} | {:>8.1}us {:>8.1}us {:>8.1}us | {:>7.1}x {:>7.1}x | {:>12.3e} {:>10.3e} | {:>9}",
             r.size_bytes,
             r.transport,
             r.p50_us,
@@ -245,7 +266,8 @@ fn print_table(a: &TransportArgs, rows: &[Row]) {
             x50,
             x99,
             r.out_bytes_per_s,
-            r.back_bytes_per_s
+            r.back_bytes_per_s,
+            format!("{}/{}", r.dropped, r.sent)
         );
     }
     println!("x = this transport's figure / iceoryx2's at the same size");
@@ -261,6 +283,11 @@ fn print_table(a: &TransportArgs, rows: &[Row]) {
             frame.p99_us / small.p99_us
         );
     }
+}
+
+/// A row that waits for every answer sent `--count` messages.
+fn with_count(a: &TransportArgs, (h, secs): (Histogram<u64>, f64)) -> (Histogram<u64>, f64, u64) {
+    (h, secs, a.count)
 }
 
 fn new_hist() -> Result<Histogram<u64>> {
@@ -294,19 +321,19 @@ fn spawn_peer(a: &TransportArgs, extra: &[String]) -> Result<Child> {
     .context("cannot start the benchmark peer process")
 }
 
-struct Pacer {
+pub(super) struct Pacer {
     period: Duration,
     next: Instant,
 }
 
 impl Pacer {
-    fn new(rate_hz: f64) -> Pacer {
+    pub(super) fn new(rate_hz: f64) -> Pacer {
         Pacer {
             period: Duration::from_secs_f64(1.0 / rate_hz),
             next: Instant::now(),
         }
     }
-    fn wait(&mut self) {
+    pub(super) fn wait(&mut self) {
         self.next += self.period;
         let now = Instant::now();
         if self.next > now {
@@ -553,5 +580,6 @@ pub fn peer(a: &PeerArgs) -> Result<()> {
             answer_stream(s, a.size)
         }
         Transport::ZenohBridge => bail!("the bridged peer is an iceoryx2 peer in the far domain"),
+        Transport::ZenohStereo => stereo::peer(&Bus::open(&a.bus.options(), "bench-tracker-host")?),
     }
 }

@@ -117,7 +117,9 @@ fn stale_poses_hold_the_arm_with_a_zero_command_stamped_by_the_servo() {
     s.on_poses(Some(pose(1, MS, [0.5, 0.0, 0.0])), None);
     s.step(2 * MS, Some(2 * MS));
     // Nothing new for a second: the watchdog steps, with no input time.
-    assert!(!s.watchdog_due(2 * MS + s.watchdog_period().as_nanos() as u64 - 1));
+    let period = s.watchdog_period().as_nanos() as u64;
+    assert!(!s.watchdog_due(2 * MS + period / 5 * 4 - 1));
+    assert!(s.watchdog_due(2 * MS + period / 5 * 4));
     let now = 1000 * MS;
     assert!(s.watchdog_due(now));
     let st = s.step(now, None);

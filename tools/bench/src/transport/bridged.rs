@@ -49,13 +49,21 @@ fn bridge_config(
     host: &str,
     ns: &str,
     endpoint: &str,
-    out: &str,
-    into: &str,
+    out: &[&str],
+    into: &[&str],
 ) -> Result<PathBuf> {
     let p = dir.join(format!("bridge-{host}.toml"));
+    let list = |t: &[&str]| {
+        t.iter()
+            .map(|x| format!("{x:?}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
     let text = format!(
-        "host = {host:?}\n[zenoh]\nnamespace = {ns:?}\n{endpoint}\n[export]\ntopics = [{out:?}]\n\
-         [import]\ntopics = [{into:?}]\nmax_age_ms = 1000\n[clock]\nping_period_ms = 100\n"
+        "host = {host:?}\n[zenoh]\nnamespace = {ns:?}\n{endpoint}\n[export]\ntopics = [{}]\n\
+         [import]\ntopics = [{}]\nmax_age_ms = 1000\n[clock]\nping_period_ms = 100\n",
+        list(out),
+        list(into)
     );
     std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))?;
     Ok(p)
@@ -79,85 +87,127 @@ fn spawn_bridge(a: &TransportArgs, config: &Path, prefix: &str, core: usize) -> 
     .context("cannot start sg-bridge")
 }
 
-pub(super) fn run(a: &TransportArgs, size: usize) -> Result<(Histogram<u64>, f64)> {
-    let pid = std::process::id();
-    let (pa, pb) = (format!("sgbench_{pid}_a_"), format!("sgbench_{pid}_b_"));
-    let (cfg_a, cfg_b) = (domain(&pa)?, domain(&pb)?);
-    let dir = tempfile::Builder::new()
-        .prefix("sgbench-bridge-")
-        .tempdir()?;
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
-    let ns = format!("sgbench{pid}");
-    let (frames_t, acks_t) = ("bench/frames", "bench/ack");
-    let conf_a = bridge_config(
-        dir.path(),
-        "a",
-        &ns,
-        &format!("listen = [\"tcp/127.0.0.1:{port}\"]"),
-        frames_t,
-        acks_t,
-    )?;
-    let conf_b = bridge_config(
-        dir.path(),
-        "b",
-        &ns,
-        &format!("connect = [\"tcp/127.0.0.1:{port}\"]"),
-        acks_t,
-        frames_t,
-    )?;
-    let mut children = Vec::new();
-    let result = (|| -> Result<(Histogram<u64>, f64)> {
-        let bus = Bus::with_config(&cfg_a, "bench-sender")?;
-        let frames = bus.frame_publisher(topics::BENCH_FRAMES, size)?;
-        let acks = bus.subscriber::<Stamp>(topics::BENCH_ACK)?;
-        children.push(spawn_bridge(a, &conf_a, &pa, 0)?);
-        children.push(spawn_bridge(a, &conf_b, &pb, 1)?);
-        children.push(spawn_peer(
-            a,
-            &[
-                "--transport".into(),
-                "iceoryx2".into(),
-                "--size".into(),
-                size.to_string(),
-                "--bus-prefix".into(),
-                pb.clone(),
-            ],
-        )?);
-        let end = Instant::now() + CONNECT_TIMEOUT;
-        loop {
-            send_bench_frame(&frames, PROBE, size)?;
-            let answered = (|| -> Result<bool> {
-                let until = Instant::now() + Duration::from_millis(200);
-                while Instant::now() < until {
-                    while let Some(s) = acks.receive()? {
-                        if s.seq == PROBE {
-                            return Ok(true);
-                        }
-                    }
-                    acks.listener()
-                        .wait(until.saturating_duration_since(Instant::now()))?;
-                }
-                Ok(false)
-            })()?;
-            if answered {
-                break;
-            }
-            if Instant::now() > end {
-                bail!("the bridged peer never answered within {CONNECT_TIMEOUT:?}");
-            }
-        }
-        paced_round_trips(a, |seq| {
-            let t0 = send_bench_frame(&frames, seq, size)?;
-            Ok((t0, wait_ack(&acks, seq)?))
+/// Two iceoryx2 domains (the sender's A, the peer's B), each with its bridge, the two
+/// joined over Zenoh on loopback: `out` exported A → B, `back` B → A. Its processes are
+/// killed and both domains cleaned when it is dropped.
+pub(super) struct Bridged {
+    pub(super) cfg_a: bus::Domain,
+    cfg_b: bus::Domain,
+    prefix_b: String,
+    conf: [PathBuf; 2],
+    children: Vec<Child>,
+    _dir: tempfile::TempDir,
+}
+
+impl Bridged {
+    /// The domains and the bridges' configs; nothing runs yet (the sender opens its
+    /// ports in domain A first, then [`Bridged::spawn`]).
+    pub(super) fn new(out: &[&str], back: &[&str]) -> Result<Bridged> {
+        let pid = std::process::id();
+        let (pa, pb) = (format!("sgbench_{pid}_a_"), format!("sgbench_{pid}_b_"));
+        let (cfg_a, cfg_b) = (domain(&pa)?, domain(&pb)?);
+        let dir = tempfile::Builder::new()
+            .prefix("sgbench-bridge-")
+            .tempdir()?;
+        let port = std::net::TcpListener::bind("127.0.0.1:0")?
+            .local_addr()?
+            .port();
+        let ns = format!("sgbench{pid}");
+        let conf_a = bridge_config(
+            dir.path(),
+            "a",
+            &ns,
+            &format!("listen = [\"tcp/127.0.0.1:{port}\"]"),
+            out,
+            back,
+        )?;
+        let conf_b = bridge_config(
+            dir.path(),
+            "b",
+            &ns,
+            &format!("connect = [\"tcp/127.0.0.1:{port}\"]"),
+            back,
+            out,
+        )?;
+        Ok(Bridged {
+            cfg_a,
+            cfg_b,
+            prefix_b: pb,
+            conf: [conf_a, conf_b],
+            children: Vec::new(),
+            _dir: dir,
         })
-    })();
-    for mut c in children {
-        let _ = c.kill();
-        let _ = c.wait();
     }
-    supervisor::clean_domain(&cfg_a, false)?;
-    supervisor::clean_domain(&cfg_b, false)?;
-    result
+
+    /// Both bridges and the peer (`bench-peer ARGS --bus-prefix <B>`) in domain B.
+    pub(super) fn spawn(&mut self, a: &TransportArgs, peer: &[String]) -> Result<()> {
+        let pa = self.cfg_a.prefix();
+        self.children.push(spawn_bridge(a, &self.conf[0], &pa, 0)?);
+        self.children
+            .push(spawn_bridge(a, &self.conf[1], &self.prefix_b, 1)?);
+        let mut args = peer.to_vec();
+        args.extend(["--bus-prefix".to_string(), self.prefix_b.clone()]);
+        self.children.push(spawn_peer(a, &args)?);
+        Ok(())
+    }
+}
+
+impl Drop for Bridged {
+    fn drop(&mut self) {
+        for c in &mut self.children {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        let _ = supervisor::clean_domain(&self.cfg_a, false);
+        let _ = supervisor::clean_domain(&self.cfg_b, false);
+    }
+}
+
+/// Sends `probe` frames with `send` until `answered` sees its answer: both bridges
+/// connected and each knowing the other's clock.
+pub(super) fn until_answered(
+    acks: &bus::Subscriber<Stamp>,
+    mut send: impl FnMut() -> Result<()>,
+    answer: u64,
+) -> Result<()> {
+    let end = Instant::now() + CONNECT_TIMEOUT;
+    loop {
+        send()?;
+        let until = Instant::now() + Duration::from_millis(200);
+        while Instant::now() < until {
+            while let Some(s) = acks.receive()? {
+                if s.seq == answer {
+                    return Ok(());
+                }
+            }
+            acks.listener()
+                .wait(until.saturating_duration_since(Instant::now()))?;
+        }
+        if Instant::now() > end {
+            bail!("the bridged peer never answered within {CONNECT_TIMEOUT:?}");
+        }
+    }
+}
+
+pub(super) fn run(a: &TransportArgs, size: usize) -> Result<(Histogram<u64>, f64)> {
+    let mut bridged = Bridged::new(&["bench/frames"], &["bench/ack"])?;
+    let bus = Bus::with_config(&bridged.cfg_a, "bench-sender")?;
+    let frames = bus.frame_publisher(topics::BENCH_FRAMES, size)?;
+    let acks = bus.subscriber::<Stamp>(topics::BENCH_ACK)?;
+    let peer = [
+        "--transport".to_string(),
+        "iceoryx2".into(),
+        "--size".into(),
+        size.to_string(),
+    ];
+    bridged.spawn(a, &peer)?;
+    until_answered(
+        &acks,
+        || send_bench_frame(&frames, PROBE, size).map(drop),
+        PROBE,
+    )?;
+    paced_round_trips(a, |seq| {
+        let t0 = send_bench_frame(&frames, seq, size)?;
+        Ok((t0, wait_ack(&acks, seq)?))
+    })
 }
