@@ -440,6 +440,7 @@ struct SeenCommand {
     publish_ns: u64,
     capture_ns: u64,
     moving: bool,
+    valid_for_ns: u64,
 }
 
 /// Host A's arm commands and arm states, read from its bus by a thread of the test
@@ -478,6 +479,7 @@ impl ArmWatch {
                         publish_ns: c.stages.get(messages::Stage::Servo).unwrap_or(0),
                         capture_ns: c.stamp.capture_ns,
                         moving,
+                        valid_for_ns: c.valid_for_ns,
                     });
                     count.fetch_add(1, Ordering::Relaxed);
                 }
@@ -513,10 +515,12 @@ impl ArmWatch {
 }
 
 /// What the watch saw around a fault at `cut_ns`: no command moved the arm on poses
-/// older than the deadline, the hold came within the deadline (plus one watchdog
-/// period) of the last fresh pose, and the arm stood still under it. Returns the
-/// hold's delay after the last fresh pose (ms).
-fn check_hold(cmds: &[SeenCommand], states: &[messages::ArmState], cut_ns: u64) -> f64 {
+/// older than the deadline; the arm itself stood still within the deadline of the last
+/// fresh pose (the last command's validity, `command_valid_ms`, runs out first); the
+/// servo's hold came within the deadline plus one watchdog period, and the arm stayed
+/// still under it. Returns when the arm stood still and when the hold came, ms after
+/// the last fresh pose.
+fn check_hold(cmds: &[SeenCommand], states: &[messages::ArmState], cut_ns: u64) -> (f64, f64) {
     let deadline = pose_deadline_ns();
     let watchdog = stages::servo_step::watchdog_period(stages::servo_step::DEFAULT_WATCHDOG_HZ)
         .as_nanos() as u64;
@@ -543,6 +547,31 @@ fn check_hold(cmds: &[SeenCommand], states: &[messages::ArmState], cut_ns: u64) 
         .find(|c| c.moving)
         .expect("no command moved the arm before the hold");
     let hold = cmds[first_zero];
+    let is_still = |s: &&messages::ArmState| s.joint_velocities.iter().all(|v| v.abs() < 1e-9);
+    let stopped = states
+        .iter()
+        .filter(is_still)
+        .find(|s| s.time_ns > last_moving.publish_ns)
+        .expect("the arm never stood still after the last command that moved it");
+    let stopped_after = stopped.time_ns.saturating_sub(last_moving.capture_ns);
+    assert!(
+        stopped_after <= deadline + slack,
+        "the arm stood still {} ms after the last fresh pose (deadline {} ms); last moving command {last_moving:?}; states after it: {:?}",
+        stopped_after / 1_000_000,
+        deadline / 1_000_000,
+        states
+            .iter()
+            .filter(|s| s.time_ns > last_moving.publish_ns)
+            .take(60)
+            .map(|s| (
+                (s.time_ns - last_moving.capture_ns) / 1_000_000,
+                s.joint_velocities
+                    .iter()
+                    .map(|v| v.abs())
+                    .fold(0.0, f64::max)
+            ))
+            .collect::<Vec<_>>()
+    );
     let delay = hold.publish_ns.saturating_sub(last_moving.capture_ns);
     assert!(
         delay <= deadline + watchdog + slack,
@@ -553,14 +582,15 @@ fn check_hold(cmds: &[SeenCommand], states: &[messages::ArmState], cut_ns: u64) 
     );
     let still = states
         .iter()
-        .find(|s| s.time_ns > hold.publish_ns && s.joint_velocities.iter().all(|v| v.abs() < 1e-9));
+        .filter(is_still)
+        .find(|s| s.time_ns > hold.publish_ns);
     let still = still.expect("the arm never stood still after the hold");
     assert!(
         still.time_ns - hold.publish_ns < 100_000_000,
         "the arm stood still only {} ms after the hold",
         (still.time_ns - hold.publish_ns) / 1_000_000
     );
-    delay as f64 / 1e6
+    (stopped_after as f64 / 1e6, delay as f64 / 1e6)
 }
 
 /// What a fixture does to the link once host A's servo is in grasp preparation.
@@ -702,8 +732,10 @@ fn a_killed_bridge_is_restarted_the_arm_held_meanwhile_and_the_grasp_still_succe
         f.host_b
             .wait_line("peer clock known", 1, Duration::from_secs(20));
         let (cmds, states) = watch.finish();
-        let delay = check_hold(&cmds, &states, cut);
-        eprintln!("bridge killed: arm held {delay:.0} ms after the last fresh pose");
+        let (still, hold) = check_hold(&cmds, &states, cut);
+        eprintln!(
+            "bridge killed: arm still {still:.0} ms, servo's hold {hold:.0} ms after the last fresh pose"
+        );
     });
     assert!(out_a.contains("poses fresh again"), "{out_a}");
     assert!(out_b.matches("started bridge pid ").count() >= 2, "{out_b}");
@@ -755,8 +787,10 @@ fn a_cut_link_holds_the_arm_and_what_queued_is_dropped_as_stale_not_delivered() 
             },
         }
         let (cmds, states) = watch.finish();
-        let delay = check_hold(&cmds, &states, cut);
-        eprintln!("link cut: arm held {delay:.0} ms after the last fresh pose");
+        let (still, hold) = check_hold(&cmds, &states, cut);
+        eprintln!(
+            "link cut: arm still {still:.0} ms, servo's hold {hold:.0} ms after the last fresh pose"
+        );
     });
     assert!(out_a.contains("poses fresh again"), "{out_a}");
     assert!(

@@ -395,6 +395,10 @@ impl ArmSim {
         }
         let xdot = self.desired_twist(dt);
         let free_axis = match self.mode {
+            // A zero twist (a command expired or zero, a move done) holds the arm: no
+            // joint-centering motion about the free axis either (it kept a wrist
+            // turning at 0.06 rad/s after a command's horizon ran out).
+            _ if xdot.iter().all(|v| *v == 0.0) => None,
             Mode::Velocity { free_axis, .. } | Mode::Move { free_axis, .. } => free_axis,
             Mode::Idle => None,
         };

@@ -202,6 +202,31 @@ impl ServoStage {
         now_ns.saturating_sub(self.last_step_ns) >= self.watchdog_ns / 5 * 4
     }
 
+    /// How long a velocity command stepped at `now_ns` may drive the arm: the config's
+    /// `command_valid_ms`, cut to when the oldest pose it was computed from goes stale
+    /// (its capture + `pose_deadline_ms`). So the arm stops by itself within the pose
+    /// deadline when the poses stop, whether or not the watchdog's zero command gets
+    /// there (a stalled link, a killed bridge: measured 202-230 ms after the last fresh
+    /// pose with the full 150 ms validity, against the 200 ms deadline).
+    fn valid_for(&self, now_ns: u64, phase: Phase) -> u64 {
+        let deadline = self.servo.config().pose_deadline_ns;
+        let captures = [
+            self.target.as_ref().map(|t| t.stamp.capture_ns),
+            self.hand
+                .as_ref()
+                .filter(|_| phase == Phase::GraspPreparation)
+                .map(|h| h.stamp.capture_ns),
+        ];
+        let stale_at = captures
+            .into_iter()
+            .flatten()
+            .map(|c| c.saturating_add(deadline))
+            .min();
+        stale_at.map_or(self.cfg.command_valid_ns, |t| {
+            t.saturating_sub(now_ns).min(self.cfg.command_valid_ns)
+        })
+    }
+
     /// The watchdog's period.
     pub fn watchdog_period(&self) -> Duration {
         Duration::from_nanos(self.watchdog_ns)
@@ -319,6 +344,7 @@ impl ServoStage {
                 velocity = Some(ArmVelocityCommand {
                     linear: t.linear.into(),
                     angular: t.angular.into(),
+                    valid_for_ns: self.valid_for(now_ns, out.phase),
                     // Roll about the hand's own axis does not matter to eq. 1-2.
                     free_axis: out
                         .law

@@ -80,6 +80,29 @@ fn velocity_command_expires_after_its_horizon() {
 }
 
 #[test]
+fn an_expired_command_with_a_free_axis_leaves_every_joint_still() {
+    let mut s = sim();
+    // A wrist away from the middle of its range: the free axis's joint centering would
+    // turn it.
+    let twist = Twist::new(Vector3::new(0.0, 0.0, 0.03), Vector3::zeros());
+    let axis = nalgebra::Unit::new_normalize(Vector3::new(0.0, 0.0, 1.0));
+    s.command_velocity_free_axis(twist, axis, 0.0, 0.05)
+        .expect("ok");
+    for _ in 0..5 {
+        s.step(0.01).expect("ok");
+    }
+    let q_end = *s.q();
+    for _ in 0..10 {
+        s.step(0.01).expect("ok");
+    }
+    assert!(
+        (s.q() - q_end).norm() < 1e-12,
+        "joints moved after the horizon: {}",
+        (s.q() - q_end).norm()
+    );
+}
+
+#[test]
 fn long_random_command_sequence_respects_limits() {
     let mut s = sim();
     let mut rng = Lcg::new(11);

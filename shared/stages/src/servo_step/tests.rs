@@ -208,3 +208,20 @@ fn a_refused_side_is_swapped_for_the_other_and_two_refusals_end_the_run_unreacha
     let v = end.velocity.expect("zero");
     assert_eq!((v.linear, v.angular), ([0.0; 3], [0.0; 3]));
 }
+
+#[test]
+fn a_velocity_command_is_valid_only_until_its_oldest_pose_goes_stale() {
+    let mut s = ServoStage::new(config(), Options::default()).unwrap();
+    // config/servo.toml: pose_deadline_ms = 200, command_valid_ms = 150.
+    s.on_poses(
+        Some(pose(1, 10 * MS, [0.5, 0.0, 0.0])),
+        Some(pose(1, 40 * MS, [0.3, 0.0, 0.3])),
+    );
+    // Fresh poses: the configured validity.
+    assert_eq!(s.valid_for(20 * MS, Phase::GraspPreparation), 150 * MS);
+    // The target (captured at 10 ms) goes stale at 210 ms.
+    assert_eq!(s.valid_for(130 * MS, Phase::GraspPreparation), 80 * MS);
+    // Before grasp preparation the hand does not count; the target still does.
+    assert_eq!(s.valid_for(130 * MS, Phase::ReachPreparation), 80 * MS);
+    assert_eq!(s.valid_for(250 * MS, Phase::GraspPreparation), 0);
+}
