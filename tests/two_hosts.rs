@@ -535,6 +535,12 @@ fn check_hold(cmds: &[SeenCommand], states: &[messages::ArmState], cut_ns: u64) 
             age / 1_000_000,
             deadline / 1_000_000
         );
+        // Nor may it stay valid past the moment its pose goes stale.
+        assert!(
+            c.publish_ns + c.valid_for_ns <= c.capture_ns + deadline + slack,
+            "a command valid {} ms past its pose's deadline: {c:?}",
+            (c.publish_ns + c.valid_for_ns).saturating_sub(c.capture_ns + deadline) / 1_000_000
+        );
     }
     // The last command that moved the arm before the hold, and the hold itself.
     let first_zero = cmds
