@@ -20,6 +20,7 @@
 #![cfg_attr(test, allow(clippy::unwrap_used))]
 
 pub mod camshift;
+pub mod corner;
 mod error;
 pub mod fast;
 pub mod hsv;
