@@ -1,8 +1,10 @@
 //! A face outlined carelessly on the rendered scene, snapped and triangulated: the
 //! pipeline of issue #18's grasp specification without the browser. A box stands on
 //! the default scene's table 1.45 m from the head; a person's corners land up to ±3 px
-//! off each true corner in each image; each is snapped onto the image's own corner
-//! (`vision::corner`) and the face is triangulated through the head (`geometry::face`).
+//! off each true corner in each image; the outline is left as dragged, or each corner
+//! snapped in its own window (`vision::corner`), or each side fitted along the image's
+//! edge (`vision::outline`), and the face is triangulated through the head
+//! (`geometry::face`).
 #![allow(clippy::unwrap_used)]
 
 use geometry::face::{Face, FaceError, triangulate_face};
@@ -11,6 +13,7 @@ use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3}
 use scene::{Renderer, Scene, Shape};
 use vision::GrayView;
 use vision::corner::{SnapConfig, snap_corner};
+use vision::outline::{OutlineConfig, refine_outline};
 
 const BOX: [f64; 3] = [0.08, 0.06, 0.12];
 
@@ -61,35 +64,54 @@ fn gray(rgb: &[u8]) -> Vec<u8> {
         .collect()
 }
 
-/// Careless corners (true pixel + `offsets`), snapped, triangulated.
+/// What is done to a careless outline before it is triangulated.
+#[derive(Clone, Copy, PartialEq)]
+enum Help {
+    None,
+    /// Each corner snapped in its own window.
+    CornerSnap,
+    /// Each side fitted along the image's edge, corners where the sides cross.
+    SideLines,
+}
+
+/// Careless corners (true pixel + `offsets`), helped, triangulated.
 fn outline(
     head: &HeadModel,
     joints: &[f64],
     images: &[Vec<u8>; 2],
     corners: &[Point3<f64>],
     offsets: &[[f64; 2]],
-    snap: bool,
+    help: Help,
 ) -> Result<Face, FaceError> {
     let mut px: [Vec<Point2<f64>>; 2] = [Vec::new(), Vec::new()];
     for (k, cam) in CameraId::BOTH.into_iter().enumerate() {
         let v = head.view(cam, joints).unwrap();
         let img = GrayView::new(&images[k], 640, 480, 640).unwrap();
-        for (c, off) in corners.iter().zip(&offsets[4 * k..]) {
-            let t = v.project(c).unwrap();
-            let guess = (t.x + off[0], t.y + off[1]);
-            let (x, y) = if snap {
-                snap_corner(&img, guess, &SnapConfig::default()).point_or(guess)
-            } else {
-                guess
-            };
-            px[k].push(Point2::new(x, y));
-        }
+        let guesses: Vec<(f64, f64)> = corners
+            .iter()
+            .zip(&offsets[4 * k..])
+            .map(|(c, off)| {
+                let t = v.project(c).unwrap();
+                (t.x + off[0], t.y + off[1])
+            })
+            .collect();
+        let helped = match help {
+            Help::None => guesses,
+            Help::CornerSnap => guesses
+                .iter()
+                .map(|g| snap_corner(&img, *g, &SnapConfig::default()).point_or(*g))
+                .collect(),
+            // An outline whose sides find no edge is left as dragged.
+            Help::SideLines => refine_outline(&img, &guesses, &OutlineConfig::default())
+                .map_or(guesses, |r| r.corners),
+        };
+        px[k].extend(helped.iter().map(|&(x, y)| Point2::new(x, y)));
     }
     triangulate_face(head, joints, &px[0], &px[1])
 }
 
 #[test]
-fn careless_corners_snapped_on_the_rendered_box_give_its_faces_better_than_unsnapped() {
+fn careless_outlines_fitted_to_the_rendered_box_give_its_front_face_to_five_millimetres() {
     let (scene, pose) = scene();
     let head = HeadModel::ptu_default();
     let top = face_corners(&pose, Vector3::z());
@@ -122,8 +144,9 @@ fn careless_corners_snapped_on_the_rendered_box_give_its_faces_better_than_unsna
     let front = face_corners(&pose, -Vector3::y());
     let front_normal = pose.rotation * -Vector3::y();
     let mut rng = geometry::rng::XorShift64::new(5);
-    let mut worst = [[0.0f64; 2]; 2];
-    let (mut raw_worst, mut raw_refused, mut refused) = ([0.0f64; 2], [0; 2], [0; 2]);
+    let helps = [Help::None, Help::CornerSnap, Help::SideLines];
+    // [help][face] -> (worst midpoint error m, worst normal error deg, refused)
+    let mut worst = [[(0.0f64, 0.0f64, 0u32); 2]; 3];
     for _ in 0..40 {
         let offsets: Vec<[f64; 2]> = (0..8)
             .map(|_| [rng.range(-3.0, 3.0), rng.range(-3.0, 3.0)])
@@ -133,43 +156,51 @@ fn careless_corners_snapped_on_the_rendered_box_give_its_faces_better_than_unsna
             .enumerate()
         {
             let centre = Point3::from(corners.iter().map(|p| p.coords).sum::<Vector3<f64>>() / 4.0);
-            match outline(&head, &joints, &images, corners, &offsets, true) {
-                Ok(snapped) => {
-                    let pos = (snapped.centre - centre).norm();
-                    let ang = snapped.normal.angle(&normal).to_degrees();
-                    worst[f] = [worst[f][0].max(pos), worst[f][1].max(ang)];
+            for (h, help) in helps.iter().enumerate() {
+                let w = &mut worst[h][f];
+                match outline(&head, &joints, &images, corners, &offsets, *help) {
+                    Ok(face) => {
+                        w.0 = w.0.max((face.centre - centre).norm());
+                        w.1 = w.1.max(face.normal.angle(&normal).to_degrees());
+                    }
+                    Err(_) => w.2 += 1,
                 }
-                Err(_) => refused[f] += 1,
-            }
-            match outline(&head, &joints, &images, corners, &offsets, false) {
-                Ok(raw) => raw_worst[f] = raw_worst[f].max((raw.centre - centre).norm()),
-                Err(_) => raw_refused[f] += 1,
             }
         }
     }
-    eprintln!(
-        "40 careless outlines (+-3 px per corner), snapped: top face midpoint <= {:.1} mm, normal <= {:.2} deg, {} refused; front face <= {:.1} mm, <= {:.2} deg (unsnapped: midpoint <= {:.1} / {:.1} mm, {} / {} of 40 refused)",
-        worst[0][0] * 1e3,
-        worst[0][1],
-        refused[0],
-        worst[1][0] * 1e3,
-        worst[1][1],
-        raw_worst[0] * 1e3,
-        raw_worst[1] * 1e3,
-        raw_refused[0],
-        raw_refused[1]
-    );
-    // Measured 2026-12-22: snapped, top face <= 23.5 mm / 9.4 deg (8 of 40 refused as
-    // edge-on), front face <= 14.3 mm / 19 deg; unsnapped <= 35.5 / 33.8 mm. Far from
-    // issue #18's 5 mm: the top face is a sliver 5-7 px tall from a head 23 cm above it
-    // at 1.45 m, so a 6 px window mixes its corners; the renderer samples each pixel
-    // once, so an edge is a staircase whose position a local window reads to +-0.5 px;
-    // and a guess whose window misses the corner is left 3 px off. The next step is a
-    // line fitted along each whole edge, corners as the lines' intersections. Bounded
-    // here so that a regression shows.
+    for (h, name) in ["as dragged", "corners snapped", "sides fitted"]
+        .iter()
+        .enumerate()
+    {
+        let [t, f] = worst[h];
+        eprintln!(
+            "40 outlines +-3 px per corner, {name}: top face midpoint <= {:.1} mm, normal <= {:.1} deg, {} refused; front face <= {:.1} mm, <= {:.1} deg, {} refused",
+            t.0 * 1e3,
+            t.1,
+            t.2,
+            f.0 * 1e3,
+            f.1,
+            f.2
+        );
+    }
+    // Measured 2026-12-22 (see docs/benchmarks.md "Grasp specification"): the front
+    // face's midpoint <= 34 mm as dragged, <= 14 mm with each corner snapped in its own
+    // window (a staircase edge is read to +-0.5 px there, and a window that misses the
+    // corner leaves it 3 px off), <= 2.5 mm with each side fitted along the image's edge
+    // (the normal still <= 7.6 deg: depth differences across an 8 cm face). The top
+    // face is a sliver 5-7 px tall from a head 23 cm above it at 1.45 m: its sides lie
+    // closer than the outline's own error, the fit fails and the outline stays as
+    // dragged (35 mm).
+    let [_, snap_front] = worst[1];
+    let [_, lines_front] = worst[2];
     assert!(
-        worst[1][0] < raw_worst[1],
-        "snapping did not help: {worst:?} {raw_worst:?}"
+        snap_front.0 < worst[0][1].0,
+        "snapping did not help: {worst:?}"
     );
-    assert!(worst[1][0] <= 0.020 && worst[0][0] <= 0.030, "{worst:?}");
+    assert_eq!(lines_front.2, 0, "{worst:?}");
+    assert!(
+        lines_front.0 <= 0.005,
+        "front face midpoint {:.1} mm off",
+        lines_front.0 * 1e3
+    );
 }

@@ -28,6 +28,7 @@ mod image;
 pub mod marker;
 mod model;
 mod opencv;
+pub mod outline;
 mod simd;
 mod tracker;
 

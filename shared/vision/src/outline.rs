@@ -1,0 +1,323 @@
+//! An outline (a polygon dragged roughly onto a face of the object) refined onto the
+//! image's edges: each side's edge is found across the side at many points along it, a
+//! line is fitted through them, and each corner becomes the intersection of its two
+//! sides' lines. A line fitted along a whole side averages over tens of pixels, so it is
+//! read to a small fraction of a pixel even where each pixel is sampled once (a
+//! staircase edge) and where a corner's own neighbourhood is cluttered by the other
+//! edges meeting there — which a corner window ([`crate::corner`]) reads no better than
+//! about half a pixel.
+
+use crate::GrayView;
+
+/// How the sides are searched.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OutlineConfig {
+    /// How far across each side the edge is looked for (px): the outline's error.
+    pub search_px: f64,
+    /// Samples along each side, spread over its middle part.
+    pub samples: usize,
+    /// The part of each side near its corners left out (fraction of its length at
+    /// each end): other edges meet there.
+    pub end_margin: f64,
+    /// Weakest edge taken (grey levels per pixel across it).
+    pub min_gradient: f64,
+    /// Edge points farther than this from a side's line are dropped and it is fitted
+    /// again (px).
+    pub outlier_px: f64,
+}
+
+impl Default for OutlineConfig {
+    fn default() -> Self {
+        Self {
+            search_px: 4.0,
+            samples: 40,
+            end_margin: 0.15,
+            min_gradient: 6.0,
+            outlier_px: 0.75,
+        }
+    }
+}
+
+/// Why an outline could not be refined.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum OutlineError {
+    #[error("an outline needs 3 to 16 corners, got {got}")]
+    CornerCount { got: usize },
+    #[error("corner {index} is not a finite pixel")]
+    NonFinite { index: usize },
+    #[error("side {side} (corner {side} to the next) is shorter than 4 px")]
+    ShortSide { side: usize },
+    #[error("no edge found along side {side}: only {found} of its samples crossed one")]
+    NoEdge { side: usize, found: usize },
+    #[error("sides {a} and {b} are parallel: their corner is nowhere")]
+    Parallel { a: usize, b: usize },
+}
+
+/// A line through `point` along unit `dir`, and the points it was fitted to.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SideLine {
+    pub point: (f64, f64),
+    pub dir: (f64, f64),
+    /// Edge points the line rests on after the outliers were dropped.
+    pub support: usize,
+    /// RMS distance of those points from it (px).
+    pub rms_px: f64,
+}
+
+/// Bilinear sample; `None` off the image.
+fn sample(img: &GrayView<'_>, x: f64, y: f64) -> Option<f64> {
+    let (x0, y0) = (x.floor(), y.floor());
+    if x0 < 0.0 || y0 < 0.0 || x0 + 1.0 >= img.width() as f64 || y0 + 1.0 >= img.height() as f64 {
+        return None;
+    }
+    let (fx, fy) = (x - x0, y - y0);
+    let (ix, iy) = (x0 as usize, y0 as usize);
+    let p = |dx: usize, dy: usize| f64::from(img.get(ix + dx, iy + dy));
+    Some(
+        (p(0, 0) * (1.0 - fx) + p(1, 0) * fx) * (1.0 - fy)
+            + (p(0, 1) * (1.0 - fx) + p(1, 1) * fx) * fy,
+    )
+}
+
+/// Where across the side at `p` (normal `n`) the intensity changes fastest: the offset
+/// along `n` (px, parabola-refined), or none where no edge is strong enough.
+fn edge_across(
+    img: &GrayView<'_>,
+    p: (f64, f64),
+    n: (f64, f64),
+    cfg: &OutlineConfig,
+) -> Option<f64> {
+    const STEP: f64 = 0.25;
+    let k = (cfg.search_px / STEP).round() as i64 + 1;
+    let at = |t: f64| sample(img, p.0 + n.0 * t, p.1 + n.1 * t);
+    let profile: Vec<f64> = (-k..=k)
+        .map(|i| at(i as f64 * STEP))
+        .collect::<Option<Vec<_>>>()?;
+    // Derivative over one pixel (4 steps), so sampling noise averages.
+    let d: Vec<f64> = (2..profile.len() - 2)
+        .map(|i| (profile[i + 2] - profile[i - 2]).abs())
+        .collect();
+    let (imax, &dmax) = d.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
+    if dmax < cfg.min_gradient || imax == 0 || imax + 1 == d.len() {
+        return None;
+    }
+    let (l, r) = (d[imax - 1], d[imax + 1]);
+    let denom = l - 2.0 * dmax + r;
+    let frac = if denom.abs() > 1e-12 {
+        0.5 * (l - r) / denom
+    } else {
+        0.0
+    };
+    // d[j] is centred on profile[j + 2], at offset (j + 2 - k) steps.
+    Some(((imax as f64 + frac) + 2.0 - k as f64) * STEP)
+}
+
+/// Total least squares line through `pts`.
+fn fit(pts: &[(f64, f64)]) -> ((f64, f64), (f64, f64)) {
+    let n = pts.len() as f64;
+    let (mx, my) = pts
+        .iter()
+        .fold((0.0, 0.0), |(a, b), p| (a + p.0 / n, b + p.1 / n));
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for p in pts {
+        let (dx, dy) = (p.0 - mx, p.1 - my);
+        sxx += dx * dx;
+        sxy += dx * dy;
+        syy += dy * dy;
+    }
+    let angle = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    ((mx, my), (angle.cos(), angle.sin()))
+}
+
+fn distance(line: &((f64, f64), (f64, f64)), p: (f64, f64)) -> f64 {
+    let ((px, py), (dx, dy)) = *line;
+    ((p.0 - px) * dy - (p.1 - py) * dx).abs()
+}
+
+/// The line of side `side`, from `a` to `b`, fitted to the image's edge near it.
+pub fn fit_side(
+    img: &GrayView<'_>,
+    a: (f64, f64),
+    b: (f64, f64),
+    side: usize,
+    cfg: &OutlineConfig,
+) -> Result<SideLine, OutlineError> {
+    let (vx, vy) = (b.0 - a.0, b.1 - a.1);
+    let len = (vx * vx + vy * vy).sqrt();
+    if len < 4.0 {
+        return Err(OutlineError::ShortSide { side });
+    }
+    let (ux, uy) = (vx / len, vy / len);
+    let n = (-uy, ux);
+    let mut pts = Vec::with_capacity(cfg.samples);
+    for i in 0..cfg.samples {
+        let s =
+            cfg.end_margin + (1.0 - 2.0 * cfg.end_margin) * (i as f64 + 0.5) / cfg.samples as f64;
+        let p = (a.0 + vx * s, a.1 + vy * s);
+        if let Some(t) = edge_across(img, p, n, cfg) {
+            pts.push((p.0 + n.0 * t, p.1 + n.1 * t));
+        }
+    }
+    let need = (cfg.samples / 4).max(3);
+    if pts.len() < need {
+        return Err(OutlineError::NoEdge {
+            side,
+            found: pts.len(),
+        });
+    }
+    let mut line = fit(&pts);
+    for _ in 0..3 {
+        let kept: Vec<_> = pts
+            .iter()
+            .copied()
+            .filter(|p| distance(&line, *p) <= cfg.outlier_px)
+            .collect();
+        if kept.len() < need {
+            break;
+        }
+        line = fit(&kept);
+        pts = kept;
+    }
+    let rms =
+        (pts.iter().map(|p| distance(&line, *p).powi(2)).sum::<f64>() / pts.len() as f64).sqrt();
+    Ok(SideLine {
+        point: line.0,
+        dir: line.1,
+        support: pts.len(),
+        rms_px: rms,
+    })
+}
+
+/// Where two side lines cross.
+fn intersect(l: &SideLine, m: &SideLine) -> Option<(f64, f64)> {
+    let det = l.dir.0 * m.dir.1 - l.dir.1 * m.dir.0;
+    if det.abs() < 1e-6 {
+        return None;
+    }
+    let (wx, wy) = (m.point.0 - l.point.0, m.point.1 - l.point.1);
+    let t = (wx * m.dir.1 - wy * m.dir.0) / det;
+    Some((l.point.0 + l.dir.0 * t, l.point.1 + l.dir.1 * t))
+}
+
+/// A refined outline.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Refined {
+    /// The corners, in the order given, where their sides' lines cross.
+    pub corners: Vec<(f64, f64)>,
+    /// Side `i` runs from corner `i` to the next.
+    pub sides: Vec<SideLine>,
+}
+
+/// Refines the outline `corners` (in order around the face) onto the image's edges.
+pub fn refine_outline(
+    img: &GrayView<'_>,
+    corners: &[(f64, f64)],
+    cfg: &OutlineConfig,
+) -> Result<Refined, OutlineError> {
+    let k = corners.len();
+    if !(3..=16).contains(&k) {
+        return Err(OutlineError::CornerCount { got: k });
+    }
+    if let Some(index) = corners
+        .iter()
+        .position(|c| !(c.0.is_finite() && c.1.is_finite()))
+    {
+        return Err(OutlineError::NonFinite { index });
+    }
+    let sides = (0..k)
+        .map(|i| fit_side(img, corners[i], corners[(i + 1) % k], i, cfg))
+        .collect::<Result<Vec<_>, _>>()?;
+    let refined = (0..k)
+        .map(|i| {
+            let before = (i + k - 1) % k;
+            intersect(&sides[before], &sides[i]).ok_or(OutlineError::Parallel { a: before, b: i })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Refined {
+        corners: refined,
+        sides,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A bright quadrilateral (area-sampled 4 x 4 per pixel) on a dark image.
+    fn polygon(w: usize, h: usize, poly: &[(f64, f64)]) -> Vec<u8> {
+        let inside = |x: f64, y: f64| {
+            let k = poly.len();
+            (0..k).all(|i| {
+                let (a, b) = (poly[i], poly[(i + 1) % k]);
+                (b.0 - a.0) * (y - a.1) - (b.1 - a.1) * (x - a.0) >= 0.0
+            })
+        };
+        let mut img = vec![0u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut n = 0;
+                for sy in 0..4 {
+                    for sx in 0..4 {
+                        let (fx, fy) = (sx as f64 / 4.0 - 0.375, sy as f64 / 4.0 - 0.375);
+                        n += usize::from(inside(x as f64 + fx, y as f64 + fy));
+                    }
+                }
+                img[y * w + x] = (50 + n * 10) as u8;
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn an_outline_three_pixels_off_is_refined_onto_the_face_to_a_sixth_of_a_pixel() {
+        let (w, h) = (160, 120);
+        // Clockwise in image coordinates (y down): inside is on the right of each side.
+        let truth = [(40.3, 30.6), (118.2, 36.1), (112.7, 90.4), (46.9, 84.2)];
+        let data = polygon(w, h, &truth);
+        let img = GrayView::new(&data, w, h, w).unwrap();
+        let guess: Vec<_> = truth
+            .iter()
+            .zip([(3.0, -2.0), (-2.5, 3.0), (2.0, 2.5), (-3.0, -3.0)])
+            .map(|(t, o)| (t.0 + o.0, t.1 + o.1))
+            .collect();
+        let Refined { corners, sides } =
+            refine_outline(&img, &guess, &OutlineConfig::default()).unwrap();
+        for (r, t) in corners.iter().zip(&truth) {
+            assert!(
+                (r.0 - t.0).abs() < 0.15 && (r.1 - t.1).abs() < 0.15,
+                "{r:?} vs {t:?}"
+            );
+        }
+        assert!(
+            sides.iter().all(|s| s.support >= 20 && s.rms_px < 0.3),
+            "{sides:?}"
+        );
+    }
+
+    #[test]
+    fn outlines_without_edges_or_corners_are_refused_by_name() {
+        let flat = vec![90u8; 160 * 120];
+        let img = GrayView::new(&flat, 160, 120, 160).unwrap();
+        let square = [(40.0, 30.0), (100.0, 30.0), (100.0, 90.0), (40.0, 90.0)];
+        let cfg = OutlineConfig::default();
+        assert!(matches!(
+            refine_outline(&img, &square, &cfg),
+            Err(OutlineError::NoEdge { side: 0, found: 0 })
+        ));
+        assert!(matches!(
+            refine_outline(&img, &square[..2], &cfg),
+            Err(OutlineError::CornerCount { got: 2 })
+        ));
+        let mut nan = square;
+        nan[3].1 = f64::NAN;
+        assert!(matches!(
+            refine_outline(&img, &nan, &cfg),
+            Err(OutlineError::NonFinite { index: 3 })
+        ));
+        let short = [(40.0, 30.0), (41.0, 31.0), (100.0, 90.0)];
+        assert!(matches!(
+            refine_outline(&img, &short, &cfg),
+            Err(OutlineError::ShortSide { side: 0 })
+        ));
+    }
+}
