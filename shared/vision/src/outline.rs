@@ -79,8 +79,12 @@ fn sample(img: &GrayView<'_>, x: f64, y: f64) -> Option<f64> {
     )
 }
 
-/// Where across the side at `p` (normal `n`) the intensity changes fastest: the offset
-/// along `n` (px, parabola-refined), or none where no edge is strong enough.
+/// Where across the side at `p` the face's own edge is: walking out from the face along
+/// the outward normal `n`, the first place where the intensity changes about as fast
+/// as anywhere in the search (at least a fifth of the strongest change); the offset along `n`
+/// (px, parabola-refined), or none where no edge is strong enough. The first, not the
+/// strongest: beside a face's side another face of the same object often shows, and
+/// its far silhouette against the table can be the stronger edge.
 fn edge_across(
     img: &GrayView<'_>,
     p: (f64, f64),
@@ -97,10 +101,10 @@ fn edge_across(
     let d: Vec<f64> = (2..profile.len() - 2)
         .map(|i| (profile[i + 2] - profile[i - 2]).abs())
         .collect();
-    let (imax, &dmax) = d.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
-    if dmax < cfg.min_gradient || imax == 0 || imax + 1 == d.len() {
-        return None;
-    }
+    let strongest = d.iter().copied().fold(0.0, f64::max);
+    let floor = cfg.min_gradient.max(0.2 * strongest);
+    let imax = (1..d.len() - 1).find(|&j| d[j] >= floor && d[j] >= d[j - 1] && d[j] >= d[j + 1])?;
+    let dmax = d[imax];
     let (l, r) = (d[imax - 1], d[imax + 1]);
     let denom = l - 2.0 * dmax + r;
     let frac = if denom.abs() > 1e-12 {
@@ -135,11 +139,14 @@ fn distance(line: &((f64, f64), (f64, f64)), p: (f64, f64)) -> f64 {
 }
 
 /// The line of side `side`, from `a` to `b`, fitted to the image's edge near it.
+/// `outward_sign`: +1 when the left-hand normal of a → b, (-dy, dx), points out of the
+/// face, -1 when it points in.
 pub fn fit_side(
     img: &GrayView<'_>,
     a: (f64, f64),
     b: (f64, f64),
     side: usize,
+    outward_sign: f64,
     cfg: &OutlineConfig,
 ) -> Result<SideLine, OutlineError> {
     let (vx, vy) = (b.0 - a.0, b.1 - a.1);
@@ -148,7 +155,11 @@ pub fn fit_side(
         return Err(OutlineError::ShortSide { side });
     }
     let (ux, uy) = (vx / len, vy / len);
-    let n = (-uy, ux);
+    let n = if outward_sign > 0.0 {
+        (-uy, ux)
+    } else {
+        (uy, -ux)
+    };
     let mut pts = Vec::with_capacity(cfg.samples);
     for i in 0..cfg.samples {
         let s =
@@ -224,8 +235,16 @@ pub fn refine_outline(
     {
         return Err(OutlineError::NonFinite { index });
     }
+    // Shoelace: the outline's turning sense says which normal points out.
+    let area2: f64 = (0..k)
+        .map(|i| {
+            let (a, b) = (corners[i], corners[(i + 1) % k]);
+            a.0 * b.1 - b.0 * a.1
+        })
+        .sum();
+    let outward = if area2 > 0.0 { -1.0 } else { 1.0 };
     let sides = (0..k)
-        .map(|i| fit_side(img, corners[i], corners[(i + 1) % k], i, cfg))
+        .map(|i| fit_side(img, corners[i], corners[(i + 1) % k], i, outward, cfg))
         .collect::<Result<Vec<_>, _>>()?;
     let refined = (0..k)
         .map(|i| {
@@ -292,6 +311,41 @@ mod tests {
             sides.iter().all(|s| s.support >= 20 && s.rms_px < 0.3),
             "{sides:?}"
         );
+        // The same outline the other way round: the other normal points out.
+        let back: Vec<_> = guess.iter().rev().copied().collect();
+        let r = refine_outline(&img, &back, &OutlineConfig::default()).unwrap();
+        for (r, t) in r.corners.iter().zip(truth.iter().rev()) {
+            assert!(
+                (r.0 - t.0).abs() < 0.15 && (r.1 - t.1).abs() < 0.15,
+                "{r:?} vs {t:?}"
+            );
+        }
+    }
+
+    /// Beside the face's side another, stronger edge (the silhouette of a neighbouring
+    /// face of the same object): the face's own edge, the first walking out, is taken.
+    #[test]
+    fn the_faces_own_edge_is_taken_before_a_stronger_one_beyond_it() {
+        let (w, h) = (160, 120);
+        let mut data = vec![30u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let (fx, fy) = (x as f64, y as f64);
+                // The face 120, a neighbouring face 150 to its right up to x = 103.5,
+                // the background 30.
+                if (30.0..=90.0).contains(&fy) && (40.0..=100.0).contains(&fx) {
+                    data[y * w + x] = 120;
+                } else if (30.0..=90.0).contains(&fy) && fx > 100.0 && fx <= 103.0 {
+                    data[y * w + x] = 150;
+                }
+            }
+        }
+        let img = GrayView::new(&data, w, h, w).unwrap();
+        let guess = [(42.0, 32.0), (102.5, 32.0), (102.5, 88.0), (42.0, 88.0)];
+        let r = refine_outline(&img, &guess, &OutlineConfig::default()).unwrap();
+        // The face's right side is between x = 100 and 101 (pixel centres).
+        assert!((r.corners[1].0 - 100.5).abs() < 0.3, "{:?}", r.corners);
+        assert!((r.corners[2].0 - 100.5).abs() < 0.3, "{:?}", r.corners);
     }
 
     #[test]
