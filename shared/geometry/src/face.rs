@@ -258,5 +258,40 @@ pub fn grasp_face(face: &Face, edge: usize, standoff_m: f64) -> Result<FaceGrasp
     })
 }
 
+/// Where the corner at pixel `px` of camera `from` can show in the other camera: the
+/// image of its viewing ray between `near_m` and `far_m` along the ray (a piece of the
+/// epipolar line), at head joints `joints`. The UI proposes a corner placed in one image
+/// along this segment in the other; `None` when either end falls behind the other
+/// camera.
+pub fn epipolar_segment(
+    head: &HeadModel,
+    joints: &[f64],
+    from: CameraId,
+    px: &Point2<f64>,
+    near_m: f64,
+    far_m: f64,
+) -> Result<Option<(Point2<f64>, Point2<f64>)>, FaceError> {
+    let head_err = |e: GeometryError| FaceError::Head {
+        what: format!("head joints: {e}"),
+    };
+    let to = match from {
+        CameraId::Left => CameraId::Right,
+        CameraId::Right => CameraId::Left,
+    };
+    let (a, b) = (
+        head.view(from, joints).map_err(head_err)?,
+        head.view(to, joints).map_err(head_err)?,
+    );
+    if !(px.x.is_finite() && px.y.is_finite()) {
+        return Err(FaceError::NonFinite {
+            camera: from,
+            index: 0,
+        });
+    }
+    let (o, d) = (a.centre(), a.world_ray(px));
+    let at = |t: f64| b.project(&(o + d.into_inner() * t));
+    Ok(at(near_m).zip(at(far_m)))
+}
+
 #[cfg(test)]
 mod tests;

@@ -7,13 +7,13 @@
 //! (`geometry::face`).
 #![allow(clippy::unwrap_used)]
 
-use geometry::face::{Face, FaceError, triangulate_face};
+use geometry::face::{Face, FaceError, epipolar_segment, triangulate_face};
 use geometry::{CameraId, HeadModel};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
 use scene::{Renderer, Scene, Shape};
 use vision::GrayView;
 use vision::corner::{SnapConfig, snap_corner};
-use vision::outline::{OutlineConfig, refine_outline};
+use vision::outline::{OutlineConfig, match_along, refine_outline};
 
 const BOX: [f64; 3] = [0.08, 0.06, 0.12];
 
@@ -110,6 +110,27 @@ fn outline(
     triangulate_face(head, joints, &px[0], &px[1])
 }
 
+/// The scene in both cameras at `joints`, as gray images.
+fn render(scene: &Scene, head: &HeadModel, joints: &[f64]) -> [Vec<u8>; 2] {
+    let mut renderer = Renderer::new();
+    [CameraId::Left, CameraId::Right].map(|cam| {
+        let v = head.view(cam, joints).unwrap();
+        let mut rgb = vec![0u8; 640 * 480 * 3];
+        renderer
+            .render(
+                scene,
+                None,
+                &v.world_from_camera,
+                &v.intrinsics,
+                7 + cam.index() as u64,
+                &mut rgb,
+                640 * 3,
+            )
+            .unwrap();
+        gray(&rgb)
+    })
+}
+
 #[test]
 fn careless_outlines_fitted_to_the_rendered_box_give_its_front_face_to_five_millimetres() {
     let (scene, pose) = scene();
@@ -123,23 +144,7 @@ fn careless_outlines_fitted_to_the_rendered_box_give_its_front_face_to_five_mill
         .joints
         .as_slice()
         .to_vec();
-    let mut renderer = Renderer::new();
-    let images = [CameraId::Left, CameraId::Right].map(|cam| {
-        let v = head.view(cam, &joints).unwrap();
-        let mut rgb = vec![0u8; 640 * 480 * 3];
-        renderer
-            .render(
-                &scene,
-                None,
-                &v.world_from_camera,
-                &v.intrinsics,
-                7 + cam.index() as u64,
-                &mut rgb,
-                640 * 3,
-            )
-            .unwrap();
-        gray(&rgb)
-    });
+    let images = render(&scene, &head, &joints);
     // The face toward the head: local -y turned 20 deg faces the head best.
     let front = face_corners(&pose, -Vector3::y());
     let front_normal = pose.rotation * -Vector3::y();
@@ -203,4 +208,77 @@ fn careless_outlines_fitted_to_the_rendered_box_give_its_front_face_to_five_mill
         "front face midpoint {:.1} mm off",
         lines_front.0 * 1e3
     );
+}
+
+/// The outline placed (carelessly) in the left image only: each refined corner is
+/// looked for in the right image along its epipolar segment (1 to 2 m along the ray),
+/// the proposals refined onto the right image's edges, and the face triangulated.
+#[test]
+fn an_outline_in_one_image_is_proposed_in_the_other_along_the_epipolar_lines() {
+    let (scene, pose) = scene();
+    let head = HeadModel::ptu_default();
+    let front = face_corners(&pose, -Vector3::y());
+    let centre = Point3::from(front.iter().map(|p| p.coords).sum::<Vector3<f64>>() / 4.0);
+    let zeros = vec![0.0; head.joint_count()];
+    let joints = head
+        .fixate(&centre, &zeros)
+        .unwrap()
+        .joints
+        .as_slice()
+        .to_vec();
+    let images = render(&scene, &head, &joints);
+    let (l_img, r_img) = (
+        GrayView::new(&images[0], 640, 480, 640).unwrap(),
+        GrayView::new(&images[1], 640, 480, 640).unwrap(),
+    );
+    let left = head.view(CameraId::Left, &joints).unwrap();
+    let mut rng = geometry::rng::XorShift64::new(9);
+    let (mut worst, mut failed) = (0.0f64, 0);
+    for _ in 0..40 {
+        let guess: Vec<(f64, f64)> = front
+            .iter()
+            .map(|c| {
+                let t = left.project(c).unwrap();
+                (t.x + rng.range(-3.0, 3.0), t.y + rng.range(-3.0, 3.0))
+            })
+            .collect();
+        let Ok(l) = refine_outline(&l_img, &guess, &OutlineConfig::default()) else {
+            failed += 1;
+            continue;
+        };
+        let proposed: Option<Vec<(f64, f64)>> = l
+            .corners
+            .iter()
+            .map(|&(x, y)| {
+                let (a, b) =
+                    epipolar_segment(&head, &joints, CameraId::Left, &Point2::new(x, y), 1.0, 2.0)
+                        .unwrap()?;
+                match_along(&l_img, (x, y), &r_img, (a.x, a.y), (b.x, b.y), 6, 0.7)
+                    .map(|m| (m.x, m.y))
+            })
+            .collect();
+        let Some(proposed) = proposed else {
+            failed += 1;
+            continue;
+        };
+        let Ok(r) = refine_outline(&r_img, &proposed, &OutlineConfig::default()) else {
+            failed += 1;
+            continue;
+        };
+        let px = |c: &[(f64, f64)]| {
+            c.iter()
+                .map(|&(x, y)| Point2::new(x, y))
+                .collect::<Vec<_>>()
+        };
+        match triangulate_face(&head, &joints, &px(&l.corners), &px(&r.corners)) {
+            Ok(f) => worst = worst.max((f.centre - centre).norm()),
+            Err(_) => failed += 1,
+        }
+    }
+    eprintln!(
+        "40 left outlines +-3 px, proposed in the right image along the epipolar lines: front face midpoint <= {:.1} mm, {failed} failed",
+        worst * 1e3
+    );
+    assert_eq!(failed, 0);
+    assert!(worst <= 0.005, "{:.1} mm", worst * 1e3);
 }

@@ -258,6 +258,86 @@ pub fn refine_outline(
     })
 }
 
+/// The best match found along a segment.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Match {
+    pub x: f64,
+    pub y: f64,
+    /// Normalised cross-correlation of the patches (1: identical up to gain and offset).
+    pub score: f64,
+}
+
+/// The patch of half-size `half` around `(x, y)`, bilinear; `None` off the image.
+fn patch(img: &GrayView<'_>, x: f64, y: f64, half: i64) -> Option<Vec<f64>> {
+    (-half..=half)
+        .flat_map(|dy| (-half..=half).map(move |dx| (dx, dy)))
+        .map(|(dx, dy)| sample(img, x + dx as f64, y + dy as f64))
+        .collect()
+}
+
+fn ncc(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len() as f64;
+    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        let (u, v) = (x - ma, y - mb);
+        sab += u * v;
+        saa += u * u;
+        sbb += v * v;
+    }
+    if saa <= 1e-9 || sbb <= 1e-9 {
+        return 0.0;
+    }
+    sab / (saa * sbb).sqrt()
+}
+
+/// Where the neighbourhood of `at` in `src` shows in `dst` along the segment `a`–`b`
+/// (a piece of the epipolar line: [`geometry`]'s `face::epipolar_segment`), by
+/// normalised cross-correlation of `(2 half + 1)²` patches every half pixel, refined by
+/// a parabola; `None` when nothing along it scores `min_score`.
+pub fn match_along(
+    src: &GrayView<'_>,
+    at: (f64, f64),
+    dst: &GrayView<'_>,
+    a: (f64, f64),
+    b: (f64, f64),
+    half: usize,
+    min_score: f64,
+) -> Option<Match> {
+    let h = half as i64;
+    let reference = patch(src, at.0, at.1, h)?;
+    let (vx, vy) = (b.0 - a.0, b.1 - a.1);
+    let len = (vx * vx + vy * vy).sqrt();
+    let steps = (len / 0.5).ceil().max(1.0) as usize;
+    let scores: Vec<Option<f64>> = (0..=steps)
+        .map(|i| {
+            let t = i as f64 / steps as f64;
+            patch(dst, a.0 + vx * t, a.1 + vy * t, h).map(|p| ncc(&reference, &p))
+        })
+        .collect();
+    let (best, score) = scores
+        .iter()
+        .enumerate()
+        .filter_map(|(i, s)| s.map(|s| (i, s)))
+        .max_by(|x, y| x.1.total_cmp(&y.1))?;
+    if score < min_score {
+        return None;
+    }
+    let around = |i: Option<usize>| i.and_then(|i| scores.get(i).copied().flatten());
+    let frac = match (around(best.checked_sub(1)), around(Some(best + 1))) {
+        (Some(l), Some(r)) if (l - 2.0 * score + r).abs() > 1e-12 => {
+            (0.5 * (l - r) / (l - 2.0 * score + r)).clamp(-0.5, 0.5)
+        }
+        _ => 0.0,
+    };
+    let t = (best as f64 + frac) / steps as f64;
+    Some(Match {
+        x: a.0 + vx * t,
+        y: a.1 + vy * t,
+        score,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -320,6 +400,25 @@ mod tests {
                 "{r:?} vs {t:?}"
             );
         }
+    }
+
+    #[test]
+    fn a_patch_is_found_again_along_a_segment_in_the_other_image() {
+        let (w, h) = (160, 120);
+        let truth = [(40.3, 30.6), (118.2, 36.1), (112.7, 90.4), (46.9, 84.2)];
+        let left = polygon(w, h, &truth);
+        // The right image: the same face 7.3 px to the left.
+        let shifted: Vec<_> = truth.iter().map(|p| (p.0 - 7.3, p.1)).collect();
+        let right = polygon(w, h, &shifted);
+        let (l, r) = (
+            GrayView::new(&left, w, h, w).unwrap(),
+            GrayView::new(&right, w, h, w).unwrap(),
+        );
+        let m = match_along(&l, truth[2], &r, (90.0, 90.4), (120.0, 90.4), 5, 0.8).unwrap();
+        assert!((m.x - (112.7 - 7.3)).abs() < 0.3 && m.score > 0.95, "{m:?}");
+        let flat = vec![90u8; w * h];
+        let f = GrayView::new(&flat, w, h, w).unwrap();
+        assert!(match_along(&l, truth[2], &f, (90.0, 90.4), (120.0, 90.4), 5, 0.8).is_none());
     }
 
     /// Beside the face's side another, stronger edge (the silhouette of a neighbouring

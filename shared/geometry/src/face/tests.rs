@@ -243,3 +243,20 @@ fn bad_outlines_are_refused_with_what_is_wrong() {
         Err(FaceError::BadStandoff { .. })
     ));
 }
+
+#[test]
+fn a_corner_in_one_image_lies_on_its_epipolar_segment_in_the_other() {
+    let (head, joints, truth) = scene();
+    let l = pixels(&head, &joints, CameraId::Left, &truth);
+    let r = pixels(&head, &joints, CameraId::Right, &truth);
+    for (pl, pr) in l.iter().zip(&r) {
+        let (a, b) = epipolar_segment(&head, &joints, CameraId::Left, pl, 1.0, 2.0)
+            .unwrap()
+            .unwrap();
+        // The right pixel is on the segment: its distance from the line through a, b.
+        let (ab, ap) = (b - a, pr - a);
+        let off = (ab.x * ap.y - ab.y * ap.x).abs() / ab.norm();
+        let t = ab.dot(&ap) / ab.norm_squared();
+        assert!(off < 1e-6 && (0.0..=1.0).contains(&t), "{off} {t}");
+    }
+}
