@@ -258,6 +258,13 @@ pub fn grasp_face(face: &Face, edge: usize, standoff_m: f64) -> Result<FaceGrasp
     })
 }
 
+/// A piece of an epipolar line in an image: from the near end's pixel to the far end's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Segment {
+    pub a: Point2<f64>,
+    pub b: Point2<f64>,
+}
+
 /// Where the corner at pixel `px` of camera `from` can show in the other camera: the
 /// image of its viewing ray between `near_m` and `far_m` along the ray (a piece of the
 /// epipolar line), at head joints `joints`. The UI proposes a corner placed in one image
@@ -270,7 +277,7 @@ pub fn epipolar_segment(
     px: &Point2<f64>,
     near_m: f64,
     far_m: f64,
-) -> Result<Option<(Point2<f64>, Point2<f64>)>, FaceError> {
+) -> Result<Option<Segment>, FaceError> {
     let head_err = |e: GeometryError| FaceError::Head {
         what: format!("head joints: {e}"),
     };
@@ -290,7 +297,7 @@ pub fn epipolar_segment(
     }
     let (o, d) = (a.centre(), a.world_ray(px));
     let at = |t: f64| b.project(&(o + d.into_inner() * t));
-    Ok(at(near_m).zip(at(far_m)))
+    Ok(at(near_m).zip(at(far_m)).map(|(a, b)| Segment { a, b }))
 }
 
 #[cfg(test)]

@@ -7,7 +7,7 @@
 //! (`geometry::face`).
 #![allow(clippy::unwrap_used)]
 
-use geometry::face::{Face, FaceError, epipolar_segment, triangulate_face};
+use geometry::face::{Face, FaceError, Segment, epipolar_segment, triangulate_face};
 use geometry::{CameraId, HeadModel};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
 use scene::{Renderer, Scene, Shape};
@@ -110,6 +110,12 @@ fn outline(
     triangulate_face(head, joints, &px[0], &px[1])
 }
 
+/// The head's joints with both cameras on `p`.
+fn fixated(head: &HeadModel, p: &Point3<f64>) -> Vec<f64> {
+    let zeros = vec![0.0; head.joint_count()];
+    head.fixate(p, &zeros).unwrap().joints.as_slice().to_vec()
+}
+
 /// The scene in both cameras at `joints`, as gray images.
 fn render(scene: &Scene, head: &HeadModel, joints: &[f64]) -> [Vec<u8>; 2] {
     let mut renderer = Renderer::new();
@@ -137,13 +143,7 @@ fn careless_outlines_fitted_to_the_rendered_box_give_its_front_face_to_five_mill
     let head = HeadModel::ptu_default();
     let top = face_corners(&pose, Vector3::z());
     let top_centre = pose * Point3::new(0.0, 0.0, BOX[2] / 2.0);
-    let zeros = vec![0.0; head.joint_count()];
-    let joints = head
-        .fixate(&top_centre, &zeros)
-        .unwrap()
-        .joints
-        .as_slice()
-        .to_vec();
+    let joints = fixated(&head, &top_centre);
     let images = render(&scene, &head, &joints);
     // The face toward the head: local -y turned 20 deg faces the head best.
     let front = face_corners(&pose, -Vector3::y());
@@ -219,13 +219,7 @@ fn an_outline_in_one_image_is_proposed_in_the_other_along_the_epipolar_lines() {
     let head = HeadModel::ptu_default();
     let front = face_corners(&pose, -Vector3::y());
     let centre = Point3::from(front.iter().map(|p| p.coords).sum::<Vector3<f64>>() / 4.0);
-    let zeros = vec![0.0; head.joint_count()];
-    let joints = head
-        .fixate(&centre, &zeros)
-        .unwrap()
-        .joints
-        .as_slice()
-        .to_vec();
+    let joints = fixated(&head, &centre);
     let images = render(&scene, &head, &joints);
     let (l_img, r_img) = (
         GrayView::new(&images[0], 640, 480, 640).unwrap(),
@@ -250,7 +244,7 @@ fn an_outline_in_one_image_is_proposed_in_the_other_along_the_epipolar_lines() {
             .corners
             .iter()
             .map(|&(x, y)| {
-                let (a, b) =
+                let Segment { a, b } =
                     epipolar_segment(&head, &joints, CameraId::Left, &Point2::new(x, y), 1.0, 2.0)
                         .unwrap()?;
                 match_along(&l_img, (x, y), &r_img, (a.x, a.y), (b.x, b.y), 6, 0.7)

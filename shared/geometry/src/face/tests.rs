@@ -250,7 +250,7 @@ fn a_corner_in_one_image_lies_on_its_epipolar_segment_in_the_other() {
     let l = pixels(&head, &joints, CameraId::Left, &truth);
     let r = pixels(&head, &joints, CameraId::Right, &truth);
     for (pl, pr) in l.iter().zip(&r) {
-        let (a, b) = epipolar_segment(&head, &joints, CameraId::Left, pl, 1.0, 2.0)
+        let Segment { a, b } = epipolar_segment(&head, &joints, CameraId::Left, pl, 1.0, 2.0)
             .unwrap()
             .unwrap();
         // The right pixel is on the segment: its distance from the line through a, b.
