@@ -7,11 +7,11 @@
 //! by a bridge, or overwritten in a subscriber's buffer.
 
 use super::bridged::{Bridged, until_answered};
-use super::{Pacer, TransportArgs, new_hist};
+use super::{Pacer, TransportArgs, new_hist, send_bench_frame as send};
 use anyhow::Result;
 use bus::Bus;
 use hdrhistogram::Histogram;
-use messages::{FrameHeader, PixelFormat, Stamp, topics};
+use messages::{Stamp, topics};
 use std::time::{Duration, Instant};
 
 /// A frame sequence above any the run sends: the connection probe.
@@ -33,23 +33,6 @@ pub(super) struct Stereo {
     /// Frames sent in the measured ticks (two a tick); those never answered are the
     /// ones missing from `hist`.
     pub sent: u64,
-}
-
-fn send(p: &bus::FramePublisher, seq: u64, size: usize) -> Result<u64> {
-    let mut loan = p.loan(size)?;
-    let t0 = bus::monotonic_ns();
-    *loan.header_mut() = FrameHeader {
-        seq,
-        width: size as u32,
-        height: 1,
-        stride: size as u32,
-        pixel_format: PixelFormat::Raw.code(),
-        capture_ns: t0,
-        publish_ns: t0,
-        ..FrameHeader::default()
-    };
-    loan.send()?;
-    Ok(t0)
 }
 
 pub(super) fn run(a: &TransportArgs, size: usize) -> Result<Stereo> {
