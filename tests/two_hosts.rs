@@ -516,8 +516,8 @@ impl ArmWatch {
 
 /// What the watch saw around a fault at `cut_ns`: no command moved the arm on poses
 /// older than the deadline; the arm itself stood still within the deadline of the last
-/// fresh pose (the last command's validity, `command_valid_ms`, runs out first); the
-/// servo's hold came within the deadline plus one watchdog period, and the arm stayed
+/// fresh pose (the last command's validity runs out there) and stayed still; the
+/// servo's hold came within the deadline plus two watchdog periods, and the arm stayed
 /// still under it. Returns when the arm stood still and when the hold came, ms after
 /// the last fresh pose.
 fn check_hold(cmds: &[SeenCommand], states: &[messages::ArmState], cut_ns: u64) -> (f64, f64) {
@@ -578,9 +578,24 @@ fn check_hold(cmds: &[SeenCommand], states: &[messages::ArmState], cut_ns: u64) 
             ))
             .collect::<Vec<_>>()
     );
+    // And it stays still: every state from the deadline (+ slack) to the hold.
+    let deadline_at = last_moving.capture_ns + deadline + slack;
+    if let Some(s) = states
+        .iter()
+        .filter(|s| s.time_ns > deadline_at && s.time_ns < hold.publish_ns)
+        .find(|s| !is_still(s))
+    {
+        panic!(
+            "the arm moved {} ms after the last fresh pose, before the hold: {:?}",
+            (s.time_ns - last_moving.capture_ns) / 1_000_000,
+            s.joint_velocities
+        );
+    }
+    // The watchdog steps a full period after the last step, so a tick a hair early is
+    // skipped: the zero command comes within two periods of the deadline.
     let delay = hold.publish_ns.saturating_sub(last_moving.capture_ns);
     assert!(
-        delay <= deadline + watchdog + slack,
+        delay <= deadline + 2 * watchdog + slack,
         "the hold came {} ms after the last fresh pose (deadline {} ms, watchdog {} ms)",
         delay / 1_000_000,
         deadline / 1_000_000,
@@ -762,20 +777,27 @@ fn stale(out: &str) -> u64 {
         .sum()
 }
 
-/// Fault fixture: the link cut for 2 s (host A's end of the veth taken down; on
-/// loopback, host B's bridge stopped with SIGSTOP, as a link cut would leave it).
-/// Host A's servo holds the arm within the pose deadline; when the link is back, what
-/// queued meanwhile is older than `max_age_ms` and is dropped and counted, never
-/// delivered late; the grasp resumes and succeeds.
-#[test]
-fn a_cut_link_holds_the_arm_and_what_queued_is_dropped_as_stale_not_delivered() {
-    let (_, out_a, out_b) = two_host_grasp("c", |f| {
+/// How a fixture interrupts the link for 2 s.
+#[derive(Clone, Copy, PartialEq)]
+enum Cut {
+    /// Host A's end of the veth taken down (loopback: falls back to `Stall`).
+    LinkDown,
+    /// Host B's bridge stopped with SIGSTOP: it reads nothing meanwhile, so what A sent
+    /// waits in the socket and arrives late when it goes on.
+    Stall,
+}
+
+/// The closed loop with the link interrupted for 2 s in grasp preparation; checks the
+/// hold (`check_hold`) and returns both hosts' output.
+fn interrupted_grasp(tag: &str, how: Cut) -> (String, String) {
+    let (_, out_a, out_b) = two_host_grasp(tag, |f| {
         let watch = ArmWatch::start(f.domain_a);
         watch.wait_commands(5, Duration::from_secs(20));
         let held = f.host_a.output().matches("holding the arm").count();
         let pid = f.host_b.started_pid("bridge", 0);
+        let link = f.net.pair.as_ref().filter(|_| how == Cut::LinkDown);
         let cut = bus::monotonic_ns();
-        match &f.net.pair {
+        match link {
             Some(p) => p.set_link(false),
             // SAFETY: kill(2) on a child of host B's supervisor.
             None => unsafe {
@@ -785,7 +807,7 @@ fn a_cut_link_holds_the_arm_and_what_queued_is_dropped_as_stale_not_delivered() 
         f.host_a
             .wait_line("holding the arm", held, Duration::from_secs(10));
         std::thread::sleep(Duration::from_secs(2));
-        match &f.net.pair {
+        match link {
             Some(p) => p.set_link(true),
             // SAFETY: as above.
             None => unsafe {
@@ -795,18 +817,38 @@ fn a_cut_link_holds_the_arm_and_what_queued_is_dropped_as_stale_not_delivered() 
         let (cmds, states) = watch.finish();
         let (still, hold) = check_hold(&cmds, &states, cut);
         eprintln!(
-            "link cut: arm still {still:.0} ms, servo's hold {hold:.0} ms after the last fresh pose"
+            "link {}: arm still {still:.0} ms, servo's hold {hold:.0} ms after the last fresh pose",
+            if link.is_some() { "down" } else { "stalled" }
         );
     });
     assert!(out_a.contains("poses fresh again"), "{out_a}");
-    assert!(
-        stale(&out_a) + stale(&out_b) > 0,
-        "nothing dropped as stale:\n{out_a}\n{out_b}"
-    );
     eprintln!(
         "stale dropped: host A {}, host B {}",
         stale(&out_a),
         stale(&out_b)
+    );
+    (out_a, out_b)
+}
+
+/// Fault fixture: the link cut for 2 s (host A's end of the veth taken down). Host A's
+/// arm stands still within the pose deadline and the servo holds it; the grasp resumes
+/// and succeeds. (Whether anything arrives stale afterwards depends on what was in
+/// flight: Zenoh drops what it cannot send while the link is down, so the count is
+/// printed, not required; the stall fixture below requires it.)
+#[test]
+fn a_cut_link_holds_the_arm_and_the_grasp_resumes() {
+    interrupted_grasp("c", Cut::LinkDown);
+}
+
+/// Fault fixture: the link stalls for 2 s (host B's bridge stopped with SIGSTOP): what
+/// queued meanwhile is older than `max_age_ms` when it arrives, and is dropped and
+/// counted, never delivered late; the arm held meanwhile, the grasp succeeds.
+#[test]
+fn a_stalled_link_holds_the_arm_and_what_queued_is_dropped_as_stale_not_delivered() {
+    let (out_a, out_b) = interrupted_grasp("s", Cut::Stall);
+    assert!(
+        stale(&out_a) + stale(&out_b) > 0,
+        "nothing dropped as stale:\n{out_a}\n{out_b}"
     );
 }
 

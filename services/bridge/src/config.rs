@@ -120,7 +120,7 @@ fn tls(z: &RawZenoh) -> Result<Option<Tls>> {
     let mut schemes = Vec::new();
     for (key, eps) in [("zenoh.listen", &z.listen), ("zenoh.connect", &z.connect)] {
         for e in eps {
-            let scheme = e.split('/').next().unwrap_or_default();
+            let scheme = e.split_once('/').map_or("", |(s, _)| s);
             if scheme != "tcp" && scheme != "tls" {
                 bail!("{key}: endpoint {e:?} is not tcp/HOST:PORT or tls/HOST:PORT");
             }
@@ -145,6 +145,9 @@ fn tls(z: &RawZenoh) -> Result<Option<Tls>> {
             ] {
                 std::fs::File::open(path)
                     .with_context(|| format!("{key} = {path:?}: cannot open it"))?;
+                if !Path::new(path).is_file() {
+                    bail!("{key} = {path:?}: not a file");
+                }
             }
             Ok(Some(Tls {
                 root_ca: t.root_ca.clone(),

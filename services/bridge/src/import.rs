@@ -32,18 +32,19 @@ impl Counters {
     /// The status message of this bridge now: what the monitor puts in the summary.
     pub fn status(&self, host: &str, exported: u64, seq: u64) -> messages::BridgeStatus {
         let get = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        let exchanges = self.exchanges.load(Ordering::Acquire);
         let mut s = messages::BridgeStatus {
             seq,
             time_ns: bus::monotonic_ns(),
             peer_clock_offset_ns: self.offset_ns.load(Ordering::Relaxed),
             offset_uncertainty_ns: get(&self.uncertainty_ns),
-            clock_exchanges: get(&self.exchanges),
+            clock_exchanges: exchanges,
             exported,
             imported: get(&self.imported),
             stale_dropped: get(&self.stale),
             dropped_before_clock: get(&self.awaiting_clock),
             refused: get(&self.refused),
-            clock_known: u32::from(get(&self.exchanges) > 0),
+            clock_known: u32::from(exchanges > 0),
             ..Default::default()
         };
         s.set_host(host);
@@ -329,9 +330,10 @@ impl Importer {
                 self.counters
                     .uncertainty_ns
                     .store(o.uncertainty_ns, Ordering::Relaxed);
+                // Last, with Release: a reader that sees the count sees the offset.
                 self.counters
                     .exchanges
-                    .store(o.exchanges, Ordering::Relaxed);
+                    .store(o.exchanges, Ordering::Release);
             }
         }
         Ok(())

@@ -211,7 +211,10 @@ pub fn run(a: &Args, cfg: BridgeConfig) -> Result<()> {
                     .put(&ping_key, t1.to_le_bytes().to_vec())
                     .wait()
                     .map_err(|e| anyhow::anyhow!("zenoh put on {ping_key}: {e}"))?;
-                status_pub.send(counters.status(&cfg.host, exported, status_seq))?;
+                // A diagnostic: a failed send must not end the bridge.
+                if let Err(e) = status_pub.send(counters.status(&cfg.host, exported, status_seq)) {
+                    tracing::warn!(error = %e, "bridge status not sent");
+                }
                 status_seq += 1;
                 let now = bus::monotonic_ns();
                 if now - last_report > 5_000_000_000 {
@@ -224,7 +227,9 @@ pub fn run(a: &Args, cfg: BridgeConfig) -> Result<()> {
         Ok(Flow::Continue)
     })?;
     counters.log(&cfg.host, exported, "bridge stopped");
-    status_pub.send(counters.status(&cfg.host, exported, status_seq))?;
+    if let Err(e) = status_pub.send(counters.status(&cfg.host, exported, status_seq)) {
+        tracing::warn!(error = %e, "last bridge status not sent");
+    }
     tracing::info!(?exit, "bridge done");
     drop(session.close().wait());
     import.join();

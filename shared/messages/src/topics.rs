@@ -144,9 +144,9 @@ pub const GROUND_TRUTH: &str = "stereograsp/sim/ground_truth";
 pub const SIM_TOOL_POSE: &str = "stereograsp/sim/tool_pose";
 /// The calibration rig's points: marker sightings.
 pub const CALIB_POINT: &str = "stereograsp/calib/point";
-/// Demo / smoke-test frames of the foundation's publisher.
 /// Each host's bridge: the peer's clock offset and what crossed (local, never bridged).
 pub const BRIDGE_STATUS: &str = "stereograsp/bridge/status";
+/// Demo / smoke-test frames of the foundation's publisher.
 pub const DEMO_FRAMES: &str = "stereograsp/demo/frames";
 /// Event-only service on which the supervisor asks every service to stop.
 pub const CONTROL: &str = "stereograsp/control";

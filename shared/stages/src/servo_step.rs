@@ -193,13 +193,13 @@ impl ServoStage {
 
     /// Whether a watchdog tick at `now_ns` steps: only when poses have stopped driving
     /// the steps (stale poses then give a zero command). A watchdog, not a second clock.
-    /// Due from 4/5 of a period after the last step: the loop's ticks come a period
-    /// apart give or take the scheduler, and a tick a hair early that did not count
-    /// would leave the next step two periods after the last (measured: holds up to
-    /// deadline + 92 ms with 50 ms ticks); at 4/5 a hold comes within one period of
-    /// the poses going stale.
+    /// Due a full period after the last step, so it never steps between two frames'
+    /// poses (a step on poses already stepped on would count toward convergence twice).
+    /// A tick a hair early does not count, so the zero command can come up to two
+    /// periods after the poses went stale; the arm does not wait for it: each command
+    /// is valid only until its poses go stale ([`ServoStage::valid_for`]).
     pub fn watchdog_due(&self, now_ns: u64) -> bool {
-        now_ns.saturating_sub(self.last_step_ns) >= self.watchdog_ns / 5 * 4
+        now_ns.saturating_sub(self.last_step_ns) >= self.watchdog_ns
     }
 
     /// How long a velocity command stepped at `now_ns` may drive the arm: the config's

@@ -49,7 +49,7 @@ pub enum OutlineError {
     ShortSide { side: usize },
     #[error("no edge found along side {side}: only {found} of its samples crossed one")]
     NoEdge { side: usize, found: usize },
-    #[error("sides {a} and {b} are parallel: their corner is nowhere")]
+    #[error("sides {a} and {b} are within 5 deg of parallel: their corner is not defined")]
     Parallel { a: usize, b: usize },
 }
 
@@ -201,8 +201,10 @@ pub fn fit_side(
 
 /// Where two side lines cross.
 fn intersect(l: &SideLine, m: &SideLine) -> Option<(f64, f64)> {
+    // Sides within ~5 deg of parallel (an extra point on a straight side) cross
+    // somewhere far off: no corner.
     let det = l.dir.0 * m.dir.1 - l.dir.1 * m.dir.0;
-    if det.abs() < 1e-6 {
+    if det.abs() < 0.087 {
         return None;
     }
     let (wx, wy) = (m.point.0 - l.point.0, m.point.1 - l.point.1);

@@ -118,8 +118,8 @@ fn stale_poses_hold_the_arm_with_a_zero_command_stamped_by_the_servo() {
     s.step(2 * MS, Some(2 * MS));
     // Nothing new for a second: the watchdog steps, with no input time.
     let period = s.watchdog_period().as_nanos() as u64;
-    assert!(!s.watchdog_due(2 * MS + period / 5 * 4 - 1));
-    assert!(s.watchdog_due(2 * MS + period / 5 * 4));
+    assert!(!s.watchdog_due(2 * MS + period - 1));
+    assert!(s.watchdog_due(2 * MS + period));
     let now = 1000 * MS;
     assert!(s.watchdog_due(now));
     let st = s.step(now, None);
