@@ -2,7 +2,7 @@ use crate::config::{CameraConfig, Initial, Source};
 use anyhow::{Context, Result, bail};
 use bus::{Bus, EventLoop, Flow, FramePublisher, Wake};
 use geometry::CameraId as GeoCam;
-use messages::{CameraId, FrameHeader, GroundTruth, HeadState, SimToolPose, topics};
+use messages::{CameraId, FrameHeader, GroundTruth, HeadState, SimToolPose, TargetShape, topics};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -267,6 +267,17 @@ fn truth(
     if let Some(t) = scene.target_truth() {
         gt.target_position = t.centre.coords.into();
         gt.target_axis = t.axis.into_inner().into();
+    }
+    if let Some(o) = scene.target() {
+        let q = o.world_from_object.rotation;
+        gt.target_orientation = [q.i, q.j, q.k, q.w];
+        gt.target_size = o.primitive.size.into();
+        gt.target_shape = match o.primitive.shape {
+            scene::Shape::Box => TargetShape::Box,
+            scene::Shape::Cylinder => TargetShape::Cylinder,
+            scene::Shape::Ellipsoid => TargetShape::Ellipsoid,
+        }
+        .code();
     }
     if let Some(hand) = tool_pose.and_then(|tp| scene.hand_truth(tp)) {
         gt.hand_position = hand.centre.coords.into();

@@ -2,7 +2,8 @@ use crate::config::Config;
 use anyhow::Result;
 use bus::{Bus, EventLoop, Flow, Wake};
 use messages::{
-    ArmPoseTarget, ArmState, ArmVelocityCommand, GripperCommand, Pose3d, ServoStatus, Stage, topics,
+    ArmPoseTarget, ArmState, ArmVelocityCommand, GraspSpec, GripperCommand, Pose3d, ServoStatus,
+    Stage, topics,
 };
 use stages::servo_hold::HoldEvent;
 use stages::servo_step::{Options, ServoStage, Step};
@@ -31,6 +32,7 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
     let obj_sub = bus.subscriber::<Pose3d>(topics::POSE_OBJECT)?;
     let hand_sub = bus.subscriber::<Pose3d>(topics::POSE_HAND)?;
     let arm_sub = bus.subscriber::<ArmState>(topics::ARM_STATE)?;
+    let spec_sub = bus.subscriber::<GraspSpec>(topics::GRASP_SPEC)?;
     let vel_pub = bus.publisher::<ArmVelocityCommand>(topics::ARM_VELOCITY)?;
     let pose_pub = bus.publisher::<ArmPoseTarget>(topics::ARM_POSE_TARGET)?;
     let grip_pub = bus.publisher::<GripperCommand>(topics::ARM_GRIPPER)?;
@@ -40,6 +42,7 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
         lambda = cfg.servo.gains.lambda,
         top_standoff_m = cfg.grasp.top_standoff,
         side_standoff_m = cfg.grasp.side_standoff,
+        target = ?cfg.target,
         "servo ready"
     );
     let mut stage = ServoStage::new(
@@ -54,6 +57,7 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
         .input(obj_sub.listener(), None)
         .input(hand_sub.listener(), None)
         .input(arm_sub.listener(), None)
+        .input(spec_sub.listener(), None)
         .tick(stage.watchdog_period())
         .run(|w| -> Result<Flow> {
             // When this step's poses were in hand (none for a watchdog step).
@@ -69,8 +73,24 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                         return Ok(Flow::Continue);
                     }
                 }
-                Wake::Input(_) => {
+                Wake::Input(2) => {
                     stage.on_arm(arm_sub.latest()?);
+                    return Ok(Flow::Continue);
+                }
+                Wake::Input(_) => {
+                    if let Some(s) = spec_sub.latest()? {
+                        match stage.on_spec(&s) {
+                            Ok(true) => tracing::info!(
+                                seq = s.seq,
+                                midpoint = ?s.midpoint,
+                                normal = ?s.normal,
+                                closing = ?s.closing,
+                                "grasp spec taken: to the standoff along its normal"
+                            ),
+                            Ok(false) => {}
+                            Err(e) => tracing::warn!("grasp spec refused: {e}"),
+                        }
+                    }
                     return Ok(Flow::Continue);
                 }
                 Wake::Missed(_) | Wake::Tick => {

@@ -106,6 +106,7 @@ impl Bus {
             Kind::BridgeStatus => {
                 ports_of!(self, topic, b.publish_subscribe::<m::BridgeStatus>())
             }
+            Kind::GraspSpec => ports_of!(self, topic, b.publish_subscribe::<m::GraspSpec>()),
             Kind::CalibPoint => {
                 ports_of!(self, topic, b.publish_subscribe::<m::CalibPoint>())
             }

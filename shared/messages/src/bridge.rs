@@ -11,7 +11,9 @@
 
 /// Bumped whenever any message's layout changes (a field added, moved or resized): the
 /// bridges of two builds with different versions refuse each other's messages.
-pub const SCHEMA_VERSION: u32 = 1;
+/// 2: `GroundTruth` carries the target's full pose and shape, `ServoStatus` the spec it
+/// acts on, `GraspSpec` added.
+pub const SCHEMA_VERSION: u32 = 2;
 
 use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::ZeroCopySend;

@@ -176,6 +176,9 @@ macro_rules! code_enum {
     };
 }
 
+pub mod spec;
+pub use spec::{GraspSpec, MAX_SPEC_CORNERS, NormalSource};
+
 code_enum!(
     /// Which camera of the stereo head.
     CameraId, "camera" { Left = 0, Right = 1 }
@@ -497,7 +500,19 @@ pub struct GroundTruth {
     pub target_axis: [f64; 3],
     pub hand_position: [f64; 3],
     pub hand_axis: [f64; 3],
+    /// The target's full pose and shape, for judging a grasp on one of its faces:
+    /// quaternion [x, y, z, w] of its own frame, its extents in that frame (m), its
+    /// [`TargetShape`] code.
+    pub target_orientation: [f64; 4],
+    pub target_size: [f64; 3],
+    pub target_shape: u32,
+    pub _pad: u32,
 }
+
+code_enum!(
+    /// The simulated target's primitive.
+    TargetShape, "target_shape" { Box = 1, Cylinder = 2, Ellipsoid = 3 }
+);
 
 /// The arm's TRUE tool pose, published by the simulated arm for the simulated cameras
 /// (which must draw the hand where it really is). Simulator-only, like [`GroundTruth`].
@@ -556,6 +571,9 @@ pub struct ServoStatus {
     /// been driven: zero velocity on lost or stale poses (a paused or restarting stage,
     /// the target out of view). A restarted servo counts from 0 again.
     pub holds: u32,
+    /// `seq` + 1 of the [`GraspSpec`] the servo acts on (0: none; it follows its
+    /// trackers or waits for one): how a publisher knows its spec arrived.
+    pub spec_seq: u64,
 }
 
 /// Most markers a rig point carries (a 5 × 5 plate).

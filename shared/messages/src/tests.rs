@@ -16,9 +16,10 @@ fn sizes_and_alignment_are_pinned() {
     assert_eq!(size_of::<ArmState>(), 288);
     assert_eq!(size_of::<HeadCommand>(), 72);
     assert_eq!(size_of::<HeadState>(), 120);
-    assert_eq!(size_of::<GroundTruth>(), 112);
+    assert_eq!(size_of::<GroundTruth>(), 176);
     assert_eq!(size_of::<SimToolPose>(), 72);
-    assert_eq!(size_of::<ServoStatus>(), 176);
+    assert_eq!(size_of::<ServoStatus>(), 184);
+    assert_eq!(size_of::<GraspSpec>(), 808);
     for a in [
         align_of::<FrameHeader>(),
         align_of::<EllipseTrack>(),

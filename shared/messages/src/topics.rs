@@ -20,6 +20,7 @@ pub enum Kind {
     ServoStatus,
     CalibPoint,
     BridgeStatus,
+    GraspSpec,
     /// A bare [`crate::Stamp`] (benchmark acknowledgements).
     Stamp,
 }
@@ -109,6 +110,10 @@ macro_rules! with_kind_type {
                 type $T = $crate::BridgeStatus;
                 $body
             }
+            __K::GraspSpec => {
+                type $T = $crate::GraspSpec;
+                $body
+            }
             __K::Stamp => {
                 type $T = $crate::Stamp;
                 $body
@@ -146,6 +151,8 @@ pub const SIM_TOOL_POSE: &str = "stereograsp/sim/tool_pose";
 pub const CALIB_POINT: &str = "stereograsp/calib/point";
 /// Each host's bridge: the peer's clock offset and what crossed (local, never bridged).
 pub const BRIDGE_STATUS: &str = "stereograsp/bridge/status";
+/// A grasp a person specified (a face and an edge): `grasp spec` and the UI publish it.
+pub const GRASP_SPEC: &str = "stereograsp/grasp/spec";
 /// Demo / smoke-test frames of the foundation's publisher.
 pub const DEMO_FRAMES: &str = "stereograsp/demo/frames";
 /// Event-only service on which the supervisor asks every service to stop.
@@ -253,6 +260,11 @@ pub const ALL: &[Topic] = &[
         name: BRIDGE_STATUS,
         kind: Kind::BridgeStatus,
         about: "this host's bridge: peer clock offset, counters",
+    },
+    Topic {
+        name: GRASP_SPEC,
+        kind: Kind::GraspSpec,
+        about: "a grasp specified on a face: midpoint, normal, closing",
     },
     Topic {
         name: DEMO_FRAMES,

@@ -38,6 +38,11 @@ pub struct ServoInput {
     /// The direction of the final approach to `target` (the grasp rule's), which the
     /// reach preparation backs off against; `None`: `SafeOffset::rule` decides.
     pub approach: Option<Unit<Vector3<f64>>>,
+    /// The world line the fingers close along (`ServoConfig::closing_in_ee`) at the
+    /// goal; `None`: the roll about the hand's axis is left free (eq. 1-2 align a line).
+    /// The roll is measured through the arm's reported pose (`arm_ee`): a symmetric
+    /// hand shows none in the images.
+    pub roll_goal: Option<Unit<Vector3<f64>>>,
 }
 
 /// How the reach-preparation pose backs off from the target.
@@ -71,6 +76,9 @@ pub struct ServoConfig {
     pub timeout_ns: u64,
     /// The hand's visual axis expressed in the EE frame (for the open-loop orientation).
     pub hand_axis_in_ee: Unit<Vector3<f64>>,
+    /// The line the fingers close along, in the EE frame (perpendicular to the hand's
+    /// axis).
+    pub closing_in_ee: Unit<Vector3<f64>>,
     /// Reach target is re-issued only when the target moved more than this (m) …
     pub retarget_distance: f64,
     /// … or turned more than this (rad): keeps tracker noise from jittering the arm.
@@ -98,6 +106,7 @@ impl Default for ServoConfig {
             convergence: Convergence::default(),
             timeout_ns: 60_000_000_000,
             hand_axis_in_ee: Vector3::z_axis(),
+            closing_in_ee: Vector3::x_axis(),
             retarget_distance: 0.02,
             retarget_angle: 5f64.to_radians(),
             max_axis_std: 1.5f64.to_radians(),
@@ -125,6 +134,9 @@ impl ServoConfig {
         }
         if !(self.max_axis_std > 0.0) {
             return bad("max axis std");
+        }
+        if self.hand_axis_in_ee.dot(&self.closing_in_ee).abs() > 1e-6 {
+            return bad("closing axis not perpendicular to the hand axis");
         }
         Ok(())
     }
@@ -179,6 +191,9 @@ pub struct StepOutput {
     pub law: Option<PbvsOutput>,
     /// Consecutive converged steps so far.
     pub dwell: u32,
+    /// With a roll goal: the fingers' angle from it about the hand's axis (rad,
+    /// -π/2..π/2, as the arm reports its pose), when the law ran.
+    pub roll_error: Option<f64>,
 }
 
 #[derive(Debug, Clone)]
@@ -256,6 +271,19 @@ impl Servo {
         arm_ee: Option<&Isometry3<f64>>,
         given: Option<Unit<Vector3<f64>>>,
     ) -> Isometry3<f64> {
+        self.reach_pose_rolled(target, arm_ee, given, None)
+    }
+
+    /// As [`Servo::reach_pose`]; with `roll`, the hand's axis points along the approach
+    /// (into the target) and the fingers close along `roll`: the whole orientation is
+    /// set, not only the axis's line.
+    pub fn reach_pose_rolled(
+        &self,
+        target: &AxisPose,
+        arm_ee: Option<&Isometry3<f64>>,
+        given: Option<Unit<Vector3<f64>>>,
+        roll: Option<Unit<Vector3<f64>>>,
+    ) -> Isometry3<f64> {
         let so = &self.config.safe_offset;
         let a = target.axis;
         let approach = match (given, so.rule, arm_ee) {
@@ -268,10 +296,54 @@ impl Servo {
             (None, ApproachRule::FromEndEffector, None) => so.fallback,
         };
         let position = target.position - approach.into_inner() * so.distance;
+        if let Some(rotation) = roll.and_then(|c| self.frame_for(&approach, &c)) {
+            return Isometry3::from_parts(Translation3::from(position.coords), rotation);
+        }
         let current = arm_ee.map_or(UnitQuaternion::identity(), |ee| ee.rotation);
         let hand_axis = current * self.config.hand_axis_in_ee;
         let rotation = align_lines(&hand_axis, &a) * current;
         Isometry3::from_parts(Translation3::from(position.coords), rotation)
+    }
+
+    /// The EE orientation with the hand's axis along `axis` and the closing axis along
+    /// `closing` (made perpendicular to `axis`); `None` when they are parallel.
+    fn frame_for(
+        &self,
+        axis: &Unit<Vector3<f64>>,
+        closing: &Unit<Vector3<f64>>,
+    ) -> Option<UnitQuaternion<f64>> {
+        let c = Unit::try_new(
+            closing.into_inner() - axis.into_inner() * axis.dot(closing),
+            1e-6,
+        )?;
+        let world =
+            Rotation3::from_basis_unchecked(&[c.into_inner(), axis.cross(&c), axis.into_inner()]);
+        let (h, k) = (self.config.hand_axis_in_ee, self.config.closing_in_ee);
+        let ee = Rotation3::from_basis_unchecked(&[k.into_inner(), h.cross(&k), h.into_inner()]);
+        Some(UnitQuaternion::from_rotation_matrix(
+            &(world * ee.inverse()),
+        ))
+    }
+
+    /// The fingers' angle from `goal` about the hand's axis `axis`, as the arm's pose
+    /// `ee` has them (rad, wrapped to -π/2..π/2: closing is a line).
+    fn roll_error(
+        &self,
+        ee: &Isometry3<f64>,
+        axis: &Unit<Vector3<f64>>,
+        goal: &Unit<Vector3<f64>>,
+    ) -> Option<f64> {
+        let flat = |v: Vector3<f64>| Unit::try_new(v - axis.into_inner() * axis.dot(&v), 1e-6);
+        let now = flat(ee.rotation * self.config.closing_in_ee.into_inner())?;
+        let want = flat(goal.into_inner())?;
+        let mut phi = now.cross(&want).dot(axis).atan2(now.dot(&want));
+        let half = std::f64::consts::FRAC_PI_2;
+        if phi > half {
+            phi -= std::f64::consts::PI;
+        } else if phi < -half {
+            phi += std::f64::consts::PI;
+        }
+        Some(phi)
     }
 
     fn finish(&mut self, outcome: Outcome) -> StepOutput {
@@ -289,6 +361,7 @@ impl Servo {
             command,
             law,
             dwell: self.dwell,
+            roll_error: None,
         }
     }
 
@@ -330,11 +403,16 @@ impl Servo {
         match hand {
             Some(hand) => {
                 self.phase = Phase::GraspPreparation;
-                self.grasp_preparation(&target, &hand, input.arm_ee.as_ref(), axes_measured)
+                self.grasp_preparation(&target, &hand, input, axes_measured)
             }
             None => {
                 self.phase = Phase::ReachPreparation;
-                let pose = self.reach_target(&target, input.arm_ee.as_ref(), input.approach);
+                let pose = self.reach_target(
+                    &target,
+                    input.arm_ee.as_ref(),
+                    input.approach,
+                    input.roll_goal,
+                );
                 self.out(ServoCommand::PoseTarget(pose), None)
             }
         }
@@ -345,6 +423,7 @@ impl Servo {
         target: &AxisPose,
         arm_ee: Option<&Isometry3<f64>>,
         approach: Option<Unit<Vector3<f64>>>,
+        roll: Option<Unit<Vector3<f64>>>,
     ) -> Isometry3<f64> {
         if let Some((pose, used)) = &self.reach {
             let moved = (target.position - used.position).norm();
@@ -353,7 +432,7 @@ impl Servo {
                 return *pose;
             }
         }
-        let pose = self.reach_pose(target, arm_ee, approach);
+        let pose = self.reach_pose_rolled(target, arm_ee, approach, roll);
         self.reach = Some((pose, *target));
         pose
     }
@@ -362,9 +441,10 @@ impl Servo {
         &mut self,
         target: &AxisPose,
         hand: &AxisPose,
-        arm_ee: Option<&Isometry3<f64>>,
+        input: &ServoInput,
         axes_measured: bool,
     ) -> StepOutput {
+        let arm_ee = input.arm_ee.as_ref();
         let law = match pbvs_law(target, hand, &self.config.gains) {
             Ok(l) => l,
             // Inputs were checked finite and gains validated; treat a failure as lost data.
@@ -378,16 +458,40 @@ impl Servo {
                 );
             }
         };
-        if law.within(&self.config.convergence) && axes_measured {
+        // With a roll goal the fingers turn onto it about the hand's axis at the law's
+        // rate (measured through the arm: a round hand shows no roll); the goal cannot
+        // be met without the arm's pose.
+        let roll_error = match (input.roll_goal, arm_ee) {
+            (Some(g), Some(ee)) => self.roll_error(ee, &law.hand_axis, &g),
+            (Some(_), None) => Some(f64::INFINITY),
+            (None, _) => None,
+        };
+        let roll_ok = roll_error.is_none_or(|r| r.abs() <= self.config.convergence.angle);
+        if law.within(&self.config.convergence) && axes_measured && roll_ok {
             self.dwell += 1;
             if self.dwell >= self.config.convergence.dwell_steps {
                 self.phase = Phase::Grasp;
-                return self.out(ServoCommand::CloseGripper, Some(law));
+                return StepOutput {
+                    roll_error,
+                    ..self.out(ServoCommand::CloseGripper, Some(law))
+                };
             }
         } else {
             self.dwell = 0;
         }
         let mut twist = law.twist_point;
+        if let Some(r) = roll_error.filter(|r| r.is_finite()) {
+            let a = law.hand_axis.into_inner();
+            // The law's own turn about the hand's axis is replaced by the roll's.
+            let w = twist.angular - a * a.dot(&twist.angular);
+            twist.angular = w + a * (self.config.gains.lambda * r);
+            twist = saturate(
+                &twist,
+                self.config.gains.max_linear,
+                self.config.gains.max_angular,
+            )
+            .0;
+        }
         if self.config.velocity_at_arm_ee
             && let Some(ee) = arm_ee
         {
@@ -399,7 +503,10 @@ impl Servo {
             )
             .0;
         }
-        self.out(ServoCommand::Velocity(twist), Some(law))
+        StepOutput {
+            roll_error,
+            ..self.out(ServoCommand::Velocity(twist), Some(law))
+        }
     }
 }
 

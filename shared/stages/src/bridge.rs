@@ -11,8 +11,8 @@
 
 use messages::{
     ArmPoseTarget, ArmState, ArmVelocityCommand, BridgeStatus, CalibPoint, EllipseTrack,
-    FrameHeader, GripperCommand, GroundTruth, HeadCommand, HeadState, Pose3d, ServoStatus,
-    SimToolPose, StageTimes, Stamp,
+    FrameHeader, GraspSpec, GripperCommand, GroundTruth, HeadCommand, HeadState, Pose3d,
+    ServoStatus, SimToolPose, StageTimes, Stamp,
 };
 use std::collections::VecDeque;
 
@@ -158,7 +158,8 @@ timed!(
     GroundTruth,
     SimToolPose,
     CalibPoint,
-    BridgeStatus
+    BridgeStatus,
+    GraspSpec
 );
 
 impl Restamp for ServoStatus {

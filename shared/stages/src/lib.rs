@@ -12,6 +12,7 @@
 pub mod bridge;
 pub mod calib_rig;
 pub mod gaze_search;
+pub mod grasp_spec;
 pub mod head_source;
 pub mod reconstruct;
 pub mod servo_config;

@@ -19,6 +19,30 @@ struct Raw {
     reach: RawReach,
     watchdog: RawWatchdog,
     hand: RawHand,
+    #[serde(default)]
+    target: Option<RawTarget>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTarget {
+    /// "trackers" (the object's pose from its trackers, the grasp rule by class) or
+    /// "grasp-spec" (a face and an edge a person specified: `grasp spec`, the UI).
+    from: String,
+    /// grasp-spec: how far the tool centre point goes past the face, between the
+    /// fingers (m).
+    #[serde(default)]
+    grasp_depth_m: Option<f64>,
+}
+
+/// What the servo drives the hand to.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TargetSource {
+    /// The object's tracked pose and the grasp rule.
+    Trackers,
+    /// A [`messages::GraspSpec`]: approach along the face's normal, the fingers across
+    /// the edge, the tool centre point `grasp_depth` past the face.
+    GraspSpec { grasp_depth: f64 },
 }
 
 #[derive(Deserialize)]
@@ -84,6 +108,7 @@ pub struct Config {
     pub grasp: GraspRule,
     pub command_valid_ns: u64,
     pub hand_in_tool: Vector3<f64>,
+    pub target: TargetSource,
 }
 
 macro_rules! bail {
@@ -167,8 +192,34 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
             }
             Vector3::from(h)
         },
+        target: target_source(raw.target.as_ref(), &f.to_string())?,
     })
 }
+
+fn target_source(t: Option<&RawTarget>, f: &str) -> Result<TargetSource, ConfigError> {
+    let Some(t) = t else {
+        return Ok(TargetSource::Trackers);
+    };
+    match (t.from.as_str(), t.grasp_depth_m) {
+        ("trackers", None) => Ok(TargetSource::Trackers),
+        ("trackers", Some(_)) => {
+            bail!("{f}: target.grasp_depth_m: only with target.from = \"grasp-spec\"")
+        }
+        ("grasp-spec", d) => {
+            let d = d.unwrap_or(DEFAULT_GRASP_DEPTH_M);
+            if !(d.is_finite() && (0.0..=0.1).contains(&d)) {
+                bail!("{f}: target.grasp_depth_m = {d}: must be 0..=0.1");
+            }
+            Ok(TargetSource::GraspSpec { grasp_depth: d })
+        }
+        (other, _) => {
+            bail!("{f}: target.from = {other:?}: expected \"trackers\" or \"grasp-spec\"")
+        }
+    }
+}
+
+/// How far the tool centre point goes past a specified face by default (m).
+pub const DEFAULT_GRASP_DEPTH_M: f64 = 0.015;
 
 /// The `[grasp]` table and the hand's size, validated.
 fn grasp_rule(g: &RawGrasp, h: &RawHand, f: &str) -> Result<GraspRule, ConfigError> {

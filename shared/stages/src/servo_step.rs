@@ -4,7 +4,7 @@
 //! one-process baseline of `grasp bench pipeline` both run this; the caller reads the
 //! bus and the clock, publishes, and stamps the servo's publish time as it sends.
 
-use crate::servo_config::Config;
+use crate::servo_config::{Config, TargetSource};
 use crate::servo_hold::{HoldEvent, Holds};
 use crate::servo_io::{arm_pose, phase_code, tracked};
 use crate::servo_sync::PoseSync;
@@ -18,7 +18,9 @@ use servo::grasp::{CLASS_MARGIN, Grasp, GraspClass, plan_keeping, plan_on_side};
 use servo::{Outcome, Phase, Servo, ServoCommand, ServoError, ServoInput, StepOutput, TrackedPose};
 use std::time::Duration;
 
+mod face;
 mod reach_check;
+pub use face::{FaceGoal, SpecRefused};
 use reach_check::{ReachCheck, Verdict};
 
 /// The watchdog's step rate when no pose arrives (the service's `--watchdog-hz`).
@@ -105,6 +107,8 @@ pub struct ServoStage {
     unreachable: Option<Unreachability>,
     /// Whether the arm can make the grasp, asked before the servo drives toward it.
     reach: ReachCheck,
+    /// Plane-and-edge mode: the specified face (none yet: the servo waits).
+    face: Option<FaceGoal>,
 }
 
 impl ServoStage {
@@ -138,13 +142,44 @@ impl ServoStage {
             sent_target_seq: u64::MAX,
             unreachable: None,
             reach: ReachCheck::default(),
+            face: None,
         })
+    }
+
+    /// A grasp spec arrived. Taken in plane-and-edge mode when it is consistent and
+    /// the servo has not yet started toward another one (a new spec while the arm
+    /// moves would turn the move into a different one unseen); `Ok(false)`: the spec
+    /// already being made, again.
+    pub fn on_spec(&mut self, s: &messages::GraspSpec) -> Result<bool, SpecRefused> {
+        let TargetSource::GraspSpec { grasp_depth } = self.cfg.target else {
+            return Err(SpecRefused::NotInSpecMode);
+        };
+        if self.face.is_some_and(|f| f.seq == s.seq) {
+            return Ok(false);
+        }
+        let goal = FaceGoal::from_spec(s, &self.cfg.hand_in_tool, grasp_depth)?;
+        if let Some(f) = self.face
+            && self.announced.is_some_and(|p| p != Phase::Acquire)
+        {
+            return Err(SpecRefused::Busy {
+                seq: s.seq,
+                current: f.seq,
+            });
+        }
+        self.face = Some(goal);
+        Ok(true)
+    }
+
+    fn spec_mode(&self) -> bool {
+        matches!(self.cfg.target, TargetSource::GraspSpec { .. })
     }
 
     /// The newest object and hand poses read on one wake-up; true when the frame they
     /// complete warrants a step (one step per frame, on both of its poses; open loop
     /// never looks at the hand, so it steps on the object alone).
     pub fn on_poses(&mut self, object: Option<Pose3d>, hand: Option<Pose3d>) -> bool {
+        // A specified face is the target: the object's trackers, if any run, are not.
+        let object = object.filter(|_| !self.spec_mode());
         let mut read = [(0, object), (1, hand)];
         // Oldest frame first: an object pose of frame N+1 read together with the
         // hand's of N must not count N's hand as late.
@@ -238,8 +273,15 @@ impl ServoStage {
         self.last_step_ns = now_ns;
         // Only this step's target may be acknowledged.
         self.offered_target = None;
-        let target = self.target.as_ref().and_then(tracked);
-        let grasp = target.filter(|t| !t.lost).map(|t| self.grasp_for(&t));
+        let face = self.face;
+        let target = if self.spec_mode() {
+            face.map(|f| f.tracked(now_ns))
+        } else {
+            self.target.as_ref().and_then(tracked)
+        };
+        let grasp = target
+            .filter(|t| !t.lost && face.is_none())
+            .map(|t| self.grasp_for(&t));
         let input = ServoInput {
             now_ns,
             // The machine drives the hand to the grasp rule's goal of this step's
@@ -250,7 +292,7 @@ impl ServoStage {
                 Some(g) => TrackedPose { pose: g.goal, ..t },
                 None => t,
             }),
-            approach: grasp.map(|g| g.approach),
+            approach: grasp.map(|g| g.approach).or(face.map(|f| f.approach())),
             // Open loop: the hand is never "seen", so the servo stays in reach
             // preparation (configured with no safe distance: straight to the goal).
             hand: if self.open_loop_only {
@@ -259,6 +301,7 @@ impl ServoStage {
                 self.hand.as_ref().and_then(tracked)
             },
             arm_ee: self.arm.as_ref().map(arm_pose),
+            roll_goal: face.map(|f| f.closing),
         };
         let mut out = self.servo.step(&input);
         let (checking, check_target) = self.check_reach(grasp, &out, now_ns);
@@ -332,10 +375,12 @@ impl ServoStage {
                         max_linear_speed: REACH_LINEAR_SPEED,
                         max_angular_speed: REACH_ANGULAR_SPEED,
                         // The arm checks the final approach from the safe offset too.
-                        approach: grasp.map_or([0.0; 3], |g| {
-                            (g.approach.into_inner() * self.servo.config().safe_offset.distance)
-                                .into()
-                        }),
+                        approach: grasp
+                            .map(|g| g.approach)
+                            .or(face.map(|f| f.approach()))
+                            .map_or([0.0; 3], |a| {
+                                (a.into_inner() * self.servo.config().safe_offset.distance).into()
+                            }),
                         ..ArmPoseTarget::default()
                     });
                 }
@@ -345,9 +390,11 @@ impl ServoStage {
                     linear: t.linear.into(),
                     angular: t.angular.into(),
                     valid_for_ns: self.valid_for(now_ns, out.phase),
-                    // Roll about the hand's own axis does not matter to eq. 1-2.
+                    // Roll about the hand's own axis does not matter to eq. 1-2; a
+                    // specified edge sets it.
                     free_axis: out
                         .law
+                        .filter(|_| face.is_none())
                         .map(|l| l.hand_axis.into_inner().into())
                         .unwrap_or([0.0; 3]),
                     ..zero
@@ -423,16 +470,21 @@ impl ServoStage {
             u,
             initial_theta_deg: self.initial.map_or(f64::NAN, |i| i.0),
             initial_u: self.initial.map_or([f64::NAN; 3], |i| i.1),
-            goal_offset: self
-                .grasp
-                .map_or([f64::NAN; 3], |g| (g.goal.position - g.target).into()),
-            goal_axis: self
-                .grasp
-                .map_or([f64::NAN; 3], |g| g.goal.axis.into_inner().into()),
+            goal_offset: match (self.grasp, self.face) {
+                (_, Some(f)) => (f.hand_goal - f.midpoint).into(),
+                (Some(g), None) => (g.goal.position - g.target).into(),
+                (None, None) => [f64::NAN; 3],
+            },
+            goal_axis: match (self.grasp, self.face) {
+                (_, Some(f)) => f.normal.into_inner().into(),
+                (Some(g), None) => g.goal.axis.into_inner().into(),
+                (None, None) => [f64::NAN; 3],
+            },
             grasp_class: self.grasp.map_or(0, |g| g.class.code()),
             unreachable: self.unreachable.map_or(0, |u| u.code()),
             dwell: out.dwell,
             holds: u32::try_from(self.holds.faults()).unwrap_or(u32::MAX),
+            spec_seq: self.face.map_or(0, |f| f.seq + 1),
         }
     }
 

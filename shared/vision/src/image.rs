@@ -196,6 +196,25 @@ impl GrayImage {
     pub fn as_mut_slice(&mut self) -> &mut [u8] {
         &mut self.data
     }
+    /// The luma of an RGB image (ITU-R BT.601 weights, rounded): what the outline and
+    /// corner helpers look for edges in.
+    pub fn luma(rgb: &RgbView<'_>) -> GrayImage {
+        let (w, h) = (rgb.width(), rgb.height());
+        let mut data = Vec::with_capacity(w * h);
+        for y in 0..h {
+            data.extend(rgb.row(y)[..w * 3].chunks_exact(3).map(|p| {
+                // Integer weights summing to 2^16: 0.299, 0.587, 0.114.
+                let l = 19595 * u32::from(p[0]) + 38470 * u32::from(p[1]) + 7471 * u32::from(p[2]);
+                ((l + 32768) >> 16) as u8
+            }));
+        }
+        GrayImage {
+            data,
+            width: w,
+            height: h,
+        }
+    }
+
     pub fn view(&self) -> GrayView<'_> {
         GrayView {
             data: &self.data,
@@ -236,6 +255,22 @@ impl GrayImage {
             self.data.clear();
             self.data.resize(width * height, 0);
         }
+    }
+}
+
+#[cfg(test)]
+mod luma_tests {
+    use super::*;
+
+    #[test]
+    fn luma_weighs_the_channels_as_bt601() {
+        let px = [
+            255u8, 0, 0, 0, 255, 0, 0, 0, 255, 255, 255, 255, 10, 20, 30, 0, 0, 0,
+        ];
+        let v = RgbView::new(&px, 3, 2, 9).unwrap();
+        let g = GrayImage::luma(&v);
+        // 0.299*255, 0.587*255, 0.114*255, 255, 0.299*10+0.587*20+0.114*30.
+        assert_eq!(g.as_slice(), &[76, 150, 29, 255, 18, 0]);
     }
 }
 

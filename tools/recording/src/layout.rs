@@ -20,8 +20,8 @@ use foxglove::messages::{FrameTransform, FrameTransforms, Quaternion, RawImage, 
 use messages::topics::{self, Kind};
 use messages::{
     ArmPoseTarget, ArmState, ArmVelocityCommand, BridgeStatus, CalibPoint, EllipseTrack,
-    FrameHeader, GripperCommand, GroundTruth, HeadCommand, HeadState, Pose3d, PoseStatus,
-    ServoStatus, SimToolPose, Stamp,
+    FrameHeader, GraspSpec, GripperCommand, GroundTruth, HeadCommand, HeadState, Pose3d,
+    PoseStatus, ServoStatus, SimToolPose, Stamp,
 };
 
 pub const RAW_ENCODING: &str = "stereograsp-reprc";
@@ -76,6 +76,7 @@ recordable!(
     ServoStatus => |m| (m.seq, m.time_ns),
     CalibPoint => |m| (m.seq, m.time_ns),
     BridgeStatus => |m| (m.seq, m.time_ns),
+    GraspSpec => |m| (m.seq, m.time_ns),
     Stamp => |m| (m.seq, m.capture_ns),
 );
 

@@ -51,6 +51,7 @@ as_recorded!(
     messages::ServoStatus,
     messages::CalibPoint,
     messages::BridgeStatus,
+    messages::GraspSpec,
     messages::Stamp
 );
 

@@ -26,6 +26,7 @@ fn input(now: u64, target: Option<TrackedPose>, hand: Option<TrackedPose>) -> Se
         hand,
         arm_ee: None,
         approach: None,
+        roll_goal: None,
     }
 }
 
@@ -318,4 +319,81 @@ fn no_convergence_on_an_axis_the_cameras_cannot_measure() {
             == ServoCommand::CloseGripper;
     }
     assert!(closed, "both axes measured: it converges");
+}
+
+fn fresh(position: Point3<f64>, axis: Unit<Vector3<f64>>, now: u64) -> TrackedPose {
+    TrackedPose {
+        pose: AxisPose { position, axis },
+        stamp_ns: now,
+        lost: false,
+        axis_std: 0.0,
+    }
+}
+
+/// An arm at `position` with its hand's axis (EE z) pointing down and its fingers
+/// (EE x) turned `roll` about it from world x.
+fn arm_down(position: Point3<f64>, roll: f64) -> Isometry3<f64> {
+    let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+    let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), roll);
+    Isometry3::from_parts(Translation3::from(position.coords), turn * down)
+}
+
+#[test]
+fn a_roll_goal_sets_the_whole_reach_orientation() {
+    let mut s = servo();
+    let goal = Point3::new(0.1, 1.3, -0.2);
+    let closing = Unit::new_normalize(Vector3::new(1.0, 1.0, 0.0));
+    let mut i = input(0, Some(fresh(goal, Vector3::z_axis(), 0)), None);
+    i.approach = Some(-Vector3::z_axis());
+    i.roll_goal = Some(closing);
+    i.arm_ee = Some(arm_down(Point3::new(0.3, 1.5, 0.0), 0.3));
+    let ServoCommand::PoseTarget(p) = s.step(&i).command else {
+        panic!("expected a reach target")
+    };
+    let cfg = s.config();
+    let z = p.rotation * cfg.hand_axis_in_ee.into_inner();
+    let x = p.rotation * cfg.closing_in_ee.into_inner();
+    assert!((z - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-9, "{z}");
+    assert!((x - closing.into_inner()).norm() < 1e-9, "{x}");
+    assert!((p.translation.vector - Vector3::new(0.1, 1.3, -0.1)).norm() < 1e-9);
+}
+
+#[test]
+fn the_fingers_turn_onto_the_roll_goal_and_convergence_waits_for_them() {
+    let mut s = servo();
+    let goal = Point3::new(0.1, 1.3, -0.2);
+    let dwell = s.config().convergence.dwell_steps;
+    // Hand on the goal, axis aligned, fingers 20 deg off: no convergence, a turn
+    // about the hand's axis toward the goal.
+    let step = |s: &mut Servo, roll: f64, now: u64| {
+        let mut i = input(
+            now,
+            Some(fresh(goal, Vector3::z_axis(), now)),
+            Some(fresh(goal, Vector3::z_axis(), now)),
+        );
+        i.roll_goal = Some(Vector3::x_axis());
+        i.arm_ee = Some(arm_down(goal, roll));
+        s.step(&i)
+    };
+    for k in 0..2 * dwell as u64 {
+        let o = step(&mut s, 20f64.to_radians(), k * 33_000_000);
+        let r = o.roll_error.unwrap();
+        assert!((r + 20f64.to_radians()).abs() < 1e-9, "roll error {r}");
+        let ServoCommand::Velocity(t) = o.command else {
+            panic!("expected a velocity, got {:?}", o.command)
+        };
+        // Fingers at +20 deg about world z: the turn is negative about z (the hand's
+        // axis line), whichever sign the law chose for it.
+        assert!(t.angular.z < 0.0, "{}", t.angular);
+        assert!(t.angular.xy().norm() < 1e-9);
+    }
+    // A closing line is symmetric: 175 deg off is 5 deg off the other way.
+    let o = step(&mut s, 175f64.to_radians(), 10_000_000_000);
+    assert!((o.roll_error.unwrap() - 5f64.to_radians()).abs() < 1e-9);
+    let mut closed = false;
+    for k in 0..=dwell as u64 {
+        let o = step(&mut s, 0.5f64.to_radians(), 11_000_000_000 + k * 33_000_000);
+        closed |= o.command == ServoCommand::CloseGripper;
+    }
+    assert!(closed, "converged with the fingers on the goal");
 }

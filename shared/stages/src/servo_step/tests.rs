@@ -43,6 +43,27 @@ fn answering(asked: &ArmPoseTarget, u: Unreachability) -> ArmState {
     }
 }
 
+fn spec_config() -> Config {
+    let text = format!(
+        "{}\n[target]\nfrom = \"grasp-spec\"\ngrasp_depth_m = 0.02\n",
+        include_str!("../../../../config/servo.toml")
+    );
+    crate::servo_config::parse(&text, std::path::Path::new("servo.toml")).unwrap()
+}
+
+fn top_face(seq: u64) -> messages::GraspSpec {
+    messages::GraspSpec {
+        seq,
+        corners: 4,
+        edge: 1,
+        normal_source: messages::NormalSource::Fitted.code(),
+        midpoint: [0.1, 1.3, -0.29],
+        normal: [0.0, 0.0, 1.0],
+        closing: [0.0, 1.0, 0.0],
+        ..messages::GraspSpec::default()
+    }
+}
+
 fn open_loop() -> ServoStage {
     let o = Options {
         open_loop_only: true,
@@ -224,4 +245,67 @@ fn a_velocity_command_is_valid_only_until_its_oldest_pose_goes_stale() {
     // Before grasp preparation the hand does not count; the target still does.
     assert_eq!(s.valid_for(130 * MS, Phase::ReachPreparation), 80 * MS);
     assert_eq!(s.valid_for(250 * MS, Phase::GraspPreparation), 0);
+}
+
+#[test]
+fn a_grasp_spec_is_refused_by_a_servo_that_follows_its_trackers() {
+    let mut s = ServoStage::new(config(), Options::default()).unwrap();
+    assert_eq!(s.on_spec(&top_face(0)), Err(SpecRefused::NotInSpecMode));
+}
+
+#[test]
+fn a_specified_face_is_approached_along_its_normal_with_the_fingers_across_its_edge() {
+    let mut s = ServoStage::new(spec_config(), Options::default()).unwrap();
+    s.on_arm(Some(arm_at([0.3, 1.5, 0.0], ArmMotion::Idle)));
+    // No spec yet: the servo waits, and says it has none.
+    let w = s.step(MS, None);
+    assert!(matches!(w.out.command, ServoCommand::Zero { .. }));
+    assert_eq!(w.status.spec_seq, 0);
+    // An object pose from trackers that happen to run is not a target here.
+    assert!(!s.on_poses(Some(pose(1, MS, [0.5, 0.0, 0.0])), None));
+    let mut bad = top_face(7);
+    bad.corners = 40;
+    assert!(matches!(
+        s.on_spec(&bad),
+        Err(SpecRefused::Invalid { seq: 7, .. })
+    ));
+    assert_eq!(s.on_spec(&top_face(8)), Ok(true));
+    assert_eq!(s.on_spec(&top_face(8)), Ok(false), "the same spec again");
+    let a = s.step(2 * MS, None);
+    assert_eq!(a.status.spec_seq, 9);
+    let t = a.pose_target.expect("the open-loop move to the standoff");
+    let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        t.orientation[3],
+        t.orientation[0],
+        t.orientation[1],
+        t.orientation[2],
+    ));
+    // Tool z (the approach) down into the face, tool x (the fingers) along the
+    // closing line.
+    assert!((q * Vector3::z() - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-9);
+    assert!((q * Vector3::x() - Vector3::new(0.0, 1.0, 0.0)).norm() < 1e-9);
+    // The standoff: the tool centre 2 cm past the face plus the safe distance above.
+    let safe = s.servo.config().safe_offset.distance;
+    let want = [0.1, 1.3, -0.29 - 0.02 + safe];
+    for (g, w) in t.position.iter().zip(want) {
+        assert!((g - w).abs() < 1e-9, "{:?} vs {want:?}", t.position);
+    }
+    assert!((Vector3::from(t.approach) - Vector3::new(0.0, 0.0, -safe)).norm() < 1e-9);
+    s.pose_target_sent();
+    // Moving toward spec 8: another one is refused, the move goes on.
+    assert_eq!(
+        s.on_spec(&top_face(9)),
+        Err(SpecRefused::Busy { seq: 9, current: 8 })
+    );
+    // The hand seen: the closed loop turns the fingers about the hand's axis only
+    // through the arm's pose, so no free axis is left to the arm.
+    let hand = Pose3d {
+        axis: [0.0, 0.0, 1.0],
+        ..pose(2, 3 * MS, [0.1, 1.3, -0.15])
+    };
+    assert!(s.on_poses(None, Some(hand)));
+    let b = s.step(3 * MS + MS / 2, Some(3 * MS));
+    let v = b.velocity.expect("a velocity in grasp preparation");
+    assert_eq!(v.free_axis, [0.0; 3]);
+    assert!(b.out.roll_error.is_some());
 }
