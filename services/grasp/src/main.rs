@@ -4,6 +4,7 @@
 mod profile_cmd;
 mod record;
 mod replay;
+mod spec;
 mod summary;
 mod tools;
 mod track;
@@ -67,6 +68,9 @@ enum Cmd {
     Replay(replay::ReplayArgs),
     /// Track a PNG sequence with CAMSHIFT (OpenCV-sample semantics), one JSON line per frame.
     Track(track::TrackArgs),
+    /// Specify a grasp on a face: its outline's corners in both images and the edge
+    /// the fingers close across; published for the servo's plane-and-edge mode.
+    Spec(spec::SpecArgs),
     /// Randomized scenes, each a full closed-loop run: success rate and errors.
     Eval(eval::EvalArgs),
     /// Calibrate the head (per camera: lens, T_wp, encoder offsets, T_gc) and T_wm from
@@ -292,6 +296,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     anyhow::bail!("the run ended with a failure")
                 }
             })?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Spec(a) => {
+            tools::with_tool_bus(&a.bus.options(), tools::SPEC_NODE, |b| spec::run(b, &a))?;
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Track(a) => {

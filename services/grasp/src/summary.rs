@@ -29,6 +29,27 @@ pub fn add_processes(path: &Path, usage: &[supervisor::ProcessUsage]) {
     }
 }
 
+/// A grasp on a specified face: where the true tool ended, and the spec beside the
+/// true face.
+fn face_lines(f: &messages::summary::FaceSummary) {
+    let or_nan = |x: Option<f64>| x.unwrap_or(f64::NAN);
+    println!(
+        "face grasp         grasp point {:.1} mm, approach {:.2} deg, fingers {:.2} deg (true tool vs the true face)",
+        or_nan(f.grasp_point_error_mm),
+        or_nan(f.approach_error_deg),
+        or_nan(f.closing_error_deg)
+    );
+    println!(
+        "face spec          midpoint {:.1} mm, normal {:.2} deg from the true face (normal from {}; fitted {:.2} deg off), fit {:.2} mm, worst corner {:.2} px",
+        or_nan(f.midpoint_error_mm),
+        or_nan(f.normal_error_deg),
+        f.normal_source,
+        or_nan(f.fitted_normal_error_deg),
+        f.fit_rms_mm,
+        f.max_residual_px
+    );
+}
+
 /// Prints the summary; returns whether the run succeeded: on the truth when there is
 /// one, else as the servo believes (converged, or open loop arrived).
 /// `temporary` removes the file afterwards (no `--summary` was given).
@@ -63,27 +84,31 @@ pub fn report(path: &Path, temporary: bool) -> Result<bool> {
             .as_deref()
             .map_or(String::new(), |f| format!(": {f}"))
     );
-    println!(
-        "grasp              {} (the true pose allows: {})",
-        s.grasp_class.as_deref().unwrap_or("none"),
-        if s.true_grasp_classes.is_empty() {
-            "unknown".to_string()
-        } else {
-            s.true_grasp_classes.join(", ")
-        }
-    );
-    println!(
-        "final error        {:.1} mm, {:.2} deg (true hand vs the true grasp)",
-        or_nan(s.final_position_error_m) * 1e3,
-        or_nan(s.final_angle_error_deg)
-    );
-    println!(
-        "target estimate    {:.1} mm, {:.2} deg from the truth (believed axis std {:.2} deg, constraint {})",
-        or_nan(s.target.position_error_m) * 1e3,
-        or_nan(s.target.axis_error_deg),
-        or_nan(s.target.axis_std_deg),
-        s.target.axis_constraint.as_deref().unwrap_or("none")
-    );
+    if let Some(f) = &s.face {
+        face_lines(f);
+    } else {
+        println!(
+            "grasp              {} (the true pose allows: {})",
+            s.grasp_class.as_deref().unwrap_or("none"),
+            if s.true_grasp_classes.is_empty() {
+                "unknown".to_string()
+            } else {
+                s.true_grasp_classes.join(", ")
+            }
+        );
+        println!(
+            "final error        {:.1} mm, {:.2} deg (true hand vs the true grasp)",
+            or_nan(s.final_position_error_m) * 1e3,
+            or_nan(s.final_angle_error_deg)
+        );
+        println!(
+            "target estimate    {:.1} mm, {:.2} deg from the truth (believed axis std {:.2} deg, constraint {})",
+            or_nan(s.target.position_error_m) * 1e3,
+            or_nan(s.target.axis_error_deg),
+            or_nan(s.target.axis_std_deg),
+            s.target.axis_constraint.as_deref().unwrap_or("none")
+        );
+    }
     println!(
         "initial theta      {:.2} deg (eq. 2 at the first grasp-preparation step)",
         or_nan(s.initial_theta_deg)

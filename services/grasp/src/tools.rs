@@ -4,7 +4,7 @@ use anyhow::{Context, Result};
 use bus::{Bus, EventLoop, Exit, Flow, Wake};
 use messages::topics;
 use std::time::{Duration, Instant};
-pub use supervisor::{ECHO_NODE, HZ_NODE, PROFILE_NODE, TOPICS_NODE};
+pub use supervisor::{ECHO_NODE, HZ_NODE, PROFILE_NODE, SPEC_NODE, TOPICS_NODE};
 use supervisor::{clean_domain, is_node_of};
 
 /// Runs `f` with a tool node, then leaves the domain clean.

@@ -3,6 +3,7 @@
 //! watches the pipeline (rates, drops, latencies from the stamps every message carries)
 //! and, when the servo reports an outcome, writes the run summary and exits.
 
+mod face;
 mod run;
 
 use clap::Parser;

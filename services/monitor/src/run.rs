@@ -5,8 +5,9 @@ use messages::summary::{
     ServoEstimate, TargetSummary, TrackFlow, finite, finite3,
 };
 use messages::{
-    ArmVelocityCommand, AxisConstraint, EllipseTrack, GroundTruth, HeadState, Pose3d, PoseStatus,
-    ServoOutcome, ServoPhase, ServoStatus, TrackStatus, Unreachability, topics,
+    ArmVelocityCommand, AxisConstraint, EllipseTrack, GraspSpec, GroundTruth, HeadState, Pose3d,
+    PoseStatus, ServoOutcome, ServoPhase, ServoStatus, SimToolPose, TrackStatus, Unreachability,
+    topics,
 };
 use nalgebra::{Point3, Unit, Vector3};
 use servo::grasp::CLASS_MARGIN;
@@ -86,6 +87,10 @@ struct Seen {
     last_law: Option<ServoStatus>,
     /// Each host bridge's latest status, by host name.
     bridges: std::collections::BTreeMap<String, messages::BridgeStatus>,
+    /// The grasp specs published, by seq (the servo's status says which it acts on).
+    specs: std::collections::BTreeMap<u64, GraspSpec>,
+    /// The arm's true tool pose, latest.
+    tool: Option<SimToolPose>,
 }
 
 fn v3(a: [f64; 3]) -> Vector3<f64> {
@@ -187,6 +192,42 @@ impl Seen {
         (Some(ok), why)
     }
 
+    /// The spec the servo acts on, judged on the target's true face.
+    fn face(&self, grasp_depth: f64) -> Option<crate::face::Judged> {
+        let taken = self.status?.spec_seq.checked_sub(1)?;
+        let spec = self.specs.get(&taken)?;
+        Some(crate::face::judge(
+            spec,
+            self.truth.as_ref(),
+            self.tool.as_ref(),
+            grasp_depth,
+        ))
+    }
+
+    /// The summary of a grasp on a specified face: judged on that face.
+    fn with_face(&self, mut s: RunSummary, grasp_depth: f64) -> RunSummary {
+        let Some(j) = self.face(grasp_depth) else {
+            return s;
+        };
+        s.grasp_class = None;
+        s.true_grasp_classes.clear();
+        s.final_position_error_m = j.summary.grasp_point_error_mm.map(|e| e * 1e-3);
+        s.final_angle_error_deg = j.summary.approach_error_deg;
+        let (success, failure) = match (s.servo_outcome, j.miss) {
+            (RunOutcome::Converged, None) => (Some(true), None),
+            (RunOutcome::Converged, Some(m)) => (Some(false), Some(m)),
+            (o, _) => (
+                Some(false),
+                s.failure
+                    .or_else(|| Some(format!("the servo ended {}", o.name()))),
+            ),
+        };
+        s.success = success;
+        s.failure = failure;
+        s.face = Some(j.summary);
+        s
+    }
+
     /// The run summary: the outcome judged on the simulator's ground truth, what the
     /// system believed beside it.
     fn summary(&self, elapsed_s: f64, track_names: &[&str; 4], rule: &GraspRule) -> RunSummary {
@@ -271,6 +312,7 @@ impl Seen {
             },
             latency: self.latency.report().summary(),
             bridges: self.bridges.values().map(Into::into).collect(),
+            face: None,
             processes: None,
         }
     }
@@ -279,7 +321,12 @@ impl Seen {
 pub fn run(a: &Args) -> Result<()> {
     let text = std::fs::read_to_string(&a.servo_config)
         .with_context(|| format!("cannot read the servo config {}", a.servo_config.display()))?;
-    let rule = stages::servo_config::parse(&text, &a.servo_config)?.grasp;
+    let servo_cfg = stages::servo_config::parse(&text, &a.servo_config)?;
+    let rule = servo_cfg.grasp;
+    let grasp_depth = match servo_cfg.target {
+        stages::servo_config::TargetSource::GraspSpec { grasp_depth } => grasp_depth,
+        stages::servo_config::TargetSource::Trackers => 0.0,
+    };
     let bus = Bus::open(&a.bus.options(), "monitor")?;
     let truth_sub = bus.subscriber::<GroundTruth>(topics::GROUND_TRUTH)?;
     let status_sub = bus.subscriber::<ServoStatus>(topics::SERVO_STATUS)?;
@@ -298,6 +345,8 @@ pub fn run(a: &Args) -> Result<()> {
     // The camera publishes one head state per stereo pair, numbered like the frames.
     let head_sub = bus.subscriber::<HeadState>(topics::HEAD_STATE)?;
     let bridge_sub = bus.subscriber::<messages::BridgeStatus>(topics::BRIDGE_STATUS)?;
+    let spec_sub = bus.subscriber::<GraspSpec>(topics::GRASP_SPEC)?;
+    let tool_sub = bus.subscriber::<SimToolPose>(topics::SIM_TOOL_POSE)?;
     let control = bus.control()?;
     let start = bus::monotonic_ns();
 
@@ -316,7 +365,9 @@ pub fn run(a: &Args) -> Result<()> {
     }
     lp = lp
         .input(head_sub.listener(), None)
-        .input(bridge_sub.listener(), None);
+        .input(bridge_sub.listener(), None)
+        .input(spec_sub.listener(), None)
+        .input(tool_sub.listener(), None);
     tracing::info!(summary = %a.summary.display(), "monitor ready");
     let exit = lp.tick(Duration::from_secs(1)).run(|w| -> Result<Flow> {
         let _span = tracing::trace_span!("monitor", wake = ?w).entered();
@@ -365,6 +416,15 @@ pub fn run(a: &Args) -> Result<()> {
                     seen.bridges.insert(b.host(), b);
                 }
             }
+            Wake::Input(11) => {
+                while let Some(s) = spec_sub.receive()? {
+                    // Bounded: a publisher resending one spec does not grow it.
+                    if seen.specs.len() < 256 || seen.specs.contains_key(&s.seq) {
+                        seen.specs.insert(s.seq, s);
+                    }
+                }
+            }
+            Wake::Input(12) => seen.tool = tool_sub.latest()?.or(seen.tool),
             Wake::Input(i) => {
                 let k = i - 5;
                 while let Some(t) = track_subs[k].receive()? {
@@ -384,7 +444,7 @@ pub fn run(a: &Args) -> Result<()> {
     }
 
     let elapsed_s = (bus::monotonic_ns() - start) as f64 * 1e-9;
-    let summary = seen.summary(elapsed_s, &track_names, &rule);
+    let summary = seen.with_face(seen.summary(elapsed_s, &track_names, &rule), grasp_depth);
     let (pos_err, ang_err) = (
         summary.final_position_error_m.unwrap_or(f64::NAN),
         summary.final_angle_error_deg.unwrap_or(f64::NAN),

@@ -82,6 +82,9 @@ pub struct RunSummary {
     /// and its uncertainty, and what crossed, as each last reported it.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub bridges: Vec<BridgeSummary>,
+    /// A grasp on a specified face: judged on that face, not the grasp rule.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub face: Option<FaceSummary>,
     /// CPU per configured process, added by `grasp run` after the monitor wrote the
     /// rest.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -135,6 +138,40 @@ pub struct TargetSummary {
     /// (`none`, `lying`, `upright`): what it believed beside the error.
     pub axis_std_deg: Option<f64>,
     pub axis_constraint: Option<String>,
+}
+
+/// A grasp on a specified face succeeds when the true tool centre point is within
+/// this of the true face's midpoint (moved `grasp_depth_m` past the face), the true
+/// approach within [`FACE_APPROACH_DEG`] of the true face's normal and the fingers
+/// within [`FACE_CLOSING_DEG`] of across the true edge (issue #18).
+pub const FACE_POSITION_M: f64 = 0.005;
+pub const FACE_APPROACH_DEG: f64 = 3.0;
+pub const FACE_CLOSING_DEG: f64 = 5.0;
+
+/// A grasp specified on a face (`grasp spec`, the UI): what the spec said beside the
+/// true face it outlined, and where the true tool ended against the true grasp.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct FaceSummary {
+    pub spec_seq: u64,
+    /// `fitted`, `support` or `upright` (`messages::NormalSource`).
+    pub normal_source: String,
+    pub believed_midpoint_m: [f64; 3],
+    pub believed_normal: [f64; 3],
+    pub fit_rms_mm: f64,
+    /// The largest corner's reprojection residual (px).
+    pub max_residual_px: f64,
+    /// The target's face nearest the spec's normal (none: no planar face near it).
+    pub true_midpoint_m: Option<[f64; 3]>,
+    pub true_normal: Option<[f64; 3]>,
+    /// Spec vs that face.
+    pub midpoint_error_mm: Option<f64>,
+    pub normal_error_deg: Option<f64>,
+    pub fitted_normal_error_deg: Option<f64>,
+    /// The true tool against the true grasp, at the end.
+    pub grasp_point_error_mm: Option<f64>,
+    pub approach_error_deg: Option<f64>,
+    /// Fingers from across the true edge (a line: 0..90 deg; none for a round face).
+    pub closing_error_deg: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -241,6 +278,7 @@ mod tests {
             watchdog_holds: Some(2),
             final_servo_estimate: None,
             frames: FramesSummary::default(),
+            face: None,
             bridges: vec![BridgeSummary {
                 host: "a".into(),
                 peer_clock_offset_us: Some(-12.5),

@@ -207,8 +207,8 @@ fn target_source(t: Option<&RawTarget>, f: &str) -> Result<TargetSource, ConfigE
         }
         ("grasp-spec", d) => {
             let d = d.unwrap_or(DEFAULT_GRASP_DEPTH_M);
-            if !(d.is_finite() && (0.0..=0.1).contains(&d)) {
-                bail!("{f}: target.grasp_depth_m = {d}: must be 0..=0.1");
+            if !(d.is_finite() && (-0.05..=0.1).contains(&d)) {
+                bail!("{f}: target.grasp_depth_m = {d}: must be -0.05..=0.1");
             }
             Ok(TargetSource::GraspSpec { grasp_depth: d })
         }

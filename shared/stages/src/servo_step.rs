@@ -303,7 +303,20 @@ impl ServoStage {
             arm_ee: self.arm.as_ref().map(arm_pose),
             roll_goal: face.map(|f| f.closing),
         };
-        let mut out = self.servo.step(&input);
+        // Waiting for a spec is not a run yet: the servo's timeout starts with it.
+        let mut out = if self.spec_mode() && face.is_none() {
+            servo::StepOutput {
+                phase: Phase::Acquire,
+                command: ServoCommand::Zero {
+                    reason: servo::ZeroReason::NoTarget,
+                },
+                law: None,
+                dwell: 0,
+                roll_error: None,
+            }
+        } else {
+            self.servo.step(&input)
+        };
         let (checking, check_target) = self.check_reach(grasp, &out, now_ns);
         if checking {
             out.command = ServoCommand::Zero {

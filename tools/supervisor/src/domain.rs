@@ -10,6 +10,8 @@ pub const HZ_NODE: &str = "grasp-hz";
 pub const TOPICS_NODE: &str = "grasp-topics";
 pub const PROFILE_NODE: &str = "grasp-profile";
 pub const TOOL_NODES: [&str; 4] = [ECHO_NODE, HZ_NODE, TOPICS_NODE, PROFILE_NODE];
+/// `grasp spec`'s node: it publishes into a run (not a read-only tool).
+pub const SPEC_NODE: &str = "grasp-spec";
 
 /// A tool's node is named after it, with the tool's pid appended.
 pub fn is_node_of(tool: &str, node: &str) -> bool {

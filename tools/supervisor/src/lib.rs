@@ -31,7 +31,7 @@ pub use config::{
     Host, ProcessSpec, Restart, RunConfig, allowed_cores, load, load_for_this_host, parse,
 };
 pub use domain::{
-    ECHO_NODE, HZ_NODE, PROFILE_NODE, TOOL_NODES, TOPICS_NODE, clean_domain, is_node_of,
+    ECHO_NODE, HZ_NODE, PROFILE_NODE, SPEC_NODE, TOOL_NODES, TOPICS_NODE, clean_domain, is_node_of,
 };
 pub use run::{backoff, run};
 pub use spawn::spawn_helper;
