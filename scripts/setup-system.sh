@@ -5,11 +5,14 @@
 #             namespace of its own (tests/netns.rs); without it they fall back to
 #             loopback and say so.
 #   openssl   the certificates of the two-host TLS test.
+#   chromium  the browser the UI test drives with Playwright (scripts/ui_browser_test.py;
+#             `playwright install` cannot download browsers here).
 # Not root, or no apt-get: nothing is installed, and the tests that can fall back do.
 set -euo pipefail
 need=()
 command -v ip > /dev/null || need+=(iproute2)
 command -v openssl > /dev/null || need+=(openssl)
+[[ -x /usr/bin/chromium ]] || need+=(chromium)
 ((${#need[@]})) || exit 0
 if [[ $(id -u) != 0 ]] || ! command -v apt-get > /dev/null; then
     echo "setup-system: missing ${need[*]}, and cannot install (needs root and apt-get)" >&2

@@ -4,6 +4,7 @@
 mod profile_cmd;
 mod record;
 mod replay;
+mod scene_corners;
 mod spec;
 mod summary;
 mod tools;
@@ -82,6 +83,10 @@ enum Cmd {
     /// Internal: the observer process of `grasp bench pipeline`.
     #[command(hide = true)]
     BenchObserve(bench::pipeline::ObserveArgs),
+    /// Internal (tests): where a face of the scene's target shows in both images of the
+    /// true head at given joints, as JSON.
+    #[command(hide = true)]
+    SceneCorners(scene_corners::SceneCornersArgs),
     /// Internal: the receiving side of `grasp bench transport`.
     #[command(hide = true)]
     BenchPeer(bench::transport::PeerArgs),
@@ -300,6 +305,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Cmd::Spec(a) => {
             tools::with_tool_bus(&a.bus.options(), tools::SPEC_NODE, |b| spec::run(b, &a))?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::SceneCorners(a) => {
+            scene_corners::run(&a)?;
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Track(a) => {

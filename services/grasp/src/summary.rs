@@ -34,10 +34,11 @@ pub fn add_processes(path: &Path, usage: &[supervisor::ProcessUsage]) {
 fn face_lines(f: &messages::summary::FaceSummary) {
     let or_nan = |x: Option<f64>| x.unwrap_or(f64::NAN);
     println!(
-        "face grasp         grasp point {:.1} mm, approach {:.2} deg, fingers {:.2} deg (true tool vs the true face)",
+        "face grasp         grasp point {:.1} mm, approach {:.2} deg, fingers {:.2} deg (true tool vs the true face); arm base yaw seen {:.2} deg",
         or_nan(f.grasp_point_error_mm),
         or_nan(f.approach_error_deg),
-        or_nan(f.closing_error_deg)
+        or_nan(f.closing_error_deg),
+        or_nan(f.base_yaw_estimate_deg)
     );
     println!(
         "face spec          midpoint {:.1} mm, normal {:.2} deg from the true face (normal from {}; fitted {:.2} deg off), fit {:.2} mm, worst corner {:.2} px",

@@ -224,7 +224,10 @@ impl Seen {
         };
         s.success = success;
         s.failure = failure;
-        s.face = Some(j.summary);
+        s.face = Some(messages::summary::FaceSummary {
+            base_yaw_estimate_deg: self.status.and_then(|st| finite(st.base_yaw_deg)),
+            ..j.summary
+        });
         s
     }
 

@@ -80,6 +80,10 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                 Wake::Input(_) => {
                     if let Some(s) = spec_sub.latest()? {
                         match stage.on_spec(&s) {
+                            Ok(true) if s.cancel != 0 => tracing::info!(
+                                seq = s.seq,
+                                "grasp cancelled: holding the arm until another spec"
+                            ),
                             Ok(true) => tracing::info!(
                                 seq = s.seq,
                                 midpoint = ?s.midpoint,

@@ -574,6 +574,9 @@ pub struct ServoStatus {
     /// `seq` + 1 of the [`GraspSpec`] the servo acts on (0: none; it follows its
     /// trackers or waits for one): how a publisher knows its spec arrived.
     pub spec_seq: u64,
+    /// Plane-and-edge mode: how far the arm's believed base is turned about the
+    /// support's normal, as the hand's motion shows it (deg; NaN until measured).
+    pub base_yaw_deg: f64,
 }
 
 /// Most markers a rig point carries (a 5 × 5 plate).

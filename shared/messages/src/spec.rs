@@ -39,7 +39,9 @@ pub struct GraspSpec {
     pub edge: u32,
     /// [`NormalSource`] code.
     pub normal_source: u32,
-    pub _pad: u32,
+    /// Non-zero: not a grasp but a stop — the servo drops the spec it acts on and holds
+    /// the arm until another comes (the UI sends one when its controlling page goes).
+    pub cancel: u32,
     /// The outline in each image after refinement (px, OpenCV convention).
     pub left_px: [[f64; 2]; MAX_SPEC_CORNERS],
     pub right_px: [[f64; 2]; MAX_SPEC_CORNERS],
@@ -60,6 +62,9 @@ impl GraspSpec {
     /// The message's own consistency: counts in range, finite, unit directions, the
     /// closing direction in the face. What a receiver checks before it acts on one.
     pub fn check(&self) -> Result<(), String> {
+        if self.cancel != 0 {
+            return Ok(());
+        }
         let k = self.corners as usize;
         if !(3..=MAX_SPEC_CORNERS).contains(&k) {
             return Err(format!("corners = {k}: must be 3..={MAX_SPEC_CORNERS}"));

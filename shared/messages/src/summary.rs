@@ -172,6 +172,10 @@ pub struct FaceSummary {
     pub approach_error_deg: Option<f64>,
     /// Fingers from across the true edge (a line: 0..90 deg; none for a round face).
     pub closing_error_deg: Option<f64>,
+    /// The arm's believed base's turn about the support's normal as the servo saw it
+    /// from the hand's motion (deg), which it took off the fingers' roll goal.
+    #[serde(default)]
+    pub base_yaw_estimate_deg: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

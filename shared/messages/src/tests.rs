@@ -18,7 +18,7 @@ fn sizes_and_alignment_are_pinned() {
     assert_eq!(size_of::<HeadState>(), 120);
     assert_eq!(size_of::<GroundTruth>(), 176);
     assert_eq!(size_of::<SimToolPose>(), 72);
-    assert_eq!(size_of::<ServoStatus>(), 184);
+    assert_eq!(size_of::<ServoStatus>(), 192);
     assert_eq!(size_of::<GraspSpec>(), 808);
     for a in [
         align_of::<FrameHeader>(),

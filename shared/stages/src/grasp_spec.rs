@@ -19,15 +19,85 @@ use vision::outline::{OutlineConfig, OutlineError, refine_outline};
 /// Why an outline did not become a spec.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SpecError {
-    #[error("the {camera} outline: {source}")]
+    #[error("the {camera} outline: {cause}")]
     Outline {
         camera: &'static str,
-        source: OutlineError,
+        cause: OutlineError,
     },
     #[error(transparent)]
     Face(#[from] FaceError),
     #[error("an outline has at most {MAX_SPEC_CORNERS} corners, got {got}")]
     TooManyCorners { got: usize },
+    #[error(
+        "corner {index} was not found in the {camera} image along its epipolar line \
+         ({near_m}-{far_m} m away): place it by hand"
+    )]
+    NotFoundAlong {
+        index: usize,
+        camera: &'static str,
+        near_m: f64,
+        far_m: f64,
+    },
+}
+
+/// Where [`propose`] looks for a corner along its epipolar line (m from the camera).
+pub const PROPOSE_NEAR_M: f64 = 0.5;
+pub const PROPOSE_FAR_M: f64 = 2.5;
+
+/// The other image's outline of a face outlined in image `from` (0 left, 1 right): the
+/// outline refined onto its image, each corner's neighbourhood found along its
+/// epipolar line in the other image (normalised cross-correlation), that outline
+/// refined in turn. What the UI offers once a wire-frame sits in one image.
+pub fn propose(
+    optics: &Optics<'_>,
+    joints: &[f64; 4],
+    images: [GrayView<'_>; 2],
+    from: usize,
+    corners: &[(f64, f64)],
+    outline: &OutlineConfig,
+) -> Result<Vec<(f64, f64)>, SpecError> {
+    let names = ["left", "right"];
+    let (to, from_cam) = if from == 0 {
+        (1, geometry::CameraId::Left)
+    } else {
+        (0, geometry::CameraId::Right)
+    };
+    let src = refined(&images[from], corners, outline, names[from])?;
+    let k = intrinsics(optics.head, from);
+    let found = src
+        .iter()
+        .enumerate()
+        .map(|(index, &(x, y))| {
+            let p = optics.distortion[from].undistort(&k, Point2::new(x, y));
+            let seg = geometry::face::epipolar_segment(
+                optics.head,
+                joints,
+                from_cam,
+                &p,
+                PROPOSE_NEAR_M,
+                PROPOSE_FAR_M,
+            )?;
+            let not_found = SpecError::NotFoundAlong {
+                index,
+                camera: names[to],
+                near_m: PROPOSE_NEAR_M,
+                far_m: PROPOSE_FAR_M,
+            };
+            let seg = seg.ok_or(not_found.clone())?;
+            vision::outline::match_along(
+                &images[from],
+                (x, y),
+                &images[to],
+                (seg.a.x, seg.a.y),
+                (seg.b.x, seg.b.y),
+                6,
+                0.7,
+            )
+            .map(|m| (m.x, m.y))
+            .ok_or(not_found)
+        })
+        .collect::<Result<Vec<_>, SpecError>>()?;
+    refined(&images[to], &found, outline, names[to])
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -151,7 +221,7 @@ fn refined(
 ) -> Result<Vec<(f64, f64)>, SpecError> {
     refine_outline(img, corners, cfg)
         .map(|r| r.corners)
-        .map_err(|source| SpecError::Outline { camera, source })
+        .map_err(|cause| SpecError::Outline { camera, cause })
 }
 
 /// The support's normal for a face within `support_snap` of horizontal; the fitted

@@ -18,8 +18,10 @@ use servo::grasp::{CLASS_MARGIN, Grasp, GraspClass, plan_keeping, plan_on_side};
 use servo::{Outcome, Phase, Servo, ServoCommand, ServoError, ServoInput, StepOutput, TrackedPose};
 use std::time::Duration;
 
+mod base_yaw;
 mod face;
 mod reach_check;
+pub use base_yaw::BaseYaw;
 pub use face::{FaceGoal, SpecRefused};
 use reach_check::{ReachCheck, Verdict};
 
@@ -109,6 +111,8 @@ pub struct ServoStage {
     reach: ReachCheck,
     /// Plane-and-edge mode: the specified face (none yet: the servo waits).
     face: Option<FaceGoal>,
+    /// Plane-and-edge mode: the arm's believed base's turn, from the hand's motion.
+    base_yaw: BaseYaw,
 }
 
 impl ServoStage {
@@ -123,6 +127,7 @@ impl ServoStage {
             // A hold as long as the pose deadline is a stall, not a frame or two of a
             // target lost from view: only that is a warning.
             holds: Holds::new(cfg.servo.pose_deadline_ns),
+            base_yaw: BaseYaw::new(cfg.grasp.support.normal),
             cfg,
             open_loop_only: o.open_loop_only,
             watchdog_ns: watchdog_period(o.watchdog_hz).as_nanos() as u64,
@@ -154,6 +159,23 @@ impl ServoStage {
         let TargetSource::GraspSpec { grasp_depth } = self.cfg.target else {
             return Err(SpecRefused::NotInSpecMode);
         };
+        if s.cancel != 0 && matches!(self.servo.phase(), Phase::Converged | Phase::Failed) {
+            // The run is over: nothing to stop, and its outcome stands.
+            return Ok(false);
+        }
+        if s.cancel != 0 {
+            // The grasp under way ends here: the arm holds, the next spec starts anew.
+            let had = self.face.take().is_some();
+            self.servo = Servo::new(*self.servo.config()).map_err(|e| SpecRefused::Invalid {
+                seq: s.seq,
+                why: e.to_string(),
+            })?;
+            self.announced = None;
+            self.last_pose_target = None;
+            self.offered_target = None;
+            self.gripper_pending = false;
+            return Ok(had);
+        }
         if self.face.is_some_and(|f| f.seq == s.seq) {
             return Ok(false);
         }
@@ -180,6 +202,11 @@ impl ServoStage {
     pub fn on_poses(&mut self, object: Option<Pose3d>, hand: Option<Pose3d>) -> bool {
         // A specified face is the target: the object's trackers, if any run, are not.
         let object = object.filter(|_| !self.spec_mode());
+        if self.spec_mode()
+            && let Some(h) = hand.as_ref().and_then(tracked).filter(|h| !h.lost)
+        {
+            self.base_yaw.on_seen(h.stamp_ns, h.pose.position);
+        }
         let mut read = [(0, object), (1, hand)];
         // Oldest frame first: an object pose of frame N+1 read together with the
         // hand's of N must not count N's hand as late.
@@ -208,6 +235,10 @@ impl ServoStage {
         self.arm = s.or(self.arm);
         if let Some(a) = &s {
             self.reach.on_arm(a);
+            if self.spec_mode() {
+                let hand = arm_pose(a) * nalgebra::Point3::from(self.cfg.hand_in_tool);
+                self.base_yaw.on_arm(a.time_ns, hand);
+            }
         }
         if let Some(a) = self.arm
             && a.motion == ArmMotion::Unreachable.code()
@@ -301,7 +332,7 @@ impl ServoStage {
                 self.hand.as_ref().and_then(tracked)
             },
             arm_ee: self.arm.as_ref().map(arm_pose),
-            roll_goal: face.map(|f| f.closing),
+            roll_goal: face.map(|f| self.base_yaw.to_believed(&f.closing)),
         };
         // Waiting for a spec is not a run yet: the servo's timeout starts with it.
         let mut out = if self.spec_mode() && face.is_none() {
@@ -498,6 +529,7 @@ impl ServoStage {
             dwell: out.dwell,
             holds: u32::try_from(self.holds.faults()).unwrap_or(u32::MAX),
             spec_seq: self.face.map_or(0, |f| f.seq + 1),
+            base_yaw_deg: self.base_yaw.estimate().map_or(f64::NAN, f64::to_degrees),
         }
     }
 

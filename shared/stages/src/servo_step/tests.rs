@@ -309,3 +309,25 @@ fn a_specified_face_is_approached_along_its_normal_with_the_fingers_across_its_e
     assert_eq!(v.free_axis, [0.0; 3]);
     assert!(b.out.roll_error.is_some());
 }
+
+#[test]
+fn a_cancel_drops_the_spec_holds_the_arm_and_lets_another_one_start() {
+    let mut s = ServoStage::new(spec_config(), Options::default()).unwrap();
+    s.on_arm(Some(arm_at([0.3, 1.5, 0.0], ArmMotion::Idle)));
+    assert_eq!(s.on_spec(&top_face(1)), Ok(true));
+    assert!(s.step(MS, None).pose_target.is_some());
+    s.pose_target_sent();
+    let cancel = messages::GraspSpec {
+        seq: 2,
+        cancel: 1,
+        ..messages::GraspSpec::default()
+    };
+    assert_eq!(s.on_spec(&cancel), Ok(true));
+    let held = s.step(2 * MS, None);
+    assert!(matches!(held.out.command, ServoCommand::Zero { .. }));
+    assert_eq!(held.velocity.map(|v| v.linear), Some([0.0; 3]));
+    assert_eq!(held.status.spec_seq, 0);
+    // Not "busy" any more: a new spec is taken and moved toward.
+    assert_eq!(s.on_spec(&top_face(3)), Ok(true));
+    assert!(s.step(3 * MS, None).pose_target.is_some());
+}
