@@ -4,7 +4,7 @@
 //! side does. Only messages already parsed and checked (`protocol`) come here.
 
 use crate::feed::Latest;
-use crate::protocol::{Camera, Outline};
+use crate::protocol::{Camera, FromPage};
 use anyhow::Result;
 use bus::Bus;
 use messages::{GraspSpec, HeadCommand, topics};
@@ -13,21 +13,9 @@ use stages::grasp_spec::{Optics, Outlines, SpecOptions, Specified, propose, spec
 use std::sync::{Arc, Mutex};
 use vision::outline::OutlineConfig;
 
-pub enum Command {
-    Jog {
-        camera: Camera,
-        pan_steps: i32,
-        tilt_steps: i32,
-    },
-    Check(Outline),
-    Propose {
-        from: Camera,
-        corners: Vec<[f64; 2]>,
-    },
-    Grasp(Outline),
-    /// The controlling page asked, or went away: the arm holds.
-    Cancel,
-}
+/// A page's message, parsed and checked ([`crate::protocol::parse`]): what the thread
+/// acts on. The UI itself sends `Cancel` when the controlling page goes.
+pub type Command = FromPage;
 
 /// The answer a page gets (JSON).
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -99,13 +87,13 @@ impl Actor<'_> {
         spec_pub: &bus::Publisher<GraspSpec>,
     ) -> Result<Reply> {
         match c {
-            Command::Jog {
+            FromPage::Jog {
                 camera,
                 pan_steps,
                 tilt_steps,
             } => self.jog(camera, pan_steps, tilt_steps, seq, head_pub),
-            Command::Check(o) => Ok(face_reply(&self.specify(&o)?, false)),
-            Command::Grasp(o) => {
+            FromPage::Check(o) => Ok(face_reply(&self.specify(&o)?, false)),
+            FromPage::Grasp(o) => {
                 let mut s = self.specify(&o)?;
                 s.spec.seq = bus::monotonic_ns();
                 s.spec.time_ns = s.spec.seq;
@@ -113,7 +101,7 @@ impl Actor<'_> {
                 tracing::info!(seq = s.spec.seq, midpoint = ?s.spec.midpoint, normal = ?s.spec.normal, "grasp spec published");
                 Ok(face_reply(&s, true))
             }
-            Command::Propose { from, corners } => {
+            FromPage::Propose { from, corners } => {
                 let l = self.locked()?;
                 let (images, joints) = pair(&l)?;
                 let pts: Vec<(f64, f64)> = corners.iter().map(|p| (p[0], p[1])).collect();
@@ -134,7 +122,7 @@ impl Actor<'_> {
                     corners: found.iter().map(|c| [c.0, c.1]).collect(),
                 })
             }
-            Command::Cancel => {
+            FromPage::Cancel {} => {
                 let t = bus::monotonic_ns();
                 spec_pub.send(GraspSpec {
                     seq: t,
@@ -197,7 +185,7 @@ impl Actor<'_> {
         })
     }
 
-    fn specify(&self, o: &Outline) -> Result<Specified> {
+    fn specify(&self, o: &crate::protocol::Outline) -> Result<Specified> {
         let l = self.locked()?;
         let (images, joints) = pair(&l)?;
         let pts = |v: &[[f64; 2]]| v.iter().map(|p| (p[0], p[1])).collect();

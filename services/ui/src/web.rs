@@ -9,7 +9,7 @@
 use crate::commands::{Command, Job, Reply};
 use crate::config::Config;
 use crate::feed::{State, View};
-use crate::protocol::{self, FromPage};
+use crate::protocol;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::extract::{Query, State as Shared};
 use axum::http::{HeaderMap, StatusCode, header};
@@ -220,21 +220,7 @@ fn handle(app: &App, me: u64, t: &str, replies: &mpsc::Sender<Reply>) -> Option<
             message: "this page is view-only: another page controls the arm".into(),
         });
     }
-    let command = match m {
-        FromPage::Jog {
-            camera,
-            pan_steps,
-            tilt_steps,
-        } => Command::Jog {
-            camera,
-            pan_steps,
-            tilt_steps,
-        },
-        FromPage::Check(o) => Command::Check(o),
-        FromPage::Grasp(o) => Command::Grasp(o),
-        FromPage::Propose { from, corners } => Command::Propose { from, corners },
-        FromPage::Cancel {} => Command::Cancel,
-    };
+    let command = m;
     let (tx, rx) = tokio::sync::oneshot::channel();
     if app.jobs.send(Job { command, reply: tx }).is_err() {
         return Some(Reply::Error {
@@ -260,7 +246,7 @@ fn release(app: &App, me: u64) {
         tracing::info!(page = me, "the controlling page went away: holding the arm");
         let (tx, _) = tokio::sync::oneshot::channel();
         let _ = app.jobs.send(Job {
-            command: Command::Cancel,
+            command: Command::Cancel {},
             reply: tx,
         });
     } else {
