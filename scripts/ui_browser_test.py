@@ -299,6 +299,9 @@ def test(run, bin_dir, out, summary):
         fail(f"the grasp did not succeed on the truth: {s.get('failure')}", run)
     if not (f["grasp_point_error_mm"] <= 5 and f["approach_error_deg"] <= 3 and f["closing_error_deg"] <= 5):
         fail(f"face grasp outside its bounds: {f}", run)
+    for l in run.lines:
+        if "view encoding" in l or "views encoded" in l:
+            print(l)
     print(f"ui browser test: passed; screenshots in {out}")
 
 
