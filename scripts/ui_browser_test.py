@@ -7,7 +7,10 @@ browsers here). It starts `grasp run config/grasp-ui.toml` on a bus prefix of it
 opens the page the UI prints, and checks, in order: both views show the scene and keep
 updating; a second page is view-only; hostile and malformed messages (wrong types,
 NaN, huge arrays, an oversized jog, a foreign Origin) are each refused with a message
-and move nothing; a jog turns the left pan unit; a box wire-frame's corners dragged
+and move nothing; a jog turns the left pan unit; a first try with the left outline
+dragged and the right one proposed along the epipolar lines is interrupted by closing
+the controlling page once the arm moves (the arm must hold, the spec dropped); then,
+on a new page, a box wire-frame's corners dragged
 with real mouse events onto the box's top face in both images (the true corners from
 the scene and the true head at the jogged joints, each moved up to 3 px to play a
 careless user); an edge picked; Grasp; the run ends in success on the truth (grasp
@@ -105,6 +108,50 @@ def true_corners(bin_dir, joints_rad):
         check=True,
     )
     return json.loads(out.stdout)
+
+
+def drag_outline(page, k, corners, rng):
+    """Each corner of image k's wire-frame dragged with the mouse onto `corners`, up to
+    3 px off each (a careless user)."""
+    box = page.locator("canvas").nth(k).bounding_box()
+    for i in range(4):
+        cur = page.evaluate(f"sg.outlines[{k}][{i}]")
+        tx, ty = corners[i]
+        tx += rng.uniform(-3, 3)
+        ty += rng.uniform(-3, 3)
+        page.mouse.move(box["x"] + cur[0] + 0.5, box["y"] + cur[1] + 0.5)
+        page.mouse.down()
+        page.mouse.move(box["x"] + tx + 0.5, box["y"] + ty + 0.5, steps=6)
+        page.mouse.up()
+
+
+def pick_edge(page, run):
+    """Edge 0 (corner 0 to 1) of the left outline, clicked in edge mode."""
+    page.click("#edge")
+    o = page.evaluate("sg.outlines[0]")
+    box = page.locator("canvas").nth(0).bounding_box()
+    mx, my = (o[0][0] + o[1][0]) / 2, (o[0][1] + o[1][1]) / 2
+    page.mouse.click(box["x"] + mx + 0.5, box["y"] + my + 0.5)
+    if page.evaluate("sg.edge") != 0:
+        fail(f"edge pick gave {page.evaluate('sg.edge')}", run)
+
+
+def wait_refined(page, run):
+    try:
+        page.wait_for_function("sg.refined === true", timeout=15_000)
+    except Exception:
+        said = page.evaluate("sg.messages.filter(m => m.type !== 'state')")
+        fail(f"the outline was never refined; the page said: {said}", run)
+
+
+def open_controlling(browser, url, run):
+    page = browser.new_page(viewport={"width": 1340, "height": 900})
+    page.goto(url)
+    page.wait_for_function("window.sg && sg.role !== null", timeout=30_000)
+    if page.evaluate("sg.role") != "control":
+        fail(f"the page got role {page.evaluate('sg.role')!r}, not control", run)
+    page.wait_for_function("sg.frames[0] > 3 && sg.frames[1] > 3", timeout=60_000)
+    return page
 
 
 def main():
@@ -235,33 +282,41 @@ def test(run, bin_dir, out, summary):
         print(f"jogged: left pan {j0[0]:.2f} -> {joints[0]:.2f} deg")
         page.screenshot(path=str(out / "02-jogged.png"))
 
-        # The careless user: the box wire-frame dragged onto the top face's corners.
         truth = true_corners(bin_dir, [j * 3.141592653589793 / 180 for j in joints])
+
+        # First try: the left outline dragged, the right one proposed along the epipolar
+        # lines, Grasp, and the page closed once the arm moves: the arm must hold.
         page.click("#box")
-        for k, cam in enumerate(("left", "right")):
-            box = page.locator("canvas").nth(k).bounding_box()
-            for i in range(4):
-                cur = page.evaluate(f"sg.outlines[{k}][{i}]")
-                tx, ty = truth[cam][i]
-                tx += rng.uniform(-3, 3)
-                ty += rng.uniform(-3, 3)
-                page.mouse.move(box["x"] + cur[0] + 0.5, box["y"] + cur[1] + 0.5)
-                page.mouse.down()
-                page.mouse.move(box["x"] + tx + 0.5, box["y"] + ty + 0.5, steps=6)
-                page.mouse.up()
-        try:
-            page.wait_for_function("sg.refined === true", timeout=15_000)
-        except Exception:
-            said = page.evaluate("sg.messages.filter(m => m.type !== 'state')")
-            fail(f"the outline was never refined; the page said: {said}", run)
-        # Edge 0 (corner 0 to 1) of the left outline.
-        page.click("#edge")
-        o = page.evaluate("sg.outlines[0]")
-        box = page.locator("canvas").nth(0).bounding_box()
-        mx, my = (o[0][0] + o[1][0]) / 2, (o[0][1] + o[1][1]) / 2
-        page.mouse.click(box["x"] + mx + 0.5, box["y"] + my + 0.5)
-        if page.evaluate("sg.edge") != 0:
-            fail(f"edge pick gave {page.evaluate('sg.edge')}", run)
+        drag_outline(page, 0, truth["left"], rng)
+        page.click("#propose")
+        page.wait_for_function("sg.messages.some(m => m.type === 'proposed' || m.type === 'error' && m.message.includes('epipolar'))", timeout=15_000)
+        proposed = page.evaluate("sg.outlines[1]")
+        off = max(((p[0] - t[0]) ** 2 + (p[1] - t[1]) ** 2) ** 0.5 for p, t in zip(proposed, truth["right"]))
+        print(f"right outline proposed from the left one: worst corner {off:.2f} px from the truth")
+        if off > 2.0:
+            fail(f"the proposed right outline is {off:.2f} px off the true corners", run)
+        page.click("#check")
+        wait_refined(page, run)
+        pick_edge(page, run)
+        page.click("#grasp")
+        page.wait_for_function("sg.state && sg.state.spec_seq > 0 && sg.state.arm_moving", timeout=30_000)
+        page.close()
+        closed = time.monotonic()
+        other.wait_for_function("sg.state && sg.state.spec_seq === 0 && !sg.state.arm_moving", timeout=10_000)
+        print(f"controlling page closed mid-move: the servo dropped the spec and the arm stood still within {time.monotonic() - closed:.2f} s")
+        page_state = other.evaluate("sg.state")
+        if page_state["phase"] not in (None, "Acquire"):
+            fail(f"after the page closed the servo is in {page_state['phase']}", run)
+
+        # Second try, on a new page (it takes control): both outlines dragged by hand.
+        # The scripted user's time and actions are this page's.
+        opened = time.monotonic()
+        page = open_controlling(browser, url, run)
+        page.click("#box")
+        drag_outline(page, 0, truth["left"], rng)
+        drag_outline(page, 1, truth["right"], rng)
+        wait_refined(page, run)
+        pick_edge(page, run)
         residuals = page.evaluate("sg.residuals")
         print(f"outlined: residuals {['%.2f' % r for r in residuals]} px")
         page.screenshot(path=str(out / "03-outlined.png"))
@@ -287,7 +342,7 @@ def test(run, bin_dir, out, summary):
     s = json.loads(summary.read_text())
     f = s.get("face") or {}
     print(
-        f"the scripted user: {finished:.1f} s from opening the page to a finished grasp, "
+        f"the scripted user: {finished:.1f} s from opening the page to the servo closing the gripper, "
         f"{actions} user actions (paper: under a minute)"
     )
     print(
@@ -297,6 +352,8 @@ def test(run, bin_dir, out, summary):
     )
     if s["success"] is not True:
         fail(f"the grasp did not succeed on the truth: {s.get('failure')}", run)
+    if s.get("gripper_closed") is not True:
+        fail(f"the gripper did not close: {s.get('gripper_width_mm')} mm", run)
     if not (f["grasp_point_error_mm"] <= 5 and f["approach_error_deg"] <= 3 and f["closing_error_deg"] <= 5):
         fail(f"face grasp outside its bounds: {f}", run)
     for l in run.lines:

@@ -143,6 +143,7 @@ fn a_careless_outline_of_the_top_face_becomes_a_grasp_across_the_chosen_edge() {
     );
     assert_eq!(s["servo_outcome"], "converged", "{s:#}");
     assert_eq!(s["success"], true, "{s:#}");
+    assert_eq!(s["gripper_closed"], true, "{s:#}");
     assert!(f("/face/grasp_point_error_mm") <= 5.0, "{s:#}");
     assert!(f("/face/approach_error_deg") <= 3.0, "{s:#}");
     assert!(f("/face/closing_error_deg") <= 5.0, "{s:#}");

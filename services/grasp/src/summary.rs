@@ -111,6 +111,14 @@ pub fn report(path: &Path, temporary: bool) -> Result<bool> {
         );
     }
     println!(
+        "gripper            {}",
+        match (s.gripper_closed, s.gripper_width_mm) {
+            (Some(true), _) => "closed".to_string(),
+            (Some(false), Some(w)) => format!("NOT closed: {w:.1} mm wide"),
+            _ => "not seen after the end".to_string(),
+        }
+    );
+    println!(
         "initial theta      {:.2} deg (eq. 2 at the first grasp-preparation step)",
         or_nan(s.initial_theta_deg)
     );

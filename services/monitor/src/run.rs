@@ -91,6 +91,32 @@ struct Seen {
     specs: std::collections::BTreeMap<u64, GraspSpec>,
     /// The arm's true tool pose, latest.
     tool: Option<SimToolPose>,
+    /// When the servo reported its outcome (the run ends once the gripper has closed).
+    ended_at: Option<std::time::Instant>,
+    /// The gripper's width the arm last reported after that (m).
+    gripper_width: Option<f64>,
+}
+
+/// A gripper reported this narrow has closed (m; the simulated one has no contact and
+/// closes to 0 in 0.8 s).
+const GRIPPER_CLOSED_M: f64 = 0.005;
+/// How long after the servo converged the gripper has to close.
+const GRIPPER_WAIT: Duration = Duration::from_secs(2);
+
+impl Seen {
+    fn gripper_closed(&self) -> Option<bool> {
+        self.gripper_width.map(|w| w <= GRIPPER_CLOSED_M)
+    }
+
+    /// The run is over: the servo ended, and after a convergence the gripper closed
+    /// (or had its time).
+    fn over(&self) -> bool {
+        self.ended_at.is_some_and(|t| {
+            self.outcome != Some(ServoOutcome::Converged)
+                || self.gripper_closed() == Some(true)
+                || t.elapsed() >= GRIPPER_WAIT
+        })
+    }
 }
 
 fn v3(a: [f64; 3]) -> Vector3<f64> {
@@ -202,6 +228,21 @@ impl Seen {
             self.tool.as_ref(),
             grasp_depth,
         ))
+    }
+
+    /// The gripper's part of the verdict: a grasp succeeds only with it closed.
+    fn with_gripper(&self, mut s: RunSummary) -> RunSummary {
+        s.gripper_closed = self.gripper_closed();
+        s.gripper_width_mm = self.gripper_width.map(|w| w * 1e3);
+        if s.success == Some(true) && s.gripper_closed == Some(false) {
+            s.success = Some(false);
+            s.failure = Some(format!(
+                "the gripper did not close: {:.1} mm wide {} s after the servo converged",
+                s.gripper_width_mm.unwrap_or(f64::NAN),
+                GRIPPER_WAIT.as_secs()
+            ));
+        }
+        s
     }
 
     /// The summary of a grasp on a specified face: judged on that face.
@@ -316,6 +357,8 @@ impl Seen {
             latency: self.latency.report().summary(),
             bridges: self.bridges.values().map(Into::into).collect(),
             face: None,
+            gripper_closed: None,
+            gripper_width_mm: None,
             processes: None,
         }
     }
@@ -350,6 +393,7 @@ pub fn run(a: &Args) -> Result<()> {
     let bridge_sub = bus.subscriber::<messages::BridgeStatus>(topics::BRIDGE_STATUS)?;
     let spec_sub = bus.subscriber::<GraspSpec>(topics::GRASP_SPEC)?;
     let tool_sub = bus.subscriber::<SimToolPose>(topics::SIM_TOOL_POSE)?;
+    let arm_sub = bus.subscriber::<messages::ArmState>(topics::ARM_STATE)?;
     let control = bus.control()?;
     let start = bus::monotonic_ns();
 
@@ -385,11 +429,11 @@ pub fn run(a: &Args) -> Result<()> {
                     if s.theta_deg.is_finite() {
                         seen.last_law = Some(s);
                     }
-                    if s.outcome != ServoOutcome::Running.code() {
+                    if s.outcome != ServoOutcome::Running.code() && seen.ended_at.is_none() {
                         seen.outcome = Some(
                             ServoOutcome::from_code(s.outcome).unwrap_or(ServoOutcome::Failed),
                         );
-                        return Ok(Flow::Stop);
+                        seen.ended_at = Some(std::time::Instant::now());
                     }
                 }
             }
@@ -439,7 +483,18 @@ pub fn run(a: &Args) -> Result<()> {
             }
             Wake::Missed(_) | Wake::Tick => {}
         }
-        Ok(Flow::Continue)
+        if seen.ended_at.is_some() {
+            // Read only once the servo is done: the arm reports at 200 Hz.
+            seen.gripper_width = arm_sub
+                .latest()?
+                .map(|s| s.gripper_width)
+                .or(seen.gripper_width);
+        }
+        Ok(if seen.over() {
+            Flow::Stop
+        } else {
+            Flow::Continue
+        })
     })?;
     if exit != Exit::Finished {
         // Stopped from outside (Ctrl-C, run_for_s) before the servo finished.
@@ -447,7 +502,8 @@ pub fn run(a: &Args) -> Result<()> {
     }
 
     let elapsed_s = (bus::monotonic_ns() - start) as f64 * 1e-9;
-    let summary = seen.with_face(seen.summary(elapsed_s, &track_names, &rule), grasp_depth);
+    let summary = seen
+        .with_gripper(seen.with_face(seen.summary(elapsed_s, &track_names, &rule), grasp_depth));
     let (pos_err, ang_err) = (
         summary.final_position_error_m.unwrap_or(f64::NAN),
         summary.final_angle_error_deg.unwrap_or(f64::NAN),

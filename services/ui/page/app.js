@@ -106,6 +106,14 @@ function showState(s) {
     : "–";
   document.getElementById("error").textContent =
     s.position_error_mm != null ? `${s.position_error_mm.toFixed(1)} mm, ${(s.theta_deg ?? NaN).toFixed(2)}°` : "–";
+  document.getElementById("arm").textContent =
+    `${s.arm_moving ? "moving" : "still"}, gripper ${s.gripper_width_mm != null ? s.gripper_width_mm.toFixed(1) + " mm" : "–"}`;
+  if (s.graph) {
+    document.getElementById("graph").textContent = s.graph.flows.join("\n");
+    document.getElementById("processes").textContent = s.graph.processes
+      .map((p) => `${p.name} (pid ${p.pid ?? "?"}, ${p.alive ? "alive" : "dead"}${p.restarts ? ", restarted " + p.restarts + "x" : ""})`)
+      .join("  ");
+  }
   document.getElementById("latency").textContent =
     `${s.frame_age_ms != null ? s.frame_age_ms.toFixed(0) : "–"} ms, ${s.views_per_s.toFixed(1)} views/s`;
   draw(0);

@@ -7,7 +7,7 @@ use crate::config::Config;
 use anyhow::{Context, Result};
 use bus::{Bus, EventLoop, Flow, FrameSubscriber, Wake};
 use geometry::{CameraId, HeadModel};
-use messages::{FrameHeader, HeadState, Pose3d, PoseStatus, ServoStatus, topics};
+use messages::{ArmState, FrameHeader, HeadState, Pose3d, PoseStatus, ServoStatus, topics};
 use nalgebra::{Point3, Vector3};
 use serde::Serialize;
 use std::sync::{Arc, Mutex};
@@ -56,6 +56,7 @@ pub struct Latest {
     pub head: Option<HeadState>,
     pub status: Option<ServoStatus>,
     pub hand: Option<Pose3d>,
+    pub arm: Option<ArmState>,
 }
 
 /// The run's state as the page shows it (sent as JSON, `type = "state"`).
@@ -75,6 +76,11 @@ pub struct State {
     /// Age of the newest frame pair when it was sent (ms), and views sent per second.
     pub frame_age_ms: Option<f64>,
     pub views_per_s: f64,
+    /// The arm's joints are moving (its report), and its gripper's width.
+    pub arm_moving: bool,
+    pub gripper_width_mm: Option<f64>,
+    /// What runs, from the bus's registry (`graph.rs`), every 2 s.
+    pub graph: crate::graph::Graph,
 }
 
 pub struct Feed {
@@ -180,6 +186,35 @@ fn compare_png(h: &FrameHeader, px: &[u8], quality: u8) {
     }
 }
 
+/// Keeps a copy of frame `s` among a camera's newest (the camera reuses its buffers).
+fn keep(kept: &mut Vec<Kept>, s: &bus::FrameSample) -> Result<()> {
+    let h = *s.user_header();
+    // Checked once here, so the copy kept is a valid image.
+    RgbView::new(
+        s.payload(),
+        h.width as usize,
+        h.height as usize,
+        h.stride as usize,
+    )?;
+    let j = h.joints();
+    let joints = [0, 1, 2, 3].map(|k| j.get(k).copied().unwrap_or(0.0));
+    // The oldest one's buffer is reused for the newest.
+    let mut rgb = if kept.len() >= KEPT_FRAMES {
+        kept.remove(0).rgb
+    } else {
+        Vec::new()
+    };
+    rgb.clear();
+    rgb.extend_from_slice(s.payload());
+    kept.push(Kept {
+        seq: h.seq,
+        joints,
+        header: h,
+        rgb,
+    });
+    Ok(())
+}
+
 /// Runs until the supervisor's stop (or SIGINT/SIGTERM).
 pub fn run(bus: &Bus, cfg: &Config, head: &HeadModel, feed: &Feed) -> Result<()> {
     let frames: [FrameSubscriber; 2] = [
@@ -189,6 +224,11 @@ pub fn run(bus: &Bus, cfg: &Config, head: &HeadModel, feed: &Feed) -> Result<()>
     let head_sub = bus.subscriber::<HeadState>(topics::HEAD_STATE)?;
     let status_sub = bus.subscriber::<ServoStatus>(topics::SERVO_STATUS)?;
     let hand_sub = bus.subscriber::<Pose3d>(topics::POSE_HAND)?;
+    // Read on the tick, not waited on: the arm reports at 200 Hz.
+    let arm_sub = bus.subscriber::<ArmState>(topics::ARM_STATE)?;
+    let mut watch = crate::graph::Watch::default();
+    let mut graph = crate::graph::Graph::default();
+    let mut graph_at: Option<Instant> = None;
     let control = bus.control()?;
     let period = Duration::from_secs_f64(1.0 / cfg.view_fps);
     let mut last_view: [Option<Instant>; 2] = [None, None];
@@ -210,40 +250,27 @@ pub fn run(bus: &Bus, cfg: &Config, head: &HeadModel, feed: &Feed) -> Result<()>
                 .lock()
                 .map_err(|_| anyhow::anyhow!("a UI thread panicked"))?;
             match w {
-                Wake::Input(i @ 0..=1) => {
-                    let Some((s, _)) = frames[i].latest()? else {
-                        return Ok(Flow::Continue);
-                    };
-                    let h = *s.user_header();
-                    // Checked once here, so the copy kept is a valid image.
-                    RgbView::new(
-                        s.payload(),
-                        h.width as usize,
-                        h.height as usize,
-                        h.stride as usize,
-                    )?;
-                    let j = h.joints();
-                    let joints = [0, 1, 2, 3].map(|k| j.get(k).copied().unwrap_or(0.0));
-                    let keep = &mut l.frames[i];
-                    // The older one's buffer is reused for the newest.
-                    let mut rgb = if keep.len() >= KEPT_FRAMES {
-                        keep.remove(0).rgb
-                    } else {
-                        Vec::new()
-                    };
-                    rgb.clear();
-                    rgb.extend_from_slice(s.payload());
-                    keep.push(Kept {
-                        seq: h.seq,
-                        joints,
-                        header: h,
-                        rgb,
-                    });
-                    let now = Instant::now();
-                    // A tenth of a period early counts: frames come on the camera's
-                    // clock, and 15 of 30 per second must not become 10 by a hair.
-                    if last_view[i].is_none_or(|t| now - t >= period.mul_f64(0.9)) {
+                Wake::Input(0..=1) => {
+                    // Both cameras at once: read one at a time around an encode, the
+                    // right view was always a frame ahead of the left (measured: no
+                    // pair matched for a spec under load).
+                    let samples = [frames[0].latest()?, frames[1].latest()?];
+                    for (i, s) in samples.iter().enumerate() {
+                        if let Some((s, _)) = s {
+                            keep(&mut l.frames[i], s)?;
+                        }
+                    }
+                    drop(l);
+                    for (i, s) in samples.iter().enumerate() {
+                        let Some((s, _)) = s else { continue };
+                        let now = Instant::now();
+                        // A tenth of a period early counts: frames come on the camera's
+                        // clock, and 15 of 30 per second must not become 10 by a hair.
+                        if last_view[i].is_some_and(|t| now - t < period.mul_f64(0.9)) {
+                            continue;
+                        }
                         last_view[i] = Some(now);
+                        let h = *s.user_header();
                         if cost.encode_us.is_empty() {
                             compare_png(&h, s.payload(), cfg.jpeg_quality);
                         }
@@ -268,13 +295,23 @@ pub fn run(bus: &Bus, cfg: &Config, head: &HeadModel, feed: &Feed) -> Result<()>
                 Wake::Input(3) => l.status = status_sub.latest()?.or(l.status),
                 Wake::Input(_) => l.hand = hand_sub.latest()?.or(l.hand),
                 Wake::Tick | Wake::Missed(_) => {
+                    l.arm = arm_sub.latest()?.or(l.arm);
+                    if graph_at.is_none_or(|t| t.elapsed() >= Duration::from_secs(2)) {
+                        graph_at = Some(Instant::now());
+                        match watch.look(bus) {
+                            Ok(g) => graph = g,
+                            Err(e) => tracing::debug!(error = %e, "cannot read the bus's registry"),
+                        }
+                    }
                     let dt = rate_from.elapsed().as_secs_f64();
                     if dt >= 1.0 {
                         views_per_s = sent as f64 / dt;
                         sent = 0;
                         rate_from = Instant::now();
                     }
-                    feed.state.send_replace(state(&l, head, views_per_s));
+                    let mut s = state(&l, head, views_per_s);
+                    s.graph = graph.clone();
+                    feed.state.send_replace(s);
                 }
             }
             Ok(Flow::Continue)
@@ -311,5 +348,10 @@ fn state(l: &Latest, head: &HeadModel, views_per_s: f64) -> State {
             .as_ref()
             .map(|h| (bus::monotonic_ns().saturating_sub(h.time_ns)) as f64 * 1e-6),
         views_per_s,
+        arm_moving: l
+            .arm
+            .is_some_and(|a| a.joint_velocities.iter().any(|v| v.abs() > 1e-4)),
+        gripper_width_mm: l.arm.map(|a| a.gripper_width * 1e3),
+        graph: crate::graph::Graph::default(),
     }
 }

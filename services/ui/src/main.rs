@@ -7,6 +7,7 @@
 mod commands;
 mod config;
 mod feed;
+mod graph;
 mod protocol;
 mod web;
 

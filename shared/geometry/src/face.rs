@@ -10,6 +10,8 @@
 //! (which corner, which image, by how much), so the UI can show it before the arm moves.
 //! The arm's reach is not checked here: the servo asks the arm, as for every grasp.
 
+pub mod circle;
+
 use crate::GeometryError;
 use crate::head::{CameraId, HeadModel};
 use crate::triangulate::{Observation, triangulate_linear};

@@ -49,8 +49,8 @@ pub const SUCCESS_ANGLE_DEG: f64 = 3.0;
 pub struct RunSummary {
     /// How the servo said the run ended: what it believed.
     pub servo_outcome: RunOutcome,
-    /// Judged on the simulator's truth: the servo converged (and with that commanded
-    /// the gripper closed; the gripper's own state is not checked) with the true hand
+    /// Judged on the simulator's truth: the servo converged, the gripper closed (the
+    /// arm's report, [`RunSummary::gripper_closed`]) and the true hand
     /// within [`SUCCESS_POSITION_M`] and [`SUCCESS_ANGLE_DEG`] of the true grasp: the
     /// hand's centre and axis, not its roll about the axis (the tracked hand is a
     /// cylinder, whose roll no camera sees). `None` without ground truth.
@@ -82,6 +82,12 @@ pub struct RunSummary {
     /// and its uncertainty, and what crossed, as each last reported it.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub bridges: Vec<BridgeSummary>,
+    /// The gripper as the arm reported it once the servo converged (and had closed it):
+    /// closed within 2 s, or not. `None`: no arm state seen then.
+    #[serde(default)]
+    pub gripper_closed: Option<bool>,
+    #[serde(default)]
+    pub gripper_width_mm: Option<f64>,
     /// A grasp on a specified face: judged on that face, not the grasp rule.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub face: Option<FaceSummary>,
@@ -282,6 +288,8 @@ mod tests {
             watchdog_holds: Some(2),
             final_servo_estimate: None,
             frames: FramesSummary::default(),
+            gripper_closed: Some(true),
+            gripper_width_mm: Some(0.0),
             face: None,
             bridges: vec![BridgeSummary {
                 host: "a".into(),
