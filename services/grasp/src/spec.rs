@@ -37,6 +37,11 @@ pub struct SpecArgs {
     /// Triangulate the outlines as given, without fitting their sides to the images.
     #[arg(long)]
     pub no_refine: bool,
+    /// A round face (a cylinder's cap): the four points per image are the ends of two
+    /// conjugate diameters of its ellipse, `[u end, v end, -u end, -v end]`; the
+    /// fingers may close along any line of it (--edge is not used).
+    #[arg(long)]
+    pub round: bool,
     /// A face within this of horizontal or vertical takes its normal from the support
     /// plane (0: always the fitted normal).
     #[arg(long, default_value_t = 10.0)]
@@ -99,8 +104,9 @@ fn outlines(a: &SpecArgs) -> Result<Outlines> {
             edge: j.edge,
         });
     }
-    let (Some(l), Some(r), Some(edge)) = (&a.left, &a.right, a.edge) else {
-        bail!("give --left, --right and --edge, or --json FILE");
+    let edge = a.edge.or(a.round.then_some(0));
+    let (Some(l), Some(r), Some(edge)) = (&a.left, &a.right, edge) else {
+        bail!("give --left, --right and --edge (not for --round), or --json FILE");
     };
     Ok(Outlines {
         left: parse_corners("left", l)?,
@@ -286,13 +292,31 @@ pub fn run(bus: &Bus, a: &SpecArgs) -> Result<()> {
         head: &cfg.head,
         distortion: &cfg.distortion,
     };
-    let mut s = specify(
-        &optics,
-        &joints,
-        Some([images[0].view(), images[1].view()]),
-        &o,
-        &opt,
-    )?;
+    let mut s = if a.round {
+        let four = |v: &[(f64, f64)], side: &str| -> Result<[(f64, f64); 4]> {
+            <[(f64, f64); 4]>::try_from(v).map_err(|_| {
+                anyhow::anyhow!(
+                    "--round: the {side} outline has {} points, a round face 4",
+                    v.len()
+                )
+            })
+        };
+        stages::grasp_spec::specify_round(
+            &optics,
+            &joints,
+            &four(&o.left, "left")?,
+            &four(&o.right, "right")?,
+            &opt,
+        )?
+    } else {
+        specify(
+            &optics,
+            &joints,
+            Some([images[0].view(), images[1].view()]),
+            &o,
+            &opt,
+        )?
+    };
     s.spec.seq = bus::monotonic_ns();
     s.spec.time_ns = s.spec.seq;
     print(&s);

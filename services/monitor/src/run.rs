@@ -391,7 +391,9 @@ pub fn run(a: &Args) -> Result<()> {
     // The camera publishes one head state per stereo pair, numbered like the frames.
     let head_sub = bus.subscriber::<HeadState>(topics::HEAD_STATE)?;
     let bridge_sub = bus.subscriber::<messages::BridgeStatus>(topics::BRIDGE_STATUS)?;
-    let spec_sub = bus.subscriber::<GraspSpec>(topics::GRASP_SPEC)?;
+    // The servo's copy: the publisher's (`grasp spec`, the UI) may come and go before
+    // this subscriber exists.
+    let spec_sub = bus.subscriber::<GraspSpec>(topics::SERVO_SPEC)?;
     let tool_sub = bus.subscriber::<SimToolPose>(topics::SIM_TOOL_POSE)?;
     let arm_sub = bus.subscriber::<messages::ArmState>(topics::ARM_STATE)?;
     let control = bus.control()?;

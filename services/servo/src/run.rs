@@ -33,6 +33,8 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
     let hand_sub = bus.subscriber::<Pose3d>(topics::POSE_HAND)?;
     let arm_sub = bus.subscriber::<ArmState>(topics::ARM_STATE)?;
     let spec_sub = bus.subscriber::<GraspSpec>(topics::GRASP_SPEC)?;
+    let acting_pub = bus.publisher::<GraspSpec>(topics::SERVO_SPEC)?;
+    let mut acting_sent: Option<(u64, std::time::Instant)> = None;
     let vel_pub = bus.publisher::<ArmVelocityCommand>(topics::ARM_VELOCITY)?;
     let pose_pub = bus.publisher::<ArmPoseTarget>(topics::ARM_POSE_TARGET)?;
     let grip_pub = bus.publisher::<GripperCommand>(topics::ARM_GRIPPER)?;
@@ -128,6 +130,14 @@ pub fn run(a: &Args, cfg: Config) -> Result<()> {
                 }
             }
             status_pub.send(step.status)?;
+            if let Some(s) = stage.spec()
+                && acting_sent.is_none_or(|(seq, t)| {
+                    seq != s.seq || t.elapsed() >= std::time::Duration::from_secs(1)
+                })
+            {
+                acting_pub.send(*s)?;
+                acting_sent = Some((s.seq, std::time::Instant::now()));
+            }
             Ok(Flow::Continue)
         })?;
     let holds = stage.holds();

@@ -8,6 +8,7 @@ const sg = {
   role: null,
   frames: [0, 0],
   outlines: [null, null], // [[x, y] x 4] per image
+  shape: "box", // or "circle": the 4 points are the ends of two conjugate diameters
   edge: null,
   residuals: null,
   refined: false,
@@ -74,6 +75,7 @@ ws.onmessage = async (ev) => {
         `midpoint [${m.midpoint_m.map((v) => v.toFixed(3)).join(", ")}] m, normal [${m.normal
           .map((v) => v.toFixed(3))
           .join(", ")}] (${m.normal_source}; fitted ${m.fitted_normal_deg_off.toFixed(1)}° off), fit ${m.fit_rms_mm.toFixed(2)} mm` +
+        (m.radius_mm != null ? `, radius ${m.radius_mm.toFixed(1)} mm (any closing line)` : "") +
         (m.published ? " — sent to the servo" : "");
       document.getElementById("residuals").textContent = m.residual_px.map((r) => r.toFixed(2)).join("  ");
       log(m.published ? `grasp spec ${m.seq} sent` : "outline checked");
@@ -143,14 +145,26 @@ function draw(k) {
   c.lineWidth = 1.5;
   c.strokeStyle = sg.refined ? "#7dff7d" : "#ffe25a";
   c.beginPath();
-  o.forEach((p, i) => {
-    const [x, y] = px(p);
-    if (i === 0) c.moveTo(x, y);
-    else c.lineTo(x, y);
-  });
-  c.closePath();
+  if (sg.shape === "circle") {
+    // centre + u cos t + v sin t through the handles.
+    const m = [0, 1].map((a) => (o[0][a] + o[1][a] + o[2][a] + o[3][a]) / 4);
+    const u = [0, 1].map((a) => (o[0][a] - o[2][a]) / 2), v = [0, 1].map((a) => (o[1][a] - o[3][a]) / 2);
+    for (let s = 0; s <= 64; s++) {
+      const t = (s / 64) * 2 * Math.PI;
+      const [x, y] = px([m[0] + u[0] * Math.cos(t) + v[0] * Math.sin(t), m[1] + u[1] * Math.cos(t) + v[1] * Math.sin(t)]);
+      if (s === 0) c.moveTo(x, y);
+      else c.lineTo(x, y);
+    }
+  } else {
+    o.forEach((p, i) => {
+      const [x, y] = px(p);
+      if (i === 0) c.moveTo(x, y);
+      else c.lineTo(x, y);
+    });
+    c.closePath();
+  }
   c.stroke();
-  if (sg.edge != null) {
+  if (sg.edge != null && sg.shape === "box") {
     const [a, b] = [o[sg.edge], o[(sg.edge + 1) % o.length]].map(px);
     c.strokeStyle = "#ff9d2e";
     c.lineWidth = 4;
@@ -257,14 +271,28 @@ canvases.forEach((cv, k) => {
 });
 
 function outlineMessage(type) {
-  return { type, left: sg.outlines[0], right: sg.outlines[1], edge: sg.edge ?? 0 };
+  return { type, shape: sg.shape, left: sg.outlines[0], right: sg.outlines[1], edge: sg.edge ?? 0 };
 }
 function check() {
   if (sg.outlines[0] && sg.outlines[1]) send(outlineMessage("check"));
 }
 
+document.getElementById("circle").onclick = () => {
+  sg.actions += 1;
+  sg.shape = "circle";
+  sg.outlines = [
+    [[350, 240], [320, 225], [290, 240], [320, 255]],
+    [[310, 240], [280, 225], [250, 240], [280, 255]],
+  ];
+  sg.edge = null;
+  sg.refined = false;
+  sg.residuals = null;
+  draw(0);
+  draw(1);
+};
 document.getElementById("box").onclick = () => {
   sg.actions += 1;
+  sg.shape = "box";
   sg.outlines = [
     [[280, 210], [360, 210], [360, 270], [280, 270]],
     [[240, 210], [320, 210], [320, 270], [240, 270]],
@@ -277,6 +305,7 @@ document.getElementById("box").onclick = () => {
 };
 document.getElementById("propose").onclick = () => {
   if (!sg.outlines[0]) return log("place the box wire-frame first", "err");
+  if (sg.shape !== "box") return log("proposing finds a box's corners; drag the cylinder's handles in both images", "err");
   sg.actions += 1;
   send({ type: "propose", from: "left", corners: sg.outlines[0] });
 };
@@ -287,7 +316,7 @@ document.getElementById("edge").onclick = (ev) => {
 document.getElementById("check").onclick = () => { sg.actions += 1; check(); };
 document.getElementById("grasp").onclick = () => {
   if (!(sg.outlines[0] && sg.outlines[1])) return log("outline the face in both images first", "err");
-  if (sg.edge == null) return log("pick the edge the fingers close across first", "err");
+  if (sg.edge == null && sg.shape === "box") return log("pick the edge the fingers close across first", "err");
   sg.actions += 1;
   send(outlineMessage("grasp"));
 };

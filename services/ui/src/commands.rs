@@ -9,7 +9,9 @@ use anyhow::Result;
 use bus::Bus;
 use messages::{GraspSpec, HeadCommand, topics};
 use serde::Serialize;
-use stages::grasp_spec::{Optics, Outlines, SpecOptions, Specified, propose, specify};
+use stages::grasp_spec::{
+    Optics, Outlines, SpecOptions, Specified, propose, specify, specify_round,
+};
 use std::sync::{Arc, Mutex};
 use vision::outline::OutlineConfig;
 
@@ -37,6 +39,8 @@ pub enum Reply {
         normal_source: String,
         fitted_normal_deg_off: f64,
         fit_rms_mm: f64,
+        /// A round face's radius.
+        radius_mm: Option<f64>,
     },
     Proposed {
         camera: &'static str,
@@ -189,6 +193,10 @@ impl Actor<'_> {
         let l = self.locked()?;
         let (images, joints) = pair(&l)?;
         let pts = |v: &[[f64; 2]]| v.iter().map(|p| (p[0], p[1])).collect();
+        let four = |v: &[[f64; 2]]| -> [(f64, f64); 4] {
+            // Checked: a circle has exactly 4 handles (`protocol::parse`).
+            [0, 1, 2, 3].map(|i| v.get(i).map_or((0.0, 0.0), |p| (p[0], p[1])))
+        };
         let opt = SpecOptions {
             refine: true,
             outline: OutlineConfig::default(),
@@ -196,6 +204,15 @@ impl Actor<'_> {
             support_normal: self.head_cfg.support.normal,
             standoff_m: 0.1,
         };
+        if o.shape == crate::protocol::Shape::Circle {
+            return Ok(specify_round(
+                &self.optics(),
+                &joints,
+                &four(&o.left),
+                &four(&o.right),
+                &opt,
+            )?);
+        }
         Ok(specify(
             &self.optics(),
             &joints,
@@ -241,5 +258,6 @@ fn face_reply(s: &Specified, published: bool) -> Reply {
         normal_source: format!("{:?}", s.normal_source).to_lowercase(),
         fitted_normal_deg_off: fitted.angle(&used).to_degrees(),
         fit_rms_mm: s.spec.fit_rms_m * 1e3,
+        radius_mm: s.radius_m.map(|r| r * 1e3),
     }
 }

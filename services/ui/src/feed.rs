@@ -231,7 +231,7 @@ pub fn run(bus: &Bus, cfg: &Config, head: &HeadModel, feed: &Feed) -> Result<()>
     let mut graph_at: Option<Instant> = None;
     let control = bus.control()?;
     let period = Duration::from_secs_f64(1.0 / cfg.view_fps);
-    let mut last_view: [Option<Instant>; 2] = [None, None];
+    let mut next_view: [Option<Instant>; 2] = [None, None];
     let mut sent = 0u64;
     let mut rate_from = Instant::now();
     let mut views_per_s = 0.0;
@@ -264,12 +264,17 @@ pub fn run(bus: &Bus, cfg: &Config, head: &HeadModel, feed: &Feed) -> Result<()>
                     for (i, s) in samples.iter().enumerate() {
                         let Some((s, _)) = s else { continue };
                         let now = Instant::now();
-                        // A tenth of a period early counts: frames come on the camera's
-                        // clock, and 15 of 30 per second must not become 10 by a hair.
-                        if last_view[i].is_some_and(|t| now - t < period.mul_f64(0.9)) {
+                        // Due on a fixed schedule, not a period after the last view:
+                        // frames come on the camera's clock, and "a period since the
+                        // last" made 15 of 30 per second into 10-13.
+                        if next_view[i].is_some_and(|t| now < t) {
                             continue;
                         }
-                        last_view[i] = Some(now);
+                        // After a stall, no burst: the schedule starts again from now.
+                        next_view[i] = Some(match next_view[i] {
+                            Some(t) if t + period * 2 > now => t + period,
+                            _ => now + period,
+                        });
                         let h = *s.user_header();
                         if cost.encode_us.is_empty() {
                             compare_png(&h, s.payload(), cfg.jpeg_quality);

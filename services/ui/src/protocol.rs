@@ -50,9 +50,22 @@ impl Camera {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Outline {
+    /// A box's face (a polygon, `edge` across which the fingers close) or a round one
+    /// (a cylinder's cap: four handles per image, the ends of its ellipse's conjugate
+    /// diameters; any closing line).
+    #[serde(default)]
+    pub shape: Shape,
     pub left: Vec<[f64; 2]>,
     pub right: Vec<[f64; 2]>,
     pub edge: usize,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Shape {
+    #[default]
+    Box,
+    Circle,
 }
 
 /// Parses and checks one message from the page; the error is what the page shows.
@@ -84,6 +97,12 @@ pub fn parse(text: &str, image: (u32, u32)) -> Result<FromPage, String> {
                     "{} corners in the left outline, {} in the right",
                     o.left.len(),
                     o.right.len()
+                ));
+            }
+            if o.shape == Shape::Circle && o.left.len() != 4 {
+                return Err(format!(
+                    "a circle wire-frame has 4 handles per image, got {}",
+                    o.left.len()
                 ));
             }
             if o.edge >= o.left.len() {

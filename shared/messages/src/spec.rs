@@ -42,13 +42,15 @@ pub struct GraspSpec {
     /// Non-zero: not a grasp but a stop — the servo drops the spec it acts on and holds
     /// the arm until another comes (the UI sends one when its controlling page goes).
     pub cancel: u32,
-    /// The outline in each image after refinement (px, OpenCV convention).
+    /// The outline in each image after refinement (px, OpenCV convention); for a round
+    /// face, the ends of its ellipse's two conjugate diameters.
     pub left_px: [[f64; 2]; MAX_SPEC_CORNERS],
     pub right_px: [[f64; 2]; MAX_SPEC_CORNERS],
     /// Each corner's reprojection residual after triangulation (px).
     pub residual_px: [f64; MAX_SPEC_CORNERS],
     /// The face's midpoint, its unit normal (toward the head) and the unit closing
-    /// direction of the fingers (in the face, across the edge).
+    /// direction of the fingers (in the face, across the edge); zero for a round face,
+    /// where the fingers may close along any line of it.
     pub midpoint: [f64; 3],
     pub normal: [f64; 3],
     pub closing: [f64; 3],
@@ -80,8 +82,12 @@ impl GraspSpec {
             return Err("midpoint, head joints and fit must be finite".into());
         }
         let norm = |v: &[f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        let round = self.closing == [0.0; 3];
         for (name, v) in [("normal", &self.normal), ("closing", &self.closing)] {
             let n = norm(v);
+            if name == "closing" && round {
+                continue;
+            }
             if !(n.is_finite() && (n - 1.0).abs() < 1e-6) {
                 return Err(format!("{name} = {v:?}: not a unit vector"));
             }

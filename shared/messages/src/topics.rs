@@ -153,6 +153,9 @@ pub const CALIB_POINT: &str = "stereograsp/calib/point";
 pub const BRIDGE_STATUS: &str = "stereograsp/bridge/status";
 /// A grasp a person specified (a face and an edge): `grasp spec` and the UI publish it.
 pub const GRASP_SPEC: &str = "stereograsp/grasp/spec";
+/// The spec the servo acts on, sent again every second (a late subscriber, the
+/// monitor, learns it even when its publisher has long gone).
+pub const SERVO_SPEC: &str = "stereograsp/servo/spec";
 /// Demo / smoke-test frames of the foundation's publisher.
 pub const DEMO_FRAMES: &str = "stereograsp/demo/frames";
 /// Event-only service on which the supervisor asks every service to stop.
@@ -265,6 +268,11 @@ pub const ALL: &[Topic] = &[
         name: GRASP_SPEC,
         kind: Kind::GraspSpec,
         about: "a grasp specified on a face: midpoint, normal, closing",
+    },
+    Topic {
+        name: SERVO_SPEC,
+        kind: Kind::GraspSpec,
+        about: "the grasp spec the servo acts on (again every second)",
     },
     Topic {
         name: DEMO_FRAMES,

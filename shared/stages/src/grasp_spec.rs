@@ -8,7 +8,7 @@
 //! (the object rests on it): a foreshortened face's fitted normal is its weakest
 //! figure, and the support's is known.
 
-use geometry::face::{Face, FaceError, FaceGrasp, grasp_face, triangulate_face};
+use geometry::face::{Face, FaceError, grasp_face, triangulate_face};
 use geometry::head::Radial;
 use geometry::{HeadModel, Intrinsics};
 use messages::{GraspSpec, MAX_SPEC_CORNERS, NormalSource};
@@ -132,9 +132,9 @@ pub struct Specified {
     /// The outlines after refinement (as given when not refined), distorted pixels.
     pub left: Vec<(f64, f64)>,
     pub right: Vec<(f64, f64)>,
-    pub face: Face,
-    pub grasp: FaceGrasp,
     pub normal_source: NormalSource,
+    /// A round face's radius (m).
+    pub radius_m: Option<f64>,
 }
 
 /// The camera model of `specify`: the believed head and each camera's lens.
@@ -199,9 +199,62 @@ pub fn specify(
         spec,
         left,
         right,
-        face,
-        grasp,
         normal_source,
+        radius_m: None,
+    })
+}
+
+/// The spec of a round face (a can's lid) outlined by an ellipse in each image, each
+/// given by the ends of two conjugate diameters (`[u end, v end, -u end, -v end]`, the
+/// wire-frame's handles), at head `joints`: its rim triangulated along the epipolar
+/// lines (`geometry::face::circle`), its centre and normal; the fingers may close along
+/// any line of it (the spec's closing is zero). Not refined onto the image: a careless
+/// ±1 px per handle moves a lid turned 40° toward the head by up to 9 mm / 18°.
+pub fn specify_round(
+    optics: &Optics<'_>,
+    joints: &[f64; 4],
+    left: &[(f64, f64); 4],
+    right: &[(f64, f64); 4],
+    opt: &SpecOptions,
+) -> Result<Specified, SpecError> {
+    use geometry::face::circle::{ImageEllipse, triangulate_circle};
+    let ellipse = |h: &[(f64, f64); 4], i: usize| {
+        let (k, d) = (intrinsics(optics.head, i), &optics.distortion[i]);
+        ImageEllipse::from_handles(&h.map(|(x, y)| d.undistort(&k, Point2::new(x, y))))
+    };
+    let c = triangulate_circle(optics.head, joints, &ellipse(left, 0), &ellipse(right, 1))?;
+    // The support's normal for a lid near horizontal, as for a polygon's face.
+    let mut face = Face {
+        corners: Vec::new(),
+        centre: c.centre,
+        normal: c.normal,
+        fit_rms_m: c.plane_rms_m,
+        extent_m: c.radius_m,
+        view_angle_deg: c.view_angle_deg,
+    };
+    let normal_source = snap_normal(&mut face, opt);
+    let mut spec = GraspSpec {
+        head_joints: *joints,
+        corners: 4,
+        edge: 0,
+        normal_source: normal_source.code(),
+        midpoint: c.centre.coords.into(),
+        normal: face.normal.into_inner().into(),
+        closing: [0.0; 3],
+        fit_rms_m: c.plane_rms_m,
+        fitted_normal: c.normal.into_inner().into(),
+        ..GraspSpec::default()
+    };
+    for i in 0..4 {
+        spec.left_px[i] = [left[i].0, left[i].1];
+        spec.right_px[i] = [right[i].0, right[i].1];
+    }
+    Ok(Specified {
+        spec,
+        left: left.to_vec(),
+        right: right.to_vec(),
+        normal_source,
+        radius_m: Some(c.radius_m),
     })
 }
 
@@ -369,5 +422,51 @@ mod tests {
         };
         let e = specify(&optics, &j, None, &many, &options(0.0)).unwrap_err();
         assert_eq!(e, SpecError::TooManyCorners { got: 17 });
+    }
+
+    #[test]
+    fn a_lid_outlined_by_two_ellipses_is_a_round_face_with_any_closing_line() {
+        let head = HeadModel::ptu_default();
+        // A 4 cm lid turned 40 deg toward the head, 1.2 m out.
+        let c = Point3::new(0.05, 1.2, -0.22);
+        let r = Rotation3::from_axis_angle(&Vector3::x_axis(), 40f64.to_radians());
+        let sol = head.fixate(&c, &[0.0; 4]).unwrap();
+        let j = sol.joints.as_slice();
+        let j = [j[0], j[1], j[2], j[3]];
+        // Handles: the images of rim points at 0, 90, 180, 270 deg are the ends of
+        // two conjugate diameters only under an affine camera; at 1.2 m close enough
+        // for a 4 cm lid (the centre comes out within a millimetre).
+        let handles = |cam: CameraId| -> [(f64, f64); 4] {
+            let v = head.view(cam, &j).unwrap();
+            [0.0f64, 90.0, 180.0, 270.0].map(|a| {
+                let a = a.to_radians();
+                let p = v
+                    .project(&(c + r * Vector3::new(a.cos(), a.sin(), 0.0) * 0.04))
+                    .unwrap();
+                (p.x, p.y)
+            })
+        };
+        let optics = Optics {
+            head: &head,
+            distortion: &[Radial::default(); 2],
+        };
+        let s = specify_round(
+            &optics,
+            &j,
+            &handles(CameraId::Left),
+            &handles(CameraId::Right),
+            &options(0.0),
+        )
+        .unwrap();
+        s.spec.check().unwrap();
+        assert_eq!(s.spec.closing, [0.0; 3]);
+        assert!(
+            (Vector3::from(s.spec.midpoint) - c.coords).norm() < 1e-3,
+            "{:?}",
+            s.spec.midpoint
+        );
+        let n = r * Vector3::z();
+        assert!(Vector3::from(s.spec.normal).dot(&n) > 2f64.to_radians().cos());
+        assert!((s.radius_m.unwrap() - 0.04).abs() < 1e-3);
     }
 }

@@ -13,7 +13,7 @@ use messages::{
     ArmPoseTarget, ArmState, ArmVelocityCommand, GripperCommand, Pose3d, ServoOutcome, ServoStatus,
     Stage, StageTimes, Stamp,
 };
-use nalgebra::{Isometry3, Translation3};
+use nalgebra::{Isometry3, Translation3, Unit, Vector3};
 use servo::grasp::{CLASS_MARGIN, Grasp, GraspClass, plan_keeping, plan_on_side};
 use servo::{Outcome, Phase, Servo, ServoCommand, ServoError, ServoInput, StepOutput, TrackedPose};
 use std::time::Duration;
@@ -109,8 +109,10 @@ pub struct ServoStage {
     unreachable: Option<Unreachability>,
     /// Whether the arm can make the grasp, asked before the servo drives toward it.
     reach: ReachCheck,
-    /// Plane-and-edge mode: the specified face (none yet: the servo waits).
+    /// Plane-and-edge mode: the specified face (none yet: the servo waits), and the
+    /// spec it came from.
     face: Option<FaceGoal>,
+    spec: Option<messages::GraspSpec>,
     /// Plane-and-edge mode: the arm's believed base's turn, from the hand's motion.
     base_yaw: BaseYaw,
 }
@@ -148,6 +150,7 @@ impl ServoStage {
             unreachable: None,
             reach: ReachCheck::default(),
             face: None,
+            spec: None,
         })
     }
 
@@ -166,6 +169,7 @@ impl ServoStage {
         if s.cancel != 0 {
             // The grasp under way ends here: the arm holds, the next spec starts anew.
             let had = self.face.take().is_some();
+            self.spec = None;
             self.servo = Servo::new(*self.servo.config()).map_err(|e| SpecRefused::Invalid {
                 seq: s.seq,
                 why: e.to_string(),
@@ -189,7 +193,13 @@ impl ServoStage {
             });
         }
         self.face = Some(goal);
+        self.spec = Some(*s);
         Ok(true)
+    }
+
+    /// The spec the servo acts on (plane-and-edge mode).
+    pub fn spec(&self) -> Option<&messages::GraspSpec> {
+        self.spec.as_ref()
     }
 
     fn spec_mode(&self) -> bool {
@@ -332,7 +342,16 @@ impl ServoStage {
                 self.hand.as_ref().and_then(tracked)
             },
             arm_ee: self.arm.as_ref().map(arm_pose),
-            roll_goal: face.map(|f| self.base_yaw.to_believed(&f.closing)),
+            roll_goal: face.and_then(|f| match f.closing {
+                Some(c) => Some(self.base_yaw.to_believed(&c)),
+                // A round face: the fingers stay as they are about the normal (the
+                // reach still points the hand into the face, not away from it).
+                None => self.arm.as_ref().and_then(|a| {
+                    let x = arm_pose(a).rotation * Vector3::x();
+                    let n = f.normal.into_inner();
+                    Unit::try_new(x - n * n.dot(&x), 1e-6)
+                }),
+            }),
         };
         // Waiting for a spec is not a run yet: the servo's timeout starts with it.
         let mut out = if self.spec_mode() && face.is_none() {

@@ -26,8 +26,9 @@ pub struct FaceGoal {
     pub midpoint: Point3<f64>,
     /// Unit, out of the face toward the head.
     pub normal: Unit<Vector3<f64>>,
-    /// Unit, in the face: the fingers close along this line.
-    pub closing: Unit<Vector3<f64>>,
+    /// Unit, in the face: the fingers close along this line (none: a round face, any
+    /// line will do).
+    pub closing: Option<Unit<Vector3<f64>>>,
     /// The tracked hand's centre at the grasp: the tool centre point `grasp_depth`
     /// past the face, the hand's axis along the normal.
     pub hand_goal: Point3<f64>,
@@ -44,12 +45,21 @@ impl FaceGoal {
         s.check()
             .map_err(|why| SpecRefused::Invalid { seq: s.seq, why })?;
         let normal = Unit::new_normalize(Vector3::from(s.normal));
-        let closing = Unit::new_normalize(Vector3::from(s.closing));
+        let closing = Unit::try_new(Vector3::from(s.closing), 1e-9);
         let midpoint = Point3::from(s.midpoint);
         let approach = -normal.into_inner();
+        // Any line of the face for a round one: the hand's centre lies on its axis.
+        let across = closing.unwrap_or_else(|| {
+            let any = if normal.x.abs() < 0.9 {
+                Vector3::x()
+            } else {
+                Vector3::y()
+            };
+            Unit::new_normalize(normal.cross(&any))
+        });
         let tool = Rotation3::from_basis_unchecked(&[
-            closing.into_inner(),
-            approach.cross(&closing),
+            across.into_inner(),
+            approach.cross(&across),
             approach,
         ]);
         let tcp = midpoint + approach * grasp_depth;
@@ -107,6 +117,12 @@ mod tests {
         // TCP 1.5 cm below the face, the hand's centre 6 cm behind it along the approach.
         assert!((g.hand_goal - Point3::new(0.1, 1.3, -0.29 - 0.015 + 0.06)).norm() < 1e-12);
         assert_eq!(g.approach().into_inner(), Vector3::new(0.0, 0.0, -1.0));
+        // A round face: no closing line, the same hand goal.
+        let mut round = top_face_spec(4);
+        round.closing = [0.0; 3];
+        let r = FaceGoal::from_spec(&round, &Vector3::new(0.0, 0.0, -0.06), 0.015).unwrap();
+        assert_eq!(r.closing, None);
+        assert!((r.hand_goal - g.hand_goal).norm() < 1e-12);
         let t = g.tracked(42);
         assert_eq!((t.stamp_ns, t.lost, t.axis_std), (42, false, 0.0));
     }
