@@ -206,7 +206,7 @@ def test(run, bin_dir, out, summary):
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"], headless=True)
         print(f"browser: chromium {browser.version}")
         page = browser.new_page(viewport={"width": 1340, "height": 900})
-        opened = time.monotonic()
+        session_opened = time.monotonic()
         page.goto(url)
         page.wait_for_function("window.sg && sg.role === 'control'", timeout=30_000)
         page.wait_for_function("sg.frames[0] > 3 && sg.frames[1] > 3", timeout=60_000)
@@ -223,12 +223,15 @@ def test(run, bin_dir, out, summary):
             if std < 20:
                 fail(f"view {k} looks blank (pixel std {std:.1})", run)
         n0 = page.evaluate("sg.frames.slice()")
-        page.wait_for_timeout(1000)
+        page.wait_for_timeout(3000)
         n1 = page.evaluate("sg.frames.slice()")
-        rates = [b - a for a, b in zip(n0, n1)]
-        print(f"views: {rates[0]} and {rates[1]} frames in 1 s")
-        if min(rates) < 10:
-            fail(f"the views update at {rates} frames/s (want >= 15 each, 10 allowed for a loaded machine)", run)
+        rates = [(b - a) / 3.0 for a, b in zip(n0, n1)]
+        print(f"views: {rates[0]:.1f} and {rates[1]:.1f} frames per second over 3 s")
+        # 15 a second each is the UI's rate (config view_fps); on a 2-core machine that
+        # also runs the simulator, the pipeline and this browser, 13-15 arrive (the JPEG
+        # encoding competes for the cores: docs/benchmarks.md "Browser UI").
+        if min(rates) < 12:
+            fail(f"the views update at {rates} frames/s (want 15 each; at least 12 on a loaded machine)", run)
 
         # A second page only views.
         other = browser.new_page()
@@ -245,30 +248,37 @@ def test(run, bin_dir, out, summary):
         print("second page: view-only, its grasp refused")
 
         # Hostile and malformed messages from the controlling page.
+        # Each with what its refusal must say.
         hostile = [
-            '{"type":"grasp","left":"x","right":[],"edge":0}',
-            '{"type":"grasp","left":[[NaN,1],[2,2],[3,3]],"right":[[1,1],[2,2],[3,3]],"edge":0}',
-            json.dumps({"type": "check", "left": [[1, 1]] * 100_000, "right": [[1, 1]] * 100_000, "edge": 0}),
-            '{"type":"jog","camera":"left","pan_steps":1000000,"tilt_steps":0}',
-            '{"type":"launch","target":"moon"}',
-            '{"type":"grasp","left":[[1,1],[50,1],[50,50],[1,50]],"right":[[1,1],[50,1],[50,50],[1,9000]],"edge":0}',
+            ('{"type":"grasp","left":"x","right":[],"edge":0}', "invalid type"),
+            ('{"type":"grasp","left":[[NaN,1],[2,2],[3,3]],"right":[[1,1],[2,2],[3,3]],"edge":0}', "bad message"),
+            (json.dumps({"type": "check", "left": [[1, 1]] * 100_000, "right": [[1, 1]] * 100_000, "edge": 0}), "bytes refused"),
+            ('{"type":"jog","camera":"left","pan_steps":1000000,"tilt_steps":0}', "at most 3"),
+            ('{"type":"launch","target":"moon"}', "unknown variant `launch`"),
+            ('{"type":"grasp","left":[[1,1],[50,1],[50,50],[1,50]],"right":[[1,1],[50,1],[50,50],[1,9000]],"edge":0}', "outside the 640 x 480 image"),
         ]
+        joints_before = page.evaluate("sg.state.joints_deg")
         before = page.evaluate("sg.messages.filter(m => m.type === 'error').length")
-        for h in hostile:
+        for h, _ in hostile:
             page.evaluate("t => sg.raw(t)", h)
         page.wait_for_function(
             f"sg.messages.filter(m => m.type === 'error').length >= {before + len(hostile)}", timeout=15_000
         )
         errors = page.evaluate("sg.messages.filter(m => m.type === 'error').map(m => m.message)")[before:]
-        for h, e in zip(hostile, errors):
+        for (h, want), e in zip(hostile, errors):
             print(f"  refused {h[:60]!r}{'...' if len(h) > 60 else ''}: {e[:100]}")
+            if want not in e:
+                fail(f"{h[:60]!r} was refused with {e!r}, which does not say {want!r}", run)
         line, reply = foreign_origin_refused(url)
         if " 403 " not in line + " ":
             fail(f"a foreign Origin got {line!r}", run)
         print(f"  foreign origin: {line}")
+        page.wait_for_timeout(500)
         st = page.evaluate("sg.state")
-        if st["spec_seq"] != 0 or st["phase"] not in (None, "Acquire"):
-            fail(f"the servo moved on a refused message: {st}", run)
+        if st["spec_seq"] != 0 or st["phase"] not in (None, "Acquire") or st["arm_moving"]:
+            fail(f"the servo or the arm moved on a refused message: {st}", run)
+        if max(abs(a - b) for a, b in zip(st["joints_deg"], joints_before)) > 1e-6:
+            fail(f"the head moved on a refused jog: {joints_before} -> {st['joints_deg']}", run)
 
         # Jog the left pan unit one step and wait until the head has turned.
         j0 = page.evaluate("sg.state.joints_deg")
@@ -300,6 +310,7 @@ def test(run, bin_dir, out, summary):
         pick_edge(page, run)
         page.click("#grasp")
         page.wait_for_function("sg.state && sg.state.spec_seq > 0 && sg.state.arm_moving", timeout=30_000)
+        first_actions = page.evaluate("sg.actions")
         page.close()
         closed = time.monotonic()
         other.wait_for_function("sg.state && sg.state.spec_seq === 0 && !sg.state.arm_moving", timeout=10_000)
@@ -329,7 +340,9 @@ def test(run, bin_dir, out, summary):
             "sg.state && (sg.state.outcome !== 'Running' || ['Grasp', 'Converged', 'Failed'].includes(sg.state.phase))",
             timeout=90_000,
         )
-        finished = time.monotonic() - opened
+        now = time.monotonic()
+        finished = now - opened
+        session = now - session_opened
         actions = page.evaluate("sg.actions")
         page.screenshot(path=str(out / "05-grasped.png"))
         browser.close()
@@ -343,7 +356,8 @@ def test(run, bin_dir, out, summary):
     f = s.get("face") or {}
     print(
         f"the scripted user: {finished:.1f} s from opening the page to the servo closing the gripper, "
-        f"{actions} user actions (paper: under a minute)"
+        f"{actions} user actions (paper: under a minute); the whole session, with the checks of bad "
+        f"input, the jog and the interrupted first try: {session:.1f} s, {first_actions + actions} actions"
     )
     print(
         f"result: success={s['success']} servo={s['servo_outcome']} grasp point {f.get('grasp_point_error_mm')} mm, "
@@ -356,6 +370,13 @@ def test(run, bin_dir, out, summary):
         fail(f"the gripper did not close: {s.get('gripper_width_mm')} mm", run)
     if not (f["grasp_point_error_mm"] <= 5 and f["approach_error_deg"] <= 3 and f["closing_error_deg"] <= 5):
         fail(f"face grasp outside its bounds: {f}", run)
+    # Edge 0 runs along the box's local x (config/scenes/box.toml: turned 25 deg): the
+    # fingers were judged against, and so close along, its local y.
+    import math
+    y = (-math.sin(math.radians(25)), math.cos(math.radians(25)), 0.0)
+    tc = f.get("true_closing") or [0, 0, 0]
+    if abs(sum(a * b for a, b in zip(tc, y))) < 0.999:
+        fail(f"the fingers were judged across {tc}, not across the edge picked", run)
     for l in run.lines:
         if "view encoding" in l or "views encoded" in l:
             print(l)

@@ -155,4 +155,125 @@ fn a_careless_outline_of_the_top_face_becomes_a_grasp_across_the_chosen_edge() {
             .map(|v| v.as_f64().unwrap()),
     );
     assert!(n.z > 0.99, "the spec's face is the top one: {s:#}");
+    // Edge 0 runs along the box's 12 cm side (its local x): the fingers must have been
+    // judged against, and so close along, its local y.
+    let across = Vector3::from_iterator(
+        s["face"]["true_closing"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap()),
+    );
+    let yaw = 25f64.to_radians();
+    let local_y = Vector3::new(-yaw.sin(), yaw.cos(), 0.0);
+    assert!(
+        across.dot(&local_y).abs() > 0.999,
+        "fingers judged across {across}: {s:#}"
+    );
+}
+
+/// The box scene with its target an upright can (8 cm across, 10 cm tall) instead.
+fn can_scene(dir: &std::path::Path) -> std::path::PathBuf {
+    let text = std::fs::read_to_string(repo_root().join("config/scenes/box.toml")).unwrap();
+    let start = text.find("[[objects]]\nname = \"target\"").unwrap();
+    let end = text[start..].find("\n\n[[objects]]").unwrap() + start;
+    let can = "[[objects]]\nname = \"target\"\nrole = \"target\"\nshape = \"cylinder\"\n\
+               size = [0.08, 0.08, 0.10]\nposition = [0.0, 1.05, -0.30]\ncolor = [255, 110, 10]";
+    let p = dir.join("can.toml");
+    std::fs::write(&p, format!("{}{can}{}", &text[..start], &text[end..])).unwrap();
+    p
+}
+
+#[test]
+fn a_careless_ellipse_on_a_cans_lid_becomes_a_grasp_from_above() {
+    let d = Domain::new("lid");
+    let summary = d.dir.join("summary.json");
+    let scene = can_scene(&d.dir);
+    let cfg = d.repo_run_config("grasp-spec.toml", |t| {
+        t.replace(
+            &format!("{}/config/scenes/box.toml", repo_root().display()),
+            &scene.display().to_string(),
+        )
+    });
+    let mut run = Run::grasp([
+        "run",
+        cfg.to_str().unwrap(),
+        "--summary",
+        summary.to_str().unwrap(),
+    ]);
+    run.wait_line("servo ready", 0, Duration::from_secs(60));
+    let (head, joints) = home();
+    // The lid's rim at 0, 90, 180 and 270 deg, each handle up to 2 px off.
+    let lid = Point3::new(0.0, 1.05, -0.25);
+    let mut x = 0x2545_f491_4f6c_dd1du64;
+    let mut off = || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        (x % 401) as f64 / 100.0 - 2.0
+    };
+    let mut handles = |cam: CameraId| {
+        let v = head.view(cam, &joints).unwrap();
+        [0.0f64, 90.0, 180.0, 270.0]
+            .iter()
+            .map(|a| {
+                let a = a.to_radians();
+                let q = v
+                    .project(&(lid + Vector3::new(a.cos(), a.sin(), 0.0) * 0.04))
+                    .unwrap();
+                format!("{:.2},{:.2}", q.x + off(), q.y + off())
+            })
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    let (left, right) = (handles(CameraId::Left), handles(CameraId::Right));
+    let head_config = repo_root().join("config/reconstructor.toml");
+    let (st, out, err) = d.grasp(&[
+        "spec",
+        "--round",
+        "--left",
+        &left,
+        "--right",
+        &right,
+        "--head-config",
+        head_config.to_str().unwrap(),
+        "--timeout-s",
+        "30",
+    ]);
+    eprintln!("grasp spec --round --left {left:?} --right {right:?}:\n{out}{err}");
+    assert!(
+        st.success(),
+        "grasp spec failed:\n{out}{err}\nrun:\n{}",
+        run.output()
+    );
+    let status = run
+        .finish(Duration::from_secs(120))
+        .unwrap_or_else(|e| panic!("grasp {e}; output:\n{}", run.output()));
+    let log = run.output();
+    let text = std::fs::read_to_string(&summary).unwrap_or_else(|_| panic!("no summary:\n{log}"));
+    let s: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let f = |p: &str| {
+        s.pointer(p)
+            .and_then(|x| x.as_f64())
+            .unwrap_or_else(|| panic!("{p} missing in {s}"))
+    };
+    eprintln!(
+        "lid grasp: grasp point {:.1} mm, approach {:.2} deg; spec centre {:.1} mm off the true lid ({}; fitted normal {:.2} deg off)",
+        f("/face/grasp_point_error_mm"),
+        f("/face/approach_error_deg"),
+        f("/face/midpoint_error_mm"),
+        s["face"]["normal_source"],
+        f("/face/fitted_normal_error_deg"),
+    );
+    assert!(
+        status.success(),
+        "the run did not succeed on the truth:\n{s:#}\n{log}"
+    );
+    assert_eq!(s["success"], true, "{s:#}");
+    assert!(
+        s["face"]["closing_error_deg"].is_null(),
+        "a round face has no edge: {s:#}"
+    );
+    assert!(f("/face/grasp_point_error_mm") <= 5.0, "{s:#}");
+    assert!(f("/face/approach_error_deg") <= 3.0, "{s:#}");
 }

@@ -304,6 +304,7 @@ pub fn run(bus: &Bus, a: &SpecArgs) -> Result<()> {
         stages::grasp_spec::specify_round(
             &optics,
             &joints,
+            Some([images[0].view(), images[1].view()]),
             &four(&o.left, "left")?,
             &four(&o.right, "right")?,
             &opt,

@@ -124,15 +124,18 @@ pub fn judge(
     // The fingers close across the true edge nearest the spec's: along the face's
     // side nearest the spec's closing line.
     let c = Vector3::from(spec.closing);
-    let closing = f.sides.map(|sides| {
-        let along = sides
+    let along = f.sides.map(|sides| {
+        sides
             .into_iter()
             .max_by(|a, b| a.dot(&c).abs().total_cmp(&b.dot(&c).abs()))
-            .unwrap_or(sides[0]);
+            .unwrap_or(sides[0])
+    });
+    let closing = along.map(|along| {
         let fingers = q * Vector3::x();
         let a = deg(&fingers, &along);
         a.min(180.0 - a)
     });
+    s.true_closing = along.map(Into::into);
     s.grasp_point_error_mm = Some(point * 1e3);
     s.approach_error_deg = Some(approach);
     s.closing_error_deg = closing;

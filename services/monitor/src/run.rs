@@ -234,20 +234,37 @@ impl Seen {
     fn with_gripper(&self, mut s: RunSummary) -> RunSummary {
         s.gripper_closed = self.gripper_closed();
         s.gripper_width_mm = self.gripper_width.map(|w| w * 1e3);
-        if s.success == Some(true) && s.gripper_closed == Some(false) {
+        if s.success == Some(true) && s.gripper_closed != Some(true) {
             s.success = Some(false);
-            s.failure = Some(format!(
-                "the gripper did not close: {:.1} mm wide {} s after the servo converged",
-                s.gripper_width_mm.unwrap_or(f64::NAN),
-                GRIPPER_WAIT.as_secs()
-            ));
+            s.failure = Some(match s.gripper_width_mm {
+                Some(w) => format!(
+                    "the gripper did not close: {w:.1} mm wide {} s after the servo converged",
+                    GRIPPER_WAIT.as_secs()
+                ),
+                None => "the gripper was never seen closed (no arm state after the end)".into(),
+            });
         }
         s
     }
 
     /// The summary of a grasp on a specified face: judged on that face.
-    fn with_face(&self, mut s: RunSummary, grasp_depth: f64) -> RunSummary {
-        let Some(j) = self.face(grasp_depth) else {
+    fn with_face(&self, mut s: RunSummary, grasp_depth: Option<f64>) -> RunSummary {
+        let Some(depth) = grasp_depth else {
+            return s;
+        };
+        let Some(j) = self.face(depth) else {
+            // A servo in plane-and-edge mode has no other grasp to be judged on.
+            s.grasp_class = None;
+            s.true_grasp_classes.clear();
+            s.final_position_error_m = None;
+            s.final_angle_error_deg = None;
+            if s.success.is_some() {
+                s.success = Some(false);
+                s.failure = Some(
+                    s.failure
+                        .unwrap_or_else(|| "no grasp spec was acted on: nothing to judge".into()),
+                );
+            }
             return s;
         };
         s.grasp_class = None;
@@ -370,8 +387,8 @@ pub fn run(a: &Args) -> Result<()> {
     let servo_cfg = stages::servo_config::parse(&text, &a.servo_config)?;
     let rule = servo_cfg.grasp;
     let grasp_depth = match servo_cfg.target {
-        stages::servo_config::TargetSource::GraspSpec { grasp_depth } => grasp_depth,
-        stages::servo_config::TargetSource::Trackers => 0.0,
+        stages::servo_config::TargetSource::GraspSpec { grasp_depth } => Some(grasp_depth),
+        stages::servo_config::TargetSource::Trackers => None,
     };
     let bus = Bus::open(&a.bus.options(), "monitor")?;
     let truth_sub = bus.subscriber::<GroundTruth>(topics::GROUND_TRUTH)?;

@@ -15,6 +15,10 @@ const sg = {
   state: null,
   messages: [],
   actions: 0,
+  // The number of the newest check or grasp sent: answers to older ones are stale.
+  request: 0,
+  dragging: false,
+  sentSpec: null,
 };
 window.sg = sg;
 
@@ -68,7 +72,11 @@ ws.onmessage = async (ev) => {
       showState(m);
       break;
     case "face":
-      sg.residuals = m.residual_px;
+      // An answer to a request since replaced, or one arriving mid-drag, would undo
+      // what the user has just done.
+      if (m.id !== sg.request || sg.dragging) break;
+      if (m.published) sg.sentSpec = m.seq;
+      sg.residuals = m.radius_mm != null ? null : m.residual_px;
       sg.refined = true;
       sg.outlines = [m.left, m.right];
       document.getElementById("face").textContent =
@@ -76,14 +84,16 @@ ws.onmessage = async (ev) => {
           .map((v) => v.toFixed(3))
           .join(", ")}] (${m.normal_source}; fitted ${m.fitted_normal_deg_off.toFixed(1)}° off), fit ${m.fit_rms_mm.toFixed(2)} mm` +
         (m.radius_mm != null ? `, radius ${m.radius_mm.toFixed(1)} mm (any closing line)` : "") +
-        (m.published ? " — sent to the servo" : "");
-      document.getElementById("residuals").textContent = m.residual_px.map((r) => r.toFixed(2)).join("  ");
+        (m.published ? " — sent to the servo, waiting for it to take it" : "");
+      document.getElementById("residuals").textContent =
+        m.radius_mm != null ? "– (a round face's rim has no corners)" : m.residual_px.map((r) => r.toFixed(2)).join("  ");
       log(m.published ? `grasp spec ${m.seq} sent` : "outline checked");
       draw(0);
       draw(1);
       break;
     case "proposed":
       sg.outlines[1] = m.corners;
+      sg.refined = false;
       log("right outline proposed along the epipolar lines");
       draw(1);
       break;
@@ -101,7 +111,9 @@ ws.onmessage = async (ev) => {
 ws.onclose = () => log("connection closed", "err");
 
 function showState(s) {
-  document.getElementById("phase").textContent = s.phase ?? "–";
+  document.getElementById("phase").textContent =
+    (s.phase ?? "–") +
+    (sg.sentSpec != null ? (s.spec_seq === sg.sentSpec + 1 ? " (acting on the spec sent)" : " (the spec sent is not taken: see the servo's log)") : "");
   document.getElementById("outcome").textContent = s.outcome ?? "–";
   document.getElementById("joints").textContent = s.joints_deg
     ? s.joints_deg.map((v) => v.toFixed(2)).join(", ") + (s.head_moving ? " (moving)" : "")
@@ -236,7 +248,10 @@ canvases.forEach((cv, k) => {
     });
     if (best >= 0) drag = { k, corner: best, from: p };
     else if (inside(o, p)) drag = { k, corner: null, from: p };
-    if (drag) cv.setPointerCapture(ev.pointerId);
+    if (drag) {
+      sg.dragging = true;
+      cv.setPointerCapture(ev.pointerId);
+    }
   });
   cv.addEventListener("pointermove", (ev) => {
     if (!drag || drag.k !== k) return;
@@ -255,6 +270,7 @@ canvases.forEach((cv, k) => {
   cv.addEventListener("pointerup", () => {
     if (!drag || drag.k !== k) return;
     drag = null;
+    sg.dragging = false;
     sg.actions += 1;
     if (sg.outlines[0] && sg.outlines[1]) check();
   });
@@ -271,10 +287,13 @@ canvases.forEach((cv, k) => {
 });
 
 function outlineMessage(type) {
-  return { type, shape: sg.shape, left: sg.outlines[0], right: sg.outlines[1], edge: sg.edge ?? 0 };
+  sg.request += 1;
+  return { type, id: sg.request, shape: sg.shape, left: sg.outlines[0], right: sg.outlines[1], edge: sg.edge ?? 0 };
 }
 function check() {
-  if (sg.outlines[0] && sg.outlines[1]) send(outlineMessage("check"));
+  if (!(sg.outlines[0] && sg.outlines[1])) return;
+  sg.refined = false;
+  send(outlineMessage("check"));
 }
 
 document.getElementById("circle").onclick = () => {

@@ -7,6 +7,7 @@ use crate::feed::Latest;
 use crate::protocol::{Camera, FromPage};
 use anyhow::Result;
 use bus::Bus;
+use crossbeam_channel::Receiver;
 use messages::{GraspSpec, HeadCommand, topics};
 use serde::Serialize;
 use stages::grasp_spec::{
@@ -14,6 +15,10 @@ use stages::grasp_spec::{
 };
 use std::sync::{Arc, Mutex};
 use vision::outline::OutlineConfig;
+
+/// Requests a page may have waiting; one more is answered "busy" (a flood of checks
+/// grows no queue).
+pub const MAX_WAITING_JOBS: usize = 8;
 
 /// A page's message, parsed and checked ([`crate::protocol::parse`]): what the thread
 /// acts on. The UI itself sends `Cancel` when the controlling page goes.
@@ -29,6 +34,9 @@ pub enum Reply {
     },
     /// The face as it would be grasped; `published`: sent to the servo (a grasp).
     Face {
+        /// The page's request number (`Outline::id`): a page ignores answers to
+        /// requests it has since replaced.
+        id: u64,
         published: bool,
         seq: u64,
         left: Vec<[f64; 2]>,
@@ -64,12 +72,20 @@ pub struct Actor<'a> {
 }
 
 impl Actor<'_> {
-    /// Serves jobs until the web side drops its sender.
-    pub fn run(&self, bus: &Bus, jobs: std::sync::mpsc::Receiver<Job>) -> Result<()> {
+    /// Serves jobs until the web side drops its senders; a cancel first, whatever
+    /// waits (a cancel must not queue behind a page's checks while the arm moves).
+    pub fn run(&self, bus: &Bus, jobs: Receiver<Job>, cancels: Receiver<Job>) -> Result<()> {
         let head_pub = bus.publisher::<HeadCommand>(topics::HEAD_COMMAND)?;
         let spec_pub = bus.publisher::<GraspSpec>(topics::GRASP_SPEC)?;
         let mut seq = 0u64;
-        while let Ok(job) = jobs.recv() {
+        loop {
+            let job = match cancels.try_recv() {
+                Ok(j) => j,
+                Err(_) => crossbeam_channel::select! {
+                    recv(cancels) -> j => match j { Ok(j) => j, Err(_) => break },
+                    recv(jobs) -> j => match j { Ok(j) => j, Err(_) => break },
+                },
+            };
             seq += 1;
             let reply = match self.act(job.command, seq, &head_pub, &spec_pub) {
                 Ok(r) => r,
@@ -96,18 +112,17 @@ impl Actor<'_> {
                 pan_steps,
                 tilt_steps,
             } => self.jog(camera, pan_steps, tilt_steps, seq, head_pub),
-            FromPage::Check(o) => Ok(face_reply(&self.specify(&o)?, false)),
+            FromPage::Check(o) => Ok(face_reply(&self.specify(&o)?, false, o.id)),
             FromPage::Grasp(o) => {
                 let mut s = self.specify(&o)?;
                 s.spec.seq = bus::monotonic_ns();
                 s.spec.time_ns = s.spec.seq;
                 spec_pub.send(s.spec)?;
                 tracing::info!(seq = s.spec.seq, midpoint = ?s.spec.midpoint, normal = ?s.spec.normal, "grasp spec published");
-                Ok(face_reply(&s, true))
+                Ok(face_reply(&s, true, o.id))
             }
             FromPage::Propose { from, corners } => {
-                let l = self.locked()?;
-                let (images, joints) = pair(&l)?;
+                let (images, joints) = self.pair()?;
                 let pts: Vec<(f64, f64)> = corners.iter().map(|p| (p[0], p[1])).collect();
                 let found = propose(
                     &self.optics(),
@@ -189,9 +204,14 @@ impl Actor<'_> {
         })
     }
 
+    /// The newest complete pair, copied out (grey): the feed keeps its lock only that
+    /// long, not through a spec's refinement.
+    fn pair(&self) -> Result<([vision::GrayImage; 2], [f64; 4])> {
+        pair(&*self.locked()?)
+    }
+
     fn specify(&self, o: &crate::protocol::Outline) -> Result<Specified> {
-        let l = self.locked()?;
-        let (images, joints) = pair(&l)?;
+        let (images, joints) = self.pair()?;
         let pts = |v: &[[f64; 2]]| v.iter().map(|p| (p[0], p[1])).collect();
         let four = |v: &[[f64; 2]]| -> [(f64, f64); 4] {
             // Checked: a circle has exactly 4 handles (`protocol::parse`).
@@ -208,6 +228,7 @@ impl Actor<'_> {
             return Ok(specify_round(
                 &self.optics(),
                 &joints,
+                Some([images[0].view(), images[1].view()]),
                 &four(&o.left),
                 &four(&o.right),
                 &opt,
@@ -243,11 +264,12 @@ fn pair(l: &Latest) -> Result<([vision::GrayImage; 2], [f64; 4])> {
     }
 }
 
-fn face_reply(s: &Specified, published: bool) -> Reply {
+fn face_reply(s: &Specified, published: bool, id: u64) -> Reply {
     let k = s.spec.corners as usize;
     let fitted = nalgebra::Vector3::from(s.spec.fitted_normal);
     let used = nalgebra::Vector3::from(s.spec.normal);
     Reply::Face {
+        id,
         published,
         seq: s.spec.seq,
         left: s.left.iter().map(|c| [c.0, c.1]).collect(),

@@ -257,10 +257,17 @@ pub fn run(bus: &Bus, cfg: &Config, head: &HeadModel, feed: &Feed) -> Result<()>
                     let samples = [frames[0].latest()?, frames[1].latest()?];
                     for (i, s) in samples.iter().enumerate() {
                         if let Some((s, _)) = s {
-                            keep(&mut l.frames[i], s)?;
+                            // A bad frame is skipped, not the end of the views.
+                            if let Err(e) = keep(&mut l.frames[i], s) {
+                                tracing::warn!(error = %e, "frame skipped");
+                            }
                         }
                     }
                     drop(l);
+                    // No page open: no views to encode (the frames are kept for a spec).
+                    if feed.views.receiver_count() == 0 {
+                        return Ok(Flow::Continue);
+                    }
                     for (i, s) in samples.iter().enumerate() {
                         let Some((s, _)) = s else { continue };
                         let now = Instant::now();
@@ -280,7 +287,13 @@ pub fn run(bus: &Bus, cfg: &Config, head: &HeadModel, feed: &Feed) -> Result<()>
                             compare_png(&h, s.payload(), cfg.jpeg_quality);
                         }
                         let t0 = Instant::now();
-                        let bytes = jpeg(&h, s.payload(), cfg.jpeg_quality)?;
+                        let bytes = match jpeg(&h, s.payload(), cfg.jpeg_quality) {
+                            Ok(b) => b,
+                            Err(e) => {
+                                tracing::warn!(error = %e, "view skipped");
+                                continue;
+                            }
+                        };
                         // An hour of views at most (the figures are for the log).
                         if cost.encode_us.len() < 120_000 {
                             cost.encode_us
@@ -301,13 +314,6 @@ pub fn run(bus: &Bus, cfg: &Config, head: &HeadModel, feed: &Feed) -> Result<()>
                 Wake::Input(_) => l.hand = hand_sub.latest()?.or(l.hand),
                 Wake::Tick | Wake::Missed(_) => {
                     l.arm = arm_sub.latest()?.or(l.arm);
-                    if graph_at.is_none_or(|t| t.elapsed() >= Duration::from_secs(2)) {
-                        graph_at = Some(Instant::now());
-                        match watch.look(bus) {
-                            Ok(g) => graph = g,
-                            Err(e) => tracing::debug!(error = %e, "cannot read the bus's registry"),
-                        }
-                    }
                     let dt = rate_from.elapsed().as_secs_f64();
                     if dt >= 1.0 {
                         views_per_s = sent as f64 / dt;
@@ -315,6 +321,15 @@ pub fn run(bus: &Bus, cfg: &Config, head: &HeadModel, feed: &Feed) -> Result<()>
                         rate_from = Instant::now();
                     }
                     let mut s = state(&l, head, views_per_s);
+                    // The registry is read without the lock the command thread waits on.
+                    drop(l);
+                    if graph_at.is_none_or(|t| t.elapsed() >= Duration::from_secs(2)) {
+                        graph_at = Some(Instant::now());
+                        match watch.look(bus) {
+                            Ok(g) => graph = g,
+                            Err(e) => tracing::debug!(error = %e, "cannot read the bus's registry"),
+                        }
+                    }
                     s.graph = graph.clone();
                     feed.state.send_replace(s);
                 }

@@ -59,7 +59,8 @@ fn run(args: &Args, mut cfg: config::Config, head_cfg: stages::reconstruct::Conf
     let latest = Arc::new(Mutex::new(feed::Latest::default()));
     let (views, _) = tokio::sync::broadcast::channel(4);
     let (state_tx, state_rx) = tokio::sync::watch::channel(feed::State::default());
-    let (jobs_tx, jobs_rx) = std::sync::mpsc::channel();
+    let (jobs_tx, jobs_rx) = crossbeam_channel::bounded(commands::MAX_WAITING_JOBS);
+    let (cancel_tx, cancel_rx) = crossbeam_channel::bounded(4);
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let f = feed::Feed {
         latest: latest.clone(),
@@ -89,7 +90,7 @@ fn run(args: &Args, mut cfg: config::Config, head_cfg: stages::reconstruct::Conf
                 latest: cmd_latest,
                 jog_step,
             }
-            .run(&bus, jobs_rx)
+            .run(&bus, jobs_rx, cancel_rx)
         })?;
     let url = match &cfg.token {
         Some(t) => format!("http://{}/?token={t}", cfg.listen),
@@ -99,9 +100,16 @@ fn run(args: &Args, mut cfg: config::Config, head_cfg: stages::reconstruct::Conf
         tracing::info!(listen = %cfg.listen, "listening beyond this machine: a token is required");
     }
     tracing::info!("ui: open {url}");
-    let app = Arc::new(web::App::new(cfg, views, state_rx, jobs_tx, image));
+    let app = Arc::new(web::App::new(
+        cfg,
+        views,
+        state_rx,
+        [jobs_tx, cancel_tx],
+        image,
+    ));
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_io()
+        .enable_time()
         .build()?;
     rt.block_on(async {
         let l = tokio::net::TcpListener::from_std(listener)?;

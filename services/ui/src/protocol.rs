@@ -58,6 +58,9 @@ pub struct Outline {
     pub left: Vec<[f64; 2]>,
     pub right: Vec<[f64; 2]>,
     pub edge: usize,
+    /// The page's number for this request, echoed in the answer.
+    #[serde(default)]
+    pub id: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]

@@ -27,7 +27,9 @@ pub struct App {
     pub cfg: Config,
     pub views: broadcast::Sender<View>,
     pub state: watch::Receiver<State>,
-    pub jobs: std::sync::mpsc::Sender<Job>,
+    /// To the command thread: the pages' requests (bounded) and the cancels (first).
+    pub jobs: crossbeam_channel::Sender<Job>,
+    pub cancels: crossbeam_channel::Sender<Job>,
     pub image: (u32, u32),
     /// The controlling page's connection (0: none).
     controller: AtomicU64,
@@ -39,7 +41,7 @@ impl App {
         cfg: Config,
         views: broadcast::Sender<View>,
         state: watch::Receiver<State>,
-        jobs: std::sync::mpsc::Sender<Job>,
+        [jobs, cancels]: [crossbeam_channel::Sender<Job>; 2],
         image: (u32, u32),
     ) -> App {
         App {
@@ -47,20 +49,26 @@ impl App {
             views,
             state,
             jobs,
+            cancels,
             image,
             controller: AtomicU64::new(0),
             next_id: AtomicU64::new(1),
         }
     }
 
-    /// The origins a page of ours is served from.
-    fn origins(&self) -> Vec<String> {
+    /// The origins a page of ours is served from: this machine's names for a loopback
+    /// address; beyond it, the host the browser asked for (a token is required there,
+    /// which a page from elsewhere does not have).
+    fn origins(&self, host: Option<&str>) -> Vec<String> {
         let a = self.cfg.listen;
-        let mut o = vec![format!("http://{a}")];
         if a.ip().is_loopback() {
-            o.push(format!("http://localhost:{}", a.port()));
+            return vec![
+                format!("http://{a}"),
+                format!("http://localhost:{}", a.port()),
+            ];
         }
-        o
+        host.map(|h| vec![format!("http://{h}")])
+            .unwrap_or_default()
     }
 
     fn token_ok(&self, q: &HashMap<String, String>) -> bool {
@@ -111,7 +119,8 @@ async fn ws(
         .get(header::ORIGIN)
         .and_then(|o| o.to_str().ok())
         .unwrap_or("");
-    if !app.origins().iter().any(|o| o == origin) {
+    let host = headers.get(header::HOST).and_then(|h| h.to_str().ok());
+    if !app.origins(host).iter().any(|o| o == origin) {
         tracing::warn!(origin, "websocket refused: foreign origin");
         return (
             StatusCode::FORBIDDEN,
@@ -146,6 +155,17 @@ fn frame(v: &View) -> Message {
     Message::Binary(b.into())
 }
 
+/// A page that has not taken a message within this is gone (it stopped reading
+/// without closing): its session ends, and with it its control.
+const SEND_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(3);
+
+async fn send(socket: &mut WebSocket, m: Message) -> bool {
+    matches!(
+        tokio::time::timeout(SEND_TIMEOUT, socket.send(m)).await,
+        Ok(Ok(()))
+    )
+}
+
 /// One page's connection until it closes.
 async fn session(app: Arc<App>, mut socket: WebSocket) {
     let me = app.next_id.fetch_add(1, Ordering::Relaxed);
@@ -164,7 +184,7 @@ async fn session(app: Arc<App>, mut socket: WebSocket) {
         "image": [app.image.0, app.image.1],
         "jog_step_deg": app.cfg.jog_step_deg,
     });
-    if socket.send(text(&hello)).await.is_err() {
+    if !send(&mut socket, text(&hello)).await {
         release(&app, me);
         return;
     }
@@ -174,7 +194,7 @@ async fn session(app: Arc<App>, mut socket: WebSocket) {
     loop {
         tokio::select! {
             v = views.recv() => match v {
-                Ok(v) => if socket.send(frame(&v)).await.is_err() { break },
+                Ok(v) => if !send(&mut socket, frame(&v)).await { break },
                 // A slow page skips views rather than lag.
                 Err(broadcast::error::RecvError::Lagged(_)) => {}
                 Err(broadcast::error::RecvError::Closed) => break,
@@ -182,20 +202,20 @@ async fn session(app: Arc<App>, mut socket: WebSocket) {
             c = state.changed() => {
                 if c.is_err() { break }
                 let s = state.borrow_and_update().clone();
-                if socket.send(text(&s)).await.is_err() { break }
+                if !send(&mut socket, text(&s)).await { break }
             },
-            r = replies.recv() => if let Some(r) = r && socket.send(text(&r)).await.is_err() { break },
+            r = replies.recv() => if let Some(r) = r && !send(&mut socket, text(&r)).await { break },
             m = socket.recv() => match m {
                 Some(Ok(Message::Text(t))) => {
                     if let Some(err) = handle(&app, me, t.as_str(), &reply_tx)
-                        && socket.send(text(&err)).await.is_err()
+                        && !send(&mut socket, text(&err)).await
                     {
                         break;
                     }
                 }
                 Some(Ok(Message::Binary(_))) => {
                     let e = Reply::Error { message: "binary messages are not accepted".into() };
-                    if socket.send(text(&e)).await.is_err() { break }
+                    if !send(&mut socket, text(&e)).await { break }
                 }
                 Some(Ok(_)) => {}
                 Some(Err(_)) | None => break,
@@ -220,12 +240,30 @@ fn handle(app: &App, me: u64, t: &str, replies: &mpsc::Sender<Reply>) -> Option<
             message: "this page is view-only: another page controls the arm".into(),
         });
     }
-    let command = m;
     let (tx, rx) = tokio::sync::oneshot::channel();
-    if app.jobs.send(Job { command, reply: tx }).is_err() {
-        return Some(Reply::Error {
-            message: "the UI is stopping".into(),
-        });
+    let queue = if matches!(m, protocol::FromPage::Cancel {}) {
+        &app.cancels
+    } else {
+        &app.jobs
+    };
+    match queue.try_send(Job {
+        command: m,
+        reply: tx,
+    }) {
+        Ok(()) => {}
+        Err(crossbeam_channel::TrySendError::Full(_)) => {
+            return Some(Reply::Error {
+                message: format!(
+                    "busy: {} requests are waiting; try again",
+                    crate::commands::MAX_WAITING_JOBS
+                ),
+            });
+        }
+        Err(crossbeam_channel::TrySendError::Disconnected(_)) => {
+            return Some(Reply::Error {
+                message: "the UI is stopping".into(),
+            });
+        }
     }
     let replies = replies.clone();
     tokio::spawn(async move {
@@ -245,7 +283,8 @@ fn release(app: &App, me: u64) {
     {
         tracing::info!(page = me, "the controlling page went away: holding the arm");
         let (tx, _) = tokio::sync::oneshot::channel();
-        let _ = app.jobs.send(Job {
+        // A full queue of cancels already holds the arm.
+        let _ = app.cancels.try_send(Job {
             command: Command::Cancel {},
             reply: tx,
         });

@@ -178,6 +178,10 @@ pub struct FaceSummary {
     pub approach_error_deg: Option<f64>,
     /// Fingers from across the true edge (a line: 0..90 deg; none for a round face).
     pub closing_error_deg: Option<f64>,
+    /// The true face's side the fingers were judged against (the one nearest the
+    /// spec's closing line): a test checks it is across the edge it picked.
+    #[serde(default)]
+    pub true_closing: Option<[f64; 3]>,
     /// The arm's believed base's turn about the support's normal as the servo saw it
     /// from the hand's motion (deg), which it took off the fingers' roll goal.
     #[serde(default)]

@@ -24,6 +24,11 @@ pub enum SpecError {
         camera: &'static str,
         cause: OutlineError,
     },
+    #[error("the {camera} ellipse: {cause}")]
+    Ellipse {
+        camera: &'static str,
+        cause: vision::outline::EllipseError,
+    },
     #[error(transparent)]
     Face(#[from] FaceError),
     #[error("an outline has at most {MAX_SPEC_CORNERS} corners, got {got}")]
@@ -208,16 +213,27 @@ pub fn specify(
 /// given by the ends of two conjugate diameters (`[u end, v end, -u end, -v end]`, the
 /// wire-frame's handles), at head `joints`: its rim triangulated along the epipolar
 /// lines (`geometry::face::circle`), its centre and normal; the fingers may close along
-/// any line of it (the spec's closing is zero). Not refined onto the image: a careless
-/// ±1 px per handle moves a lid turned 40° toward the head by up to 9 mm / 18°.
+/// any line of it (the spec's closing is zero). With `opt.refine` and the images, each
+/// ellipse is first brought onto its image's rim (`vision::outline::refine_ellipse`):
+/// as placed, ±1 px per handle moves a lid turned 40° toward the head by up to 9 mm /
+/// 18°.
 pub fn specify_round(
     optics: &Optics<'_>,
     joints: &[f64; 4],
+    images: Option<[GrayView<'_>; 2]>,
     left: &[(f64, f64); 4],
     right: &[(f64, f64); 4],
     opt: &SpecOptions,
 ) -> Result<Specified, SpecError> {
     use geometry::face::circle::{ImageEllipse, triangulate_circle};
+    let (left, right) = match (opt.refine, images) {
+        (true, Some([l, r])) => (
+            refined_ellipse(&l, left, &opt.outline, "left")?,
+            refined_ellipse(&r, right, &opt.outline, "right")?,
+        ),
+        _ => (*left, *right),
+    };
+    let (left, right) = (&left, &right);
     let ellipse = |h: &[(f64, f64); 4], i: usize| {
         let (k, d) = (intrinsics(optics.head, i), &optics.distortion[i]);
         ImageEllipse::from_handles(&h.map(|(x, y)| d.undistort(&k, Point2::new(x, y))))
@@ -256,6 +272,34 @@ pub fn specify_round(
         normal_source,
         radius_m: Some(c.radius_m),
     })
+}
+
+/// Handles `[u end, v end, -u end, -v end]` refined onto the rim: the refined
+/// ellipse's principal axes' ends.
+fn refined_ellipse(
+    img: &GrayView<'_>,
+    h: &[(f64, f64); 4],
+    cfg: &OutlineConfig,
+    camera: &'static str,
+) -> Result<[(f64, f64); 4], SpecError> {
+    let c = (
+        (h[0].0 + h[1].0 + h[2].0 + h[3].0) / 4.0,
+        (h[0].1 + h[1].1 + h[2].1 + h[3].1) / 4.0,
+    );
+    let guess = vision::outline::Ellipse {
+        centre: c,
+        u: ((h[0].0 - h[2].0) / 2.0, (h[0].1 - h[2].1) / 2.0),
+        v: ((h[1].0 - h[3].0) / 2.0, (h[1].1 - h[3].1) / 2.0),
+    };
+    let e = vision::outline::refine_ellipse(img, &guess, cfg)
+        .map_err(|cause| SpecError::Ellipse { camera, cause })?;
+    let (c, u, v) = (e.centre, e.u, e.v);
+    Ok([
+        (c.0 + u.0, c.1 + u.1),
+        (c.0 + v.0, c.1 + v.1),
+        (c.0 - u.0, c.1 - u.1),
+        (c.0 - v.0, c.1 - v.1),
+    ])
 }
 
 fn intrinsics(head: &HeadModel, i: usize) -> Intrinsics {
@@ -453,6 +497,7 @@ mod tests {
         let s = specify_round(
             &optics,
             &j,
+            None,
             &handles(CameraId::Left),
             &handles(CameraId::Right),
             &options(0.0),

@@ -13,7 +13,7 @@ use messages::{
     ArmPoseTarget, ArmState, ArmVelocityCommand, GripperCommand, Pose3d, ServoOutcome, ServoStatus,
     Stage, StageTimes, Stamp,
 };
-use nalgebra::{Isometry3, Translation3, Unit, Vector3};
+use nalgebra::{Isometry3, Translation3, Unit};
 use servo::grasp::{CLASS_MARGIN, Grasp, GraspClass, plan_keeping, plan_on_side};
 use servo::{Outcome, Phase, Servo, ServoCommand, ServoError, ServoInput, StepOutput, TrackedPose};
 use std::time::Duration;
@@ -185,6 +185,14 @@ impl ServoStage {
         }
         let goal = FaceGoal::from_spec(s, &self.cfg.hand_in_tool, grasp_depth)?;
         if let Some(f) = self.face
+            && matches!(self.servo.phase(), Phase::Converged | Phase::Failed)
+        {
+            return Err(SpecRefused::Finished {
+                seq: s.seq,
+                current: f.seq,
+            });
+        }
+        if let Some(f) = self.face
             && self.announced.is_some_and(|p| p != Phase::Acquire)
         {
             return Err(SpecRefused::Busy {
@@ -347,7 +355,7 @@ impl ServoStage {
                 // A round face: the fingers stay as they are about the normal (the
                 // reach still points the hand into the face, not away from it).
                 None => self.arm.as_ref().and_then(|a| {
-                    let x = arm_pose(a).rotation * Vector3::x();
+                    let x = arm_pose(a).rotation * self.servo.config().closing_in_ee.into_inner();
                     let n = f.normal.into_inner();
                     Unit::try_new(x - n * n.dot(&x), 1e-6)
                 }),

@@ -476,3 +476,266 @@ mod tests {
         ));
     }
 }
+
+/// An ellipse in an image: `centre + u cos t + v sin t`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ellipse {
+    pub centre: (f64, f64),
+    pub u: (f64, f64),
+    pub v: (f64, f64),
+}
+
+impl Ellipse {
+    pub fn point(&self, t: f64) -> (f64, f64) {
+        let (c, s) = (t.cos(), t.sin());
+        (
+            self.centre.0 + self.u.0 * c + self.v.0 * s,
+            self.centre.1 + self.u.1 * c + self.v.1 * s,
+        )
+    }
+}
+
+/// Why an ellipse could not be refined.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EllipseError {
+    #[error("the ellipse is not finite or is flat (a diameter under 4 px)")]
+    Degenerate,
+    #[error("the rim's edge was found at only {found} of {samples} points around it")]
+    NoEdge { found: usize, samples: usize },
+    #[error("the edge points around the rim do not lie on an ellipse")]
+    NotAnEllipse,
+}
+
+/// Solves the 5 x 5 system `a x = b` (Gaussian elimination, partial pivoting); `None`
+/// when singular. Hand-written: the vision crate has no linear-algebra dependency and
+/// this is its only system.
+fn solve5(mut a: [[f64; 5]; 5], mut b: [f64; 5]) -> Option<[f64; 5]> {
+    for col in 0..5 {
+        let piv = (col..5).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        if a[piv][col].abs() < 1e-12 {
+            return None;
+        }
+        a.swap(col, piv);
+        b.swap(col, piv);
+        let pivot = a[col];
+        for row in col + 1..5 {
+            let f = a[row][col] / pivot[col];
+            for (x, p) in a[row][col..].iter_mut().zip(&pivot[col..]) {
+                *x -= f * p;
+            }
+            b[row] -= f * b[col];
+        }
+    }
+    let mut x = [0.0; 5];
+    for row in (0..5).rev() {
+        let s: f64 = (row + 1..5).map(|k| a[row][k] * x[k]).sum();
+        x[row] = (b[row] - s) / a[row][row];
+    }
+    Some(x)
+}
+
+/// The conic `A x² + B xy + C y² + D x + E y = 1` (coordinates about `m`) through
+/// `pts` in least squares, as an ellipse; `None` when it is not one.
+fn fit_ellipse(pts: &[(f64, f64)]) -> Option<Ellipse> {
+    let n = pts.len() as f64;
+    let m = pts
+        .iter()
+        .fold((0.0, 0.0), |a, p| (a.0 + p.0 / n, a.1 + p.1 / n));
+    let mut ata = [[0.0; 5]; 5];
+    let mut atb = [0.0; 5];
+    for p in pts {
+        let (x, y) = (p.0 - m.0, p.1 - m.1);
+        let row = [x * x, x * y, y * y, x, y];
+        for i in 0..5 {
+            for j in 0..5 {
+                ata[i][j] += row[i] * row[j];
+            }
+            atb[i] += row[i];
+        }
+    }
+    let [a, b, c, d, e] = solve5(ata, atb)?;
+    // Ellipse: 4AC − B² > 0. Centre where the gradient vanishes.
+    let det = 4.0 * a * c - b * b;
+    if !(det > 0.0) {
+        return None;
+    }
+    let cx = (b * e - 2.0 * c * d) / det;
+    let cy = (b * d - 2.0 * a * e) / det;
+    // The value at the centre: A cx² + B cx cy + C cy² + D cx + E cy − 1 = −k.
+    let k = 1.0 - (a * cx * cx + b * cx * cy + c * cy * cy + d * cx + e * cy);
+    // Principal axes of [[A, B/2], [B/2, C]].
+    let th = 0.5 * b.atan2(a - c);
+    let (ct, st) = (th.cos(), th.sin());
+    let l1 = a * ct * ct + b * ct * st + c * st * st;
+    let l2 = a * st * st - b * ct * st + c * ct * ct;
+    if !(k > 0.0 && l1 > 0.0 && l2 > 0.0) {
+        return None;
+    }
+    let (r1, r2) = ((k / l1).sqrt(), (k / l2).sqrt());
+    Some(Ellipse {
+        centre: (cx + m.0, cy + m.1),
+        u: (r1 * ct, r1 * st),
+        v: (-r2 * st, r2 * ct),
+    })
+}
+
+/// Distance of `p` from the ellipse, approximately (first order: the conic's value over
+/// its gradient), in px.
+fn ellipse_distance(e: &Ellipse, p: (f64, f64)) -> f64 {
+    // In the ellipse's own coordinates (u, v columns), the unit circle.
+    let det = e.u.0 * e.v.1 - e.u.1 * e.v.0;
+    let (dx, dy) = (p.0 - e.centre.0, p.1 - e.centre.1);
+    let s = (dx * e.v.1 - dy * e.v.0) / det;
+    let t = (-dx * e.u.1 + dy * e.u.0) / det;
+    let r = (s * s + t * t).sqrt();
+    // The radius along that direction, in px.
+    let along = ((e.u.0 * s + e.v.0 * t).powi(2) + (e.u.1 * s + e.v.1 * t).powi(2)).sqrt();
+    if r < 1e-9 {
+        return f64::INFINITY;
+    }
+    (r - 1.0).abs() * along / r
+}
+
+/// Refines an ellipse placed over a round face onto the image's edge: at points around
+/// it the first strong edge across the rim (as for a polygon's sides, walking outward:
+/// the can's side below a lid can be the stronger edge), an ellipse fitted to them,
+/// the points farther than `cfg.outlier_px` from it dropped and it fitted again.
+pub fn refine_ellipse(
+    img: &GrayView<'_>,
+    guess: &Ellipse,
+    cfg: &OutlineConfig,
+) -> Result<Ellipse, EllipseError> {
+    let g = guess;
+    let vals = [g.centre.0, g.centre.1, g.u.0, g.u.1, g.v.0, g.v.1];
+    let det = g.u.0 * g.v.1 - g.u.1 * g.v.0;
+    let norm = |p: (f64, f64)| (p.0 * p.0 + p.1 * p.1).sqrt();
+    if !vals.iter().all(|v| v.is_finite()) || det.abs() < 4.0 || norm(g.u) < 2.0 || norm(g.v) < 2.0
+    {
+        return Err(EllipseError::Degenerate);
+    }
+    let samples = cfg.samples.max(12) * 2;
+    let mut pts = Vec::with_capacity(samples);
+    for i in 0..samples {
+        let t = i as f64 / samples as f64 * std::f64::consts::TAU;
+        let p = g.point(t);
+        // The outward normal: the tangent (−u sin t + v cos t) turned a right angle,
+        // its sign away from the centre.
+        let (tx, ty) = (
+            -g.u.0 * t.sin() + g.v.0 * t.cos(),
+            -g.u.1 * t.sin() + g.v.1 * t.cos(),
+        );
+        let len = norm((tx, ty));
+        if len < 1e-9 {
+            continue;
+        }
+        let mut n = (ty / len, -tx / len);
+        if n.0 * (p.0 - g.centre.0) + n.1 * (p.1 - g.centre.1) < 0.0 {
+            n = (-n.0, -n.1);
+        }
+        if let Some(off) = edge_across(img, p, n, cfg) {
+            pts.push((p.0 + n.0 * off, p.1 + n.1 * off));
+        }
+    }
+    let need = samples / 2;
+    if pts.len() < need {
+        return Err(EllipseError::NoEdge {
+            found: pts.len(),
+            samples,
+        });
+    }
+    let mut e = fit_ellipse(&pts).ok_or(EllipseError::NotAnEllipse)?;
+    for _ in 0..3 {
+        let kept: Vec<_> = pts
+            .iter()
+            .copied()
+            .filter(|p| ellipse_distance(&e, *p) <= cfg.outlier_px)
+            .collect();
+        if kept.len() < need || kept.len() == pts.len() {
+            break;
+        }
+        e = fit_ellipse(&kept).ok_or(EllipseError::NotAnEllipse)?;
+        pts = kept;
+    }
+    Ok(e)
+}
+
+#[cfg(test)]
+mod ellipse_tests {
+    use super::*;
+
+    /// A dark disk's ellipse on a light table, its rim area-sampled (4 x 4 per pixel).
+    fn disk(e: &Ellipse, w: usize, h: usize) -> Vec<u8> {
+        let det = e.u.0 * e.v.1 - e.u.1 * e.v.0;
+        let inside = |x: f64, y: f64| {
+            let (dx, dy) = (x - e.centre.0, y - e.centre.1);
+            let s = (dx * e.v.1 - dy * e.v.0) / det;
+            let t = (-dx * e.u.1 + dy * e.u.0) / det;
+            s * s + t * t <= 1.0
+        };
+        let mut img = vec![0u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut k = 0;
+                for sy in 0..4 {
+                    for sx in 0..4 {
+                        let (fx, fy) = (
+                            x as f64 - 0.375 + sx as f64 * 0.25,
+                            y as f64 - 0.375 + sy as f64 * 0.25,
+                        );
+                        k += usize::from(inside(fx, fy));
+                    }
+                }
+                img[y * w + x] = (200.0 - 140.0 * k as f64 / 16.0).round() as u8;
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn a_careless_ellipse_is_brought_onto_the_rim() {
+        let truth = Ellipse {
+            centre: (160.3, 120.7),
+            u: (38.0 * 0.94, 38.0 * 0.34),
+            v: (-11.0 * 0.34, 11.0 * 0.94),
+        };
+        let img = disk(&truth, 320, 240);
+        let view = GrayView::new(&img, 320, 240, 320).unwrap_or_else(|e| panic!("{e}"));
+        // Handles 2-3 px off, as a person drops them.
+        let guess = Ellipse {
+            centre: (162.0, 119.0),
+            u: (37.0, 15.0),
+            v: (-6.0, 12.5),
+        };
+        let got = refine_ellipse(&view, &guess, &OutlineConfig::default())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let dc = ((got.centre.0 - truth.centre.0).powi(2)
+            + (got.centre.1 - truth.centre.1).powi(2))
+        .sqrt();
+        assert!(dc < 0.15, "centre {:?} vs {:?}", got.centre, truth.centre);
+        for t in 0..16 {
+            let p = got.point(t as f64 / 16.0 * std::f64::consts::TAU);
+            assert!(ellipse_distance(&truth, p) < 0.2, "rim point {p:?}");
+        }
+    }
+
+    #[test]
+    fn no_rim_in_a_flat_image_is_an_error_and_a_flat_guess_too() {
+        let img = vec![128u8; 320 * 240];
+        let view = GrayView::new(&img, 320, 240, 320).unwrap_or_else(|e| panic!("{e}"));
+        let guess = Ellipse {
+            centre: (160.0, 120.0),
+            u: (30.0, 0.0),
+            v: (0.0, 10.0),
+        };
+        let e = refine_ellipse(&view, &guess, &OutlineConfig::default());
+        assert!(matches!(e, Err(EllipseError::NoEdge { .. })), "{e:?}");
+        let flat = Ellipse {
+            v: (0.0, 0.5),
+            ..guess
+        };
+        assert_eq!(
+            refine_ellipse(&view, &flat, &OutlineConfig::default()),
+            Err(EllipseError::Degenerate)
+        );
+    }
+}

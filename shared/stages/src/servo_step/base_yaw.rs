@@ -7,36 +7,51 @@
 //! 5 deg on the fingers, measured 3.1-5.1 deg).
 //!
 //! The arm reports at 200 Hz and a pose is of a frame taken some 15-40 ms earlier: each
-//! sighting is paired with the arm's report nearest its capture.
+//! sighting is paired with the arm's report nearest its capture (within 10 ms).
 
 use nalgebra::{Point3, Unit, Vector3};
 use std::collections::VecDeque;
 
-/// The displacements must span this much across the normal before an estimate counts (m).
-pub const MIN_BASELINE_M: f64 = 0.08;
+/// The hand's path must spread this much across the normal (RMS about its mean, m)
+/// before an estimate counts: about a 10 cm move.
+pub const MIN_SPREAD_M: f64 = 0.03;
+/// A sighting is paired with an arm report at most this far from its capture.
+const MAX_GAP_NS: u64 = 10_000_000;
 /// Arm reports kept to pair with a sighting (at 200 Hz: 0.4 s).
 const HISTORY: usize = 80;
 
 #[derive(Debug, Clone)]
 pub struct BaseYaw {
     up: Unit<Vector3<f64>>,
+    /// Two directions across the normal: the plane the yaw is measured in.
+    e: [Vector3<f64>; 2],
     /// The arm's reports: (time, the hand's centre through the believed base).
     reports: VecDeque<(u64, Point3<f64>)>,
-    anchor: Option<(Point3<f64>, Point3<f64>)>,
-    sum_cross: f64,
-    sum_dot: f64,
-    baseline: f64,
+    /// Sums over the pairs (arm a, seen s) in the plane: n, Σa, Σs, Σ a_i s_j, Σ|a|².
+    n: f64,
+    sa: [f64; 2],
+    ss: [f64; 2],
+    sas: [[f64; 2]; 2],
+    saa: f64,
 }
 
 impl BaseYaw {
     pub fn new(up: Unit<Vector3<f64>>) -> BaseYaw {
+        let any = if up.x.abs() < 0.9 {
+            Vector3::x()
+        } else {
+            Vector3::y()
+        };
+        let e0 = up.cross(&any).normalize();
         BaseYaw {
             up,
+            e: [e0, up.cross(&e0)],
             reports: VecDeque::with_capacity(HISTORY),
-            anchor: None,
-            sum_cross: 0.0,
-            sum_dot: 0.0,
-            baseline: 0.0,
+            n: 0.0,
+            sa: [0.0; 2],
+            ss: [0.0; 2],
+            sas: [[0.0; 2]; 2],
+            saa: 0.0,
         }
     }
 
@@ -53,26 +68,44 @@ impl BaseYaw {
         let Some(&(_, arm)) = self
             .reports
             .iter()
+            .filter(|(t, _)| t.abs_diff(capture_ns) <= MAX_GAP_NS)
             .min_by_key(|(t, _)| t.abs_diff(capture_ns))
         else {
             return;
         };
-        let Some((a0, s0)) = self.anchor else {
-            self.anchor = Some((arm, seen));
-            return;
-        };
-        let flat = |v: Vector3<f64>| v - self.up.into_inner() * self.up.dot(&v);
-        let (a, s) = (flat(arm - a0), flat(seen - s0));
-        // Weighted by the lengths (a x s and a . s carry both): long moves count most.
-        self.sum_cross += a.cross(&s).dot(&self.up);
-        self.sum_dot += a.dot(&s);
-        self.baseline = self.baseline.max(a.norm().min(s.norm()));
+        let flat = |p: &Point3<f64>| [p.coords.dot(&self.e[0]), p.coords.dot(&self.e[1])];
+        let (a, s) = (flat(&arm), flat(&seen));
+        self.n += 1.0;
+        for i in 0..2 {
+            self.sa[i] += a[i];
+            self.ss[i] += s[i];
+            for (sum, sj) in self.sas[i].iter_mut().zip(s) {
+                *sum += a[i] * sj;
+            }
+        }
+        self.saa += a[0] * a[0] + a[1] * a[1];
     }
 
-    /// The believed base's turn about the normal (rad: the seen motion is the arm's
-    /// turned by this), once the hand has moved far enough across it.
+    /// The believed base's turn about the normal (rad: the seen path is the arm's
+    /// turned by this), once the hand has moved far enough across it: the rotation of
+    /// the two paths about their means that fits best (2D Procrustes).
     pub fn estimate(&self) -> Option<f64> {
-        (self.baseline >= MIN_BASELINE_M).then(|| self.sum_cross.atan2(self.sum_dot))
+        if self.n < 10.0 {
+            return None;
+        }
+        let n = self.n;
+        let (ma, ms) = (self.sa.map(|v| v / n), self.ss.map(|v| v / n));
+        let spread = (self.saa / n - ma[0] * ma[0] - ma[1] * ma[1])
+            .max(0.0)
+            .sqrt();
+        if spread < MIN_SPREAD_M {
+            return None;
+        }
+        let c = |i: usize, j: usize| self.sas[i][j] - n * ma[i] * ms[j];
+        let dot = c(0, 0) + c(1, 1);
+        let cross = c(0, 1) - c(1, 0);
+        // e0 x e1 = up: cross > 0 is a turn about +up.
+        Some(cross.atan2(dot))
     }
 
     /// `line` (world) as the arm's believed frame has it.

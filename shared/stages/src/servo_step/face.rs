@@ -17,6 +17,8 @@ pub enum SpecRefused {
     Invalid { seq: u64, why: String },
     #[error("grasp spec {seq}: the servo is already moving toward spec {current}")]
     Busy { seq: u64, current: u64 },
+    #[error("grasp spec {seq}: the run is over (spec {current} was grasped or timed out)")]
+    Finished { seq: u64, current: u64 },
 }
 
 /// A specified face as the servo uses it.
