@@ -61,19 +61,51 @@ fn careless(head: &HeadModel, joints: &[f64], cam: CameraId, seed: u64) -> Strin
         .join(" ")
 }
 
+/// `grasp run CONFIG` waiting for a spec (its servo ready), and its summary at the end.
+struct SpecRun {
+    run: Run,
+    summary: std::path::PathBuf,
+}
+
+impl SpecRun {
+    fn start(d: &Domain, cfg: &std::path::Path) -> SpecRun {
+        let summary = d.dir.join("summary.json");
+        let run = Run::grasp([
+            "run",
+            cfg.to_str().unwrap(),
+            "--summary",
+            summary.to_str().unwrap(),
+        ]);
+        run.wait_line("servo ready", 0, Duration::from_secs(60));
+        SpecRun { run, summary }
+    }
+
+    /// Waits for the run's end: whether it succeeded, its summary and its log.
+    fn end(mut self) -> (bool, serde_json::Value, String) {
+        let status = self
+            .run
+            .finish(Duration::from_secs(120))
+            .unwrap_or_else(|e| panic!("grasp {e}; output:\n{}", self.run.output()));
+        let log = self.run.output();
+        let text =
+            std::fs::read_to_string(&self.summary).unwrap_or_else(|_| panic!("no summary:\n{log}"));
+        (status.success(), serde_json::from_str(&text).unwrap(), log)
+    }
+}
+
+/// A number of the summary, or the test fails naming it.
+fn num(s: &serde_json::Value, p: &str) -> f64 {
+    s.pointer(p)
+        .and_then(|x| x.as_f64())
+        .unwrap_or_else(|| panic!("{p} missing in {s}"))
+}
+
 #[test]
 fn a_careless_outline_of_the_top_face_becomes_a_grasp_across_the_chosen_edge() {
     let d = Domain::new("spec");
-    let summary = d.dir.join("summary.json");
     let cfg = d.repo_run_config("grasp-spec.toml", |t| t);
     let started = Instant::now();
-    let mut run = Run::grasp([
-        "run",
-        cfg.to_str().unwrap(),
-        "--summary",
-        summary.to_str().unwrap(),
-    ]);
-    run.wait_line("servo ready", 0, Duration::from_secs(60));
+    let run = SpecRun::start(&d, &cfg);
     let (head, joints) = home();
     let left = careless(&head, &joints, CameraId::Left, 0x9e37_79b9_7f4a_7c15);
     let right = careless(&head, &joints, CameraId::Right, 0xd1b5_4a32_d192_ed03);
@@ -95,7 +127,7 @@ fn a_careless_outline_of_the_top_face_becomes_a_grasp_across_the_chosen_edge() {
     assert!(
         st.success(),
         "grasp spec failed:\n{out}{err}\nrun:\n{}",
-        run.output()
+        run.run.output()
     );
     // The frames' joints are the ones the corners were computed at.
     let line = out.lines().find(|l| l.starts_with("head joints")).unwrap();
@@ -113,17 +145,8 @@ fn a_careless_outline_of_the_top_face_becomes_a_grasp_across_the_chosen_edge() {
         );
     }
     assert!(out.contains("taken by the servo"), "{out}");
-    let status = run
-        .finish(Duration::from_secs(120))
-        .unwrap_or_else(|e| panic!("grasp {e}; output:\n{}", run.output()));
-    let log = run.output();
-    let text = std::fs::read_to_string(&summary).unwrap_or_else(|_| panic!("no summary:\n{log}"));
-    let s: serde_json::Value = serde_json::from_str(&text).unwrap();
-    let f = |p: &str| {
-        s.pointer(p)
-            .and_then(|x| x.as_f64())
-            .unwrap_or_else(|| panic!("{p} missing in {s}"))
-    };
+    let (ok, s, log) = run.end();
+    let f = |p: &str| num(&s, p);
     eprintln!(
         "face grasp in {:.1} s (run {:.1} s): grasp point {:.1} mm, approach {:.2} deg, fingers {:.2} deg; \
          spec midpoint {:.1} mm and normal {:.2} deg ({}; fitted {:.2} deg) off the true face",
@@ -137,10 +160,7 @@ fn a_careless_outline_of_the_top_face_becomes_a_grasp_across_the_chosen_edge() {
         s["face"]["normal_source"],
         f("/face/fitted_normal_error_deg"),
     );
-    assert!(
-        status.success(),
-        "the run did not succeed on the truth:\n{s:#}\n{log}"
-    );
+    assert!(ok, "the run did not succeed on the truth:\n{s:#}\n{log}");
     assert_eq!(s["servo_outcome"], "converged", "{s:#}");
     assert_eq!(s["success"], true, "{s:#}");
     assert_eq!(s["gripper_closed"], true, "{s:#}");
@@ -187,7 +207,6 @@ fn can_scene(dir: &std::path::Path) -> std::path::PathBuf {
 #[test]
 fn a_careless_ellipse_on_a_cans_lid_becomes_a_grasp_from_above() {
     let d = Domain::new("lid");
-    let summary = d.dir.join("summary.json");
     let scene = can_scene(&d.dir);
     let cfg = d.repo_run_config("grasp-spec.toml", |t| {
         t.replace(
@@ -195,13 +214,7 @@ fn a_careless_ellipse_on_a_cans_lid_becomes_a_grasp_from_above() {
             &scene.display().to_string(),
         )
     });
-    let mut run = Run::grasp([
-        "run",
-        cfg.to_str().unwrap(),
-        "--summary",
-        summary.to_str().unwrap(),
-    ]);
-    run.wait_line("servo ready", 0, Duration::from_secs(60));
+    let run = SpecRun::start(&d, &cfg);
     let (head, joints) = home();
     // The lid's rim at 0, 90, 180 and 270 deg, each handle up to 2 px off.
     let lid = Point3::new(0.0, 1.05, -0.25);
@@ -244,19 +257,10 @@ fn a_careless_ellipse_on_a_cans_lid_becomes_a_grasp_from_above() {
     assert!(
         st.success(),
         "grasp spec failed:\n{out}{err}\nrun:\n{}",
-        run.output()
+        run.run.output()
     );
-    let status = run
-        .finish(Duration::from_secs(120))
-        .unwrap_or_else(|e| panic!("grasp {e}; output:\n{}", run.output()));
-    let log = run.output();
-    let text = std::fs::read_to_string(&summary).unwrap_or_else(|_| panic!("no summary:\n{log}"));
-    let s: serde_json::Value = serde_json::from_str(&text).unwrap();
-    let f = |p: &str| {
-        s.pointer(p)
-            .and_then(|x| x.as_f64())
-            .unwrap_or_else(|| panic!("{p} missing in {s}"))
-    };
+    let (ok, s, log) = run.end();
+    let f = |p: &str| num(&s, p);
     eprintln!(
         "lid grasp: grasp point {:.1} mm, approach {:.2} deg; spec centre {:.1} mm off the true lid ({}; fitted normal {:.2} deg off)",
         f("/face/grasp_point_error_mm"),
@@ -265,10 +269,7 @@ fn a_careless_ellipse_on_a_cans_lid_becomes_a_grasp_from_above() {
         s["face"]["normal_source"],
         f("/face/fitted_normal_error_deg"),
     );
-    assert!(
-        status.success(),
-        "the run did not succeed on the truth:\n{s:#}\n{log}"
-    );
+    assert!(ok, "the run did not succeed on the truth:\n{s:#}\n{log}");
     assert_eq!(s["success"], true, "{s:#}");
     assert!(
         s["face"]["closing_error_deg"].is_null(),
