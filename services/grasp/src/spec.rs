@@ -318,7 +318,8 @@ pub fn run(bus: &Bus, a: &SpecArgs) -> Result<()> {
             &opt,
         )?
     };
-    s.spec.seq = bus::monotonic_ns();
+    // Microseconds, as the UI numbers its specs (exact in a page's JavaScript).
+    s.spec.seq = bus::monotonic_ns() / 1000;
     s.spec.time_ns = s.spec.seq;
     print(&s);
     if a.dry_run {

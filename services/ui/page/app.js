@@ -74,8 +74,12 @@ ws.onmessage = async (ev) => {
     case "face":
       // An answer to a request since replaced, or one arriving mid-drag, would undo
       // what the user has just done.
+      // A published grasp is noted whatever came after it: the arm acts on it.
+      if (m.published) {
+        sg.sentSpec = m.seq;
+        log(`grasp spec ${m.seq} sent`);
+      }
       if (m.id !== sg.request || sg.dragging) break;
-      if (m.published) sg.sentSpec = m.seq;
       sg.residuals = m.radius_mm != null ? null : m.residual_px;
       sg.refined = true;
       sg.outlines = [m.left, m.right];
@@ -87,7 +91,7 @@ ws.onmessage = async (ev) => {
         (m.published ? " — sent to the servo, waiting for it to take it" : "");
       document.getElementById("residuals").textContent =
         m.radius_mm != null ? "– (a round face's rim has no corners)" : m.residual_px.map((r) => r.toFixed(2)).join("  ");
-      log(m.published ? `grasp spec ${m.seq} sent` : "outline checked");
+      if (!m.published) log("outline checked");
       draw(0);
       draw(1);
       break;
@@ -101,6 +105,7 @@ ws.onmessage = async (ev) => {
       log(`head to [${m.joints_deg.map((v) => v.toFixed(1)).join(", ")}] deg${m.clamped ? " (at a limit)" : ""}`);
       break;
     case "cancelled":
+      sg.sentSpec = null;
       log("grasp cancelled: the arm holds");
       break;
     case "error":

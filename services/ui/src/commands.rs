@@ -87,6 +87,15 @@ impl Actor<'_> {
                 },
             };
             seq += 1;
+            if matches!(job.command, FromPage::Cancel {}) {
+                // What waited behind the cancel was asked for before it: a grasp or a
+                // jog run after it would move the arm the user just stopped.
+                for stale in jobs.try_iter() {
+                    let _ = stale.reply.send(Reply::Error {
+                        message: "cancelled: the arm holds".into(),
+                    });
+                }
+            }
             let reply = match self.act(job.command, seq, &head_pub, &spec_pub) {
                 Ok(r) => r,
                 Err(e) => Reply::Error {
@@ -115,7 +124,8 @@ impl Actor<'_> {
             FromPage::Check(o) => Ok(face_reply(&self.specify(&o)?, false, o.id)),
             FromPage::Grasp(o) => {
                 let mut s = self.specify(&o)?;
-                s.spec.seq = bus::monotonic_ns();
+                // Microseconds: a page's numbers stay exact (2^53) for centuries.
+                s.spec.seq = bus::monotonic_ns() / 1000;
                 s.spec.time_ns = s.spec.seq;
                 spec_pub.send(s.spec)?;
                 tracing::info!(seq = s.spec.seq, midpoint = ?s.spec.midpoint, normal = ?s.spec.normal, "grasp spec published");

@@ -91,6 +91,8 @@ pub struct Feed {
 
 fn jpeg(h: &FrameHeader, px: &[u8], quality: u8) -> Result<Vec<u8>> {
     let (w, ht) = (h.width as usize, h.height as usize);
+    // The header's sizes against the pixels: an error, not a slice out of range.
+    RgbView::new(px, w, ht, h.stride as usize)?;
     let row = w * 3;
     // The encoder takes packed rows.
     let packed: std::borrow::Cow<[u8]> = if h.stride as usize == row {
@@ -254,13 +256,15 @@ pub fn run(bus: &Bus, cfg: &Config, head: &HeadModel, feed: &Feed) -> Result<()>
                     // Both cameras at once: read one at a time around an encode, the
                     // right view was always a frame ahead of the left (measured: no
                     // pair matched for a spec under load).
-                    let samples = [frames[0].latest()?, frames[1].latest()?];
-                    for (i, s) in samples.iter().enumerate() {
-                        if let Some((s, _)) = s {
-                            // A bad frame is skipped, not the end of the views.
-                            if let Err(e) = keep(&mut l.frames[i], s) {
-                                tracing::warn!(error = %e, "frame skipped");
-                            }
+                    let mut samples = [frames[0].latest()?, frames[1].latest()?];
+                    for (i, s) in samples.iter_mut().enumerate() {
+                        if let Some((f, _)) = s
+                            && let Err(e) = keep(&mut l.frames[i], f)
+                        {
+                            // A bad frame is skipped (kept and viewed neither), not the
+                            // end of the views.
+                            tracing::warn!(error = %e, "frame skipped");
+                            *s = None;
                         }
                     }
                     drop(l);

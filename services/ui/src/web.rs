@@ -251,6 +251,10 @@ fn handle(app: &App, me: u64, t: &str, replies: &mpsc::Sender<Reply>) -> Option<
         reply: tx,
     }) {
         Ok(()) => {}
+        Err(crossbeam_channel::TrySendError::Full(_)) if std::ptr::eq(queue, &app.cancels) => {
+            // Cancels are already waiting: the arm will hold.
+            return Some(Reply::Cancelled);
+        }
         Err(crossbeam_channel::TrySendError::Full(_)) => {
             return Some(Reply::Error {
                 message: format!(

@@ -71,6 +71,11 @@ pub enum FaceError {
     NoSuchEdge { edge: usize, corners: usize },
     #[error("the standoff must be a positive distance (m), got {standoff_m}")]
     BadStandoff { standoff_m: f64 },
+    #[error(
+        "only {paired} of {samples} points of the left ellipse meet the right one along their \
+         epipolar lines: the two ellipses are not the same rim"
+    )]
+    RimNotPaired { paired: usize, samples: usize },
     #[error("{what}")]
     Head { what: String },
 }

@@ -504,6 +504,15 @@ pub enum EllipseError {
     NoEdge { found: usize, samples: usize },
     #[error("the edge points around the rim do not lie on an ellipse")]
     NotAnEllipse,
+    #[error(
+        "only {within} of {found} edge points around the rim lie within {outlier_px} px of \
+         one ellipse: the rim is not where the ellipse was placed"
+    )]
+    Scattered {
+        within: usize,
+        found: usize,
+        outlier_px: f64,
+    },
 }
 
 /// Solves the 5 x 5 system `a x = b` (Gaussian elimination, partial pivoting); `None`
@@ -579,21 +588,22 @@ fn fit_ellipse(pts: &[(f64, f64)]) -> Option<Ellipse> {
     })
 }
 
-/// Distance of `p` from the ellipse, approximately (first order: the conic's value over
-/// its gradient), in px.
+/// Distance of `p` from the ellipse, to first order: with `(s, t) = M⁻¹ (p − c)` (M the
+/// columns u, v) the conic is Q = s² + t² = 1, and the distance is |Q − 1| / |∇Q|,
+/// ∇Q = 2 M⁻ᵀ (s, t), in px.
 fn ellipse_distance(e: &Ellipse, p: (f64, f64)) -> f64 {
-    // In the ellipse's own coordinates (u, v columns), the unit circle.
     let det = e.u.0 * e.v.1 - e.u.1 * e.v.0;
     let (dx, dy) = (p.0 - e.centre.0, p.1 - e.centre.1);
     let s = (dx * e.v.1 - dy * e.v.0) / det;
     let t = (-dx * e.u.1 + dy * e.u.0) / det;
-    let r = (s * s + t * t).sqrt();
-    // The radius along that direction, in px.
-    let along = ((e.u.0 * s + e.v.0 * t).powi(2) + (e.u.1 * s + e.v.1 * t).powi(2)).sqrt();
-    if r < 1e-9 {
+    // M⁻ᵀ = [[v.1, -u.1], [-v.0, u.0]] / det.
+    let gx = 2.0 * (e.v.1 * s - e.u.1 * t) / det;
+    let gy = 2.0 * (-e.v.0 * s + e.u.0 * t) / det;
+    let g = (gx * gx + gy * gy).sqrt();
+    if g < 1e-12 {
         return f64::INFINITY;
     }
-    (r - 1.0).abs() * along / r
+    (s * s + t * t - 1.0).abs() / g
 }
 
 /// Refines an ellipse placed over a round face onto the image's edge: at points around
@@ -614,6 +624,13 @@ pub fn refine_ellipse(
         return Err(EllipseError::Degenerate);
     }
     let samples = cfg.samples.max(12) * 2;
+    // Inward no farther than a good part of the semi-minor axis (|det| / the longer
+    // diameter is at least it): on a thin lid the search must not reach the far rim.
+    let semi_minor = det.abs() / norm(g.u).max(norm(g.v));
+    let cfg = &OutlineConfig {
+        search_px: cfg.search_px.min(0.4 * semi_minor).max(1.0),
+        ..*cfg
+    };
     let mut pts = Vec::with_capacity(samples);
     for i in 0..samples {
         let t = i as f64 / samples as f64 * std::f64::consts::TAU;
@@ -643,6 +660,7 @@ pub fn refine_ellipse(
             samples,
         });
     }
+    let found = pts.len();
     let mut e = fit_ellipse(&pts).ok_or(EllipseError::NotAnEllipse)?;
     for _ in 0..3 {
         let kept: Vec<_> = pts
@@ -650,7 +668,15 @@ pub fn refine_ellipse(
             .copied()
             .filter(|p| ellipse_distance(&e, *p) <= cfg.outlier_px)
             .collect();
-        if kept.len() < need || kept.len() == pts.len() {
+        if kept.len() < need {
+            // The fit the outliers pulled is not returned as the rim.
+            return Err(EllipseError::Scattered {
+                within: kept.len(),
+                found,
+                outlier_px: cfg.outlier_px,
+            });
+        }
+        if kept.len() == pts.len() {
             break;
         }
         e = fit_ellipse(&kept).ok_or(EllipseError::NotAnEllipse)?;

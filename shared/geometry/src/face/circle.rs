@@ -163,7 +163,10 @@ pub fn triangulate_circle(
         });
     }
     if rim.len() < 6 {
-        return Err(FaceError::CornerCount { got: rim.len() });
+        return Err(FaceError::RimNotPaired {
+            paired: rim.len(),
+            samples: CIRCLE_SAMPLES,
+        });
     }
     let eye = nalgebra::center(&views[0].centre(), &views[1].centre());
     let plane = fit_plane(rim, &eye)?;
@@ -365,6 +368,6 @@ mod tests {
             v: Vector2::new(0.0, 5.0),
         };
         let e = triangulate_circle(&head, &j, &l, &off).unwrap_err();
-        assert!(matches!(e, FaceError::CornerCount { .. }), "{e}");
+        assert!(matches!(e, FaceError::RimNotPaired { .. }), "{e}");
     }
 }
