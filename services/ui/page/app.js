@@ -301,32 +301,28 @@ function check() {
   send(outlineMessage("check"));
 }
 
-document.getElementById("circle").onclick = () => {
+// A fresh wire-frame of `shape` in both images (the right one shifted by a typical
+// disparity), nothing picked or checked yet.
+function place(shape, outlines) {
   sg.actions += 1;
-  sg.shape = "circle";
-  sg.outlines = [
+  sg.shape = shape;
+  sg.outlines = outlines;
+  sg.edge = null;
+  sg.refined = false;
+  sg.residuals = null;
+  draw(0);
+  draw(1);
+}
+document.getElementById("circle").onclick = () =>
+  place("circle", [
     [[350, 240], [320, 225], [290, 240], [320, 255]],
     [[310, 240], [280, 225], [250, 240], [280, 255]],
-  ];
-  sg.edge = null;
-  sg.refined = false;
-  sg.residuals = null;
-  draw(0);
-  draw(1);
-};
-document.getElementById("box").onclick = () => {
-  sg.actions += 1;
-  sg.shape = "box";
-  sg.outlines = [
+  ]);
+document.getElementById("box").onclick = () =>
+  place("box", [
     [[280, 210], [360, 210], [360, 270], [280, 270]],
     [[240, 210], [320, 210], [320, 270], [240, 270]],
-  ];
-  sg.edge = null;
-  sg.refined = false;
-  sg.residuals = null;
-  draw(0);
-  draw(1);
-};
+  ]);
 document.getElementById("propose").onclick = () => {
   if (!sg.outlines[0]) return log("place the box wire-frame first", "err");
   if (sg.shape !== "box") return log("proposing finds a box's corners; drag the cylinder's handles in both images", "err");
