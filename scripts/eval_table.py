@@ -27,6 +27,9 @@ def main():
             d = json.load(f)
         s = d["summary"]
         rows = [row(c) for c in s["classes"]] + [row(s["all"])]
+        # The partly hidden draws, apart (older results have none).
+        if s.get("hidden"):
+            rows.append(row(s["hidden"]))
     except (OSError, ValueError, KeyError, TypeError) as e:
         sys.exit(f"{path}: not a grasp eval result: {e}")
     print(f"seed {d.get('seed')}, first scene {d.get('first', 0)}, space {d.get('space')}")
@@ -35,11 +38,16 @@ def main():
           "| target axis p90 | target pos p90 | time p50 |")
     print("|---|---|---|---|---|---|---|---|---|")
     print("\n".join(rows))
-    fails = [(i, r) for i, r in enumerate(d.get("runs", [])) if not r.get("success")]
+    first = d.get("first", 0)
+    fails = [(first + i, r) for i, r in enumerate(d.get("runs", [])) if not r.get("success")]
+    fails += [(r["params"]["index"], r) for r in d.get("hidden_runs", []) if not r.get("success")]
     if fails:
         print()
         for i, r in fails:
-            print(f"- scene {d.get('first', 0) + i} ({r['params']['class']}): {r.get('failure')}")
+            seen = r.get("seen_fraction")
+            seen = f", seen {100 * seen[0]:.0f}/{100 * seen[1]:.0f} %" if seen else ""
+            print(f"- scene {i} ({r['params']['class']}{seen}): "
+                  f"{r.get('failure')}")
 
 
 if __name__ == "__main__":

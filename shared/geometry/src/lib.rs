@@ -14,6 +14,7 @@
 pub mod axis;
 pub mod axis_fusion;
 pub mod camera;
+pub mod extent;
 pub mod face;
 pub mod grid;
 pub mod head;

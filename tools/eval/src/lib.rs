@@ -10,6 +10,7 @@
 
 mod report;
 mod sample;
+mod visibility;
 
 use sample::SceneParams;
 pub use sample::{Class, Space};
@@ -65,6 +66,9 @@ pub(crate) struct SceneResult {
     pub(crate) target_position_error_m: f64,
     pub(crate) target_axis_error_deg: f64,
     pub(crate) initial_theta_deg: f64,
+    /// The fraction of the target's silhouette the left and right cameras see from the
+    /// TRUE head fixated on it (the scene's property; see `visibility`).
+    pub(crate) seen_fraction: [f64; 2],
 }
 
 fn read_toml(p: &Path) -> Result<Value> {
@@ -278,17 +282,66 @@ fn run_file(base: &Path, dir: &Path, prefix: &str, f: &Files<'_>) -> Result<Path
 
 /// One scene's run: its configs written, `grasp run` under the supervisor, its
 /// summary read (none: the run wrote none, why is in its run.log).
-fn run_scene(
+/// A scene's configs written, ready to run, and how much of its target the head sees.
+struct Prepared {
+    params: SceneParams,
+    dir: PathBuf,
+    run_cfg: PathBuf,
+    seen: [f64; 2],
+}
+
+fn prepare_scene(
     a: &EvalArgs,
     base: &Path,
     root: &Path,
-    exe: &Path,
-    p: &SceneParams,
-) -> Result<Option<RunSummary>> {
+    p: SceneParams,
+    attempt: u32,
+) -> Result<Prepared> {
     let i = p.index;
-    let dir = root.join(format!("scene-{i:03}"));
+    let dir = root.join(if attempt == 0 {
+        format!("scene-{i:03}")
+    } else {
+        format!("scene-{i:03}-draw-{attempt}")
+    });
     std::fs::create_dir_all(&dir)?;
-    let run_cfg = prepare(base, &dir, p, &a.bus_prefix)?;
+    let run_cfg = prepare(base, &dir, &p, &a.bus_prefix)?;
+    let seen = seen_in(&dir)?;
+    Ok(Prepared {
+        params: p,
+        dir,
+        run_cfg,
+        seen,
+    })
+}
+
+/// Scene `i`: the first of its draws whose target each camera sees at least
+/// [`report::FULL_VIEW`] of, and the draws before it (partly hidden: run and
+/// reported apart). The old slice is taken as drawn.
+fn draw_scene(a: &EvalArgs, base: &Path, root: &Path, i: u32) -> Result<(Prepared, Vec<Prepared>)> {
+    let mut hidden = Vec::new();
+    for attempt in 0.. {
+        let p = prepare_scene(
+            a,
+            base,
+            root,
+            sample::draw(a.space, a.seed, i, a.class, attempt),
+            attempt,
+        )?;
+        let in_view = p.seen.iter().all(|f| *f >= report::FULL_VIEW);
+        if in_view || a.space == Space::LyingAcross || attempt >= MAX_DRAWS {
+            return Ok((p, hidden));
+        }
+        hidden.push(p);
+    }
+    unreachable!("the draws end at MAX_DRAWS")
+}
+
+/// Draws of one scene tried before one is kept with its target partly hidden.
+const MAX_DRAWS: u32 = 20;
+
+fn run_scene(exe: &Path, p: &Prepared) -> Result<Option<RunSummary>> {
+    let i = p.params.index;
+    let (dir, run_cfg) = (&p.dir, &p.run_cfg);
     let summary = dir.join("summary.json");
     let args = [
         "run".to_string(),
@@ -301,7 +354,7 @@ fn run_scene(
         .wait_with_output()
         .context("grasp run")?;
     std::fs::write(dir.join("run.log"), [out.stdout, out.stderr].concat())?;
-    Ok(match std::fs::read_to_string(&summary) {
+    let s = match std::fs::read_to_string(&summary) {
         Ok(t) => match serde_json::from_str(&t) {
             Ok(s) => Some(s),
             Err(e) => {
@@ -310,10 +363,27 @@ fn run_scene(
             }
         },
         Err(_) => None,
-    })
+    };
+    Ok(s)
 }
 
-fn result_of(p: SceneParams, s: Option<RunSummary>) -> SceneResult {
+/// How much of the target the cameras see in the scene prepared in `dir` (its
+/// `scene.toml` through the TRUE head of its `camera.toml`).
+fn seen_in(dir: &Path) -> Result<[f64; 2]> {
+    let scene_path = dir.join("scene.toml");
+    let text = std::fs::read_to_string(&scene_path)
+        .with_context(|| format!("cannot read {}", scene_path.display()))?;
+    let scene = scene::Scene::from_toml_str(&text, &scene_path.display().to_string())?;
+    let cam = read_toml(&dir.join("camera.toml"))?;
+    let head_cfg: geometry::head::PtuHeadConfig = cam
+        .get("head")
+        .cloned()
+        .context("camera.toml: no [head]")?
+        .try_into()?;
+    visibility::seen_fraction(&scene, &head_cfg.build()?)
+}
+
+fn result_of(p: SceneParams, s: Option<RunSummary>, seen: [f64; 2]) -> SceneResult {
     let nan = |x: Option<f64>| x.unwrap_or(f64::NAN);
     SceneResult {
         servo_outcome: s
@@ -331,8 +401,26 @@ fn result_of(p: SceneParams, s: Option<RunSummary>) -> SceneResult {
         target_position_error_m: nan(s.as_ref().and_then(|s| s.target.position_error_m)),
         target_axis_error_deg: nan(s.as_ref().and_then(|s| s.target.axis_error_deg)),
         initial_theta_deg: nan(s.as_ref().and_then(|s| s.initial_theta_deg)),
+        seen_fraction: seen,
         params: p,
     }
+}
+
+fn print_result(what: &str, r: &SceneResult) {
+    eprintln!(
+        "[eval] {what}: {:<20} {:<10} {:>6.1} mm {:>5.2} deg  target axis {:>5.2} deg  seen {:>3.0}/{:>3.0} %  {}{}",
+        r.params.class.name(),
+        r.servo_outcome,
+        r.final_position_error_m * 1e3,
+        r.final_angle_error_deg,
+        r.target_axis_error_deg,
+        100.0 * r.seen_fraction[0],
+        100.0 * r.seen_fraction[1],
+        if r.success { "ok" } else { "FAIL" },
+        r.failure
+            .as_deref()
+            .map_or(String::new(), |f| format!(" ({f})")),
+    );
 }
 
 pub fn run(a: &EvalArgs) -> Result<bool> {
@@ -354,25 +442,25 @@ pub fn run(a: &EvalArgs) -> Result<bool> {
         .first
         .checked_add(a.scenes)
         .context("--first + --scenes is past the last scene index")?;
+    let mut hidden = Vec::new();
     for i in a.first..last {
-        let p = sample::params(a.space, a.seed, i, a.class);
-        let s = run_scene(a, &base, &root, &exe, &p)?;
-        let r = result_of(p, s);
-        eprintln!(
-            "[eval] scene {i:>3}: {:<20} {:<10} {:>6.1} mm {:>5.2} deg  target axis {:>5.2} deg  {}{}",
-            r.params.class.name(),
-            r.servo_outcome,
-            r.final_position_error_m * 1e3,
-            r.final_angle_error_deg,
-            r.target_axis_error_deg,
-            if r.success { "ok" } else { "FAIL" },
-            r.failure
-                .as_deref()
-                .map_or(String::new(), |f| format!(" ({f})")),
-        );
+        let (p, h) = draw_scene(a, &base, &root, i)?;
+        hidden.extend(h);
+        let r = result_of(p.params.clone(), run_scene(&exe, &p)?, p.seen);
+        print_result(&format!("scene {i:>3}"), &r);
         results.push(r);
     }
-    let report = report::Report::new(&results);
+    // Every draw is run: the partly hidden ones apart, as a finding of their own.
+    let mut hidden_results = Vec::new();
+    for p in &hidden {
+        let r = result_of(p.params.clone(), run_scene(&exe, p)?, p.seen);
+        print_result(
+            &format!("scene {:>3}, partly hidden draw", p.params.index),
+            &r,
+        );
+        hidden_results.push(r);
+    }
+    let report = report::Report::new(&results, &hidden_results);
     report.print(a.seed, a.space);
     if let Some(path) = &a.json {
         let v = serde_json::json!({
@@ -381,6 +469,7 @@ pub fn run(a: &EvalArgs) -> Result<bool> {
             "space": a.space,
             "summary": report.json(),
             "runs": results,
+            "hidden_runs": hidden_results,
         });
         std::fs::write(path, serde_json::to_string_pretty(&v)?)
             .with_context(|| format!("cannot write {}", path.display()))?;

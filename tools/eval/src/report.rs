@@ -59,13 +59,21 @@ impl Row {
     }
 }
 
+/// A target counts as in full view when each camera sees at least this fraction of
+/// its silhouette (from the head fixated on it; see `crate::visibility`).
+pub const FULL_VIEW: f64 = 0.9;
+
 pub struct Report {
     pub all: Row,
     pub classes: Vec<Row>,
+    /// The draws whose target a camera saw less than [`FULL_VIEW`] of (hidden in part
+    /// by the scene's clutter or the distractor), each replaced in the classes by a
+    /// draw in full view and run as well: reported apart, a finding of its own.
+    pub hidden: Option<Row>,
 }
 
 impl Report {
-    pub fn new(results: &[SceneResult]) -> Report {
+    pub fn new(results: &[SceneResult], hidden: &[SceneResult]) -> Report {
         let all: Vec<&SceneResult> = results.iter().collect();
         let classes = Class::ALL
             .iter()
@@ -76,9 +84,11 @@ impl Report {
             })
             .filter(|r| r.runs > 0)
             .collect();
+        let hidden: Vec<&SceneResult> = hidden.iter().collect();
         Report {
             all: Row::of("all", &all),
             classes,
+            hidden: (!hidden.is_empty()).then(|| Row::of("partly hidden", &hidden)),
         }
     }
 
@@ -87,6 +97,8 @@ impl Report {
         self.all.rate() >= 0.95 && self.classes.iter().all(|c| c.rate() >= 0.90)
     }
 
+    /// The table; below `all`, the partly hidden draws (a camera sees less than
+    /// [`FULL_VIEW`] of the target), not counted in the classes or `all`.
     pub fn print(&self, seed: u64, space: Space) {
         println!(
             "scenes {}, succeeded {} ({:.1} %) on the truth, seed {seed}, space {space:?}",
@@ -110,7 +122,12 @@ impl Report {
             "{:<20} {:>5} {:>8} {:>10} {:>9} {:>9} {:>10} {:>10} {:>8}",
             "", "", "%", "", "mm", "deg", "deg", "mm", "s"
         );
-        for r in self.classes.iter().chain(std::iter::once(&self.all)) {
+        for r in self
+            .classes
+            .iter()
+            .chain(std::iter::once(&self.all))
+            .chain(&self.hidden)
+        {
             println!(
                 "{:<20} {:>5} {:>8.1} {:>10} {:>9.1} {:>9.2} {:>10.2} {:>10.1} {:>8.1}",
                 r.name,
@@ -127,6 +144,6 @@ impl Report {
     }
 
     pub fn json(&self) -> serde_json::Value {
-        serde_json::json!({ "all": self.all, "classes": self.classes })
+        serde_json::json!({ "all": self.all, "classes": self.classes, "hidden": self.hidden })
     }
 }

@@ -161,11 +161,14 @@ fn base_error(r: &mut Rng) -> ([f64; 3], f64) {
     )
 }
 
-/// Scene `index` of an evaluation with `seed` (the same seed gives the same scenes).
-pub fn params(space: Space, seed: u64, index: u32, only: Option<Class>) -> SceneParams {
+/// Draw `attempt` of scene `index` of an evaluation with `seed` (the same seed gives
+/// the same scenes; the later attempts replace a scene whose target is not in full
+/// view of the head).
+pub fn draw(space: Space, seed: u64, index: u32, only: Option<Class>, attempt: u32) -> SceneParams {
     let mut r = Rng::new(
         seed.wrapping_mul(0x9E37_79B9)
-            .wrapping_add(u64::from(index) * 7919 + 1),
+            .wrapping_add(u64::from(index) * 7919 + 1)
+            .wrapping_add(u64::from(attempt).wrapping_mul(0x5851_F42D_4C95_7F2D)),
     );
     match space {
         Space::Whole => whole(&mut r, index, only),
@@ -267,7 +270,7 @@ mod tests {
     fn the_whole_space_has_every_class_and_objects_rest_on_the_table() {
         let mut seen = std::collections::BTreeSet::new();
         for i in 0..50 {
-            let p = params(Space::Whole, 7, i, None);
+            let p = draw(Space::Whole, 7, i, None, 0);
             seen.insert(p.class);
             let a = axis_of(p.rpy_deg);
             let n = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();

@@ -9,6 +9,9 @@
 //! different from the two cameras, and the pose says so through `plane_angle`.
 
 use geometry::axis_fusion::PlaneObservation;
+use geometry::extent::{
+    Blob, Extent, Line3, combine, plane_at_height, point_on_both, visible_interval,
+};
 use geometry::line_axis::{LineObservation, plane_normal, reconstruct_line_axis};
 use geometry::silhouette::{Cylinder, corrected_centre, length_for_major_std};
 use geometry::{AxisConfig, EllipseObservation, GeometryError, StereoViews, reconstruct_axis};
@@ -169,4 +172,111 @@ pub fn refine_position(
         // A correction is a small change: a large one means the model does not fit.
         .filter(|p| (p - position).norm() <= 0.03)
         .unwrap_or(*position)
+}
+
+/// Views whose blobs' ends disagree along the axis by more than this (m), or a
+/// standing object's lowest seen end this far above its support: a blob is cut short
+/// by something in front (see `geometry::extent`).
+pub const CUT_TOLERANCE: f64 = 0.012;
+/// A view seeing the axis closer than this to end-on (rad) cannot tell where along it
+/// its blob lies.
+const MIN_SIGHT_ANGLE: f64 = 0.35;
+/// The largest move of the centre the extent may make (m): more means the model does
+/// not fit (a blob merged with another).
+const MAX_SHIFT: f64 = 0.08;
+
+/// The centre of the object's extent where one view's blob, or both, is cut short by
+/// something in front of it (`None` when the views agree, or the geometry cannot
+/// tell): the two views' intervals along the axis line united, a standing object's
+/// extended down to its support. The axis line is the two planes' (conditioned), or
+/// for a lying object each view's plane at the axis's height above the support.
+pub fn unhidden_centre(
+    views: &StereoViews,
+    tracks: (&EllipseTrack, &EllipseTrack),
+    e: &Estimate,
+    position: &Point3<f64>,
+    axis: &Unit<Vector3<f64>>,
+    constraint: messages::AxisConstraint,
+    support: &geometry::axis_fusion::SupportPrior,
+) -> Option<(Point3<f64>, Extent)> {
+    let s = seen_extent(views, tracks, e, position, axis, constraint, support)?;
+    let centre = s.common.at(s.extent.mid());
+    (s.extent.cut > CUT_TOLERANCE && (centre - position).norm() <= MAX_SHIFT)
+        .then_some((centre, s.extent))
+}
+
+/// Both views' intervals along the axis line and their combined extent.
+struct Seen {
+    common: Line3,
+    extent: Extent,
+}
+
+fn seen_extent(
+    views: &StereoViews,
+    (l, r): (&EllipseTrack, &EllipseTrack),
+    e: &Estimate,
+    position: &Point3<f64>,
+    axis: &Unit<Vector3<f64>>,
+    constraint: messages::AxisConstraint,
+    support: &geometry::axis_fusion::SupportPrior,
+) -> Option<Seen> {
+    use messages::AxisConstraint as C;
+    let (_, dia) = cylinder_size(views, l, r, position, axis)?;
+    let [Some(pl), Some(pr)] = e.planes else {
+        return None;
+    };
+    let up = support.normal;
+    // A standing object's line points up, so that its floor is below it.
+    let dir = if constraint == C::Upright && axis.dot(&up) < 0.0 {
+        -*axis
+    } else {
+        *axis
+    };
+    let oriented = |line: Line3| Line3 {
+        dir: if line.dir.dot(&dir) < 0.0 {
+            -line.dir
+        } else {
+            line.dir
+        },
+        ..line
+    };
+    let (vl, vr) = (&views.left, &views.right);
+    let lines = if constraint == C::Lying {
+        let at = |v: &geometry::CameraView, p: &PlaneObservation| {
+            plane_at_height(&v.centre(), &p.normal, &support.point, &up, 0.5 * dia).map(oriented)
+        };
+        [at(vl, &pl)?, at(vr, &pr)?]
+    } else {
+        if e.plane_angle < MIN_PLANE_ANGLE {
+            return None;
+        }
+        let p = point_on_both(
+            [(vl.centre(), pl.normal), (vr.centre(), pr.normal)],
+            position,
+        )?;
+        let line = Line3 { point: p, dir };
+        [line, line]
+    };
+    let near = |line: &Line3| line.at(line.param(position));
+    let common = Line3 {
+        point: nalgebra::center(&near(&lines[0]), &near(&lines[1])),
+        dir,
+    };
+    let blob = |t: &EllipseTrack| Blob {
+        centroid: Point2::new(t.centroid[0], t.centroid[1]),
+        major_std: t.size[0].abs().max(t.size[1].abs()) / 4.0,
+    };
+    let seen = |v: &geometry::CameraView, t: &EllipseTrack, line: &Line3| {
+        let (lo, hi) = visible_interval(v, line, &blob(t), dia, MIN_SIGHT_ANGLE)?;
+        Some((common.param(&line.at(lo)), common.param(&line.at(hi))))
+    };
+    let (a, b) = (seen(vl, l, &lines[0])?, seen(vr, r, &lines[1])?);
+    let floor = (constraint == C::Upright).then(|| {
+        // Where the (upward) line meets the support.
+        -up.dot(&(common.point - support.point)) / up.dot(&dir)
+    });
+    Some(Seen {
+        common,
+        extent: combine(a, b, floor),
+    })
 }

@@ -319,7 +319,23 @@ impl Target {
                 self.last_axis = Some(axis.into_inner());
                 let position = match cfg.shape[k] {
                     Shape::Cylinder => {
-                        estimate::refine_position(&views, &l, &r, &e.position, &axis)
+                        let refined = estimate::refine_position(&views, &l, &r, &e.position, &axis);
+                        // The object's blob cut short by something in front of it in
+                        // one view or both: the centre of the views' united extent.
+                        let cut = (self.id == TargetId::Object)
+                            .then(|| {
+                                estimate::unhidden_centre(
+                                    &views,
+                                    (&l, &r),
+                                    &e,
+                                    &refined,
+                                    &axis,
+                                    constraint,
+                                    &cfg.support,
+                                )
+                            })
+                            .flatten();
+                        cut.map_or(refined, |(c, _)| c)
                     }
                     Shape::None => e.position,
                 };
