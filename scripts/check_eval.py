@@ -5,6 +5,8 @@ test command):
 - every scene ran to a run summary, and every class of the whole space was drawn;
 - no scene reported success on the truth while its true final error exceeds the
   success bounds (1 cm, 3 degrees), and every success has both figures;
+- every scene in the classes had its target in full view (each camera saw at least
+  90 % of it), and every draw set apart as partly hidden did not;
 - the success count is printed (not asserted: a handful of scenes is no rate).
 
 Usage: check_eval.py EVAL.json SCENES   (exit status 0 when everything holds)
@@ -16,6 +18,7 @@ import sys
 
 CLASSES = {"upright", "leaning", "lying-near-baseline", "lying-other", "box"}
 POSITION_M, ANGLE_DEG = 0.01, 3.0
+FULL_VIEW = 0.9
 
 
 def main():
@@ -29,8 +32,17 @@ def main():
     drawn = {r["params"]["class"] for r in runs}
     if scenes >= len(CLASSES) and drawn != CLASSES:
         problems.append(f"classes drawn {sorted(drawn)}, expected {sorted(CLASSES)}")
+    hidden = doc.get("hidden_runs", [])
     for i, r in enumerate(runs):
-        name = f"scene {i} ({r['params']['class']})"
+        if min(r["seen_fraction"]) < FULL_VIEW:
+            problems.append(f"scene {i}: in the classes, seen {r['seen_fraction']}")
+    for r in hidden:
+        if min(r["seen_fraction"]) >= FULL_VIEW:
+            problems.append(f"scene {r['params']['index']}: set apart, seen {r['seen_fraction']}")
+    tagged = [(f"scene {i}", r) for i, r in enumerate(runs)]
+    tagged += [(f"scene {r['params']['index']} (partly hidden draw)", r) for r in hidden]
+    for tag, r in tagged:
+        name = f"{tag} ({r['params']['class']})"
         if r["servo_outcome"] == "no-summary":
             problems.append(f"{name}: no run summary ({r['failure']})")
             continue
@@ -42,6 +54,9 @@ def main():
                 problems.append(f"{name}: success at {p * 1e3:.1f} mm, {a:.2f} deg")
     ok = sum(1 for r in runs if r["success"])
     print(f"short eval: {ok}/{len(runs)} scenes succeeded on the truth, classes {sorted(drawn)}")
+    if hidden:
+        hok = sum(1 for r in hidden if r["success"])
+        print(f"  and {hok}/{len(hidden)} partly hidden draws (set apart)")
     for p in problems:
         print(f"  {p}")
     sys.exit(1 if problems else 0)

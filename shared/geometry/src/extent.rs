@@ -132,15 +132,16 @@ pub fn visible_interval(
     Some((t - 0.5 * len, t + 0.5 * len))
 }
 
-/// The two views' intervals on one line combined.
+/// The object's extent where a view's blob is cut short, from the two views'
+/// intervals on one line.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Extent {
-    /// The object's extent, `[lo, hi]` in the line's parameter: the union of the views'
-    /// and, for an object standing on the support, down to it.
+    /// `[lo, hi]` in the line's parameter: the union of the views' and, for an object
+    /// standing on the support, down to it.
     pub lo: f64,
     pub hi: f64,
-    /// How far the views' ends disagree (m), or how far above the support the lowest
-    /// seen end is for a standing object: the largest cut found.
+    /// The largest cut found (m): how much shorter a view's interval is at its cut
+    /// end, or how far above the support the lowest seen end of a standing object is.
     pub cut: f64,
 }
 
@@ -150,17 +151,31 @@ impl Extent {
     }
 }
 
-/// The object's extent from the views' intervals; `floor`, for an object standing on
-/// the support, is the line's parameter where it meets the support (the line's
-/// direction pointing up, so the floor is below `lo`).
-pub fn combine(a: (f64, f64), b: (f64, f64), floor: Option<f64>) -> Extent {
-    let (mut lo, hi) = (a.0.min(b.0), a.1.max(b.1));
-    let mut cut = (a.0 - b.0).abs().max((a.1 - b.1).abs());
+/// The object's extent when the views' intervals `a` and `b` show a cut, `None` when
+/// they do not. A cut shortens one end: the views agree (within `tol`, m) at the other
+/// end and differ by more than `tol` at the cut one; intervals that differ at both
+/// ends are not a cut but a model that does not fit (a box taken for a cylinder, a
+/// view near end-on), and tell nothing. `floor`, for an object standing on the
+/// support, is the line's parameter where it meets the support (the line pointing
+/// up): both views agreeing on the top and the higher of the lowest seen ends more
+/// than `tol` above the floor is a foot hidden, and the object reaches down to it.
+pub fn combine(a: (f64, f64), b: (f64, f64), floor: Option<f64>, tol: f64) -> Option<Extent> {
+    let (dlo, dhi) = ((a.0 - b.0).abs(), (a.1 - b.1).abs());
+    let hi = a.1.max(b.1);
     if let Some(f) = floor {
-        cut = cut.max(a.0.max(b.0) - f);
-        lo = f;
+        let gap = a.0.max(b.0) - f;
+        return (dhi <= tol && gap > tol).then_some(Extent {
+            lo: f,
+            hi,
+            cut: gap,
+        });
     }
-    Extent { lo, hi, cut }
+    let one_end = (dlo <= tol) != (dhi <= tol);
+    one_end.then_some(Extent {
+        lo: a.0.min(b.0),
+        hi,
+        cut: dlo.max(dhi),
+    })
 }
 
 #[cfg(test)]
@@ -269,16 +284,22 @@ mod tests {
             visible_interval(v, &line, &blob(v, body), c.diameter, 0.2).unwrap()
         };
         let (a, b) = (iv(&l, &c), iv(&r, &c));
-        let whole = combine(a, b, None);
-        assert!(whole.cut < 0.003, "{whole:?}");
         assert!(
-            (whole.mid() - line.param(&c.centre)).abs() < 0.003,
-            "{whole:?}"
+            (a.0 - b.0).abs() < 0.003 && (a.1 - b.1).abs() < 0.003,
+            "{a:?} {b:?}"
         );
+        assert!(
+            (0.5 * (a.0 + a.1) - line.param(&c.centre)).abs() < 0.003,
+            "{a:?}"
+        );
+        assert_eq!(combine(a, b, None, 0.012), None);
         // The right view sees only the first 9 cm of the 15.
-        let cut = combine(a, iv(&r, &part(&c, -0.075, 0.015)), None);
+        let cut = combine(a, iv(&r, &part(&c, -0.075, 0.015)), None, 0.012).unwrap();
         assert!(cut.cut > 0.05, "{cut:?}");
         assert!((cut.mid() - line.param(&c.centre)).abs() < 0.004, "{cut:?}");
+        // Intervals apart at both ends are no cut: a model that does not fit.
+        assert_eq!(combine(a, (a.0 + 0.03, a.1 - 0.03), None, 0.012), None);
+        assert_eq!(combine(a, (a.0 + 0.03, a.1 + 0.03), None, 0.012), None);
     }
 
     #[test]
@@ -298,12 +319,17 @@ mod tests {
         let iv = |v: &CameraView, body: &Cylinder| {
             visible_interval(v, &line, &blob(v, body), c.diameter, 0.2).unwrap()
         };
-        let whole = combine(iv(&l, &c), iv(&r, &c), floor);
-        assert!(whole.cut < 0.004, "{whole:?}");
+        assert_eq!(combine(iv(&l, &c), iv(&r, &c), floor, 0.012), None);
         // Both views lose the lowest 5 cm behind a ball.
         let hidden = part(&c, -0.02, 0.07);
-        let cut = combine(iv(&l, &hidden), iv(&r, &hidden), floor);
+        let cut = combine(iv(&l, &hidden), iv(&r, &hidden), floor, 0.012).unwrap();
         assert!(cut.cut > 0.04, "{cut:?}");
         assert!(cut.mid().abs() < 0.004, "{cut:?}");
+        // The views disagreeing on the top: no standing object's extent.
+        let top_cut = part(&c, -0.02, 0.04);
+        assert_eq!(
+            combine(iv(&l, &hidden), iv(&r, &top_cut), floor, 0.012),
+            None
+        );
     }
 }

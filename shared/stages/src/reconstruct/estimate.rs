@@ -174,16 +174,16 @@ pub fn refine_position(
         .unwrap_or(*position)
 }
 
-/// Views whose blobs' ends disagree along the axis by more than this (m), or a
-/// standing object's lowest seen end this far above its support: a blob is cut short
-/// by something in front (see `geometry::extent`).
+/// Views whose blobs' ends disagree along the axis by more than this (m) at one end
+/// and agree at the other, or a standing object's lowest seen end this far above its
+/// support: a blob is cut short by something in front (see `geometry::extent`).
 pub const CUT_TOLERANCE: f64 = 0.012;
 /// A view seeing the axis closer than this to end-on (rad) cannot tell where along it
 /// its blob lies.
-const MIN_SIGHT_ANGLE: f64 = 0.35;
+const MIN_SIGHT_ANGLE: f64 = 0.61; // 35 degrees
 /// The largest move of the centre the extent may make (m): more means the model does
 /// not fit (a blob merged with another).
-const MAX_SHIFT: f64 = 0.08;
+const MAX_SHIFT: f64 = 0.05;
 
 /// The centre of the object's extent where one view's blob, or both, is cut short by
 /// something in front of it (`None` when the views agree, or the geometry cannot
@@ -199,18 +199,13 @@ pub fn unhidden_centre(
     constraint: messages::AxisConstraint,
     support: &geometry::axis_fusion::SupportPrior,
 ) -> Option<(Point3<f64>, Extent)> {
-    let s = seen_extent(views, tracks, e, position, axis, constraint, support)?;
-    let centre = s.common.at(s.extent.mid());
-    (s.extent.cut > CUT_TOLERANCE && (centre - position).norm() <= MAX_SHIFT)
-        .then_some((centre, s.extent))
+    let (common, extent) = seen_extent(views, tracks, e, position, axis, constraint, support)?;
+    let centre = common.at(extent.mid());
+    ((centre - position).norm() <= MAX_SHIFT).then_some((centre, extent))
 }
 
-/// Both views' intervals along the axis line and their combined extent.
-struct Seen {
-    common: Line3,
-    extent: Extent,
-}
-
+/// The axis line both views' intervals are compared on, and the extent when they show
+/// a cut.
 fn seen_extent(
     views: &StereoViews,
     (l, r): (&EllipseTrack, &EllipseTrack),
@@ -219,7 +214,7 @@ fn seen_extent(
     axis: &Unit<Vector3<f64>>,
     constraint: messages::AxisConstraint,
     support: &geometry::axis_fusion::SupportPrior,
-) -> Option<Seen> {
+) -> Option<(Line3, Extent)> {
     use messages::AxisConstraint as C;
     let (_, dia) = cylinder_size(views, l, r, position, axis)?;
     let [Some(pl), Some(pr)] = e.planes else {
@@ -275,8 +270,5 @@ fn seen_extent(
         // Where the (upward) line meets the support.
         -up.dot(&(common.point - support.point)) / up.dot(&dir)
     });
-    Some(Seen {
-        common,
-        extent: combine(a, b, floor),
-    })
+    Some((common, combine(a, b, floor, CUT_TOLERANCE)?))
 }
