@@ -227,6 +227,7 @@ fn demo_host_a(net: &Net, a: &Domain, ns: &str, expect: u32, tls: Option<&str>) 
 
 #[test]
 fn frames_cross_between_two_domains_intact_and_in_order_with_the_clock_offset_known() {
+    let _beside = beside_others();
     let (a, b) = (Domain::new("ha"), Domain::new("hb"));
     let (net, ns) = (
         Net::new("ha"),
@@ -352,6 +353,7 @@ fn certificates(dir: &Path, name: &str) -> String {
 /// from another CA gets nothing across.
 #[test]
 fn frames_cross_over_mutual_tls_and_a_peer_from_another_ca_gets_nothing_across() {
+    let _beside = beside_others();
     let (a, b) = (Domain::new("ta"), Domain::new("tb"));
     let (net, ns) = (
         Net::new("ta"),
@@ -387,6 +389,7 @@ fn frames_cross_over_mutual_tls_and_a_peer_from_another_ca_gets_nothing_across()
 
 #[test]
 fn a_peer_built_with_another_message_layout_is_refused_with_the_topic_and_both_versions() {
+    let _beside = beside_others();
     let (a, b) = (Domain::new("va"), Domain::new("vb"));
     let (net, ns) = (
         Net::new("va"),
@@ -731,6 +734,7 @@ fn two_host_grasp(
 
 #[test]
 fn the_closed_loop_converges_with_the_trackers_on_the_other_host() {
+    let _beside = beside_others();
     two_host_grasp("g", |_| {});
 }
 
@@ -741,6 +745,7 @@ fn the_closed_loop_converges_with_the_trackers_on_the_other_host() {
 /// grasp still succeeds.
 #[test]
 fn a_killed_bridge_is_restarted_the_arm_held_meanwhile_and_the_grasp_still_succeeds() {
+    let _beside = beside_others();
     let (_, out_a, out_b) = two_host_grasp("k", |f| {
         let watch = ArmWatch::start(f.domain_a);
         watch.wait_commands(5, Duration::from_secs(20));
@@ -837,6 +842,7 @@ fn interrupted_grasp(tag: &str, how: Cut) -> (String, String) {
 /// printed, not required; the stall fixture below requires it.)
 #[test]
 fn a_cut_link_holds_the_arm_and_the_grasp_resumes() {
+    let _beside = beside_others();
     interrupted_grasp("c", Cut::LinkDown);
 }
 
@@ -845,6 +851,7 @@ fn a_cut_link_holds_the_arm_and_the_grasp_resumes() {
 /// counted, never delivered late; the arm held meanwhile, the grasp succeeds.
 #[test]
 fn a_stalled_link_holds_the_arm_and_what_queued_is_dropped_as_stale_not_delivered() {
+    let _beside = beside_others();
     let (out_a, out_b) = interrupted_grasp("s", Cut::Stall);
     assert!(
         stale(&out_a) + stale(&out_b) > 0,
@@ -852,10 +859,30 @@ fn a_stalled_link_holds_the_arm_and_what_queued_is_dropped_as_stale_not_delivere
     );
 }
 
+/// The bench's loss-free stereo row is a claim about hosts doing nothing else: on 2
+/// cores a closed-loop test beside it starves the peer long enough for a frame to be
+/// overwritten in its buffer (1 of 180 once in CI). The bench runs alone; the other
+/// tests of this file run beside each other.
+static EXCLUSIVE: std::sync::RwLock<()> = std::sync::RwLock::new(());
+
+fn beside_others() -> std::sync::RwLockReadGuard<'static, ()> {
+    // A test that panicked holding it poisons nothing the others rely on.
+    EXCLUSIVE
+        .read()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+fn alone() -> std::sync::RwLockWriteGuard<'static, ()> {
+    EXCLUSIVE
+        .write()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 /// `grasp bench transport` measures the bridged path in the same run as the local ones,
 /// and the stereo pair crosses the bridges at 30 Hz with no frame lost.
 #[test]
 fn the_transport_bench_measures_the_bridged_path_beside_tcp_and_the_stereo_pair_loses_nothing() {
+    let _alone = alone();
     let bench = |args: &[&str]| {
         let out = Command::new(bin("grasp"))
             .args(["bench", "transport"])
