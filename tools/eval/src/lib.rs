@@ -280,8 +280,6 @@ fn run_file(base: &Path, dir: &Path, prefix: &str, f: &Files<'_>) -> Result<Path
     Ok(run_path)
 }
 
-/// One scene's run: its configs written, `grasp run` under the supervisor, its
-/// summary read (none: the run wrote none, why is in its run.log).
 /// A scene's configs written, ready to run, and how much of its target the head sees.
 struct Prepared {
     params: SceneParams,
@@ -339,6 +337,8 @@ fn draw_scene(a: &EvalArgs, base: &Path, root: &Path, i: u32) -> Result<(Prepare
 /// Draws of one scene tried before one is kept with its target partly hidden.
 const MAX_DRAWS: u32 = 20;
 
+/// One prepared scene's run: `grasp run` under the supervisor, its summary read
+/// (none: the run wrote none, why is in its run.log).
 fn run_scene(exe: &Path, p: &Prepared) -> Result<Option<RunSummary>> {
     let i = p.params.index;
     let (dir, run_cfg) = (&p.dir, &p.run_cfg);
