@@ -144,6 +144,41 @@ def wait_refined(page, run):
         fail(f"the outline was never refined; the page said: {said}", run)
 
 
+def wait_said(page, expr, timeout_ms, what, run):
+    """Waits for `expr` on the page; if it never holds, the failure says what the page
+    was told (every answer but the states) and the last state, not just a timeout."""
+    try:
+        page.wait_for_function(expr, timeout=timeout_ms)
+    except Exception:
+        fail(f"{what} within {timeout_ms / 1000:.0f} s; {page_said(page)}", run)
+
+
+def page_said(page):
+    """What the page was told (every answer but the states), its log as the user reads
+    it, and its last state."""
+    said = page.evaluate("sg.messages.filter(m => m.type !== 'state')")
+    shown = page.evaluate("document.getElementById('log').innerText")
+    state = page.evaluate("sg.state")
+    return f"the page was told {said}; its log shows {shown!r}; its last state {state}"
+
+
+def grasp_sent(page, run):
+    """Grasp clicked until a spec goes out: a user who sees nothing happen clicks again.
+    A second click is a finding, printed with what the page said (a clean-clone CI run
+    on 2026-12-24 once waited 15 s for the first click's spec; not seen since)."""
+    for attempt in range(2):
+        t0 = time.monotonic()
+        page.click("#grasp")
+        try:
+            page.wait_for_function("sg.sentSpec != null", timeout=15_000)
+            print(f"grasp spec sent {time.monotonic() - t0:.2f} s after the click")
+            return
+        except Exception:
+            if attempt == 1:
+                fail(f"no grasp spec was sent after two clicks; {page_said(page)}", run)
+            print(f"WARNING: no grasp spec 15 s after the click, clicking again; {page_said(page)}")
+
+
 def open_controlling(browser, url, run):
     page = browser.new_page(viewport={"width": 1340, "height": 900})
     page.goto(url)
@@ -311,12 +346,12 @@ def test(run, bin_dir, out, summary):
         page.click("#check")
         wait_refined(page, run)
         pick_edge(page, run)
-        page.click("#grasp")
-        page.wait_for_function("sg.state && sg.state.spec_seq > 0 && sg.state.arm_moving", timeout=30_000)
+        grasp_sent(page, run)
+        wait_said(page, "sg.state && sg.state.spec_seq > 0 && sg.state.arm_moving", 30_000, "the arm never moved on the first spec", run)
         first_actions = page.evaluate("sg.actions")
         page.close()
         closed = time.monotonic()
-        other.wait_for_function("sg.state && sg.state.spec_seq === 0 && !sg.state.arm_moving", timeout=10_000)
+        wait_said(other, "sg.state && sg.state.spec_seq === 0 && !sg.state.arm_moving", 10_000, "the arm did not hold after the controlling page closed", run)
         print(f"controlling page closed mid-move: the servo dropped the spec and the arm stood still within {time.monotonic() - closed:.2f} s")
         page_state = other.evaluate("sg.state")
         if page_state["phase"] not in (None, "Acquire"):
@@ -334,14 +369,18 @@ def test(run, bin_dir, out, summary):
         residuals = page.evaluate("sg.residuals")
         print(f"outlined: residuals {['%.2f' % r for r in residuals]} px")
         page.screenshot(path=str(out / "03-outlined.png"))
-        page.click("#grasp")
-        page.wait_for_function("sg.messages.some(m => m.type === 'face' && m.published)", timeout=15_000)
-        page.wait_for_function("sg.state && sg.state.spec_seq > 0", timeout=15_000)
-        page.wait_for_function("sg.state && sg.state.phase === 'GraspPreparation'", timeout=60_000)
+        # `sentSpec`, not a search of the message list: that list keeps the newest 200
+        # and the states come ten a second.
+        grasp_sent(page, run)
+        wait_said(page, "sg.state && sg.state.spec_seq > 0", 15_000, "the servo never took the spec", run)
+        wait_said(page, "sg.state && sg.state.phase === 'GraspPreparation'", 60_000, "the servo never reached GraspPreparation", run)
         page.screenshot(path=str(out / "04-servoing.png"))
-        page.wait_for_function(
+        wait_said(
+            page,
             "sg.state && (sg.state.outcome !== 'Running' || ['Grasp', 'Converged', 'Failed'].includes(sg.state.phase))",
-            timeout=90_000,
+            90_000,
+            "the grasp never finished",
+            run,
         )
         now = time.monotonic()
         finished = now - opened
