@@ -237,7 +237,32 @@ pub struct Target {
     last_axis: Option<Vector3<f64>>,
     /// The last pose measured in full view (what a hidden frame publishes again).
     pub(super) last_seen: Option<Pose3d>,
+    /// The head's joints at the last paired frame, and the paired frames since they
+    /// last moved: a frame while the trackers settle after a head move is no full view
+    /// to keep and does not enter the fusion's memory (see [`HEAD_MOVE_RAD`]).
+    last_joints: Option<[f64; 4]>,
+    since_move: u32,
     filter: AxisFilter,
+}
+
+/// A frame whose head joints differ from the previous pair's by more than this (rad,
+/// any joint) comes right after a head move. The trackers' windows lag a gaze
+/// saccade (3-5 deg, 25-45 px in one frame): measured in the whole-space eval (seed
+/// 11, scenes 29 and 93), the first pose after one was 14-17 cm off and the second
+/// 5 cm, the third right again. Kept as the full view, the first was what the object
+/// was held at while the hand closed in; fused, it restarted the axis fusion, whose
+/// next poses drifted in from 3 cm.
+pub const HEAD_MOVE_RAD: f64 = 0.0087; // 0.5 degrees
+
+/// The frames, from the one a head move shows in, that the trackers settle in.
+pub const HEAD_SETTLE_FRAMES: u32 = 2;
+
+/// The largest change of any joint between two joint vectors (rad).
+fn joints_moved(a: &[f64; 4], b: &[f64; 4]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
 }
 
 impl Target {
@@ -247,6 +272,8 @@ impl Target {
             pairer: Pairer::default(),
             last_axis: None,
             last_seen: None,
+            last_joints: None,
+            since_move: HEAD_SETTLE_FRAMES,
             filter: AxisFilter::new(),
         }
     }
@@ -262,8 +289,23 @@ impl Target {
     /// is published again for this frame, marked so (a partly hidden blob pulls the
     /// axis and centre; the target does not move while the hand closes in). The frame
     /// is measured (and marked) when there is no full view yet, or when the last is
-    /// older than [`MAX_HOLD_NS`] (a grasped object moves with the hand).
+    /// older than [`MAX_HOLD_NS`] (a grasped object moves with the hand). A frame right
+    /// after a head move is measured and published, but not kept as the full view.
     pub fn solve_hidden(&mut self, cfg: &Config, paired: Paired, hidden: u32) -> Pose3d {
+        if let Paired::Both(l, _) = &paired {
+            let n = (l.head_joint_count as usize).min(l.head_joints.len());
+            let j = [0, 1, 2, 3].map(|k| if k < n { l.head_joints[k] } else { 0.0 });
+            let moved = self
+                .last_joints
+                .is_some_and(|last| joints_moved(&last, &j) > HEAD_MOVE_RAD);
+            self.since_move = if moved {
+                0
+            } else {
+                self.since_move.saturating_add(1)
+            };
+            self.last_joints = Some(j);
+        }
+        let settling = self.since_move < HEAD_SETTLE_FRAMES;
         if hidden != 0
             && let (Paired::Both(l, r), Some(last)) = (&paired, self.last_seen)
             && l.status == TrackStatus::Tracked.code()
@@ -277,20 +319,20 @@ impl Target {
                 ..last
             };
         }
-        let mut pose = self.measure(cfg, paired);
+        let mut pose = self.measure(cfg, paired, settling);
         if pose.status == PoseStatus::Valid.code() {
-            if hidden == 0 {
+            if hidden == 0 && !settling {
                 self.last_seen = Some(pose);
             } else {
                 // Measured though overlapped (no full view yet, or held too long):
-                // said so.
+                // said so. After a head move: published, not kept.
                 pose.hidden = hidden;
             }
         }
         pose
     }
 
-    fn measure(&mut self, cfg: &Config, paired: Paired) -> Pose3d {
+    fn measure(&mut self, cfg: &Config, paired: Paired, settling: bool) -> Pose3d {
         let (l, r) = match paired {
             Paired::Both(l, r) => (l, r),
             Paired::MissingLeft(r) => return status_only(self.id, &r, PoseStatus::MissingLeft),
@@ -315,7 +357,8 @@ impl Target {
         let k = usize::from(self.id != TargetId::Object);
         match estimate(&views, &l, &r, &reference, cfg.line_std) {
             Ok(e) => {
-                let (axis, std, constraint, frames) = self.fuse(cfg, &e, l.stamp.seq, &reference);
+                let (axis, std, constraint, frames) =
+                    self.fuse(cfg, &e, l.stamp.seq, &reference, settling);
                 self.last_axis = Some(axis.into_inner());
                 let position = match cfg.shape[k] {
                     Shape::Cylinder => {
@@ -358,19 +401,28 @@ impl Target {
     /// The frame's planes into the target's fusion: the published axis, its std (rad),
     /// the constraint that fixed it and the frames fused. Unconstrained and
     /// ill-conditioned, the per-frame endpoint axis is published (it is the better
-    /// guess), with the fusion's honest std.
+    /// guess), with the fusion's honest std. `settling`: the frame is fused into a
+    /// copy, the memory stays as it was.
     fn fuse(
         &mut self,
         cfg: &Config,
         e: &estimate::Estimate,
         seq: u64,
         reference: &Vector3<f64>,
+        settling: bool,
     ) -> (Unit<Vector3<f64>>, f64, AxisConstraint, u32) {
         let planes: Vec<PlaneObservation> = e.planes.iter().flatten().copied().collect();
         let object = self.id == TargetId::Object;
         let support = object.then_some(&cfg.support);
         let k = usize::from(!object);
-        let Some(f) = self.filter.update(
+        let mut scratch;
+        let filter = if settling {
+            scratch = self.filter.clone();
+            &mut scratch
+        } else {
+            &mut self.filter
+        };
+        let Some(f) = filter.update(
             seq,
             &planes,
             &e.position,

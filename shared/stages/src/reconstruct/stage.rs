@@ -15,7 +15,9 @@ pub struct ReconstructStage {
     /// What the pairing completed since the last solve, per target (0 object, 1 hand).
     out: [Vec<Paired>; 2],
     /// The hand's latest tracked blob per camera (left, right): where it may hide the
-    /// object.
+    /// object. Kept through the hand tracker's losses up to [`LOST_HAND_MEMORY_NS`]:
+    /// a hand the tracker lost over the object (merged with it, turned edge-on) is
+    /// still there, and the object's blob it cuts is no full view.
     hand: [Option<EllipseTrack>; 2],
 }
 
@@ -44,7 +46,14 @@ impl ReconstructStage {
     pub fn on_track(&mut self, i: usize, t: EllipseTrack, now_ns: u64) {
         let k = (i / 2).min(1);
         if k == 1 {
-            self.hand[i % 2] = (t.status == TrackStatus::Tracked.code()).then_some(t);
+            let kept = &mut self.hand[i % 2];
+            if t.status == TrackStatus::Tracked.code() {
+                *kept = Some(t);
+            } else if kept.is_some_and(|h| {
+                t.stamp.capture_ns.saturating_sub(h.stamp.capture_ns) > LOST_HAND_MEMORY_NS
+            }) {
+                *kept = None;
+            }
         }
         self.targets[k]
             .pairer
@@ -97,6 +106,13 @@ fn hidden_by(p: &Paired, hand: &[Option<EllipseTrack>; 2]) -> u32 {
     }
     bits
 }
+
+/// How long a lost hand is taken to be where it was last tracked (ns). The hand's
+/// tracker finds it again within a frame or two when it is there (seed 11 scenes 29
+/// and 93 of the whole-space eval lost it for one frame over the object, at a gaze
+/// saccade; that frame counted as a full view, and its pose, 14-17 cm off, was what
+/// the object was held at to the end).
+pub const LOST_HAND_MEMORY_NS: u64 = 500_000_000;
 
 /// Boxes closer than this count as overlapping (px).
 const HIDE_MARGIN_PX: f64 = 2.0;
@@ -319,5 +335,154 @@ mod tests {
         s.solve(&mut || 0, |k, p| got.push((k, p)));
         assert_ne!(got[0].1.position, seen.position);
         assert_eq!(s.targets[0].last_seen, Some(seen));
+    }
+
+    #[test]
+    fn a_hand_lost_over_the_object_still_hides_it_for_a_while() {
+        let mut s = stage();
+        let at = |t: EllipseTrack, ns: u64| EllipseTrack {
+            stamp: Stamp {
+                seq: ns / MS,
+                capture_ns: ns,
+            },
+            ..t
+        };
+        let obj = |camera, ns| at(blob([320.0, 240.0], 30.0, 8.0, 10.0), ns).with_camera(camera);
+        let lost = |ns| {
+            at(
+                EllipseTrack {
+                    status: TrackStatus::Lost.code(),
+                    ..EllipseTrack::default()
+                },
+                ns,
+            )
+        };
+        let frame = |s: &mut ReconstructStage, ns: u64| {
+            s.on_track(0, obj(CameraId::Left, ns), 0);
+            s.on_track(1, obj(CameraId::Right, ns), 0);
+            let mut got = Vec::new();
+            s.solve(&mut || 0, |k, p| got.push((k, p)));
+            got.iter().find(|(k, _)| *k == 0).map(|(_, p)| p.hidden)
+        };
+        s.targets[0].last_seen = Some(Pose3d {
+            status: PoseStatus::Valid.code(),
+            position: [0.1, 1.2, -0.3],
+            ..Pose3d::default()
+        });
+        // Tracked over the object in the right image, then lost there.
+        s.on_track(3, at(blob([330.0, 250.0], 20.0, 6.0, 90.0), 0), 0);
+        assert_eq!(frame(&mut s, 0), Some(0b10));
+        s.on_track(3, lost(100 * MS), 0);
+        assert_eq!(
+            frame(&mut s, 100 * MS),
+            Some(0b10),
+            "lost a frame ago: still there"
+        );
+        s.on_track(3, lost(super::LOST_HAND_MEMORY_NS + MS), 0);
+        assert_eq!(
+            frame(&mut s, super::LOST_HAND_MEMORY_NS + MS),
+            Some(0),
+            "lost for longer than the memory: gone"
+        );
+    }
+
+    /// The object's tracks of frame `seq` (capture at `seq` ms) seen through the
+    /// stage's head at `joints`: a bar 14 cm long lying at 45 degrees to the baseline,
+    /// its blob a thin box along its image.
+    fn seen(s: &ReconstructStage, joints: [f64; 4], seq: u64, shift_px: f64) -> [EllipseTrack; 2] {
+        let views = geometry::StereoViews::from_head(&s.cfg.head, &joints).unwrap();
+        let (a, b) = (
+            nalgebra::Point3::new(-0.05, 1.25, -0.33),
+            nalgebra::Point3::new(0.05, 1.35, -0.33),
+        );
+        [
+            (&views.left, CameraId::Left),
+            (&views.right, CameraId::Right),
+        ]
+        .map(|(v, c)| {
+            let (pa, pb) = (v.project(&a).unwrap(), v.project(&b).unwrap());
+            let (pa, pb) = ([pa.x + shift_px, pa.y], [pb.x + shift_px, pb.y]);
+            let m = [(pa[0] + pb[0]) / 2.0, (pa[1] + pb[1]) / 2.0];
+            let len = ((pb[0] - pa[0]).powi(2) + (pb[1] - pa[1]).powi(2)).sqrt();
+            let angle = (pb[1] - pa[1]).atan2(pb[0] - pa[0]).to_degrees();
+            let mut t = blob(m, len / 2.0, 4.0, angle);
+            t.centroid = m;
+            t.axis_p1 = pb;
+            t.axis_p2 = pa;
+            t.size = [8.0, len];
+            t.stamp = Stamp {
+                seq,
+                capture_ns: seq * MS,
+            };
+            t.head_joint_count = 4;
+            t.head_joints[..4].copy_from_slice(&joints);
+            t.with_camera(c)
+        })
+    }
+
+    fn frame(s: &mut ReconstructStage, [l, r]: [EllipseTrack; 2]) -> Pose3d {
+        s.on_track(0, l, 0);
+        s.on_track(1, r, 0);
+        let mut got = Vec::new();
+        s.solve(&mut || 0, |k, p| got.push((k, p)));
+        got.into_iter().find(|(k, _)| *k == 0).unwrap().1
+    }
+
+    #[test]
+    fn a_frame_while_the_trackers_settle_after_a_head_move_is_published_but_neither_kept_nor_fused()
+    {
+        let mut s = stage();
+        let fix = s
+            .cfg
+            .head
+            .fixate(&nalgebra::Point3::new(0.0, 1.3, -0.33), &[0.0; 4])
+            .unwrap();
+        let j = fix.joints.as_slice();
+        let still = [j[0], j[1], j[2], j[3]];
+        let t = seen(&s, still, 1, 0.0);
+        let first = frame(&mut s, t);
+        assert_eq!(first.status, PoseStatus::Valid.code());
+        let t = seen(&s, still, 2, 0.0);
+        let kept = frame(&mut s, t);
+        assert_eq!(s.targets[0].last_seen, Some(kept));
+        // The head turns 3 degrees; the trackers' blobs lag it (here by 20 px in one
+        // image): measured and published, but the full view stays the one before.
+        let turned = [still[0] + 0.052, still[1], still[2] + 0.052, still[3]];
+        let [l, _] = seen(&s, turned, 3, 0.0);
+        let [_, mut r_lagging] = seen(&s, turned, 3, 20.0);
+        // Half in its window, half out: the blob turned 30 degrees, too.
+        let c = r_lagging.centroid;
+        let turn = |p: [f64; 2]| {
+            let (sn, cs) = 30f64.to_radians().sin_cos();
+            let (x, y) = (p[0] - c[0], p[1] - c[1]);
+            [c[0] + cs * x - sn * y, c[1] + sn * x + cs * y]
+        };
+        r_lagging.axis_p1 = turn(r_lagging.axis_p1);
+        r_lagging.axis_p2 = turn(r_lagging.axis_p2);
+        let after = frame(&mut s, [l, r_lagging]);
+        assert_eq!(after.status, PoseStatus::Valid.code());
+        assert!(
+            (nalgebra::Vector3::from(after.position) - nalgebra::Vector3::from(kept.position))
+                .norm()
+                > 0.05,
+            "the lagging blob's pose is off: {:?} against {:?}",
+            after.position,
+            kept.position
+        );
+        assert_eq!(s.targets[0].last_seen, Some(kept));
+        // The next frame still settles; the one after it is a full view again, and the
+        // lagging frame never entered the axis fusion's memory (its count went on).
+        let t = seen(&s, turned, 4, 0.0);
+        frame(&mut s, t);
+        assert_eq!(s.targets[0].last_seen, Some(kept));
+        let t = seen(&s, turned, 5, 0.0);
+        let settled = frame(&mut s, t);
+        assert_eq!(s.targets[0].last_seen, Some(settled));
+        assert!(
+            settled.fused_frames > kept.fused_frames,
+            "fused {} frames after the move, {} before it",
+            settled.fused_frames,
+            kept.fused_frames
+        );
     }
 }
