@@ -289,8 +289,9 @@ impl Target {
     /// is published again for this frame, marked so (a partly hidden blob pulls the
     /// axis and centre; the target does not move while the hand closes in). The frame
     /// is measured (and marked) when there is no full view yet, or when the last is
-    /// older than [`MAX_HOLD_NS`] (a grasped object moves with the hand). A frame right
-    /// after a head move is measured and published, but not kept as the full view.
+    /// older than [`MAX_HOLD_NS`] (a grasped object moves with the hand). A frame while
+    /// the trackers settle after a head move ([`HEAD_SETTLE_FRAMES`]) is measured and
+    /// published, but neither kept as the full view nor fused into the axis memory.
     pub fn solve_hidden(&mut self, cfg: &Config, paired: Paired, hidden: u32) -> Pose3d {
         if let Paired::Both(l, _) = &paired {
             let n = (l.head_joint_count as usize).min(l.head_joints.len());
@@ -325,7 +326,7 @@ impl Target {
                 self.last_seen = Some(pose);
             } else {
                 // Measured though overlapped (no full view yet, or held too long):
-                // said so. After a head move: published, not kept.
+                // said so. Settling after a head move: published, not kept.
                 pose.hidden = hidden;
             }
         }
