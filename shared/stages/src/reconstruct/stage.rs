@@ -16,8 +16,8 @@ pub struct ReconstructStage {
     out: [Vec<Paired>; 2],
     /// The hand's latest tracked blob per camera (left, right): where it may hide the
     /// object. Kept through the hand tracker's losses up to [`LOST_HAND_MEMORY_NS`]:
-    /// a hand the tracker lost over the object (merged with it, turned edge-on) is
-    /// still there, and the object's blob it cuts is no full view.
+    /// a hand the tracker lost over the object (at a gaze saccade its window is left
+    /// behind) is still there, and the object's blob it cuts is no full view.
     hand: [Option<EllipseTrack>; 2],
 }
 
