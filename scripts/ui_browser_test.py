@@ -137,11 +137,7 @@ def pick_edge(page, run):
 
 
 def wait_refined(page, run):
-    try:
-        page.wait_for_function("sg.refined === true", timeout=15_000)
-    except Exception:
-        said = page.evaluate("sg.messages.filter(m => m.type !== 'state')")
-        fail(f"the outline was never refined; the page said: {said}", run)
+    wait_said(page, "sg.refined === true", 15_000, "the outline was never refined", run)
 
 
 def wait_said(page, expr, timeout_ms, what, run):
@@ -164,8 +160,8 @@ def page_said(page):
 
 def grasp_sent(page, run):
     """Grasp clicked until a spec goes out: a user who sees nothing happen clicks again.
-    A second click is a finding, printed with what the page said (a clean-clone CI run
-    on 2026-12-24 once waited 15 s for the first click's spec; not seen since)."""
+    A second click is a finding, printed with what the page said (the CI run on 92d2f6e
+    waited 15 s for the first click's spec and said nothing of why; not seen since)."""
     for attempt in range(2):
         t0 = time.monotonic()
         page.click("#grasp")
@@ -369,8 +365,8 @@ def test(run, bin_dir, out, summary):
         residuals = page.evaluate("sg.residuals")
         print(f"outlined: residuals {['%.2f' % r for r in residuals]} px")
         page.screenshot(path=str(out / "03-outlined.png"))
-        # `sentSpec`, not a search of the message list: that list keeps the newest 200
-        # and the states come ten a second.
+        # `sentSpec`: what the page itself keeps of a published grasp (the message list
+        # keeps only the newest 200).
         grasp_sent(page, run)
         wait_said(page, "sg.state && sg.state.spec_seq > 0", 15_000, "the servo never took the spec", run)
         wait_said(page, "sg.state && sg.state.phase === 'GraspPreparation'", 60_000, "the servo never reached GraspPreparation", run)

@@ -240,7 +240,7 @@ pub struct Target {
     /// The head's joints at the last paired frame, and the paired frames since they
     /// last moved: a frame while the trackers settle after a head move is no full view
     /// to keep and does not enter the fusion's memory (see [`HEAD_MOVE_RAD`]).
-    last_joints: Option<[f64; 4]>,
+    last_joints: Option<[f64; messages::MAX_HEAD_JOINTS]>,
     since_move: u32,
     filter: AxisFilter,
 }
@@ -248,17 +248,18 @@ pub struct Target {
 /// A frame whose head joints differ from the previous pair's by more than this (rad,
 /// any joint) comes right after a head move. The trackers' windows lag a gaze
 /// saccade (3-5 deg, 25-45 px in one frame): measured in the whole-space eval (seed
-/// 11, scenes 29 and 93), the first pose after one was 14-17 cm off and the second
-/// 5 cm, the third right again. Kept as the full view, the first was what the object
-/// was held at while the hand closed in; fused, it restarted the axis fusion, whose
-/// next poses drifted in from 3 cm.
+/// 11 scene 29), the first pose after one was 14-17 cm off and the second 5 cm, the
+/// third right again. Kept as the full view, the first was what the object was held
+/// at while the hand closed in; fused, it restarted the axis fusion, whose next poses
+/// drifted in from 3 cm.
 pub const HEAD_MOVE_RAD: f64 = 0.0087; // 0.5 degrees
 
 /// The frames, from the one a head move shows in, that the trackers settle in.
 pub const HEAD_SETTLE_FRAMES: u32 = 2;
 
-/// The largest change of any joint between two joint vectors (rad).
-fn joints_moved(a: &[f64; 4], b: &[f64; 4]) -> f64 {
+/// The largest change of any joint between two joint vectors (rad; a head's unused
+/// slots are zero in both).
+fn joints_moved(a: &[f64], b: &[f64]) -> f64 {
     a.iter()
         .zip(b)
         .map(|(x, y)| (x - y).abs())
@@ -294,8 +295,7 @@ impl Target {
     /// published, but neither kept as the full view nor fused into the axis memory.
     pub fn solve_hidden(&mut self, cfg: &Config, paired: Paired, hidden: u32) -> Pose3d {
         if let Paired::Both(l, _) = &paired {
-            let n = (l.head_joint_count as usize).min(l.head_joints.len());
-            let j = [0, 1, 2, 3].map(|k| if k < n { l.head_joints[k] } else { 0.0 });
+            let j = l.head_joints;
             let moved = self
                 .last_joints
                 .is_some_and(|last| joints_moved(&last, &j) > HEAD_MOVE_RAD);

@@ -108,10 +108,10 @@ fn hidden_by(p: &Paired, hand: &[Option<EllipseTrack>; 2]) -> u32 {
 }
 
 /// How long a lost hand is taken to be where it was last tracked (ns). The hand's
-/// tracker finds it again within a frame or two when it is there (seed 11 scenes 29
-/// and 93 of the whole-space eval lost it for one frame over the object, at a gaze
-/// saccade; that frame counted as a full view, and its pose, 14-17 cm off, was what
-/// the object was held at to the end).
+/// tracker finds it again within a frame or two when it is there (seed 11 scene 29 of
+/// the whole-space eval lost it for one frame over the object, at a gaze saccade; that
+/// frame counted as a full view, and its pose, 17 cm off, was what the object was held
+/// at to the end).
 pub const LOST_HAND_MEMORY_NS: u64 = 500_000_000;
 
 /// Boxes closer than this count as overlapping (px).
