@@ -33,10 +33,12 @@
 //! turns `o_h` toward `o_t` (rotation about `−û` = `o_h × o_t`).
 
 pub mod grasp;
+pub mod hand_axis;
 pub mod law;
 pub mod machine;
 
 pub use grasp::{Grasp, GraspClass, GraspRule, SupportPlane};
+pub use hand_axis::{FusedHandAxis, KinematicAxisPrior};
 pub use law::{AxisPose, Convergence, PbvsGains, PbvsOutput, Twist, pbvs_law, saturate};
 pub use machine::{
     ApproachRule, Outcome, Phase, SafeOffset, Servo, ServoCommand, ServoConfig, ServoInput,

@@ -6,7 +6,8 @@ use nalgebra::Point3;
 use nalgebra::{Unit, Vector3};
 use serde::Deserialize;
 use servo::{
-    ApproachRule, Convergence, GraspRule, PbvsGains, SafeOffset, ServoConfig, SupportPlane,
+    ApproachRule, Convergence, GraspRule, KinematicAxisPrior, PbvsGains, SafeOffset, ServoConfig,
+    SupportPlane,
 };
 use std::path::Path;
 
@@ -53,6 +54,19 @@ struct RawHand {
     /// The tracked hand's length along its axis and its diameter (m).
     length_m: f64,
     diameter_m: f64,
+    /// The hand's axis from the arm's pose, fused with the cameras' (absent: the
+    /// cameras' alone).
+    #[serde(default)]
+    arm_axis: Option<RawArmAxis>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawArmAxis {
+    /// How level the arm's believed base is with the support (deg).
+    tilt_std_deg: f64,
+    /// How well its turn about the support's normal is known (deg).
+    yaw_std_deg: f64,
 }
 
 #[derive(Deserialize)]
@@ -109,6 +123,9 @@ pub struct Config {
     pub command_valid_ns: u64,
     pub hand_in_tool: Vector3<f64>,
     pub target: TargetSource,
+    /// The hand's axis through the arm's reported pose, fused with the cameras' one
+    /// (`servo::hand_axis`); `None`: the cameras' alone.
+    pub arm_axis: Option<KinematicAxisPrior>,
 }
 
 macro_rules! bail {
@@ -183,7 +200,6 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
         .map_err(|e| ConfigError(format!("{f}: {e}")))?;
     Ok(Config {
         servo,
-        grasp,
         command_valid_ns: w.command_valid_ms * 1_000_000,
         hand_in_tool: {
             let h = raw.hand.centre_in_tool_m;
@@ -193,7 +209,32 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
             Vector3::from(h)
         },
         target: target_source(raw.target.as_ref(), &f.to_string())?,
+        arm_axis: arm_axis(raw.hand.arm_axis.as_ref(), &grasp, &f.to_string())?,
+        grasp,
     })
+}
+
+/// `[hand.arm_axis]`, validated; the turn is about the support's normal.
+fn arm_axis(
+    a: Option<&RawArmAxis>,
+    grasp: &GraspRule,
+    f: &str,
+) -> Result<Option<KinematicAxisPrior>, ConfigError> {
+    let Some(a) = a else { return Ok(None) };
+    let angle = |k: &str, v: f64| -> Result<f64, ConfigError> {
+        if v.is_finite() && v > 0.0 && v <= 45.0 {
+            Ok(v.to_radians())
+        } else {
+            Err(ConfigError(format!(
+                "{f}: hand.arm_axis.{k} = {v}: must be in (0, 45] degrees"
+            )))
+        }
+    };
+    Ok(Some(KinematicAxisPrior {
+        up: grasp.support.normal,
+        tilt_std: angle("tilt_std_deg", a.tilt_std_deg)?,
+        yaw_std: angle("yaw_std_deg", a.yaw_std_deg)?,
+    }))
 }
 
 fn target_source(t: Option<&RawTarget>, f: &str) -> Result<TargetSource, ConfigError> {

@@ -347,7 +347,10 @@ impl ServoStage {
             hand: if self.open_loop_only {
                 None
             } else {
-                self.hand.as_ref().and_then(tracked)
+                self.hand
+                    .as_ref()
+                    .and_then(tracked)
+                    .map(|h| self.with_arm_axis(h))
             },
             arm_ee: self.arm.as_ref().map(arm_pose),
             roll_goal: face.and_then(|f| match f.closing {
@@ -630,6 +633,28 @@ impl ServoStage {
 
     /// The grasp for this step's target: the class chosen before is kept while the
     /// estimate stays admissible for it, and so is the side.
+    /// The hand's pose with its axis fused with the arm's (`[hand.arm_axis]`), when
+    /// the arm reported within the pose deadline of the hand's capture.
+    fn with_arm_axis(&self, h: TrackedPose) -> TrackedPose {
+        let deadline = self.servo.config().pose_deadline_ns;
+        let (Some(prior), Some(arm)) = (self.cfg.arm_axis, self.arm.as_ref()) else {
+            return h;
+        };
+        if h.lost || arm.time_ns.abs_diff(h.stamp_ns) > deadline {
+            return h;
+        }
+        let kinematic = arm_pose(arm).rotation * self.servo.config().hand_axis_in_ee;
+        let f = prior.fuse(&h.pose.axis, h.axis_std, &kinematic);
+        TrackedPose {
+            pose: servo::AxisPose {
+                axis: f.axis,
+                ..h.pose
+            },
+            axis_std: f.std,
+            ..h
+        }
+    }
+
     fn grasp_for(&mut self, t: &TrackedPose) -> Grasp {
         let rule = &self.cfg.grasp;
         let class = match self.grasp {

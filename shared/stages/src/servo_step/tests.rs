@@ -331,3 +331,62 @@ fn a_cancel_drops_the_spec_holds_the_arm_and_lets_another_one_start() {
     assert_eq!(s.on_spec(&top_face(3)), Ok(true));
     assert!(s.step(3 * MS, None).pose_target.is_some());
 }
+
+#[test]
+fn the_hands_axis_rests_on_the_arms_tilt_when_the_arm_reported_with_its_frame() {
+    let seen = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 5f64.to_radians())
+        * Vector3::z_axis();
+    let hand = TrackedPose {
+        pose: servo::AxisPose {
+            position: nalgebra::Point3::new(0.3, 1.2, -0.1),
+            axis: seen,
+        },
+        stamp_ns: 100 * MS,
+        lost: false,
+        axis_std: 2f64.to_radians(),
+    };
+    let tilt = |h: &TrackedPose| h.pose.axis.angle(&Vector3::z_axis()).to_degrees();
+    let mut s = ServoStage::new(config(), Options::default()).unwrap();
+    // No arm state yet: the cameras' axis.
+    assert!((tilt(&s.with_arm_axis(hand)) - 5.0).abs() < 1e-9);
+    // The arm's tool z is the hand's axis, upright.
+    s.on_arm(Some(ArmState {
+        time_ns: 90 * MS,
+        ..arm_at([0.3, 1.2, 0.0], ArmMotion::Idle)
+    }));
+    let fused = s.with_arm_axis(hand);
+    assert!(tilt(&fused) < 0.3, "{}", tilt(&fused));
+    assert!(fused.axis_std < 0.5f64.to_radians());
+    // An arm report from long before the frame says nothing about it.
+    let late = TrackedPose {
+        stamp_ns: 900 * MS,
+        ..hand
+    };
+    assert_eq!(s.with_arm_axis(late), late);
+    // Without [hand.arm_axis] the servo uses the cameras' axis alone.
+    let text = include_str!("../../../../config/servo.toml");
+    let cut = text
+        .find("[hand.arm_axis]")
+        .expect("the shipped config fuses");
+    let cfg = crate::servo_config::parse(&text[..cut], std::path::Path::new("s.toml")).unwrap();
+    let mut s = ServoStage::new(cfg, Options::default()).unwrap();
+    s.on_arm(Some(ArmState {
+        time_ns: 90 * MS,
+        ..arm_at([0.3, 1.2, 0.0], ArmMotion::Idle)
+    }));
+    assert!((tilt(&s.with_arm_axis(hand)) - 5.0).abs() < 1e-9);
+}
+
+#[test]
+fn a_bad_arm_axis_spread_is_refused_naming_the_key() {
+    let text = include_str!("../../../../config/servo.toml")
+        .replace("tilt_std_deg = 0.5", "tilt_std_deg = -1.0");
+    let e = crate::servo_config::parse(&text, std::path::Path::new("s.toml"))
+        .err()
+        .expect("refused");
+    assert!(
+        e.0.contains("s.toml: hand.arm_axis.tilt_std_deg = -1"),
+        "{}",
+        e.0
+    );
+}
