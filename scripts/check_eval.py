@@ -4,7 +4,8 @@ test command):
 
 - every scene ran to a run summary, and every class of the whole space was drawn;
 - no scene reported success on the truth while its true final error exceeds the
-  success bounds (1 cm, 3 degrees), and every success has both figures;
+  success bounds (1 cm, 3 degrees), and every success has both figures; a lying
+  grasp's success also has its fingers judged, within 10 degrees of across the axis;
 - every scene in the classes had its target in full view (each camera saw at least
   90 % of it), and every draw set apart as partly hidden did not;
 - the success count is printed (not asserted: a handful of scenes is no rate).
@@ -18,6 +19,8 @@ import sys
 
 CLASSES = {"upright", "leaning", "lying-near-baseline", "lying-other", "box"}
 POSITION_M, ANGLE_DEG = 0.01, 3.0
+# A lying grasp's fingers across the target's axis (messages::summary::FINGERS_ACROSS_DEG).
+FINGERS_DEG = 10.0
 FULL_VIEW = 0.9
 
 
@@ -52,6 +55,11 @@ def main():
                 problems.append(f"{name}: success without final errors")
             elif p > POSITION_M or a > ANGLE_DEG:
                 problems.append(f"{name}: success at {p * 1e3:.1f} mm, {a:.2f} deg")
+            f = r.get("fingers_error_deg")
+            if r.get("grasp_class") == "lying" and f is None:
+                problems.append(f"{name}: a lying grasp's success without the fingers judged")
+            elif f is not None and f > FINGERS_DEG:
+                problems.append(f"{name}: success with the fingers {f:.1f} deg from across")
     ok = sum(1 for r in runs if r["success"])
     print(f"short eval: {ok}/{len(runs)} scenes succeeded on the truth, classes {sorted(drawn)}")
     if hidden:

@@ -7,12 +7,19 @@ import json
 import sys
 
 
+def fingers(c):
+    # Lying grasps only; older results have no column.
+    f = c.get("fingers_error_deg_p90")
+    return "–" if f is None or f != f else f"{f:.1f}°"
+
+
 def row(c):
     runs = c["runs"]
     pct = 100.0 * c["succeeded"] / runs if runs else float("nan")
     return (
         f"| {c['name']} | {runs} | {pct:.0f} % | {c['false_converged']} "
         f"| {c['position_error_mm_p90']:.1f} mm | {c['angle_error_deg_p90']:.2f}° "
+        f"| {fingers(c)} "
         f"| {c['target_axis_error_deg_p90']:.2f}° | {c['target_position_error_mm_p90']:.1f} mm "
         f"| {c['elapsed_s_p50']:.1f} s |"
     )
@@ -35,8 +42,8 @@ def main():
     print(f"seed {d.get('seed')}, first scene {d.get('first', 0)}, space {d.get('space')}")
     print()
     print("| class | runs | success | false-conv | final pos p90 | final angle p90 "
-          "| target axis p90 | target pos p90 | time p50 |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "| fingers p90 | target axis p90 | target pos p90 | time p50 |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     print("\n".join(rows))
     first = d.get("first", 0)
     fails = [(first + i, r) for i, r in enumerate(d.get("runs", [])) if not r.get("success")]

@@ -4,6 +4,7 @@
 //! and, when the servo reports an outcome, writes the run summary and exits.
 
 mod face;
+mod judge;
 mod run;
 
 use clap::Parser;

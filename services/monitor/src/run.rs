@@ -1,17 +1,17 @@
+use crate::judge::{Judged, angle_deg, judge};
 use anyhow::{Context, Result};
 use bus::{Bus, EventLoop, Exit, Flow, Wake};
 use messages::summary::{
-    FramesSummary, PoseFlows, RunOutcome, RunSummary, SUCCESS_ANGLE_DEG, SUCCESS_POSITION_M,
-    ServoEstimate, TargetSummary, TrackFlow, finite, finite3,
+    FramesSummary, PoseFlows, RunOutcome, RunSummary, ServoEstimate, TargetSummary, TrackFlow,
+    finite, finite3,
 };
 use messages::{
     ArmVelocityCommand, AxisConstraint, EllipseTrack, GraspSpec, GroundTruth, HeadState, Pose3d,
     PoseStatus, ServoOutcome, ServoPhase, ServoStatus, SimToolPose, TrackStatus, Unreachability,
     topics,
 };
-use nalgebra::{Point3, Unit, Vector3};
-use servo::grasp::CLASS_MARGIN;
-use servo::{AxisPose, GraspClass, GraspRule};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use servo::{GraspClass, GraspRule};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -56,18 +56,6 @@ impl Flowmeter {
     }
 }
 
-fn angle_deg(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
-    if a.norm() < 1e-9 || b.norm() < 1e-9 {
-        return f64::NAN;
-    }
-    a.normalize()
-        .dot(&b.normalize())
-        .abs()
-        .min(1.0)
-        .acos()
-        .to_degrees()
-}
-
 /// What the monitor saw of the run.
 #[derive(Default)]
 struct Seen {
@@ -95,6 +83,9 @@ struct Seen {
     ended_at: Option<std::time::Instant>,
     /// The gripper's width the arm last reported after that (m).
     gripper_width: Option<f64>,
+    /// The line the fingers close along in the tool frame (the servo's config).
+    /// (Zero until set from the config.)
+    closing_in_ee: Vector3<f64>,
 }
 
 /// A gripper reported this narrow has closed (m; the simulated one has no contact and
@@ -121,47 +112,6 @@ impl Seen {
 
 fn v3(a: [f64; 3]) -> Vector3<f64> {
     Vector3::new(a[0], a[1], a[2])
-}
-
-/// The true hand against the true grasp: the grasp rule applied to the true target,
-/// in the class the servo chose when the true pose allows it (near a class boundary
-/// either grasp is valid), else in the true pose's own class; on the nearer side when
-/// the rule ties between the object's two sides.
-struct Judged {
-    position_error: f64,
-    angle_error: f64,
-    true_classes: Vec<GraspClass>,
-    class_admissible: bool,
-}
-
-fn judge(rule: &GraspRule, t: &GroundTruth, servo_class: Option<GraspClass>) -> Option<Judged> {
-    let axis = Unit::try_new(v3(t.target_axis), 1e-9)?;
-    let target = AxisPose {
-        position: Point3::from(v3(t.target_position)),
-        axis,
-    };
-    let true_classes = rule.admissible(&axis, CLASS_MARGIN);
-    let class_admissible = servo_class.is_some_and(|c| true_classes.contains(&c));
-    let class = match servo_class {
-        Some(c) if class_admissible => c,
-        _ => rule.classify(&axis),
-    };
-    // Near a tie between the object's two sides either is valid: the nearer counts.
-    let (position_error, angle_error) = servo::grasp::alternatives(&target, rule, class)
-        .iter()
-        .map(|g| {
-            (
-                (v3(t.hand_position) - g.goal.position.coords).norm(),
-                angle_deg(&v3(t.hand_axis), &g.goal.axis.into_inner()),
-            )
-        })
-        .min_by(|a, b| a.0.total_cmp(&b.0))?;
-    Some(Judged {
-        position_error,
-        angle_error,
-        true_classes,
-        class_admissible,
-    })
 }
 
 fn run_outcome(o: ServoOutcome) -> RunOutcome {
@@ -205,17 +155,7 @@ impl Seen {
                 Some("the servo grasped the target as the wrong class".to_string()),
             );
         }
-        let ok = j.position_error <= SUCCESS_POSITION_M && j.angle_error <= SUCCESS_ANGLE_DEG;
-        let why = (!ok).then(|| {
-            format!(
-                "converged {:.1} mm and {:.2} deg off the true grasp (bounds {} mm, {} deg)",
-                j.position_error * 1e3,
-                j.angle_error,
-                SUCCESS_POSITION_M * 1e3,
-                SUCCESS_ANGLE_DEG
-            )
-        });
-        (Some(ok), why)
+        crate::judge::verdict(j)
     }
 
     /// The spec the servo acts on, judged on the target's true face.
@@ -245,6 +185,13 @@ impl Seen {
             });
         }
         s
+    }
+
+    /// The true tool's closing line (world), as the simulated arm last reported it.
+    fn fingers(&self) -> Option<Vector3<f64>> {
+        let q = self.tool?.orientation;
+        let q = UnitQuaternion::from_quaternion(Quaternion::new(q[3], q[0], q[1], q[2]));
+        Some(q * self.closing_in_ee).filter(|f| f.norm() > 0.5)
     }
 
     /// The summary of a grasp on a specified face: judged on that face.
@@ -298,7 +245,7 @@ impl Seen {
         let judged = self
             .truth
             .as_ref()
-            .and_then(|t| judge(rule, t, servo_class));
+            .and_then(|t| judge(rule, t, servo_class, self.fingers()));
         let servo_outcome = run_outcome(self.outcome.unwrap_or(ServoOutcome::Running));
         let (success, failure) = self.verdict(servo_outcome, judged.as_ref());
         let est = self.last_valid[0];
@@ -309,6 +256,10 @@ impl Seen {
             elapsed_s,
             final_position_error_m: judged.as_ref().and_then(|j| finite(j.position_error)),
             final_angle_error_deg: judged.as_ref().and_then(|j| finite(j.angle_error)),
+            fingers_error_deg: judged
+                .as_ref()
+                .and_then(|j| j.fingers_error)
+                .and_then(finite),
             grasp_class: servo_class.map(|c| c.name().to_string()),
             true_grasp_classes: judged
                 .as_ref()
@@ -416,7 +367,10 @@ pub fn run(a: &Args) -> Result<()> {
     let control = bus.control()?;
     let start = bus::monotonic_ns();
 
-    let mut seen = Seen::default();
+    let mut seen = Seen {
+        closing_in_ee: servo_cfg.servo.closing_in_ee.into_inner(),
+        ..Seen::default()
+    };
 
     let mut lp = EventLoop::new()
         .control(&control)

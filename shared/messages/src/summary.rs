@@ -44,6 +44,11 @@ impl RunOutcome {
 /// grasp rule applied to the true target pose) and the gripper closed.
 pub const SUCCESS_POSITION_M: f64 = 0.01;
 pub const SUCCESS_ANGLE_DEG: f64 = 3.0;
+/// A lying target is taken from above; the grasp succeeds only with the fingers'
+/// closing line within this of across the target's TRUE axis (deg). Inside the
+/// friction cone of a conservative μ = 0.2 (11.3°), so the jaws close on the sides of a
+/// cylinder or the faces of a box without it turning out of them.
+pub const FINGERS_ACROSS_DEG: f64 = 10.0;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunSummary {
@@ -52,8 +57,9 @@ pub struct RunSummary {
     /// Judged on the simulator's truth: the servo converged, the gripper closed (the
     /// arm's report, [`RunSummary::gripper_closed`]) and the true hand
     /// within [`SUCCESS_POSITION_M`] and [`SUCCESS_ANGLE_DEG`] of the true grasp: the
-    /// hand's centre and axis, not its roll about the axis (the tracked hand is a
-    /// cylinder, whose roll no camera sees). `None` without ground truth.
+    /// hand's centre and axis; for a lying target also the fingers' roll about the
+    /// hand's axis, within [`FINGERS_ACROSS_DEG`] of across the target's axis (beside
+    /// a standing or leaning one the roll is not judged). `None` without ground truth.
     pub success: Option<bool>,
     /// Why the run did not succeed, in words (none when it did).
     pub failure: Option<String>,
@@ -62,6 +68,10 @@ pub struct RunSummary {
     pub final_position_error_m: Option<f64>,
     /// True hand axis vs the true grasp's hand axis, degrees.
     pub final_angle_error_deg: Option<f64>,
+    /// A lying target: the TRUE fingers' closing line vs across its TRUE axis, degrees
+    /// (its angle from the plane perpendicular to the axis).
+    #[serde(default)]
+    pub fingers_error_deg: Option<f64>,
     /// The grasp class the servo chose (`upright`, `leaning`, `lying`) and the ones the
     /// true pose allows.
     pub grasp_class: Option<String>,
@@ -283,6 +293,7 @@ mod tests {
             elapsed_s: 6.5,
             final_position_error_m: Some(0.003),
             final_angle_error_deg: None,
+            fingers_error_deg: None,
             grasp_class: Some("lying".into()),
             true_grasp_classes: vec!["lying".into()],
             goal_offset_m: Some([0.0, 0.0, 0.06]),

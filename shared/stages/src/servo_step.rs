@@ -13,7 +13,7 @@ use messages::{
     ArmPoseTarget, ArmState, ArmVelocityCommand, GripperCommand, Pose3d, ServoOutcome, ServoStatus,
     Stage, StageTimes, Stamp,
 };
-use nalgebra::{Isometry3, Translation3, Unit};
+use nalgebra::{Isometry3, Translation3, Unit, Vector3};
 use servo::grasp::{CLASS_MARGIN, Grasp, GraspClass, plan_keeping, plan_on_side};
 use servo::{Outcome, Phase, Servo, ServoCommand, ServoError, ServoInput, StepOutput, TrackedPose};
 use std::time::Duration;
@@ -113,7 +113,8 @@ pub struct ServoStage {
     /// spec it came from.
     face: Option<FaceGoal>,
     spec: Option<messages::GraspSpec>,
-    /// Plane-and-edge mode: the arm's believed base's turn, from the hand's motion.
+    /// The arm's believed base's turn, from the hand's motion: the fingers' roll goal
+    /// (a specified edge, across a lying target) is turned into the believed frame.
     base_yaw: BaseYaw,
 }
 
@@ -220,9 +221,7 @@ impl ServoStage {
     pub fn on_poses(&mut self, object: Option<Pose3d>, hand: Option<Pose3d>) -> bool {
         // A specified face is the target: the object's trackers, if any run, are not.
         let object = object.filter(|_| !self.spec_mode());
-        if self.spec_mode()
-            && let Some(h) = hand.as_ref().and_then(tracked).filter(|h| !h.lost)
-        {
+        if let Some(h) = hand.as_ref().and_then(tracked).filter(|h| !h.lost) {
             self.base_yaw.on_seen(h.stamp_ns, h.pose.position);
         }
         let mut read = [(0, object), (1, hand)];
@@ -253,10 +252,8 @@ impl ServoStage {
         self.arm = s.or(self.arm);
         if let Some(a) = &s {
             self.reach.on_arm(a);
-            if self.spec_mode() {
-                let hand = arm_pose(a) * nalgebra::Point3::from(self.cfg.hand_in_tool);
-                self.base_yaw.on_arm(a.time_ns, hand);
-            }
+            let hand = arm_pose(a) * nalgebra::Point3::from(self.cfg.hand_in_tool);
+            self.base_yaw.on_arm(a.time_ns, hand);
         }
         if let Some(a) = self.arm
             && a.motion == ArmMotion::Unreachable.code()
@@ -331,6 +328,21 @@ impl ServoStage {
         let grasp = target
             .filter(|t| !t.lost && face.is_none())
             .map(|t| self.grasp_for(&t));
+        // The fingers' line at the goal: across a specified edge, or across a lying
+        // target's axis.
+        let roll_goal = match face {
+            Some(f) => match f.closing {
+                Some(c) => Some(self.base_yaw.to_believed(&c)),
+                // A round face: the fingers stay as they are about the normal (the
+                // reach still points the hand into the face, not away from it).
+                None => self.arm.as_ref().and_then(|a| {
+                    let x = arm_pose(a).rotation * self.servo.config().closing_in_ee.into_inner();
+                    let n = f.normal.into_inner();
+                    Unit::try_new(x - n * n.dot(&x), 1e-6)
+                }),
+            },
+            None => self.lying_roll(grasp.as_ref(), target.as_ref()),
+        };
         let input = ServoInput {
             now_ns,
             // The machine drives the hand to the grasp rule's goal of this step's
@@ -353,16 +365,7 @@ impl ServoStage {
                     .map(|h| self.with_arm_axis(h))
             },
             arm_ee: self.arm.as_ref().map(arm_pose),
-            roll_goal: face.and_then(|f| match f.closing {
-                Some(c) => Some(self.base_yaw.to_believed(&c)),
-                // A round face: the fingers stay as they are about the normal (the
-                // reach still points the hand into the face, not away from it).
-                None => self.arm.as_ref().and_then(|a| {
-                    let x = arm_pose(a).rotation * self.servo.config().closing_in_ee.into_inner();
-                    let n = f.normal.into_inner();
-                    Unit::try_new(x - n * n.dot(&x), 1e-6)
-                }),
-            }),
+            roll_goal,
         };
         // Waiting for a spec is not a run yet: the servo's timeout starts with it.
         let mut out = if self.spec_mode() && face.is_none() {
@@ -378,7 +381,7 @@ impl ServoStage {
         } else {
             self.servo.step(&input)
         };
-        let (checking, check_target) = self.check_reach(grasp, &out, now_ns);
+        let (checking, check_target) = self.check_reach(grasp, roll_goal, &out, now_ns);
         if checking {
             out.command = ServoCommand::Zero {
                 reason: servo::ZeroReason::NoTarget,
@@ -465,10 +468,10 @@ impl ServoStage {
                     angular: t.angular.into(),
                     valid_for_ns: self.valid_for(now_ns, out.phase),
                     // Roll about the hand's own axis does not matter to eq. 1-2; a
-                    // specified edge sets it.
+                    // specified edge or a lying target's axis sets it.
                     free_axis: out
                         .law
-                        .filter(|_| face.is_none())
+                        .filter(|_| roll_goal.is_none())
                         .map(|l| l.hand_axis.into_inner().into())
                         .unwrap_or([0.0; 3]),
                     ..zero
@@ -580,6 +583,7 @@ impl ServoStage {
     fn check_reach(
         &mut self,
         grasp: Option<Grasp>,
+        roll: Option<Unit<Vector3<f64>>>,
         out: &StepOutput,
         now_ns: u64,
     ) -> (bool, Option<ArmPoseTarget>) {
@@ -607,8 +611,10 @@ impl ServoStage {
             }
             Verdict::Ask => {
                 let ee = arm_pose(&arm);
-                let reach = self.servo.reach_pose(&g.goal, Some(&ee), Some(g.approach))
-                    * Translation3::from(-self.cfg.hand_in_tool);
+                let reach =
+                    self.servo
+                        .reach_pose_rolled(&g.goal, Some(&ee), Some(g.approach), roll)
+                        * Translation3::from(-self.cfg.hand_in_tool);
                 let distance = self.servo.config().safe_offset.distance;
                 let q = reach.rotation;
                 self.reach.asked(self.seq, now_ns, g);
@@ -621,8 +627,13 @@ impl ServoStage {
                         max_linear_speed: REACH_LINEAR_SPEED,
                         max_angular_speed: REACH_ANGULAR_SPEED,
                         approach: (g.approach.into_inner() * distance).into(),
-                        // The closed loop leaves the roll about the hand's axis free.
-                        free_axis: g.goal.axis.into_inner().into(),
+                        // Without a roll goal the closed loop leaves the roll about
+                        // the hand's axis free.
+                        free_axis: if roll.is_some() {
+                            [0.0; 3]
+                        } else {
+                            g.goal.axis.into_inner().into()
+                        },
                         check_only: 1,
                         ..ArmPoseTarget::default()
                     }),
@@ -631,8 +642,6 @@ impl ServoStage {
         }
     }
 
-    /// The grasp for this step's target: the class chosen before is kept while the
-    /// estimate stays admissible for it, and so is the side.
     /// The hand's pose with its axis fused with the arm's (`[hand.arm_axis]`), when
     /// the arm reported within the pose deadline of the hand's capture.
     fn with_arm_axis(&self, h: TrackedPose) -> TrackedPose {
@@ -655,6 +664,34 @@ impl ServoStage {
         }
     }
 
+    /// A lying target is taken from above with the fingers closing across its axis
+    /// (level, perpendicular to it; of the line's two senses the one nearer the
+    /// fingers now), in the arm's believed frame. `None` for any other grasp: beside a
+    /// standing or leaning object the roll about the hand's axis is left free.
+    fn lying_roll(
+        &self,
+        grasp: Option<&Grasp>,
+        target: Option<&TrackedPose>,
+    ) -> Option<Unit<Vector3<f64>>> {
+        let (g, t) = (grasp?, target?);
+        if g.class != GraspClass::Lying {
+            return None;
+        }
+        let up = self.cfg.grasp.support.normal;
+        let across = Unit::try_new(up.cross(&t.pose.axis), 1e-6)?;
+        let fingers = self
+            .arm
+            .as_ref()
+            .map(|a| arm_pose(a).rotation * self.servo.config().closing_in_ee);
+        let across = match fingers {
+            Some(f) if f.dot(&across) < 0.0 => -across,
+            _ => across,
+        };
+        Some(self.base_yaw.to_believed(&across))
+    }
+
+    /// The grasp for this step's target: the class chosen before is kept while the
+    /// estimate stays admissible for it, and so is the side.
     fn grasp_for(&mut self, t: &TrackedPose) -> Grasp {
         let rule = &self.cfg.grasp;
         let class = match self.grasp {

@@ -63,6 +63,9 @@ pub(crate) struct SceneResult {
     pub(crate) elapsed_s: f64,
     pub(crate) final_position_error_m: f64,
     pub(crate) final_angle_error_deg: f64,
+    /// A lying grasp: the true fingers' line from across the true axis (deg; NaN for a
+    /// grasp whose roll is free).
+    pub(crate) fingers_error_deg: f64,
     pub(crate) target_position_error_m: f64,
     pub(crate) target_axis_error_deg: f64,
     pub(crate) initial_theta_deg: f64,
@@ -398,6 +401,7 @@ fn result_of(p: SceneParams, s: Option<RunSummary>, seen: [f64; 2]) -> SceneResu
         elapsed_s: nan(s.as_ref().map(|s| s.elapsed_s)),
         final_position_error_m: nan(s.as_ref().and_then(|s| s.final_position_error_m)),
         final_angle_error_deg: nan(s.as_ref().and_then(|s| s.final_angle_error_deg)),
+        fingers_error_deg: nan(s.as_ref().and_then(|s| s.fingers_error_deg)),
         target_position_error_m: nan(s.as_ref().and_then(|s| s.target.position_error_m)),
         target_axis_error_deg: nan(s.as_ref().and_then(|s| s.target.axis_error_deg)),
         initial_theta_deg: nan(s.as_ref().and_then(|s| s.initial_theta_deg)),

@@ -23,6 +23,8 @@ pub struct Row {
     pub false_converged: usize,
     pub position_error_mm_p90: f64,
     pub angle_error_deg_p90: f64,
+    /// Over the lying grasps (the fingers across the target's axis).
+    pub fingers_error_deg_p90: f64,
     pub target_axis_error_deg_p90: f64,
     pub target_position_error_mm_p90: f64,
     pub elapsed_s_p50: f64,
@@ -41,6 +43,7 @@ impl Row {
                 .count(),
             position_error_mm_p90: percentile(&col(|r| r.final_position_error_m * 1e3), 0.9),
             angle_error_deg_p90: percentile(&col(|r| r.final_angle_error_deg), 0.9),
+            fingers_error_deg_p90: percentile(&col(|r| r.fingers_error_deg), 0.9),
             target_axis_error_deg_p90: percentile(&col(|r| r.target_axis_error_deg), 0.9),
             target_position_error_mm_p90: percentile(
                 &col(|r| r.target_position_error_m * 1e3),
@@ -107,20 +110,21 @@ impl Report {
             100.0 * self.all.rate()
         );
         println!(
-            "{:<20} {:>5} {:>8} {:>10} {:>9} {:>9} {:>10} {:>10} {:>8}",
+            "{:<20} {:>5} {:>8} {:>10} {:>9} {:>9} {:>11} {:>10} {:>10} {:>8}",
             "class",
             "runs",
             "success",
             "false-conv",
             "pos p90",
             "ang p90",
+            "fingers p90",
             "t-axis p90",
             "t-pos p90",
             "time p50"
         );
         println!(
-            "{:<20} {:>5} {:>8} {:>10} {:>9} {:>9} {:>10} {:>10} {:>8}",
-            "", "", "%", "", "mm", "deg", "deg", "mm", "s"
+            "{:<20} {:>5} {:>8} {:>10} {:>9} {:>9} {:>11} {:>10} {:>10} {:>8}",
+            "", "", "%", "", "mm", "deg", "deg", "deg", "mm", "s"
         );
         for r in self
             .classes
@@ -129,13 +133,14 @@ impl Report {
             .chain(&self.hidden)
         {
             println!(
-                "{:<20} {:>5} {:>8.1} {:>10} {:>9.1} {:>9.2} {:>10.2} {:>10.1} {:>8.1}",
+                "{:<20} {:>5} {:>8.1} {:>10} {:>9.1} {:>9.2} {:>11.2} {:>10.2} {:>10.1} {:>8.1}",
                 r.name,
                 r.runs,
                 100.0 * r.rate(),
                 r.false_converged,
                 r.position_error_mm_p90,
                 r.angle_error_deg_p90,
+                r.fingers_error_deg_p90,
                 r.target_axis_error_deg_p90,
                 r.target_position_error_mm_p90,
                 r.elapsed_s_p50

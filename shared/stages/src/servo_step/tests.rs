@@ -390,3 +390,37 @@ fn a_bad_arm_axis_spread_is_refused_naming_the_key() {
         e.0
     );
 }
+
+#[test]
+fn a_lying_target_is_reached_with_the_fingers_across_its_axis() {
+    let mut s = ServoStage::new(config(), Options::default()).unwrap();
+    s.on_arm(Some(arm_at([0.3, 1.2, 0.0], ArmMotion::Idle)));
+    // Lying on the table, turned 30 deg from the baseline.
+    let axis = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 30f64.to_radians())
+        * Vector3::x();
+    let lying = |seq: u64| Pose3d {
+        axis: axis.into(),
+        ..pose(seq, seq * MS, [0.1, 1.3, -0.33])
+    };
+    let fingers = |t: &ArmPoseTarget| {
+        let q = t.orientation;
+        let r = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            q[3], q[0], q[1], q[2],
+        ));
+        (r * Vector3::x(), r * Vector3::z())
+    };
+    s.on_poses(Some(lying(1)), None);
+    let check = s.step(MS, Some(MS)).pose_target.expect("a check");
+    s.pose_target_sent();
+    // The check asks about the rolled pose, the roll not left free.
+    assert_eq!(check.free_axis, [0.0; 3]);
+    s.on_arm(Some(answering(&check, Unreachability::None)));
+    s.on_poses(Some(lying(2)), None);
+    let reach = s.step(2 * MS, Some(2 * MS)).pose_target.expect("the reach");
+    for t in [&check, &reach] {
+        let (closing, tool_z) = fingers(t);
+        assert!(closing.dot(&axis).abs() < 1e-9, "across the axis");
+        assert!(closing.z.abs() < 1e-9, "level");
+        assert!(tool_z.z < -0.999, "the hand points down into the target");
+    }
+}
