@@ -102,6 +102,9 @@ pub fn report(path: &Path, temporary: bool) -> Result<bool> {
             or_nan(s.final_position_error_m) * 1e3,
             or_nan(s.final_angle_error_deg)
         );
+        if let Some(f) = s.fingers_error_deg {
+            println!("fingers            {f:.2} deg from across the target's true axis");
+        }
         println!(
             "target estimate    {:.1} mm, {:.2} deg from the truth (believed axis std {:.2} deg, constraint {})",
             or_nan(s.target.position_error_m) * 1e3,
