@@ -13,6 +13,7 @@
 
 pub mod axis;
 pub mod axis_fusion;
+pub mod box_fit;
 pub mod camera;
 pub mod extent;
 pub mod face;

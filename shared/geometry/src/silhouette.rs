@@ -107,7 +107,7 @@ fn outline(view: &CameraView, c: &Cylinder) -> Option<Vec<Point2<f64>>> {
 }
 
 /// The convex hull, counter-clockwise (Andrew's monotone chain).
-fn convex_hull(mut p: Vec<Point2<f64>>) -> Vec<Point2<f64>> {
+pub(crate) fn convex_hull(mut p: Vec<Point2<f64>>) -> Vec<Point2<f64>> {
     p.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
     p.dedup();
     if p.len() < 3 {
@@ -137,9 +137,23 @@ fn convex_hull(mut p: Vec<Point2<f64>>) -> Vec<Point2<f64>> {
     hull
 }
 
-/// The area moments of a simple polygon (Green's theorem over its edges, taken about
-/// its first vertex for precision); `None` for zero area.
+/// The area moments of a simple polygon; `None` for zero area.
 fn polygon_moments(p: &[Point2<f64>]) -> Option<ImageMoments> {
+    let (centroid, m) = polygon_covariance(p)?;
+    let (mxx, myy, mxy) = (m[(0, 0)], m[(1, 1)], m[(0, 1)]);
+    let major = 0.5 * (mxx + myy) + (0.25 * (mxx - myy).powi(2) + mxy * mxy).sqrt();
+    Some(ImageMoments {
+        centroid,
+        major_std: major.max(0.0).sqrt(),
+    })
+}
+
+/// A simple polygon's area centroid and central second moments per unit area (Green's
+/// theorem over its edges, taken about its first vertex for precision); `None` for zero
+/// area.
+pub(crate) fn polygon_covariance(
+    p: &[Point2<f64>],
+) -> Option<(Point2<f64>, nalgebra::Matrix2<f64>)> {
     let o = *p.first()?;
     let (mut a2, mut sx, mut sy, mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     for (i, u) in p.iter().enumerate() {
@@ -160,11 +174,10 @@ fn polygon_moments(p: &[Point2<f64>]) -> Option<ImageMoments> {
     let mxx = sxx / (6.0 * a2) - cx * cx;
     let myy = syy / (6.0 * a2) - cy * cy;
     let mxy = sxy / (12.0 * a2) - cx * cy;
-    let major = 0.5 * (mxx + myy) + (0.25 * (mxx - myy).powi(2) + mxy * mxy).sqrt();
-    Some(ImageMoments {
-        centroid: Point2::new(o.x + cx, o.y + cy),
-        major_std: major.max(0.0).sqrt(),
-    })
+    Some((
+        Point2::new(o.x + cx, o.y + cy),
+        nalgebra::Matrix2::new(mxx, mxy, mxy, myy),
+    ))
 }
 
 /// The cylinder's centre from the two measured blob centroids, each corrected by the

@@ -110,12 +110,14 @@ fn prepare(base: &Path, dir: &Path, p: &SceneParams, prefix: &str) -> Result<Pat
     let cam_path = camera_file(&cfg_dir, dir, p, &scene_path)?;
     let arm_path = arm_file(&cfg_dir, dir, p)?;
     let servo_path = servo_file(&cfg_dir, dir)?;
+    let reconstructor_path = reconstructor_file(&cfg_dir, dir, p)?;
     let files = Files {
         repo: &repo,
         cfg_dir: &cfg_dir,
         camera: &cam_path,
         arm: &arm_path,
         servo: &servo_path,
+        reconstructor: &reconstructor_path,
     };
     run_file(base, dir, prefix, &files)
 }
@@ -240,6 +242,18 @@ fn servo_file(cfg_dir: &Path, dir: &Path) -> Result<PathBuf> {
     Ok(servo_path)
 }
 
+/// The reconstructor (and the gaze's head model, the same file): told what the target
+/// is, as a user who places a box sets `[shape] object = "box"` as they set its hue.
+fn reconstructor_file(cfg_dir: &Path, dir: &Path, p: &SceneParams) -> Result<PathBuf> {
+    let mut r = read_toml(&cfg_dir.join("reconstructor.toml"))?;
+    let shape = if p.shape == "box" { "box" } else { "cylinder" };
+    table(&mut r, "shape", "reconstructor.toml")?
+        .insert("object".into(), Value::String(shape.into()));
+    let path = dir.join("reconstructor.toml");
+    write_toml(&path, &r)?;
+    Ok(path)
+}
+
 /// The files of one scene's run, for the run config to point at.
 struct Files<'a> {
     repo: &'a Path,
@@ -247,6 +261,7 @@ struct Files<'a> {
     camera: &'a Path,
     arm: &'a Path,
     servo: &'a Path,
+    reconstructor: &'a Path,
 }
 
 /// The run config: the base one pointed at this scene's files, on the eval's prefix.
@@ -272,6 +287,7 @@ fn run_file(base: &Path, dir: &Path, prefix: &str, f: &Files<'_>) -> Result<Path
                 "config/camera.toml" => f.camera.display().to_string(),
                 "config/arm-miscalibrated.toml" | "config/arm.toml" => f.arm.display().to_string(),
                 "config/servo.toml" => f.servo.display().to_string(),
+                "config/reconstructor.toml" => f.reconstructor.display().to_string(),
                 s if s.starts_with("config/") => f.repo.join(s).display().to_string(),
                 s => s.to_string(),
             };

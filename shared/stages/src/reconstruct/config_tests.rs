@@ -196,3 +196,16 @@ fn a_silhouette_model_the_reconstructor_does_not_know_is_refused_naming_it() {
         e.0
     );
 }
+
+#[test]
+fn a_box_shape_is_taken_and_an_unknown_one_refused_naming_it() {
+    let text = include_str!("../../../../config/reconstructor.toml");
+    let boxed = text.replace("object = \"cylinder\"", "object = \"box\"");
+    let c = Config::parse(&boxed, Path::new("r.toml")).unwrap();
+    assert_eq!(c.shape, [Shape::Box, Shape::Cylinder]);
+    let bad = text.replace("object = \"cylinder\"", "object = \"sphere\"");
+    let e = Config::parse(&bad, Path::new("r.toml"))
+        .err()
+        .expect("refused");
+    assert!(e.0.contains("r.toml") && e.0.contains("sphere"), "{}", e.0);
+}

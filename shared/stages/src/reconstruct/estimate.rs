@@ -174,6 +174,46 @@ pub fn refine_position(
         .unwrap_or(*position)
 }
 
+/// A box lying on a face, fitted to both views' blobs from the cylinder estimate
+/// (`position`, `axis`, its sizes) on the support (`geometry::box_fit`); `None` when
+/// the blobs are not of a lying box, or the fit moves the centre more than
+/// [`MAX_SHIFT`].
+pub fn fit_box(
+    views: &StereoViews,
+    (l, r): (&EllipseTrack, &EllipseTrack),
+    position: &Point3<f64>,
+    axis: &Unit<Vector3<f64>>,
+    support: &geometry::axis_fusion::SupportPrior,
+) -> Option<geometry::box_fit::LyingBox> {
+    use geometry::box_fit::{BlobMoments, Support, fit_lying_box};
+    let (len, dia) = cylinder_size(views, l, r, position, axis)?;
+    let blob = |t: &EllipseTrack| {
+        let (a, b) = (
+            t.size[0].abs().max(t.size[1].abs()),
+            t.size[0].abs().min(t.size[1].abs()),
+        );
+        BlobMoments::from_axes(
+            Point2::new(t.centroid[0], t.centroid[1]),
+            [t.axis_p1[0] - t.axis_p2[0], t.axis_p1[1] - t.axis_p2[1]],
+            a,
+            b,
+        )
+    };
+    let support = Support {
+        point: support.point,
+        normal: support.normal,
+    };
+    fit_lying_box(
+        [&views.left, &views.right],
+        [blob(l), blob(r)],
+        &support,
+        position,
+        axis,
+        [len, dia, dia],
+    )
+    .filter(|b| (b.centre - position).norm() <= MAX_SHIFT)
+}
+
 /// Views whose blobs' ends disagree along the axis by more than this (m) at one end
 /// and agree at the other, or a standing object's lowest seen end this far above its
 /// support: a blob is cut short by something in front (see `geometry::extent`).

@@ -47,6 +47,10 @@ pub enum Shape {
     /// A solid cylinder of the size the blobs show: the centroids are corrected for
     /// the nearer end showing larger and the end cap showing on one side.
     Cylinder,
+    /// A box: lying on a face, it is fitted to both views' blobs
+    /// (`geometry::box_fit`: a box's silhouette is not symmetric about its axis, so a
+    /// short one's blob axis is turned off its long edge); otherwise as a cylinder.
+    Box,
     /// No model: the blob centroids are triangulated as they are.
     None,
 }
@@ -358,11 +362,22 @@ impl Target {
         let k = usize::from(self.id != TargetId::Object);
         match estimate(&views, &l, &r, &reference, cfg.line_std) {
             Ok(e) => {
-                let (axis, std, constraint, frames) =
+                let (mut axis, std, constraint, frames) =
                     self.fuse(cfg, &e, l.stamp.seq, &reference, settling);
+                let lying_box = (cfg.shape[k] == Shape::Box && constraint == AxisConstraint::Lying)
+                    .then(|| estimate::fit_box(&views, (&l, &r), &e.position, &axis, &cfg.support))
+                    .flatten();
+                if let Some(b) = &lying_box {
+                    axis = if b.axis.dot(&reference) < 0.0 {
+                        -b.axis
+                    } else {
+                        b.axis
+                    };
+                }
                 self.last_axis = Some(axis.into_inner());
                 let position = match cfg.shape[k] {
-                    Shape::Cylinder => {
+                    _ if lying_box.is_some() => lying_box.map_or(e.position, |b| b.centre),
+                    Shape::Cylinder | Shape::Box => {
                         let refined = estimate::refine_position(&views, &l, &r, &e.position, &axis);
                         // The object's blob cut short by something in front of it in
                         // one view or both: the centre of the views' united extent.

@@ -1,6 +1,7 @@
 use super::*;
 use messages::PoseStatus;
 use nalgebra::Vector3;
+use servo::TrackedPose;
 
 const MS: u64 = 1_000_000;
 
