@@ -547,12 +547,19 @@ impl ServoStage {
             out.command,
             ServoCommand::Velocity(_) | ServoCommand::PoseTarget(_)
         );
-        let (Some(g), Some(arm)) = (grasp, self.arm) else {
+        let Some(g) = grasp else {
             return (false, None);
         };
         if self.open_loop_only || self.unreachable.is_some() || !driving {
             return (false, None);
         }
+        // No arm state yet (the first poses can come before it): nothing can be asked,
+        // and nothing may be driven unasked. Measured: seed 23 scene 70 drove unasked
+        // to a side the arm stalls on, and ended unreachable with the other side
+        // untried.
+        let Some(arm) = self.arm else {
+            return (true, None);
+        };
         match self.reach.verdict(&g, now_ns) {
             Verdict::Go => (false, None),
             Verdict::Waiting => (true, None),

@@ -425,3 +425,18 @@ fn a_lying_target_is_reached_with_the_fingers_across_its_axis() {
         assert!(tool_z.z < -0.999, "the hand points down into the target");
     }
 }
+
+#[test]
+fn nothing_is_driven_before_the_arm_has_reported_and_been_asked() {
+    let mut s = ServoStage::new(config(), Options::default()).unwrap();
+    // The first poses come before any arm state: the arm is held, nothing sent.
+    s.on_poses(Some(upright(1)), None);
+    let first = s.step(MS, Some(MS));
+    assert!(first.pose_target.is_none(), "{:?}", first.pose_target);
+    assert!(matches!(first.out.command, ServoCommand::Zero { .. }));
+    // Once it reports, it is asked first.
+    s.on_arm(Some(arm_at([0.3, 1.2, 0.0], ArmMotion::Idle)));
+    s.on_poses(Some(upright(2)), None);
+    let ask = s.step(2 * MS, Some(2 * MS)).pose_target.expect("a check");
+    assert_eq!(ask.check_only, 1);
+}
