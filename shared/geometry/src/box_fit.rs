@@ -42,12 +42,15 @@ impl BlobMoments {
     }
 }
 
-/// A box lying on a face: its centre, its long axis (level) and its sizes (m): along the
-/// axis, across it (level) and up.
+/// A box resting on a face: its centre, its long axis (level when it lies, the
+/// support's normal when it stands) and its sizes (m): along the axis and the two
+/// across it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LyingBox {
     pub centre: Point3<f64>,
     pub axis: Unit<Vector3<f64>>,
+    /// Its longest side is upright.
+    pub standing: bool,
     pub length: f64,
     pub width: f64,
     pub height: f64,
@@ -169,10 +172,11 @@ impl Problem<'_> {
     }
 }
 
-/// The lying box that images as `blobs` in `views`, started from a centre, a level axis
-/// and sizes (along, across, up; m) — a cylinder's estimate will do. Started also with
-/// the axis turned a quarter (a box nearly as wide as long); the better fit is kept, its
-/// longer level edge the axis. `None` when no start converges to a fit within
+/// The box resting on a face of the support that images as `blobs` in `views`,
+/// started from a centre, an axis, a length and a thickness (m) — a cylinder's estimate
+/// will do: lying along the axis's level direction and turned a quarter from it (a box
+/// nearly as wide as long), and standing, turned an eighth too; the best fit is kept,
+/// its longest side the axis. `None` when no start converges to a fit within
 /// [`MAX_RESIDUAL_PX`].
 pub fn fit_lying_box(
     views: [&CameraView; 2],
@@ -180,10 +184,17 @@ pub fn fit_lying_box(
     support: &Support,
     centre: &Point3<f64>,
     axis: &Unit<Vector3<f64>>,
-    sizes: [f64; 3],
+    [length, thickness]: [f64; 2],
 ) -> Option<LyingBox> {
     let up = support.normal.into_inner();
-    let level = Unit::try_new(axis.into_inner() - up * up.dot(axis), 1e-6)?;
+    let any = if up.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    // A standing estimate has no level direction of its own: any will do.
+    let level = Unit::try_new(axis.into_inner() - up * up.dot(axis), 0.05)
+        .unwrap_or_else(|| Unit::new_normalize(up.cross(&any)));
     let e0 = level.into_inner();
     let e = [e0, up.cross(&e0)];
     let origin = centre - up * up.dot(&(centre - support.point));
@@ -195,10 +206,13 @@ pub fn fit_lying_box(
         origin,
     };
     let ln = |v: f64| v.clamp(0.005, 1.0).ln();
-    let [l, w, h] = sizes;
+    let (l, d) = (length, thickness);
+    let q = std::f64::consts::FRAC_PI_4;
     let starts = [
-        Params::from([0.0, 0.0, 0.0, ln(l), ln(w), ln(h)]),
-        Params::from([0.0, 0.0, std::f64::consts::FRAC_PI_2, ln(w), ln(l), ln(h)]),
+        Params::from([0.0, 0.0, 0.0, ln(l), ln(d), ln(d)]),
+        Params::from([0.0, 0.0, 2.0 * q, ln(d), ln(l), ln(d)]),
+        Params::from([0.0, 0.0, 0.0, ln(d), ln(d), ln(l)]),
+        Params::from([0.0, 0.0, q, ln(d), ln(d), ln(l)]),
     ];
     let (x, cost) = starts
         .iter()
@@ -208,15 +222,18 @@ pub fn fit_lying_box(
     if !(residual_px <= MAX_RESIDUAL_PX) {
         return None;
     }
-    let (c, a, [mut length, mut width, height]) = p.shape(&x);
-    let mut a = a;
-    if width > length {
-        a = up.cross(&a);
-        std::mem::swap(&mut length, &mut width);
-    }
+    let (c, a, [along, across, height]) = p.shape(&x);
+    let (axis, standing, length, width, height) = if height > along.max(across) {
+        (up, true, height, along.max(across), along.min(across))
+    } else if across > along {
+        (up.cross(&a), false, across, along, height)
+    } else {
+        (a, false, along, across, height)
+    };
     Some(LyingBox {
         centre: c,
-        axis: Unit::new_normalize(a),
+        axis: Unit::new_normalize(axis),
+        standing,
         length,
         width,
         height,
@@ -256,10 +273,14 @@ mod tests {
         }
     }
 
-    /// The true box's blobs: its hull's moments in each view.
-    fn blobs(views: [&CameraView; 2], b: &LyingBox) -> [BlobMoments; 2] {
-        let up = Vector3::z();
-        let across = up.cross(&b.axis);
+    /// The true box's blobs: its hull's moments in each view (`side`: a level side's
+    /// direction, for a standing box).
+    fn blobs(views: [&CameraView; 2], b: &LyingBox, side: Vector3<f64>) -> [BlobMoments; 2] {
+        let (e1, e2) = if b.standing {
+            (side, Vector3::z().cross(&side))
+        } else {
+            (Vector3::z().cross(&b.axis), Vector3::z())
+        };
         views.map(|v| {
             let proj = v.projection();
             let corners = (0..8)
@@ -267,8 +288,8 @@ mod tests {
                     let s = |bit: usize| if i & bit == 0 { -0.5 } else { 0.5 };
                     let p = b.centre
                         + b.axis.into_inner() * (s(1) * b.length)
-                        + across * (s(2) * b.width)
-                        + up * (s(4) * b.height);
+                        + e1 * (s(2) * b.width)
+                        + e2 * (s(4) * b.height);
                     project(&proj, &p).unwrap()
                 })
                 .collect();
@@ -291,22 +312,16 @@ mod tests {
         let truth = LyingBox {
             centre: Point3::new(0.3, 1.35, -0.35 + 0.024),
             axis: yaw(110.0),
+            standing: false,
             length: 0.085,
             width: 0.057,
             height: 0.048,
             residual_px: 0.0,
         };
-        let seen = blobs([&l, &r], &truth);
+        let seen = blobs([&l, &r], &truth, Vector3::x());
         let start = Point3::new(0.31, 1.37, -0.32);
-        let f = fit_lying_box(
-            [&l, &r],
-            seen,
-            &support(),
-            &start,
-            &yaw(93.0),
-            [0.09, 0.05, 0.05],
-        )
-        .unwrap();
+        let f =
+            fit_lying_box([&l, &r], seen, &support(), &start, &yaw(93.0), [0.09, 0.05]).unwrap();
         let off = f.axis.dot(&truth.axis).abs().min(1.0).acos().to_degrees();
         assert!(off < 0.5, "axis {off} deg off");
         assert!((f.centre - truth.centre).norm() < 0.002);
@@ -315,21 +330,44 @@ mod tests {
     }
 
     #[test]
+    fn a_squat_standing_box_read_as_leaning_is_found_standing() {
+        // Seed 23 scene 59's box: 4.1 x 5.4 x 9.7 cm standing, read 10.6 deg off.
+        let (l, r) = (view(-0.16), view(0.16));
+        let truth = LyingBox {
+            centre: Point3::new(-0.1, 1.3, -0.35 + 0.0485),
+            axis: Vector3::z_axis(),
+            standing: true,
+            length: 0.097,
+            width: 0.054,
+            height: 0.041,
+            residual_px: 0.0,
+        };
+        let side = yaw(174.0).into_inner();
+        let seen = blobs([&l, &r], &truth, side);
+        let leaning = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 0.18) * Vector3::z_axis();
+        let start = Point3::new(-0.095, 1.31, -0.31);
+        let f = fit_lying_box([&l, &r], seen, &support(), &start, &leaning, [0.1, 0.05]).unwrap();
+        assert!(f.standing);
+        assert_eq!(f.axis, Vector3::z_axis());
+        assert!(
+            (f.centre - truth.centre).norm() < 0.002,
+            "{}",
+            (f.centre - truth.centre).norm()
+        );
+        assert!((f.length - 0.097).abs() < 0.003);
+    }
+
+    #[test]
     fn a_blob_that_no_lying_box_makes_is_not_fitted() {
         let (l, r) = (view(-0.16), view(0.16));
         let c = Point3::new(0.0, 1.3, -0.32);
-        // Each view sees a tall thin blob: something standing, not lying.
-        let tall = |v: &CameraView| {
-            BlobMoments::from_axes(v.project(&c).unwrap(), [0.0, 1.0], 120.0, 20.0)
+        // One view sees a tall thin blob, the other a wide flat one: no box resting on
+        // the table images as both.
+        let blob = |v: &CameraView, dir: [f64; 2]| {
+            BlobMoments::from_axes(v.project(&c).unwrap(), dir, 120.0, 20.0)
         };
-        let f = fit_lying_box(
-            [&l, &r],
-            [tall(&l), tall(&r)],
-            &support(),
-            &c,
-            &yaw(0.0),
-            [0.1, 0.04, 0.04],
-        );
+        let seen = [blob(&l, [0.0, 1.0]), blob(&r, [1.0, 0.0])];
+        let f = fit_lying_box([&l, &r], seen, &support(), &c, &yaw(0.0), [0.1, 0.04]);
         assert!(f.is_none(), "{f:?}");
     }
 }

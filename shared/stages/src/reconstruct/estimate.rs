@@ -174,10 +174,10 @@ pub fn refine_position(
         .unwrap_or(*position)
 }
 
-/// A box lying on a face, fitted to both views' blobs from the cylinder estimate
-/// (`position`, `axis`, its sizes) on the support (`geometry::box_fit`); `None` when
-/// the blobs are not of a lying box, or the fit moves the centre more than
-/// [`MAX_SHIFT`].
+/// A box resting on a face of the support (lying or standing), fitted to both views'
+/// blobs from the cylinder estimate (`position`, `axis`, its sizes;
+/// `geometry::box_fit`); `None` when the blobs are not of such a box, or the fit moves
+/// the centre more than [`MAX_SHIFT`].
 pub fn fit_box(
     views: &StereoViews,
     (l, r): (&EllipseTrack, &EllipseTrack),
@@ -209,7 +209,7 @@ pub fn fit_box(
         &support,
         position,
         axis,
-        [len, dia, dia],
+        [len, dia],
     )
     .filter(|b| (b.centre - position).norm() <= MAX_SHIFT)
 }

@@ -47,9 +47,10 @@ pub enum Shape {
     /// A solid cylinder of the size the blobs show: the centroids are corrected for
     /// the nearer end showing larger and the end cap showing on one side.
     Cylinder,
-    /// A box: lying on a face, it is fitted to both views' blobs
-    /// (`geometry::box_fit`: a box's silhouette is not symmetric about its axis, so a
-    /// short one's blob axis is turned off its long edge); otherwise as a cylinder.
+    /// A box resting on a face of the support, lying or standing: fitted to both
+    /// views' blobs (`geometry::box_fit`: a box's silhouette is not symmetric about its
+    /// axis, so a short one's blob axis is turned off its long edge); where no such box
+    /// fits (leaning, cut by something in front), as a cylinder.
     Box,
     /// No model: the blob centroids are triangulated as they are.
     None,
@@ -362,9 +363,11 @@ impl Target {
         let k = usize::from(self.id != TargetId::Object);
         match estimate(&views, &l, &r, &reference, cfg.line_std) {
             Ok(e) => {
-                let (mut axis, std, constraint, frames) =
+                let (mut axis, std, mut constraint, frames) =
                     self.fuse(cfg, &e, l.stamp.seq, &reference, settling);
-                let lying_box = (cfg.shape[k] == Shape::Box && constraint == AxisConstraint::Lying)
+                // The object a box resting on the table (lying or standing): the box
+                // fitted to the blobs decides its axis and centre.
+                let lying_box = (cfg.shape[k] == Shape::Box && self.id == TargetId::Object)
                     .then(|| estimate::fit_box(&views, (&l, &r), &e.position, &axis, &cfg.support))
                     .flatten();
                 if let Some(b) = &lying_box {
@@ -372,6 +375,11 @@ impl Target {
                         -b.axis
                     } else {
                         b.axis
+                    };
+                    constraint = if b.standing {
+                        AxisConstraint::Upright
+                    } else {
+                        AxisConstraint::Lying
                     };
                 }
                 self.last_axis = Some(axis.into_inner());
